@@ -1,0 +1,251 @@
+"""The ``roar`` command line: database, migrations, import/export, status and the demo.
+
+Every command builds one :class:`~roar.settings.Settings` from the environment
+(``ROAR_*``) and passes it down; nothing below the CLI reads the environment.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from roar.db import connect as dbconnect
+from roar.db import embedded, knowledge, migrate
+from roar.db.importer import TARGETS, ImportRejected, import_file
+from roar.db.seed import load_seed_knowledge
+from roar.settings import Settings
+
+app = typer.Typer(
+    help=(
+        "ROAR: a PostgreSQL database of objects, actions and roles that learns.\n\n"
+        "With no ROAR_DATABASE_URL, ROAR runs its own embedded PostgreSQL in "
+        "ROAR_DATA_DIR (default: your user data dir)."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+db_app = typer.Typer(help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+
+out = Console(soft_wrap=True)
+err = Console(stderr=True, soft_wrap=True)
+
+RoleOption = Annotated[
+    str,
+    typer.Option(
+        "--role",
+        help="Account to use: client (roar_client, default), learner (roar_learner) or owner.",
+    ),
+]
+
+
+def _settings() -> Settings:
+    return Settings()
+
+
+def _fail(message: str, code: int = 1) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    return typer.Exit(code)
+
+
+def _role(role: str) -> dbconnect.Role:
+    if role not in ("client", "learner", "owner"):
+        raise _fail(f"unknown role '{role}' (choose client, learner or owner)", 2)
+    return role  # type: ignore[return-value]
+
+
+def _ensure_migrated(settings: Settings) -> None:
+    url = dbconnect.owner_url(settings)
+    if not migrate.is_current(url):
+        raise _fail("the database schema is behind; run `roar migrate` first")
+
+
+# ------------------------------------------------------------------ roar db
+@db_app.command("start")
+def db_start() -> None:
+    """Start the embedded PostgreSQL (or reuse the running one) and print its URL."""
+    settings = _settings()
+    if not settings.embedded:
+        raise _fail("ROAR_DATABASE_URL is set: ROAR uses that server and never starts one", 2)
+    url = embedded.start(settings)
+    out.print(f"PostgreSQL running, data in {settings.pgdata}")
+    out.print(url, highlight=False)
+
+
+@db_app.command("stop")
+def db_stop() -> None:
+    """Stop the embedded PostgreSQL."""
+    settings = _settings()
+    if not settings.embedded:
+        raise _fail("ROAR_DATABASE_URL is set: that server is not ROAR's to stop", 2)
+    out.print("stopped" if embedded.stop(settings) else "not running")
+
+
+@db_app.command("status")
+def db_status() -> None:
+    """Say whether the database is running and whether its schema is current."""
+    settings = _settings()
+    if settings.embedded:
+        state = embedded.status(settings)
+        if not state.running:
+            out.print(f"embedded PostgreSQL: not running (data dir {state.pgdata})")
+            raise typer.Exit(3)
+        out.print(f"embedded PostgreSQL: running, pid {state.pid}, data dir {state.pgdata}")
+    url = dbconnect.owner_url(settings)
+    try:
+        current, head = migrate.current_revision(url), migrate.head_revision()
+    except Exception as exc:
+        raise _fail(f"cannot reach the database: {exc}", 3) from exc
+    out.print(f"schema revision: {current or 'none'} (latest {head})")
+
+
+@db_app.command("url")
+def db_url(role: RoleOption = "client") -> None:
+    """Print a libpq URL for psql, psycopg or any PostgreSQL client."""
+    print(dbconnect.role_url(_settings(), _role(role)))
+
+
+@db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
+    """Open an interactive psql session (extra arguments are passed to psql)."""
+    url = dbconnect.role_url(_settings(), _role(role))
+    psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
+    if psql is None:
+        raise _fail("psql not found")
+    os.execv(psql, [psql, url, *ctx.args])
+
+
+# ------------------------------------------------------------------ schema
+@app.command("migrate")
+def migrate_command(
+    check: Annotated[bool, typer.Option("--check", help="Only check: exit 1 when the database is behind.")] = False,
+) -> None:
+    """Apply the database migrations (idempotent); with --check, only report."""
+    url = dbconnect.owner_url(_settings())
+    current, head = migrate.current_revision(url), migrate.head_revision()
+    if check:
+        if current != head:
+            raise _fail(f"database is at revision {current or 'none'}, latest is {head}")
+        out.print(f"database is current (revision {head})")
+        return
+    migrate.upgrade(url)
+    out.print(f"database at revision {head}" + (" (was already)" if current == head else ""))
+
+
+# ------------------------------------------------------------------ data
+@app.command("import")
+def import_command(
+    file: Annotated[Path, typer.Argument(help="CSV or TSV file; the header names the columns.")],
+    into: Annotated[str, typer.Option("--into", help=f"Target table: {', '.join(TARGETS)}.")],
+    source: Annotated[str, typer.Option("--source", help="Provenance: observed, mined, planner or sim.")] = "observed",
+) -> None:
+    """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
+
+    An empty field is NULL (a cell for the learner to fill). Columns for
+    action_object: action, role (or preposition), object, relation, confidence
+    (or score), predicate. object_feature: object, feature, relation or value,
+    confidence. interaction: action, object, other_object, effect, confidence,
+    and any further numeric columns (kept in details).
+    """
+    settings = _settings()
+    if into not in TARGETS:
+        raise _fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
+    if not file.is_file():
+        raise _fail(f"no such file: {file}", 2)
+    _ensure_migrated(settings)
+    size = file.stat().st_size
+    with (
+        dbconnect.connect(settings, "client") as conn,
+        Progress(
+            TextColumn("importing"),
+            BarColumn(),
+            DownloadColumn(),
+            TimeRemainingColumn(),
+            console=err,
+            transient=True,
+            disable=size < 1_000_000,
+        ) as bar,
+    ):
+        task = bar.add_task("import", total=size)
+        try:
+            result = import_file(conn, file, into, source, lambda done: bar.update(task, completed=done))
+        except ImportRejected as exc:
+            raise _fail(str(exc)) from exc
+        except ValueError as exc:
+            raise _fail(str(exc), 2) from exc
+    out.print(f"imported {result.rows} rows into {result.table}")
+
+
+@app.command("export")
+def export_command(
+    table: Annotated[str, typer.Option("--table", help="Table or view, e.g. affordance or roar.interaction.")],
+    file: Annotated[Path, typer.Argument(help="Output file (.tsv for tab-separated, else CSV).")],
+) -> None:
+    """Write a table or view to a CSV/TSV file with a header row."""
+    with dbconnect.connect(_settings(), "client") as conn:
+        try:
+            rows = knowledge.export_table(conn, table, file)
+        except ValueError as exc:
+            raise _fail(str(exc), 2) from exc
+    out.print(f"exported {rows} rows to {file}")
+
+
+@app.command("status")
+def status_command() -> None:
+    """Counts of observed, predicted and missing (NULL) cells per knowledge table."""
+    settings = _settings()
+    _ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        counts = knowledge.table_counts(conn)
+    table = Table("table", "observed", "predicted", "missing")
+    for row in counts:
+        table.add_row(row.table, str(row.observed), str(row.predicted), str(row.missing))
+    out.print(table)
+
+
+@app.command("seed")
+def seed_command() -> None:
+    """Load the seed knowledge shipped in roar/data (Table 3.1, the web-mined sample)."""
+    settings = _settings()
+    _ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        for result in load_seed_knowledge(conn):
+            out.print(f"imported {result.rows} rows into {result.table}")
+
+
+@app.command("demo")
+def demo_command() -> None:
+    """Start the database, migrate, load the seed knowledge and show how to connect."""
+    settings = _settings()
+    url = dbconnect.owner_url(settings)
+    migrate.upgrade(url)
+    out.print(f"[bold]1.[/] database ready at revision {migrate.head_revision()}")
+    with dbconnect.connect(settings, "client") as conn:
+        for result in load_seed_knowledge(conn):
+            out.print(f"[bold]2.[/] loaded {result.rows} rows into {result.table}")
+        counts = knowledge.table_counts(conn)
+    table = Table("table", "observed", "predicted", "missing", title="ROAR knowledge")
+    for row in counts:
+        table.add_row(row.table, str(row.observed), str(row.predicted), str(row.missing))
+    out.print(table)
+    out.print('Connect with psql:  roar db psql   (or: psql "$(roar db url)")')
+
+
+def main() -> None:
+    try:
+        app()
+    except dbconnect.DatabaseUnavailable as exc:
+        err.print(f"[bold red]error:[/] {exc}", highlight=False)
+        sys.exit(3)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Connection URLs and connections for ROAR's three database roles.
+
+* ``owner``   – the account migrations run as (the embedded superuser, or ROAR_DATABASE_URL).
+* ``client``  – ``roar_client``: reads everything, writes observations, never predictions.
+* ``learner`` – ``roar_learner``: writes predictions and model runs.
+
+The privileges are enforced by PostgreSQL itself (grants and triggers in the
+migration); this module only decides which account a connection uses.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+from urllib.parse import urlsplit, urlunsplit
+
+import psycopg
+
+from roar.db import embedded
+from roar.settings import Settings
+
+Role = Literal["owner", "client", "learner"]
+ROLE_NAMES: dict[Role, str] = {"client": "roar_client", "learner": "roar_learner"}
+
+
+class DatabaseUnavailable(RuntimeError):
+    """Raised when the configured PostgreSQL cannot be reached."""
+
+
+def with_user(url: str, user: str) -> str:
+    """Return ``url`` with its user replaced (and any password dropped)."""
+    parts = urlsplit(url)
+    host = parts.netloc.rsplit("@", 1)[-1]
+    return urlunsplit(parts._replace(netloc=f"{user}@{host}"))
+
+
+def owner_url(settings: Settings) -> str:
+    """URL of the owner account; starts the embedded server on demand."""
+    if settings.database_url is not None:
+        return settings.database_url
+    return embedded.start(settings)
+
+
+def role_url(settings: Settings, role: Role) -> str:
+    if role == "owner":
+        return owner_url(settings)
+    explicit = settings.client_url if role == "client" else settings.learner_url
+    return explicit or with_user(owner_url(settings), ROLE_NAMES[role])
+
+
+def connect(settings: Settings, role: Role = "client", **kwargs: object) -> psycopg.Connection:
+    """Open a psycopg connection as ``role``, with a clear error when the server is down."""
+    url = role_url(settings, role)
+    try:
+        return psycopg.connect(url, **kwargs)  # type: ignore[arg-type]
+    except psycopg.OperationalError as exc:
+        raise DatabaseUnavailable(f"cannot connect to PostgreSQL as {role}: {exc}") from exc

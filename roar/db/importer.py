@@ -1,0 +1,400 @@
+"""Bulk import of CSV/TSV files into ROAR's knowledge tables, all or nothing.
+
+The file is streamed with COPY into a temporary staging table (every column as
+text, plus the line number), validated there with one set-based query, and only
+then inserted into the target table -- all in one transaction. A file with any
+bad row is rejected whole, with line numbers and reasons, and nothing is
+written. Re-importing a file is idempotent: a (cell, source) pair is one row,
+so a second import updates the values instead of duplicating them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import psycopg
+from psycopg import sql
+
+from roar.db.sqltext import (
+    BOOLEAN_FALSE,
+    BOOLEAN_TRUE,
+    IDENTIFIER,
+    NUMBER_PATTERN,
+    norm,
+    norm_sql,
+    not_unit_interval,
+)
+
+SOURCES = ("observed", "mined", "planner", "sim")
+MAX_REPORTED_ERRORS = 20
+
+
+@dataclass(frozen=True)
+class Target:
+    """How a file maps onto one knowledge table."""
+
+    table: str
+    columns: tuple[str, ...]
+    required: tuple[str, ...]
+    key: tuple[str, ...]
+    aliases: dict[str, str] = field(default_factory=dict)
+    extras_to_details: bool = False
+
+
+TARGETS: dict[str, Target] = {
+    "action_object": Target(
+        table="action_object",
+        columns=("action", "role", "object", "relation", "confidence", "score", "predicate"),
+        required=("action", "object"),
+        key=("action", "role", "object"),
+        aliases={"preposition": "role"},
+    ),
+    "object_feature": Target(
+        table="object_feature",
+        columns=("object", "feature", "relation", "value", "confidence"),
+        required=("object", "feature"),
+        key=("object", "feature"),
+    ),
+    "interaction": Target(
+        table="interaction",
+        columns=("action", "object", "other_object", "effect", "confidence"),
+        required=("action", "object"),
+        key=("action", "object", "other_object"),
+        extras_to_details=True,
+    ),
+}
+
+
+class ImportRejected(ValueError):
+    """The file was rejected; nothing was written. ``errors`` holds (line, reason) pairs."""
+
+    def __init__(self, path: Path, errors: list[tuple[int, str]], more: int = 0) -> None:
+        self.path = path
+        self.errors = errors
+        self.more = more
+        lines = [f"{path}:{line}: {reason}" if line else f"{path}: {reason}" for line, reason in errors]
+        if more:
+            lines.append(f"... and {more} more problem(s)")
+        super().__init__("import rejected, nothing written:\n" + "\n".join(lines))
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    table: str
+    rows: int
+
+
+def _delimiter(path: Path, first_line: str) -> str:
+    if path.suffix.lower() == ".tsv" or "\t" in first_line:
+        return "\t"
+    return ","
+
+
+def _header(path: Path, raw: list[str], target: Target) -> tuple[list[str], list[str]]:
+    """Return (staging columns, extra detail columns) for a file header."""
+    names = [target.aliases.get(norm(name), norm(name)) for name in raw]
+    problems: list[tuple[int, str]] = []
+    if len(set(names)) != len(names):
+        problems.append((1, f"duplicate column names in header: {raw}"))
+    known = [n for n in names if n in target.columns or n == "source"]
+    extras = [n for n in names if n not in known]
+    bad_names = [n for n in extras if not IDENTIFIER.match(n)]
+    if bad_names:
+        problems.append((1, f"column names must be letters, digits and _: {', '.join(bad_names)}"))
+    if extras and not target.extras_to_details:
+        allowed = ", ".join((*target.columns, "source", *target.aliases))
+        problems.append((1, f"unknown column(s) {', '.join(extras)}; allowed: {allowed}"))
+    for needed in target.required:
+        if needed not in names:
+            problems.append((1, f"missing required column '{needed}'"))
+    if "score" in names and ({"relation", "confidence"} & set(names)):
+        problems.append((1, "use either 'score' or 'relation'/'confidence', not both"))
+    if problems:
+        raise ImportRejected(path, problems)
+    return names, extras
+
+
+def _rows(reader: Iterator[list[str]], width: int, path: Path) -> Iterator[list[str | None]]:
+    for number, record in enumerate(reader, start=2):
+        if not record or all(not cell.strip() for cell in record):
+            continue
+        if len(record) != width:
+            raise ImportRejected(path, [(number, f"expected {width} fields, found {len(record)}")])
+        yield [str(number), *[(cell.strip() or None) for cell in record]]
+
+
+def import_file(
+    conn: psycopg.Connection,
+    path: Path,
+    into: str,
+    source: str = "observed",
+    progress: Callable[[int], None] | None = None,
+) -> ImportResult:
+    """Import ``path`` into table ``into``; raise :class:`ImportRejected` on any bad row.
+
+    ``progress`` is called with the number of bytes read so far (for a progress bar).
+    Everything happens in one transaction (a savepoint when the caller already
+    has one open, which the caller then commits).
+    """
+    if into not in TARGETS:
+        raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
+    if source not in SOURCES:
+        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
+    target = TARGETS[into]
+    path = Path(path)
+    if not path.is_file():
+        raise ImportRejected(path, [(0, "no such file")])
+
+    with path.open(encoding="utf-8", newline="") as handle:
+        first = handle.readline()
+        handle.seek(0)
+        reader = csv.reader(_CountingReader(handle, progress), delimiter=_delimiter(path, first))
+        try:
+            raw_header = next(reader)
+        except StopIteration:
+            raise ImportRejected(path, [(0, "the file is empty")]) from None
+        names, extras = _header(path, raw_header, target)
+        with conn.transaction():
+            conn.execute("DROP TABLE IF EXISTS pg_temp.roar_import_stage, pg_temp.roar_import_problem")
+            _stage(conn, names, _rows(reader, len(names), path))
+            errors = _validate(conn, target, names, extras, source)
+            if errors:
+                total = conn.execute("SELECT count(*) FROM roar_import_problem").fetchone()[0]
+                raise ImportRejected(path, errors, more=total - len(errors))
+            try:
+                rows = _insert(conn, target, names, extras, source)
+            except psycopg.Error as exc:
+                message = exc.diag.message_primary or str(exc)
+                raise ImportRejected(path, [(0, f"database rejected the rows: {message}")]) from exc
+    return ImportResult(table=f"roar.{target.table}", rows=rows)
+
+
+class _CountingReader(io.TextIOBase):
+    """Line iterator that reports how many characters were consumed (progress bars)."""
+
+    def __init__(self, handle: io.TextIOBase, progress: Callable[[int], None] | None) -> None:
+        self._handle = handle
+        self._progress = progress
+        self._read = 0
+
+    def __iter__(self) -> _CountingReader:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._handle)
+        self._read += len(line.encode("utf-8"))
+        if self._progress is not None:
+            self._progress(self._read)
+        return line
+
+
+def _stage(conn: psycopg.Connection, names: list[str], rows: Iterator[list[str | None]]) -> None:
+    columns = [sql.Identifier(n) for n in ["line", *names]]
+    conn.execute(
+        sql.SQL("CREATE TEMP TABLE roar_import_stage ({}) ON COMMIT DROP").format(
+            sql.SQL(", ").join(sql.SQL("{} text").format(c) for c in columns)
+        )
+    )
+    with conn.cursor().copy(
+        sql.SQL("COPY roar_import_stage ({}) FROM STDIN").format(sql.SQL(", ").join(columns))
+    ) as copy:
+        for row in rows:
+            copy.write_row(row)
+    conn.execute("ALTER TABLE roar_import_stage ALTER COLUMN line TYPE integer USING line::integer")
+
+
+def _col(names: list[str], name: str) -> str:
+    """SQL expression for a staging column, NULL when the file lacks it."""
+    return f"s.{name}" if name in names else "NULL::text"
+
+
+def _validate(
+    conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str
+) -> list[tuple[int, str]]:
+    """Collect every problem into a temp table; return the first ones, by line."""
+    c = {
+        name: _col(names, name)
+        for name in (
+            "action",
+            "role",
+            "object",
+            "other_object",
+            "feature",
+            "relation",
+            "confidence",
+            "score",
+            "value",
+            "effect",
+            "predicate",
+            "source",
+        )
+    }
+    src = f"coalesce({c['source']}, '{source}')"
+    checks: list[tuple[str, str]] = []  # (condition, reason expression)
+    for name in target.required:
+        checks.append((f"btrim(coalesce({c[name]}, '')) = ''", f"'{name} is empty'"))
+    checks += [
+        (
+            f"{c['relation']} IS NOT NULL AND lower({c['relation']}) NOT IN ({BOOLEAN_TRUE}, {BOOLEAN_FALSE})",
+            f"'relation must be true or false, got ' || quote_literal({c['relation']})",
+        ),
+        (
+            f"{c['confidence']} IS NOT NULL AND {not_unit_interval(c['confidence'])}",
+            f"'confidence must be a number in [0, 1], got ' || quote_literal({c['confidence']})",
+        ),
+        (
+            f"{c['score']} IS NOT NULL AND {not_unit_interval(c['score'])}",
+            f"'score must be a number in [0, 1], got ' || quote_literal({c['score']})",
+        ),
+        (
+            f"{src} NOT IN ({', '.join(repr(s) for s in SOURCES)})",
+            f"'source must be one of {', '.join(SOURCES)}, got ' || quote_literal({src})",
+        ),
+    ]
+    if target.table in ("action_object", "interaction"):
+        checks.append(
+            (
+                f"btrim(coalesce({c['action']}, '')) <> '' AND a.name IS NULL",
+                f"'unknown action ' || quote_literal({norm_sql(c['action'])})",
+            )
+        )
+    if target.table == "action_object":
+        checks.append(
+            (
+                f"a.name IS NOT NULL AND {c['role']} IS NOT NULL AND NOT {norm_sql(c['role'])} = ANY (a.roles)",
+                f"format('action %s has no role %s (declared: %s)', quote_literal(a.name), "
+                f"quote_literal({norm_sql(c['role'])}), array_to_string(a.roles, ', '))",
+            )
+        )
+    if target.table == "interaction":
+        checks += [
+            (
+                f"a.arity = 2 AND {c['other_object']} IS NULL",
+                "format('action %s acts on a pair: other_object is required', quote_literal(a.name))",
+            ),
+            (
+                f"a.arity = 1 AND {c['other_object']} IS NOT NULL",
+                "format('action %s acts on one object: other_object must be empty', quote_literal(a.name))",
+            ),
+            (
+                f"a.name IS NOT NULL AND {c['effect']} IS NOT NULL AND NOT {norm_sql(c['effect'])} = ANY (a.effects)",
+                f"format('effect %s is not declared for action %s (declared: %s)', "
+                f"quote_literal({norm_sql(c['effect'])}), quote_literal(a.name), array_to_string(a.effects, ', '))",
+            ),
+        ]
+    for extra in extras:
+        checks.append(
+            (
+                f"s.{extra} IS NOT NULL AND s.{extra} !~ '{NUMBER_PATTERN}'",
+                f"'column {extra} must hold numbers (extra columns are numeric details), got ' "
+                f"|| quote_literal(s.{extra})",
+            )
+        )
+    if target.table == "object_feature":
+        checks += [
+            (
+                f"{c['value']} IS NOT NULL AND ({c['value']} !~ '{NUMBER_PATTERN}')",
+                f"'value must be a finite number, got ' || quote_literal({c['value']})",
+            ),
+            (
+                f"{c['value']} IS NOT NULL AND {c['relation']} IS NOT NULL",
+                "'give either relation (boolean feature) or value (numeric feature), not both'",
+            ),
+            (
+                f"f.kind = 'boolean' AND {c['value']} IS NOT NULL",
+                "format('feature %s is boolean: use relation, not value', quote_literal(f.name))",
+            ),
+            (
+                f"f.kind = 'numeric' AND {c['relation']} IS NOT NULL",
+                "format('feature %s is numeric: use value, not relation', quote_literal(f.name))",
+            ),
+        ]
+    key_expr = ", ".join(norm_sql(c[k]) for k in target.key)
+    joins = ""
+    if "action" in target.key:
+        joins += f" LEFT JOIN roar.action a ON a.name = {norm_sql(c['action'])}"
+    if target.table == "object_feature":
+        joins += f" LEFT JOIN roar.feature f ON f.name = {norm_sql(c['feature'])}"
+    union = " UNION ALL ".join(
+        f"SELECT s.line, {reason} AS reason FROM roar_import_stage s{joins} WHERE {cond}" for cond, reason in checks
+    )
+    duplicates = (
+        f"SELECT line, 'same cell as line ' || first_line AS reason FROM ("
+        f" SELECT s.line, first_value(s.line) OVER w AS first_line FROM roar_import_stage s"
+        f" WINDOW w AS (PARTITION BY {key_expr}, {src} ORDER BY s.line)) d WHERE line <> first_line"
+    )
+    conn.execute(f"CREATE TEMP TABLE roar_import_problem ON COMMIT DROP AS {union} UNION ALL {duplicates}")
+    if "predicate" in names and "predicate" in target.columns:
+        conn.execute(
+            "INSERT INTO roar_import_problem "
+            "SELECT min(s.line), 'predicate ' || quote_literal(s.predicate) || ' names two different cells' "
+            "FROM roar_import_stage s WHERE s.predicate IS NOT NULL GROUP BY s.predicate "
+            f"HAVING count(DISTINCT ({norm_sql('s.action')}, {norm_sql('s.role')})) > 1"
+        )
+    found = conn.execute(
+        f"SELECT line, reason FROM roar_import_problem ORDER BY line, reason LIMIT {MAX_REPORTED_ERRORS}"
+    ).fetchall()
+    return [(int(line), str(reason)) for line, reason in found]
+
+
+def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str) -> int:
+    c = {name: _col(names, name) for name in ("relation", "confidence", "score", "value", "source")}
+    relation = f"(lower({c['relation']}) IN ({BOOLEAN_TRUE}))"
+    relation = f"CASE WHEN {c['relation']} IS NULL THEN NULL ELSE {relation} END"
+    confidence = f"{c['confidence']}::real"
+    if "score" in names:
+        relation = f"({c['score']}::double precision >= 0.5)"
+        confidence = f"greatest({c['score']}::double precision, 1 - {c['score']}::double precision)::real"
+    src = f"coalesce({c['source']}, '{source}')"
+    table = target.table
+    if table == "action_object":
+        select = (
+            f"SELECT s.action, s.role, s.object, {relation}, {confidence}, {src} "
+            f"FROM roar_import_stage s ORDER BY s.line"
+        )
+        columns = "action, role, object, relation, confidence, source"
+        update = ("relation", "confidence")
+    elif table == "object_feature":
+        select = (
+            f"SELECT s.object, s.feature, {relation}, {c['value']}::double precision, "
+            f"{confidence}, {src} FROM roar_import_stage s ORDER BY s.line"
+        )
+        columns = "object, feature, relation, value, confidence, source"
+        update = ("relation", "value", "confidence")
+    else:
+        details = "NULL::jsonb"
+        if extras:
+            pairs = ", ".join(
+                f"'{e}', CASE WHEN s.{e} ~ '{NUMBER_PATTERN}' THEN to_jsonb(s.{e}::double precision) "
+                f"ELSE to_jsonb(s.{e}) END"
+                for e in extras
+            )
+            details = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
+        select = (
+            f"SELECT s.action, s.object, {_col(names, 'other_object')}, {_col(names, 'effect')}, "
+            f"{confidence}, {src}, {details} FROM roar_import_stage s ORDER BY s.line"
+        )
+        columns = "action, object, other_object, effect, confidence, source, details"
+        update = ("effect", "confidence", "details")
+    # unchanged rows are left alone, so re-importing a file records no changes
+    assignments = ", ".join(f"{col} = EXCLUDED.{col}" for col in update)
+    old = ", ".join(f"t.{col}" for col in update)
+    new = ", ".join(f"EXCLUDED.{col}" for col in update)
+    conn.execute(
+        f"INSERT INTO roar.{table} AS t ({columns}) {select} "
+        f"ON CONFLICT ON CONSTRAINT {table}_one_per_source DO UPDATE SET {assignments} "
+        f"WHERE ({old}) IS DISTINCT FROM ({new})"
+    )
+    written = conn.execute("SELECT count(*) FROM roar_import_stage").fetchone()[0]
+    if "predicate" in names and "predicate" in target.columns:
+        conn.execute(
+            "INSERT INTO roar.predicate (name, action, role) "
+            "SELECT DISTINCT btrim(predicate), action, role FROM roar_import_stage "
+            "WHERE predicate IS NOT NULL "
+            "ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role"
+        )
+    return written

@@ -1,0 +1,66 @@
+"""Apply and check ROAR's Alembic migrations (script location: ``migrations/``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import psycopg
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import create_engine
+from sqlalchemy.pool import NullPool
+
+from roar.db.connect import DatabaseUnavailable
+
+
+def script_location() -> Path:
+    """``migrations/`` of a source checkout, or the copy packed into a wheel."""
+    package_dir = Path(__file__).resolve().parent.parent
+    for candidate in (package_dir.parent / "migrations", package_dir / "_migrations"):
+        if (candidate / "env.py").exists():
+            return candidate
+    raise FileNotFoundError("ROAR's migrations/ folder was not found next to the package")
+
+
+def _config() -> Config:
+    config = Config()
+    config.set_main_option("script_location", str(script_location()))
+    return config
+
+
+def _engine(url: str):
+    # psycopg parses the libpq URL itself (including ?host=/socket/dir)
+    def creator() -> psycopg.Connection:
+        try:
+            return psycopg.connect(url)
+        except psycopg.OperationalError as exc:
+            raise DatabaseUnavailable(f"cannot connect to PostgreSQL: {exc}") from exc
+
+    return create_engine("postgresql+psycopg://", creator=creator, poolclass=NullPool)
+
+
+def head_revision() -> str:
+    head = ScriptDirectory.from_config(_config()).get_current_head()
+    assert head is not None, "no migrations found"
+    return head
+
+
+def current_revision(url: str) -> str | None:
+    with _engine(url).connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(url: str, revision: str = "head") -> None:
+    """Bring the database at ``url`` up to ``revision``; a no-op when it is already there."""
+    config = _config()
+    with _engine(url).begin() as conn:
+        # serialise concurrent `roar migrate` runs against the same database
+        conn.exec_driver_sql("SELECT pg_advisory_xact_lock(hashtext('roar.migrate'))")
+        config.attributes["connection"] = conn
+        command.upgrade(config, revision)
+
+
+def is_current(url: str) -> bool:
+    return current_revision(url) == head_revision()

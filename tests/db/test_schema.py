@@ -1,0 +1,135 @@
+"""Constraints and normalisation of the knowledge tables, as any client sees them."""
+
+from __future__ import annotations
+
+import psycopg
+import pytest
+
+from roar.db.connect import connect
+
+
+@pytest.fixture
+def client(db):
+    with connect(db, "client", autocommit=True) as conn:
+        yield conn
+
+
+def insert_affordance(conn, action="cut", role=None, obj="cucumber", relation=True, confidence=0.9):
+    conn.execute(
+        "INSERT INTO roar.action_object (action, role, object, relation, confidence) VALUES (%s, %s, %s, %s, %s)",
+        (action, role, obj, relation, confidence),
+    )
+
+
+def test_names_are_normalized_and_objects_registered(client):
+    insert_affordance(client, action="  CUT ", role=" With", obj="Big   Knife ")
+    row = client.execute("SELECT action, role, object FROM roar.action_object").fetchone()
+    assert row == ("cut", "with", "big knife")
+    assert client.execute("SELECT name FROM roar.object").fetchall() == [("big knife",)]
+
+
+@pytest.mark.parametrize("confidence", [1.5, -0.1, float("nan")])
+def test_confidence_outside_unit_interval_or_nan_is_rejected(client, confidence):
+    with pytest.raises(psycopg.errors.CheckViolation, match=r"confidence must be a number in \[0, 1\]"):
+        insert_affordance(client, confidence=confidence)
+
+
+@pytest.mark.parametrize("column", ["action", "obj"])
+def test_empty_names_are_rejected(client, column):
+    with pytest.raises(psycopg.errors.CheckViolation, match="name must be non-empty"):
+        insert_affordance(client, **{column: "   "})
+
+
+def test_unknown_action_is_rejected_with_a_hint(client):
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='unknown action "fly"') as info:
+        insert_affordance(client, action="fly")
+    assert "INSERT INTO roar.action" in info.value.diag.message_hint
+
+
+def test_undeclared_role_is_rejected(client):
+    with pytest.raises(psycopg.errors.CheckViolation, match='action "cut" has no role "to"'):
+        insert_affordance(client, role="to")
+
+
+def test_unknown_source_is_rejected(client):
+    with pytest.raises(psycopg.errors.CheckViolation, match='unknown source "rumour"'):
+        client.execute(
+            "INSERT INTO roar.action_object (action, object, relation, source) VALUES ('cut', 'apple', true, 'rumour')"
+        )
+
+
+def test_one_row_per_cell_and_source_but_sources_may_disagree(client):
+    client.execute(
+        "INSERT INTO roar.action_object (action, object, relation, confidence, source) VALUES "
+        "('cut', 'apple', true, 0.9, 'observed'), ('cut', 'apple', false, 0.6, 'mined')"
+    )
+    with pytest.raises(psycopg.errors.UniqueViolation):
+        insert_affordance(client, obj="apple")
+
+
+def test_interaction_effect_must_be_declared_and_arity_respected(client):
+    client.execute(
+        "INSERT INTO roar.interaction (action, object, other_object, effect) "
+        "VALUES ('stack', 'cup', 'ball', 'Inserted-In')"
+    )
+    assert client.execute("SELECT effect FROM roar.interaction").fetchone() == ("inserted-in",)
+    with pytest.raises(psycopg.errors.CheckViolation, match='effect "flew" is not declared'):
+        client.execute(
+            "INSERT INTO roar.interaction (action, object, other_object, effect) VALUES ('stack', 'cup', 'box', 'flew')"
+        )
+    with pytest.raises(psycopg.errors.CheckViolation, match="other_object is required"):
+        client.execute("INSERT INTO roar.interaction (action, object) VALUES ('stack', 'cup')")
+    with pytest.raises(psycopg.errors.CheckViolation, match="other_object must be NULL"):
+        client.execute("INSERT INTO roar.interaction (action, object, other_object) VALUES ('top-poke', 'cup', 'box')")
+
+
+def test_feature_kinds_and_finite_values(client):
+    client.execute(
+        "INSERT INTO roar.object_feature (object, feature, relation, confidence) VALUES ('cucumber', 'soft', true, 0.9)"
+    )
+    client.execute("INSERT INTO roar.object_feature (object, feature, value) VALUES ('cucumber', 'height', 0.2)")
+    kinds = dict(client.execute("SELECT name, kind FROM roar.feature").fetchall())
+    assert kinds == {"soft": "boolean", "height": "numeric"}
+    with pytest.raises(psycopg.errors.CheckViolation, match='feature "soft" is boolean'):
+        client.execute("INSERT INTO roar.object_feature (object, feature, value) VALUES ('banana', 'soft', 1)")
+    with pytest.raises(psycopg.errors.CheckViolation, match="finite number"):
+        client.execute(
+            "INSERT INTO roar.object_feature (object, feature, value) VALUES ('banana', 'height', 'Infinity')"
+        )
+
+
+def test_affordance_view_consolidates_observations_then_predictions(client):
+    client.execute(
+        "INSERT INTO roar.action_object (action, role, object, relation, confidence, source) VALUES "
+        "('cut', NULL, 'apple', true, 0.9, 'observed'), "
+        "('cut', NULL, 'apple', false, 0.7, 'mined'), "
+        "('cut', NULL, 'stone', NULL, NULL, 'observed')"
+    )
+    rows = {
+        r[0]: r[1:]
+        for r in client.execute(
+            "SELECT object, relation, round(p_true::numeric, 3)::float8, provenance, source, n_observations "
+            "FROM roar.affordance"
+        )
+    }
+    # votes: P(true) = 0.9 and 1 - 0.7 = 0.3, averaged: 0.6
+    assert rows["apple"] == (True, pytest.approx(0.6), "observed", "mixed", 2)
+    assert rows["stone"] == (None, None, "missing", None, 0)
+
+
+def test_object_action_view_takes_the_seed_reports_inserts(client):
+    client.execute(
+        "INSERT INTO object_action (object, action, preposition, score) VALUES ('bowl_blue', 'pour', 'to', 1.0)"
+    )
+    client.execute("INSERT INTO object_action VALUES ('rock', 'cut', NULL, 0.2)")
+    stored = client.execute(
+        "SELECT object, relation, confidence, source FROM roar.action_object ORDER BY object"
+    ).fetchall()
+    assert stored == [
+        ("bowl_blue", True, 1.0, "observed"),
+        ("rock", False, pytest.approx(0.8), "observed"),
+    ]
+    score = client.execute("SELECT score FROM object_action WHERE object = 'rock'").fetchone()[0]
+    assert score == pytest.approx(0.2)
+    with pytest.raises(psycopg.errors.CheckViolation, match=r"score must be a number in \[0, 1\]"):
+        client.execute("INSERT INTO object_action VALUES ('rock', 'cut', NULL, 2)")
