@@ -1,0 +1,34 @@
+"""docs/sql.md: the seed report's SQL session, run through the real psql, prints what the page shows."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+from roar.db import embedded
+from roar.db.connect import role_url
+from tests.conftest import REPO
+
+
+def block(text: str, name: str) -> str:
+    found = re.search(rf"<!-- {name}:begin -->\n```\w*\n(.*?)\n```\n<!-- {name}:end -->", text, re.S)
+    assert found, f"docs/sql.md lacks the {name} block"
+    return found.group(1)
+
+
+def test_sql_session_in_docs_runs_as_documented(db, tmp_path):
+    page = (REPO / "docs" / "sql.md").read_text()
+    session = tmp_path / "session.sql"
+    session.write_text(block(page, "session") + "\n")
+    psql = shutil.which("psql", path=str(embedded.bin_dir()))
+    assert psql is not None
+    done = subprocess.run(
+        [psql, "-X", "-q", "-a", "-v", "ON_ERROR_STOP=1", role_url(db, "client"), "-f", str(session)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip("\n") == block(page, "output")
+    assert 'relation "object_action" already exists, skipping' in done.stderr
