@@ -1,0 +1,73 @@
+"""Kernel matrices and the two standard ways of conditioning them.
+
+* ``normalize`` rescales to unit feature norm, K_ij / sqrt(K_ii K_jj), so that
+  every entity counts equally however many observations built its features.
+* ``center`` centres the features in the kernel's feature space (H K H with
+  H = I − 11ᵀ/n), removing the common component shared by all entities.
+
+Both keep a kernel positive semi-definite.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+KernelName = Literal["linear", "polynomial", "rbf", "precomputed"]
+
+
+def kernel_matrix(
+    X: np.ndarray,
+    Y: np.ndarray | None = None,
+    kind: KernelName = "linear",
+    gamma: float | None = None,
+    degree: int = 2,
+    coef0: float = 1.0,
+) -> np.ndarray:
+    """K(X, Y) for the named kernel; ``precomputed`` returns X itself.
+
+    RBF without ``gamma`` uses the median heuristic: gamma = 1 / median of the
+    squared distances between distinct rows of X, which adapts to the scale of
+    the features instead of assuming they are standardised.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if kind == "precomputed":
+        return X
+    Y = X if Y is None else np.asarray(Y, dtype=np.float64)
+    if kind == "linear":
+        return X @ Y.T
+    if kind == "polynomial":
+        g = 1.0 / X.shape[1] if gamma is None else gamma
+        return (g * (X @ Y.T) + coef0) ** degree
+    if kind == "rbf":
+        sq = cdist(X, Y, "sqeuclidean")
+        g = median_gamma(X) if gamma is None else gamma
+        return np.exp(-g * sq)
+    raise ValueError(f"unknown kernel '{kind}' (linear, polynomial, rbf or precomputed)")
+
+
+def median_gamma(X: np.ndarray) -> float:
+    """1 / median squared distance between distinct rows (1.0 when all rows coincide)."""
+    X = np.asarray(X, dtype=np.float64)
+    if len(X) > 2000:  # a sample is enough for a median
+        X = X[np.random.default_rng(0).choice(len(X), 2000, replace=False)]
+    sq = cdist(X, X, "sqeuclidean")
+    positive = sq[np.triu_indices(len(X), 1)]
+    positive = positive[positive > 0]
+    return 1.0 / float(np.median(positive)) if positive.size else 1.0
+
+
+def normalize(K: np.ndarray) -> np.ndarray:
+    """Unit feature norm; rows with a zero diagonal (no features) stay zero."""
+    d = np.sqrt(np.clip(np.diag(K), 0.0, None))
+    scale = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    return K * scale[:, None] * scale[None, :]
+
+
+def center(K: np.ndarray) -> np.ndarray:
+    """Centre the implicit features: H K H."""
+    row = K.mean(axis=0, keepdims=True)
+    col = K.mean(axis=1, keepdims=True)
+    return K - row - col + K.mean()

@@ -1,0 +1,597 @@
+"""Knowledge Propagation (KnowPropC / MMMVR): predicting a sparse relation matrix.
+
+Given observed triples (row entity b, column entity u, category z) -- the
+effect of stacking u on b, whether object b affords action-role u -- predict
+the category of every other cell, with a probability and a confidence.
+
+The model (derived from eq. 2–8 of "Knowledge Propagation and Relation
+Learning for Predicting Action Effects", with the printed typos fixed) is a
+max-margin regression from the pair to the category's feature vector:
+
+    F(b, u, z) = ⟨φ_Z(z), W (φ_B(b) ⊗ φ_U(u))⟩,   min ½‖W‖² + C Σ ξ
+    s.t. F(b_i, u_i, z_i) ≥ 1 − ξ_i.
+
+Its dual is the shared core (roar.learners.mmr) with
+
+    Q_ij = K_B(b_i, b_j) · K_U(u_i, u_j) · K_Z(z_i, z_j),
+
+and the prediction of eq. (8) is s_t(b̂, û) = Σ_i α_i K_Z(t, z_i) K_B(b_i, b̂) K_U(u_i, û):
+the superposition of every path from (b̂, û) to an observed pair, weighted by
+how similar the entities are. The entity kernels mix
+
+* the identity (the object id of the paper),
+* a kernel on *relation profiles*: each entity's row (and, when rows and
+  columns are the same set, also its column) of the observed matrix, one-hot
+  and centred per cell, so entities that behaved alike are alike,
+* optionally a kernel on side features (sizes, shape histograms), which is
+  what lets an entity with no observation at all be predicted (cold start).
+
+``coupling="poly"`` is the paper's eq. (6) instead: one learner per row entity
+(K_B = identity, so Q is block diagonal), coupled by a slack shared per column
+(Σ_b α_bu ≤ C). It scales linearly in the number of observations and is the
+default for large problems (``coupling="auto"``); ``symmetric=True`` also fits
+the transposed problem (one learner per column) and averages the two.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.utils.validation import check_is_fitted
+
+from roar.learners.calibration import fit_temperature, softmax_rows
+from roar.learners.kernels import kernel_matrix, normalize
+from roar.learners.mmr import DualSolution, HadamardKernel, solve_dual
+
+FeatureMap = Mapping[Hashable, Iterable[float]]
+
+
+@dataclass
+class _Space:
+    """An entity set (rows, columns, or both) and its kernel."""
+
+    names: list[Hashable]
+    index: dict[Hashable, int]
+    kernel: np.ndarray | None = None
+
+
+OVR_OUTPUT = np.array([[1.0, -1.0], [-1.0, 1.0]])  # ±1 labels: "is category t" or not
+
+
+@dataclass
+class _Fitted:
+    """One solved dual: enough to score any pair of known entities.
+
+    ``rows``/``cols``/``labels`` index the training cells in the solver's
+    order; ``order`` maps that order back to the caller's (poly coupling sorts
+    by row to make Q block diagonal).
+    """
+
+    rows: np.ndarray
+    cols: np.ndarray
+    labels: np.ndarray  # output index of each training cell (category, or 0/1 for one-vs-rest)
+    order: np.ndarray
+    alpha: np.ndarray
+    row_kernel: np.ndarray
+    col_kernel: np.ndarray
+    output_kernel: np.ndarray
+    offset: float
+    solution: DualSolution
+    transposed: bool = False
+
+    def alpha_in_input_order(self) -> np.ndarray:
+        alpha = np.empty_like(self.alpha)
+        alpha[self.order] = self.alpha
+        return alpha
+
+    def scores(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Eq. (8): s_t = Σ_i α_i K_Z(t, z_i) (K_B(b_i, b̂) K_U(u_i, û) + offset)."""
+        if self.transposed:
+            rows, cols = cols, rows
+        k = self.output_kernel.shape[0]
+        out = np.zeros((len(rows), k))
+        unique_rows, where = np.unique(rows, return_inverse=True)
+        n_rows, n_cols = self.row_kernel.shape[0], self.col_kernel.shape[0]
+        for c in range(k):
+            mask = (self.labels == c) & (self.alpha > 0)
+            if not mask.any():
+                continue
+            A = sp.csr_matrix((self.alpha[mask], (self.rows[mask], self.cols[mask])), shape=(n_rows, n_cols))
+            # S[b̂, û] = Σ_b K_B[b̂, b] (A K_U)[b, û], only for the rows asked for
+            S = self.row_kernel[unique_rows] @ np.asarray(A @ self.col_kernel)
+            contribution = S[where, cols] + self.offset * self.alpha[mask].sum()
+            out += contribution[:, None] * self.output_kernel[:, c][None, :]
+        return out
+
+
+def _check_pairs(X: Any) -> np.ndarray:
+    pairs = np.empty((0, 2), dtype=object) if X is None else np.asarray(X, dtype=object)
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise ValueError("X must be an (n, 2) array-like of (row entity, column entity) pairs")
+    for value in pairs.ravel():
+        if value is None or (isinstance(value, float) and np.isnan(value)):
+            raise ValueError("entity identifiers must not be None or NaN")
+    return pairs
+
+
+def _check_features(mapping: FeatureMap | None, side: str) -> dict[Hashable, np.ndarray]:
+    if mapping is None:
+        return {}
+    checked: dict[Hashable, np.ndarray] = {}
+    width = None
+    for entity, vector in mapping.items():
+        v = np.asarray(list(vector) if not isinstance(vector, np.ndarray) else vector, dtype=np.float64)
+        if v.ndim != 1:
+            raise ValueError(f"{side} features of {entity!r} must be a 1-D vector")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{side} features of {entity!r} contain NaN or infinity")
+        if width is not None and len(v) != width:
+            raise ValueError(f"{side} feature vectors differ in length ({width} and {len(v)})")
+        width = len(v)
+        checked[entity] = v
+    return checked
+
+
+def _ordered(entities: Iterable[Hashable]) -> list[Hashable]:
+    unique = list(dict.fromkeys(entities))
+    try:
+        return sorted(unique)  # type: ignore[type-var]
+    except TypeError:
+        return unique
+
+
+class KnowledgePropagation(ClassifierMixin, BaseEstimator):
+    """Predict the categories of the missing cells of a relation matrix.
+
+    Parameters
+    ----------
+    C : box bound of the dual (inverse regularisation).
+    coupling : "tensor" (eq. 2–4, product kernel over rows and columns),
+        "poly" (eq. 6, one learner per row with a per-column shared slack) or
+        "auto" (tensor up to ``tensor_limit`` observations, poly beyond).
+    relation_kernel : kernel on relation profiles: "linear" (cosine), "rbf" or "polynomial".
+    side_kernel : kernel on side features: "rbf", "linear" or "polynomial".
+    identity_weight, relation_weight, side_weight : mixture weights of the entity kernel.
+    relation_shrinkage : pseudo-count λ of the relation kernel's cosine,
+        G_ij / sqrt((G_ii + λ)(G_jj + λ)): profiles built from few observations
+        count for little, so sparse data falls back on side features.
+    marginal_weight : constant added to each entity kernel, so that
+        (K_B + m)(K_U + m) = K_B K_U + m K_B + m K_U + m² also contains
+        row-only, column-only and bias terms: an effect that depends on one
+        object alone (anything released over a ball tumbles) is learnt from
+        every pair that shares that object, not only from near-identical pairs.
+    output_kernel : for ``multiclass="joint"``: "centered" (one-hot minus 1/k:
+        votes for the observed category and against the others) or "identity".
+    multiclass : "ovr" (default): one dual per category with ±1 outputs, i.e.
+        the output kernel y_i y_j of a binary SVM; "joint": a single MMR dual
+        over all categories with the output kernel above (cheaper: one solve).
+    bias : constant β added to the pair kernel, (K_B K_U + β) K_Z: a regularised
+        bias, which matters when the categories are unbalanced.
+    shared_slack : None, "row" or "column": share one slack per row / column entity
+        (grouped bounds Σ α ≤ C). Poly coupling always shares per column.
+    symmetric : poly coupling only: also learn rows and columns swapped, average the scores.
+    same_entities : "auto" (rows and columns share entities if any appears on both sides), True or False.
+    calibrate : fit a softmax temperature on internal cross-validation (else T = 1).
+    warm_start : start the solver from the previous fit's multipliers (matched by cell).
+    """
+
+    def __init__(
+        self,
+        C: float = 3.0,
+        coupling: str = "auto",
+        relation_kernel: str = "linear",
+        side_kernel: str = "rbf",
+        identity_weight: float = 0.0,
+        relation_weight: float = 0.5,
+        side_weight: float = 1.0,
+        marginal_weight: float = 0.0,
+        relation_shrinkage: float = 20.0,
+        propagation_rounds: int = 0,
+        output_kernel: str = "centered",
+        multiclass: str = "ovr",
+        bias: float = 1.0,
+        shared_slack: str | None = None,
+        symmetric: bool = False,
+        same_entities: str | bool = "auto",
+        calibrate: bool = True,
+        calibration_folds: int = 3,
+        tensor_limit: int = 5000,
+        tol: float = 1e-2,
+        max_sweeps: int = 300,
+        warm_start: bool = False,
+        random_state: int | None = None,
+    ) -> None:
+        self.C = C
+        self.coupling = coupling
+        self.relation_kernel = relation_kernel
+        self.side_kernel = side_kernel
+        self.identity_weight = identity_weight
+        self.relation_weight = relation_weight
+        self.side_weight = side_weight
+        self.marginal_weight = marginal_weight
+        self.relation_shrinkage = relation_shrinkage
+        self.propagation_rounds = propagation_rounds
+        self.output_kernel = output_kernel
+        self.multiclass = multiclass
+        self.bias = bias
+        self.shared_slack = shared_slack
+        self.symmetric = symmetric
+        self.same_entities = same_entities
+        self.calibrate = calibrate
+        self.calibration_folds = calibration_folds
+        self.tensor_limit = tensor_limit
+        self.tol = tol
+        self.max_sweeps = max_sweeps
+        self.warm_start = warm_start
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------ fit
+    def fit(
+        self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
+    ) -> KnowledgePropagation:
+        """Learn from observed cells ``X`` (pairs) with categories ``y``.
+
+        ``row_features`` / ``col_features`` map entities to numeric vectors;
+        entities that appear only there (no observation) can still be predicted.
+        """
+        self._check_params()
+        previous = self._previous_alphas() if self.warm_start else None
+        pairs = _check_pairs(X)
+        labels = np.asarray(y, dtype=object).ravel()
+        if len(pairs) == 0:
+            raise ValueError("cannot fit on an empty set of observations")
+        if len(labels) != len(pairs):
+            raise ValueError(f"X has {len(pairs)} pairs but y has {len(labels)} labels")
+        for value in labels:
+            if value is None or (isinstance(value, float) and np.isnan(value)):
+                raise ValueError("y must not contain None or NaN (leave unknown cells out of X)")
+        values = np.asarray(labels.tolist()) if len({type(v) for v in labels}) == 1 else labels
+        try:
+            self.classes_ = np.unique(values)
+        except TypeError as exc:
+            raise ValueError("y mixes incomparable category types") from exc
+        z = np.searchsorted(self.classes_, values)
+        rows_f = _check_features(row_features, "row")
+        cols_f = _check_features(col_features, "column")
+
+        same = self.same_entities
+        if same == "auto":
+            same = bool(set(pairs[:, 0]) & set(pairs[:, 1]))
+        self.same_entities_ = bool(same)
+        if self.same_entities_:
+            names = _ordered([*pairs[:, 0], *pairs[:, 1], *rows_f, *cols_f])
+            space = _Space(names, {n: i for i, n in enumerate(names)})
+            self.row_space_ = self.col_space_ = space
+            side = {**cols_f, **rows_f}
+            self._row_side, self._col_side = side, side
+        else:
+            rnames = _ordered([*pairs[:, 0], *rows_f])
+            cnames = _ordered([*pairs[:, 1], *cols_f])
+            self.row_space_ = _Space(rnames, {n: i for i, n in enumerate(rnames)})
+            self.col_space_ = _Space(cnames, {n: i for i, n in enumerate(cnames)})
+            self._row_side, self._col_side = rows_f, cols_f
+        r = np.array([self.row_space_.index[e] for e in pairs[:, 0]], dtype=np.int64)
+        c = np.array([self.col_space_.index[e] for e in pairs[:, 1]], dtype=np.int64)
+        k = len(self.classes_)
+        self.output_kernel_ = self._output_kernel(k)
+        self.coupling_ = self.coupling
+        if self.coupling == "auto":
+            self.coupling_ = "tensor" if len(pairs) <= self.tensor_limit else "poly"
+
+        n_duals = 1 if self.multiclass == "joint" else k
+        alpha0 = self._warm_alpha(previous, pairs, labels, n_duals)
+        self._models = self._train(r, c, z, alpha0)
+        self.solutions_ = [f.solution for orientation in self._models for f in orientation]
+        self.n_sweeps_ = sum(s.sweeps for s in self.solutions_)
+        self._train_cells = {(a, b): zz for a, b, zz in zip(r.tolist(), c.tolist(), z.tolist(), strict=True)}
+        self._train_keys = (pairs, labels)
+        self.temperature_ = 1.0
+        if self.calibrate and k > 1 and len(pairs) >= 10 * self.calibration_folds:
+            self.temperature_ = self._calibration_temperature(r, c, z)
+        self.n_features_in_ = 2
+        return self
+
+    def _check_params(self) -> None:
+        if not self.C > 0:
+            raise ValueError("C must be positive")
+        if self.coupling not in ("auto", "tensor", "poly"):
+            raise ValueError("coupling must be 'auto', 'tensor' or 'poly'")
+        if self.output_kernel not in ("centered", "identity"):
+            raise ValueError("output_kernel must be 'centered' or 'identity'")
+        if self.multiclass not in ("joint", "ovr"):
+            raise ValueError("multiclass must be 'joint' or 'ovr'")
+        if self.bias < 0:
+            raise ValueError("bias must be non-negative")
+        if self.shared_slack not in (None, "row", "column"):
+            raise ValueError("shared_slack must be None, 'row' or 'column'")
+        if min(self.identity_weight, self.relation_weight, self.side_weight) < 0:
+            raise ValueError("kernel weights must be non-negative")
+
+    def _output_kernel(self, k: int) -> np.ndarray:
+        if self.output_kernel == "identity" or k == 1:
+            return np.eye(k)
+        return np.eye(k) - 1.0 / k
+
+    def _previous_alphas(self) -> dict[tuple[Any, Any, Any], list[float]] | None:
+        """The last fit's multipliers keyed by (row entity, column entity, category), for warm starts."""
+        models = getattr(self, "_models", None)
+        if not models:
+            return None
+        pairs, labels = self._train_keys
+        alphas = [f.alpha_in_input_order() for f in models[0]]
+        return {
+            (a, b, zz): [float(al[i]) for al in alphas]
+            for i, ((a, b), zz) in enumerate(zip(pairs.tolist(), labels.tolist(), strict=True))
+        }
+
+    @staticmethod
+    def _warm_alpha(previous, pairs: np.ndarray, labels: np.ndarray, n_duals: int) -> list[np.ndarray] | None:
+        if previous is None:
+            return None
+        zero = [0.0] * n_duals
+        rows = [previous.get((a, b, zz), zero) for (a, b), zz in zip(pairs.tolist(), labels.tolist(), strict=True)]
+        matrix = np.array(rows, dtype=np.float64).reshape(len(rows), n_duals)
+        return [matrix[:, j] for j in range(n_duals)]
+
+    def _entity_kernel(self, space: _Space, profiles: sp.csr_matrix, side: dict[Hashable, np.ndarray]) -> np.ndarray:
+        n = len(space.names)
+        parts, weights = [], []
+        if self.identity_weight > 0:
+            parts.append(np.eye(n))
+            weights.append(self.identity_weight)
+        if self.relation_weight > 0:
+            gram = self._gram_kernel((profiles @ profiles.T).toarray(), self.relation_kernel)
+            # shrunk cosine: an entity seen a few times is only a little like itself or anyone
+            d = np.sqrt(np.clip(np.diag(gram), 0.0, None) + self.relation_shrinkage)
+            parts.append(gram / d[:, None] / d[None, :])
+            weights.append(self.relation_weight)
+        if self.side_weight > 0 and side:
+            known = np.array([e in side for e in space.names])
+            F = np.array([side[e] for e in space.names if e in side])
+            F = (F - F.mean(axis=0)) / np.where(F.std(axis=0) > 0, F.std(axis=0), 1.0)
+            K = np.zeros((n, n))
+            K[np.ix_(known, known)] = normalize(kernel_matrix(F, kind=self.side_kernel))  # type: ignore[arg-type]
+            parts.append(K)
+            weights.append(self.side_weight)
+        if not parts:
+            raise ValueError("all kernel weights are zero")
+        total = float(sum(weights))
+        return sum(w * p for w, p in zip(weights, parts, strict=True)) / total + self.marginal_weight
+
+    @staticmethod
+    def _gram_kernel(gram: np.ndarray, kind: str) -> np.ndarray:
+        if kind == "linear":
+            return gram
+        d = np.diag(gram)
+        if kind == "rbf":
+            sq = np.clip(d[:, None] + d[None, :] - 2 * gram, 0, None)
+            positive = sq[sq > 0]
+            gamma = 1.0 / np.median(positive) if positive.size else 1.0
+            return np.exp(-gamma * sq) * ((d[:, None] > 0) & (d[None, :] > 0))
+        if kind == "polynomial":
+            return (gram + 1.0) ** 2 * ((d[:, None] > 0) & (d[None, :] > 0))
+        raise ValueError(f"unknown relation kernel '{kind}'")
+
+    def _profiles(self, r: np.ndarray, c: np.ndarray, z: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """One-hot, per-cell centred relation profiles of the row and the column entities."""
+        k = len(self.classes_)
+        n_rows, n_cols = len(self.row_space_.names), len(self.col_space_.names)
+        if k > 1:
+            onehot = np.full((len(z), k), -1.0 / k)
+            onehot[np.arange(len(z)), z] += 1.0
+        else:
+            onehot = np.ones((len(z), 1))
+        rows_idx = np.repeat(r, k)
+        cols_idx = np.repeat(c, k)
+        cat = np.tile(np.arange(k), len(z))
+        vals = onehot.ravel()
+        row_profile = sp.csr_matrix((vals, (rows_idx, cols_idx * k + cat)), shape=(n_rows, n_cols * k))
+        col_profile = sp.csr_matrix((vals, (cols_idx, rows_idx * k + cat)), shape=(n_cols, n_rows * k))
+        return row_profile, col_profile
+
+    def _kernels(
+        self, r: np.ndarray, c: np.ndarray, z: np.ndarray, completed: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if completed is None:
+            row_profile, col_profile = self._profiles(r, c, z)
+        else:
+            n_rows, n_cols, k = completed.shape
+            row_profile = sp.csr_matrix(completed.reshape(n_rows, n_cols * k))
+            col_profile = sp.csr_matrix(completed.transpose(1, 0, 2).reshape(n_cols, n_rows * k))
+        if self.same_entities_:
+            both = sp.hstack([row_profile, col_profile]).tocsr()
+            K = self._entity_kernel(self.row_space_, both, self._row_side)
+            return K, K
+        return (
+            self._entity_kernel(self.row_space_, row_profile, self._row_side),
+            self._entity_kernel(self.col_space_, col_profile, self._col_side),
+        )
+
+    def _train(self, r: np.ndarray, c: np.ndarray, z: np.ndarray, alpha0: list[np.ndarray] | None):
+        """Fit every dual; returns orientations (one, or two when symmetric), each a list of _Fitted."""
+        models = self._train_once(r, c, z, alpha0, None)
+        for _ in range(self.propagation_rounds):
+            warm = [f.alpha_in_input_order() for f in models[0]]
+            models = self._train_once(r, c, z, warm, self._completed(models, r, c, z))
+        return models
+
+    def _completed(self, models, r: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The whole matrix as the current model sees it: observed cells one-hot, the rest its eq. (8) scores."""
+        n_rows, n_cols = len(self.row_space_.names), len(self.col_space_.names)
+        k = len(self.classes_)
+        grid_r, grid_c = np.meshgrid(np.arange(n_rows), np.arange(n_cols), indexing="ij")
+        completed = self._score(models, grid_r.ravel(), grid_c.ravel()).reshape(n_rows, n_cols, k)
+        observed = np.zeros((len(z), k)) - (1.0 / k if k > 1 else 0.0)
+        observed[np.arange(len(z)), z] += 1.0
+        completed[r, c] = observed
+        return completed
+
+    def _train_once(self, r, c, z, alpha0: list[np.ndarray] | None, completed: np.ndarray | None):
+        K_rows, K_cols = self._kernels(r, c, z, completed)
+        if self.coupling_ == "tensor":
+            groups = {"row": r, "column": c, None: None}[self.shared_slack]
+            return [self._solve_all(r, c, z, K_rows, K_cols, groups, None, alpha0, transposed=False)]
+        # poly-learning (eq. 6): one learner per row entity, a slack shared per column entity
+        orientations = [self._solve_all(r, c, z, np.eye(len(K_rows)), K_cols, c, r, alpha0, transposed=False)]
+        if self.symmetric:
+            orientations.append(self._solve_all(c, r, z, np.eye(len(K_cols)), K_rows, r, c, None, transposed=True))
+        return orientations
+
+    def _solve_all(self, r, c, z, K_rows, K_cols, groups, blocks, alpha0, transposed) -> list[_Fitted]:
+        """One joint dual (all categories at once) or one dual per category (one-vs-rest)."""
+        order = np.arange(len(z)) if blocks is None else np.argsort(blocks, kind="stable")
+        r, c, z = r[order], c[order], z[order]
+        groups = None if groups is None else np.asarray(groups)[order]
+        blocks = None if blocks is None else np.asarray(blocks)[order]
+        if self.multiclass == "joint":
+            targets = [(z, self.output_kernel_)]
+        else:
+            targets = [((z == t).astype(np.int64), OVR_OUTPUT) for t in range(len(self.classes_))]
+        offset = self.bias
+        if blocks is not None:
+            # per-row learners each get their own bias; a shared offset would couple the blocks
+            K_cols, offset = K_cols + self.bias, 0.0
+        fitted = []
+        for position, (labels, output) in enumerate(targets):
+            start = None if alpha0 is None else alpha0[position][order]
+            kernel = HadamardKernel((K_rows, K_cols, output), (r, c, labels), offset=offset)
+            solution = solve_dual(
+                kernel,
+                q=1.0,
+                C=self.C,
+                groups=groups,
+                group_caps=self.C,
+                blocks=blocks,
+                alpha0=start,
+                tol=self.tol,
+                max_sweeps=self.max_sweeps,
+                random_state=0 if self.random_state is None else int(self.random_state),
+            )
+            fitted.append(
+                _Fitted(r, c, labels, order, solution.alpha, K_rows, K_cols, output, offset, solution, transposed)
+            )
+        return fitted
+
+    def _calibration_temperature(self, r: np.ndarray, c: np.ndarray, z: np.ndarray) -> float:
+        rng = np.random.default_rng(self.random_state)
+        folds = rng.permutation(len(z)) % self.calibration_folds
+        held_scores = np.zeros((len(z), len(self.classes_)))
+        full = [f.alpha_in_input_order() for f in self._models[0]]
+        for fold in range(self.calibration_folds):
+            train, test = folds != fold, folds == fold
+            # warm start from the full fit: the fold's optimum is close to it
+            models = self._train(r[train], c[train], z[train], [alpha[train] for alpha in full])
+            held_scores[test] = self._score(models, r[test], c[test])
+        return fit_temperature(held_scores, z)
+
+    def _score(self, models, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Scores per category, averaged over orientations (symmetric poly coupling)."""
+        total = np.zeros((len(r), len(self.classes_)))
+        for orientation in models:
+            if self.multiclass == "joint":
+                total += orientation[0].scores(r, c)
+            else:
+                total += np.column_stack([f.scores(r, c)[:, 1] for f in orientation])
+        return total / len(models)
+
+    # ------------------------------------------------------------------ predict
+    def _indices(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
+        check_is_fitted(self, "classes_")
+        pairs = _check_pairs(X)
+        try:
+            r = np.array([self.row_space_.index[e] for e in pairs[:, 0]], dtype=np.int64)
+        except KeyError as exc:
+            raise ValueError(f"unknown row entity {exc.args[0]!r}: not seen in fit (give it features)") from None
+        try:
+            c = np.array([self.col_space_.index[e] for e in pairs[:, 1]], dtype=np.int64)
+        except KeyError as exc:
+            raise ValueError(f"unknown column entity {exc.args[0]!r}: not seen in fit (give it features)") from None
+        return r, c
+
+    def decision_function(self, X: Any) -> np.ndarray:
+        """Eq. (8) scores, one column per category in ``classes_`` order."""
+        r, c = self._indices(X)
+        return self._score(self._models, r, c)
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """Calibrated probabilities softmax(scores / temperature_), columns in ``classes_`` order."""
+        return softmax_rows(self.decision_function(X), self.temperature_)
+
+    def predict(self, X: Any) -> np.ndarray:
+        return self.classes_[np.argmax(self.decision_function(X), axis=1)]
+
+    def confidence(self, X: Any) -> np.ndarray:
+        """Section II-D: probability of the predicted category minus the uniform probability 1/k."""
+        proba = self.predict_proba(X)
+        return proba.max(axis=1) - 1.0 / proba.shape[1]
+
+    # ------------------------------------------------------------------ active learning
+    def untried_pairs(self) -> list[tuple[Hashable, Hashable]]:
+        """Every (row, column) pair of known entities that has no observation (no self-pairs)."""
+        check_is_fitted(self, "classes_")
+        rows, cols = self.row_space_.names, self.col_space_.names
+        grid_r, grid_c = np.meshgrid(np.arange(len(rows)), np.arange(len(cols)), indexing="ij")
+        mask = np.ones(grid_r.shape, dtype=bool)
+        for a, b in self._train_cells:
+            mask[a, b] = False
+        if self.same_entities_:
+            np.fill_diagonal(mask, False)
+        return [(rows[a], cols[b]) for a, b in zip(grid_r[mask].tolist(), grid_c[mask].tolist(), strict=True)]
+
+    def suggest(
+        self, n: int, candidates: Iterable[tuple[Hashable, Hashable]] | None = None, diversity: float = 0.0
+    ) -> list[tuple[Hashable, Hashable]]:
+        """The ``n`` untried pairs to try next: lowest confidence first (section II-D).
+
+        With ``diversity`` > 0 the batch is chosen greedily, adding
+        ``diversity`` × (similarity to the pairs already chosen) to each
+        candidate's confidence; similarity is one minus the affordance distance
+        of the bootstrapping paper (the fraction of predicted categories two
+        entities differ in, over all columns / rows), so one batch does not
+        spend its budget on near-identical objects.
+        """
+        if int(n) != n or n < 1:
+            raise ValueError("n must be a positive integer")
+        pool = self.untried_pairs() if candidates is None else [tuple(p) for p in candidates]
+        if not pool:
+            return []
+        conf = self.confidence(np.array(pool, dtype=object))
+        if diversity <= 0:
+            order = np.argsort(conf, kind="stable")[:n]
+            return [pool[i] for i in order]
+        r, c = self._indices(np.array(pool, dtype=object))
+        row_dist, col_dist = self._affordance_distances()
+        penalty = np.zeros(len(pool))
+        chosen: list[int] = []
+        for _ in range(min(n, len(pool))):
+            score = conf + diversity * penalty
+            score[chosen] = np.inf
+            pick = int(np.argmin(score))
+            chosen.append(pick)
+            similarity = 1.0 - 0.5 * (row_dist[r, r[pick]] + col_dist[c, c[pick]])
+            penalty = np.maximum(penalty, similarity)
+        return [pool[i] for i in chosen]
+
+    def _affordance_distances(self) -> tuple[np.ndarray, np.ndarray]:
+        rows, cols = len(self.row_space_.names), len(self.col_space_.names)
+        grid_r, grid_c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+        predicted = np.argmax(self._score(self._models, grid_r.ravel(), grid_c.ravel()), axis=1).reshape(rows, cols)
+        onehot = [(predicted == t).astype(np.float64) for t in range(len(self.classes_))]
+        row_dist = 1.0 - sum(p @ p.T for p in onehot) / cols
+        col_dist = 1.0 - sum(p.T @ p for p in onehot) / rows
+        return row_dist, col_dist
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.pairwise = False
+        tags.input_tags.string = True
+        tags.non_deterministic = False
+        return tags
+
+
+__all__ = ["KnowledgePropagation"]
