@@ -10,6 +10,7 @@ relative size, then flipped at random with probability ``noise``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -101,3 +102,69 @@ def make_stacking_matrix(n_objects: int = 83, noise: float = 0.05, random_state:
         basic_features=basic,
         affordance_features=affordance,
     )
+
+
+def load_mulan(arff_path: str | Path, xml_path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Read a MULAN multi-label ARFF file; the XML header names the label attributes.
+
+    Returns (X, Y, label_names) with X float features and Y a 0/1 matrix.
+    """
+    import xml.etree.ElementTree as ET
+
+    from scipy.io import arff
+
+    root = ET.parse(xml_path).getroot()
+    labels = [el.attrib["name"] for el in root.iter() if el.tag.endswith("label")]
+    data, meta = arff.loadarff(str(arff_path))
+    names = list(meta.names())
+    missing = [name for name in labels if name not in names]
+    if missing:
+        raise ValueError(f"labels {missing} of {xml_path} are not attributes of {arff_path}")
+    features = [name for name in names if name not in labels]
+    X = np.column_stack([data[name].astype(np.float64) for name in features])
+    Y = np.column_stack([np.char.decode(data[name].astype(bytes)).astype(int) for name in labels])
+    return X, Y, labels
+
+
+@dataclass(frozen=True)
+class LatentClassTable:
+    table: np.ndarray  # (n, J) object array, None where missing
+    complete: np.ndarray  # the same table without holes
+    classes: np.ndarray
+    categorical: np.ndarray  # bool per column
+
+
+def make_latent_class_table(
+    n_objects: int = 300,
+    n_categorical: int = 12,
+    n_continuous: int = 6,
+    n_classes: int = 5,
+    missing: float = 0.2,
+    noise: float = 0.1,
+    random_state: int = 0,
+) -> LatentClassTable:
+    """Objects from latent classes; each attribute depends on the class, then cells go missing at random.
+
+    A categorical attribute takes its class's category with probability
+    1 − noise, else a random one; a continuous attribute is its class mean plus
+    Gaussian noise (sd ``noise`` × the spread of the class means).
+    """
+    rng = np.random.default_rng(random_state)
+    classes = rng.integers(0, n_classes, n_objects)
+    columns = []
+    for j in range(n_categorical):
+        n_levels = int(rng.integers(2, 6))
+        levels = np.array([f"v{j}_{k}" for k in range(n_levels)], dtype=object)
+        of_class = rng.integers(0, n_levels, n_classes)
+        column = levels[of_class[classes]]
+        flip = rng.random(n_objects) < noise
+        column[flip] = levels[rng.integers(0, n_levels, flip.sum())]
+        columns.append(column)
+    for _ in range(n_continuous):
+        means = rng.normal(0.0, 1.0, n_classes)
+        columns.append((means[classes] + rng.normal(0.0, noise * 2.0, n_objects)).astype(object))
+    complete = np.column_stack(columns).astype(object)
+    table = complete.copy()
+    table[rng.random(table.shape) < missing] = None
+    categorical = np.array([True] * n_categorical + [False] * n_continuous)
+    return LatentClassTable(table, complete, classes, categorical)

@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.distance import cdist
 
 KernelName = Literal["linear", "polynomial", "rbf", "precomputed"]
 
@@ -42,10 +41,20 @@ def kernel_matrix(
         g = 1.0 / X.shape[1] if gamma is None else gamma
         return (g * (X @ Y.T) + coef0) ** degree
     if kind == "rbf":
-        sq = cdist(X, Y, "sqeuclidean")
         g = median_gamma(X) if gamma is None else gamma
-        return np.exp(-g * sq)
+        K = squared_distances(X, Y)
+        K *= -g
+        return np.exp(K, out=K)
     raise ValueError(f"unknown kernel '{kind}' (linear, polynomial, rbf or precomputed)")
+
+
+def squared_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """‖x − y‖² for all pairs through one matrix product (BLAS), clipped at 0 against rounding."""
+    sq = X @ Y.T  # in place from here on: these matrices are the biggest objects a fit makes
+    sq *= -2.0
+    sq += (X * X).sum(axis=1)[:, None]
+    sq += (Y * Y).sum(axis=1)[None, :]
+    return np.maximum(sq, 0.0, out=sq)
 
 
 def median_gamma(X: np.ndarray) -> float:
@@ -53,7 +62,7 @@ def median_gamma(X: np.ndarray) -> float:
     X = np.asarray(X, dtype=np.float64)
     if len(X) > 2000:  # a sample is enough for a median
         X = X[np.random.default_rng(0).choice(len(X), 2000, replace=False)]
-    sq = cdist(X, X, "sqeuclidean")
+    sq = squared_distances(X, X)
     positive = sq[np.triu_indices(len(X), 1)]
     positive = positive[positive > 0]
     return 1.0 / float(np.median(positive)) if positive.size else 1.0

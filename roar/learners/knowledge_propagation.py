@@ -523,7 +523,8 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         return softmax_rows(self.decision_function(X), self.temperature_)
 
     def predict(self, X: Any) -> np.ndarray:
-        return self.classes_[np.argmax(self.decision_function(X), axis=1)]
+        scores = self.decision_function(X)
+        return self.classes_[np.argmax(scores, axis=1)]
 
     def confidence(self, X: Any) -> np.ndarray:
         """Section II-D: probability of the predicted category minus the uniform probability 1/k."""
