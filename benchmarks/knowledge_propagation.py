@@ -54,7 +54,7 @@ def accuracy_table(repeats: int):
         scores: dict[str, list[float]] = {"kp": [], "svc_basic": [], "svc_afford": [], "mf": []}
         for rep in range(repeats):
             order = np.random.default_rng(rep).permutation(len(pairs))
-            n_train = max(int(round(fraction * len(pairs))), 2)
+            n_train = max(round(fraction * len(pairs)), 2)
             train, test = order[:n_train], order[n_train:]
             kp = KnowledgePropagation(random_state=rep).fit(pairs[train], y[train], features, features)
             scores["kp"].append(float((kp.predict(pairs[test]) == y[test]).mean()))
@@ -116,7 +116,7 @@ def learning_curves(repeats: int, steps: int = 24):
     pairs, y = data.pairs(), data.effect.ravel()
     features = {i: data.basic_features[i] for i in range(83)}
     names = np.arange(83)
-    batch = int(round(0.01 * len(pairs)))
+    batch = round(0.01 * len(pairs))
     curves = {"active": np.zeros((repeats, steps + 1)), "random": np.zeros((repeats, steps + 1))}
     for rep in range(repeats):
         rng = np.random.default_rng(200 + rep)

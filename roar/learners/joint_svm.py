@@ -41,7 +41,6 @@ from sklearn.utils.validation import check_is_fitted
 from roar.learners.kernels import kernel_matrix
 from roar.learners.mmr import HadamardKernel, solve_dual
 
-
 ODDS_WEIGHTS = (0.0, 0.5, 1.0)
 
 
@@ -188,31 +187,35 @@ class JointSVM(BaseEstimator):
         return pm, means
 
     def _choose_odds_weight(self, K: np.ndarray, codes: np.ndarray, Y: np.ndarray) -> float:
-        """Pick the odds-ratio weight by leave-one-out label transfer on (at most 1000) training samples.
+        """Pick the odds-ratio weight by leave-one-out label transfer on at most 1000 training samples.
 
         The dependency structure helps on some problems and hurts on others
-        (the papers' own finding), so it is chosen from the data; ties go to
-        the smaller weight, the simpler output kernel.
+        (the papers' own finding), so it is chosen from the data: each
+        candidate is fitted on the probe sample only, so the choice costs a
+        fraction of the final fit. Ties go to the smaller weight, the simpler
+        output kernel.
         """
         if self.output_kernel != "odds_ratio":
             return 0.0
         if self.odds_weight != "auto":
             return float(self.odds_weight)
         rng = np.random.default_rng(self.random_state)
-        probe = rng.permutation(len(K))[:1000]
-        known = ~np.isnan(Y[probe])
+        probe = np.sort(rng.permutation(len(K))[:1000])
+        K_p, codes_p, Y_p = K[np.ix_(probe, probe)], codes[probe], Y[probe]
+        known = ~np.isnan(Y_p)
+        truth = np.nan_to_num(Y_p) > 0.5
+        everyone = np.arange(len(probe))
         best_weight, best_f1 = 0.0, -1.0
         for weight in ODDS_WEIGHTS:
             self.output_matrix_ = self._output_matrix(Y, weight)
-            Kpsi = self._output_kernel(codes, codes)
-            alpha = self._solve(K, Kpsi).alpha
-            beta = K[probe] * alpha[None, :]
+            Kpsi = self._output_kernel(codes_p, codes_p)
+            alpha = self._solve(K_p, Kpsi).alpha
+            beta = K_p * alpha[None, :]
             beta += self.bias * alpha[None, :]
-            beta[np.arange(len(probe)), probe] = 0.0  # leave the sample itself out
-            weights = self._psi_weights(beta, codes, Kpsi)
-            weights[np.arange(len(probe)), probe] = -np.inf
-            predicted = self._transfer_from_weights(weights, Y) > 0.5
-            truth = np.nan_to_num(Y[probe]) > 0.5
+            beta[everyone, everyone] = 0.0  # leave the sample itself out
+            weights = self._psi_weights(beta, codes_p, Kpsi)
+            weights[everyone, everyone] = -np.inf
+            predicted = self._transfer_from_weights(weights, Y_p) > 0.5
             tp = (predicted & truth & known).sum()
             f1 = 2 * tp / max((predicted & known).sum() + (truth & known).sum(), 1)
             if f1 > best_f1 + 1e-9:
@@ -350,7 +353,8 @@ class JointSVM(BaseEstimator):
         if X.shape[1] != expected:
             raise ValueError(f"X has {X.shape[1]} columns, expected {expected}")
         Kx = self._input_kernel(X, self.X_fit_)
-        Kpsi = self._output_kernel(self.codes_, self.codes_)
+        # only the polynomial output kernel needs K_ψ itself; the linear ones use its factors
+        Kpsi = self._output_kernel(self.codes_, self.codes_) if self.output_kernel == "polynomial" else None
         return self._raw_scores(Kx, self.alpha_, self.codes_, Kpsi, self.Y_fit_)
 
     def predict(self, X: Any) -> np.ndarray:

@@ -76,19 +76,31 @@ class HadamardKernel:
     def n(self) -> int:
         return len(self.index[0])
 
-    def padded(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Factors and indices padded to three with a constant 1 factor (numba needs a fixed arity)."""
-        factors = [np.ascontiguousarray(f, dtype=np.float64) for f in self.factors]
+    def padded(self) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+        """Factors and indices padded to three with a constant 1 factor (numba needs a fixed arity).
+
+        Two factors gathered by the same index are multiplied into one matrix
+        first (the Joint SVM case, K_x ∘ K_ψ): a coordinate step then reads one
+        row instead of two, and large products are kept in float32, which
+        halves the memory traffic the solver is bound by (the gradient itself
+        accumulates in float64).
+        """
+        factors = [np.asarray(f) for f in self.factors]
         index = [np.ascontiguousarray(ix, dtype=np.int64) for ix in self.index]
+        offset = float(self.offset)
+        if len(factors) == 2 and np.array_equal(index[0], index[1]):
+            factors, index, offset = [(factors[0] + offset) * factors[1]], [index[0]], 0.0
+        dtype = np.float32 if max(f.size for f in factors) >= 4_000_000 else np.float64
+        factors = [np.ascontiguousarray(f, dtype=dtype) for f in factors]
         while len(factors) < MAX_FACTORS:
-            factors.insert(len(factors) - 1 if len(factors) > 1 else 1, np.ones((1, 1)))
+            factors.insert(len(factors) - 1 if len(factors) > 1 else 1, np.ones((1, 1), dtype=dtype))
             index.insert(len(index) - 1 if len(index) > 1 else 1, np.zeros(self.n, dtype=np.int64))
-        return factors, index
+        return factors, index, offset
 
     def dense(self) -> np.ndarray:
         """Q as a dense matrix (for tests and small problems only)."""
-        (f1, f2, f3), (a1, a2, a3) = self.padded()
-        return (f1[np.ix_(a1, a1)] * f2[np.ix_(a2, a2)] + self.offset) * f3[np.ix_(a3, a3)]
+        (f1, f2, f3), (a1, a2, a3), offset = self.padded()
+        return (f1[np.ix_(a1, a1)] * f2[np.ix_(a2, a2)] + offset) * f3[np.ix_(a3, a3)]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -275,8 +287,8 @@ def solve_dual(
         ends = np.searchsorted(block, block, side="right")
         blo, bhi = starts.astype(np.int64), ends.astype(np.int64)
     alpha = np.zeros(n) if alpha0 is None else _feasible_start(alpha0, ub, group, caps)
-    (f1, f2, f3), (a1, a2, a3) = kernel.padded()
-    grad = _initial_gradient(f1, f2, f3, a1, a2, a3, kernel.offset, blo, bhi, q_vec, alpha)
+    (f1, f2, f3), (a1, a2, a3), offset = kernel.padded()
+    grad = _initial_gradient(f1, f2, f3, a1, a2, a3, offset, blo, bhi, q_vec, alpha)
     started = time.perf_counter()
     sweeps, viol = _solve(
         f1,
@@ -285,7 +297,7 @@ def solve_dual(
         a1,
         a2,
         a3,
-        kernel.offset,
+        offset,
         blo,
         bhi,
         ub,

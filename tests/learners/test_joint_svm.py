@@ -76,7 +76,7 @@ def test_unknown_labels_constrain_nothing():
 
 
 def test_unknown_label_rows_drop_out_of_the_output_kernel():
-    X, Y = make_multilabel_classification(n_samples=60, n_features=5, n_classes=3, random_state=2)
+    _, Y = make_multilabel_classification(n_samples=60, n_features=5, n_classes=3, random_state=2)
     Y = Y.astype(float)
     model = JointSVM(output_kernel="linear", center_outputs=False, random_state=0)
     full = model._codes(Y)[0]
@@ -138,7 +138,7 @@ def test_estimator_contract():
     assert model.n_features_in_ == 4 and model.n_labels_ == 3
     again = clone(model).fit(X, Y)
     np.testing.assert_array_equal(again.predict_proba(X), model.predict_proba(X))
-    with pytest.raises(ValueError, match="4 columns, expected 4|columns, expected 4"):
+    with pytest.raises(ValueError, match="has 3 columns, expected 4"):
         model.predict(X[:, :3])
 
 

@@ -58,7 +58,7 @@ def test_poly_coupling_respects_the_shared_slack_per_column():
 
 
 def test_confidence_is_lower_on_ambiguous_cells():
-    cells, labels, rng = planted(30, 24, seed=3)
+    cells, labels, _ = planted(30, 24, seed=3)
     # make row r0 ambiguous: half of its cells follow row class 0's pattern, half another class's
     labels = labels.copy()
     r0 = np.flatnonzero(cells[:, 0] == "r0")
