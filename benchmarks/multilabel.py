@@ -224,7 +224,8 @@ def main() -> None:
     print("KGHA on planted latent-class tables (300 × 18)\n" + imputation + "\n", flush=True)
     speedup = syn_raw["OvR SVC(RBF)"]["train"] / syn_raw["JointSVM"]["train"]
     targets = [
-        f"emotions: JointSVM micro-F1 {emo_raw['JointSVM']['micro']:.3f} vs OvR SVC {emo_raw['OvR SVC(RBF)']['micro']:.3f}: "
+        f"emotions: JointSVM micro-F1 {emo_raw['JointSVM']['micro']:.3f} "
+        f"vs OvR SVC {emo_raw['OvR SVC(RBF)']['micro']:.3f}: "
         + ("met" if emo_raw["JointSVM"]["micro"] >= emo_raw["OvR SVC(RBF)"]["micro"] else "NOT met"),
         f"150 labels: training {speedup:.0f}× faster than OvR SVC (target ≥ 50×): "
         + ("met" if speedup >= 50 else "NOT met"),

@@ -205,10 +205,69 @@ def status_command() -> None:
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         counts = knowledge.table_counts(conn)
-    table = Table("table", "observed", "predicted", "missing")
+        fresh = {r[0]: r[1:] for r in knowledge.freshness(conn)}
+    table = Table("table", "observed", "predicted", "missing", "pending changes", "last run")
     for row in counts:
-        table.add_row(row.table, str(row.observed), str(row.predicted), str(row.missing))
+        pending, last = fresh.get(row.table, (0, None))
+        table.add_row(
+            row.table,
+            str(row.observed),
+            str(row.predicted),
+            str(row.missing),
+            str(pending),
+            str(last) if last else "never",
+        )
+    for name, (pending, last) in fresh.items():
+        if name not in {r.table for r in counts}:
+            table.add_row(name + " (watched)", "", "", "", str(pending), str(last) if last else "never")
     out.print(table)
+
+
+@app.command("worker")
+def worker_command(
+    once: Annotated[bool, typer.Option("--once", help="Process what is pending, then exit.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug messages.")] = False,
+) -> None:
+    """Run the learner: keep every NULL cell filled as observations arrive (JSON logs on stderr).
+
+    Listens on roar_change, re-reads the outbox on start, on reconnect and
+    every ROAR_WORKER_POLL_INTERVAL seconds; SIGTERM/SIGINT stop it cleanly.
+    """
+    import logging
+
+    from roar.worker.loop import Worker, setup_logging
+
+    settings = _settings()
+    _ensure_migrated(settings)
+    setup_logging(logging.DEBUG if verbose else logging.INFO)
+    raise typer.Exit(Worker(settings, once=once).run())
+
+
+@app.command("suggest")
+def suggest_command(
+    table: Annotated[str, typer.Option("--table", help="e.g. roar.interaction or public.object_object_feature")],
+    n: Annotated[int, typer.Option("-n", help="How many suggestions.", min=1)] = 10,
+) -> None:
+    """The untried cells the latest run is least sure about: what to try next."""
+    settings = _settings()
+    _ensure_migrated(settings)
+    name = table if "." in table else f"roar.{table}"
+    with dbconnect.connect(settings, "client") as conn:
+        known = conn.execute("SELECT 1 FROM roar.refit_job WHERE table_name = %s", (name,)).fetchone()
+        if not known:
+            raise _fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+        rows = conn.execute(
+            "SELECT rank, cell, predicted, confidence FROM roar.suggestion WHERE table_name = %s "
+            "ORDER BY rank LIMIT %s",
+            (name, n),
+        ).fetchall()
+    if not rows:
+        out.print(f"no suggestions for {name} yet: has the worker run?")
+        return
+    view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
+    for rank, cell, predicted, confidence in rows:
+        view.add_row(str(rank), ", ".join(f"{k}={v}" for k, v in cell.items()), str(predicted), f"{confidence:.2f}")
+    out.print(view)
 
 
 @app.command("seed")

@@ -44,6 +44,25 @@ class Settings(BaseSettings):
     )
     database_name: str = Field(default="roar", description="Database created and used inside the embedded server.")
 
+    worker_poll_interval: float = Field(
+        default=5.0, description="Seconds between outbox checks when no notification arrives."
+    )
+    worker_debounce: float = Field(
+        default=0.05, description="Seconds to wait after a wake-up so that a burst of inserts makes one refit."
+    )
+    worker_claim_timeout: float = Field(
+        default=30.0, description="A claim whose heartbeat is older than this is taken over by another worker."
+    )
+    worker_heartbeat: float = Field(default=2.0, description="Seconds between heartbeats of a held claim.")
+    prediction_cap: int = Field(
+        default=1_000_000, description="Most absent cells predicted per relation table before top-k per entity."
+    )
+    prediction_top_k: int = Field(default=50, description="Cells kept per row entity beyond prediction_cap.")
+    suggestion_count: int = Field(default=50, description="Active-learning suggestions stored per run.")
+    worker_fit_delay: float = Field(
+        default=0.0, description="Testing knob: seconds to sleep between fitting and writing a refit."
+    )
+
     @property
     def embedded(self) -> bool:
         """True when ROAR manages its own PostgreSQL (no ROAR_DATABASE_URL given)."""

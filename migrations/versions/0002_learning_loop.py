@@ -219,7 +219,9 @@ BEGIN
     args := '''all''' || (SELECT string_agg(', ' || quote_literal(k), '' ORDER BY ord)
                           FROM unnest(keys) WITH ORDINALITY AS u(k, ord));
     FOREACH op IN ARRAY ARRAY['INSERT', 'UPDATE', 'DELETE'] LOOP
-        EXECUTE format('DROP TRIGGER IF EXISTS %I ON %s', 'roar_change_' || lower(op), target);
+        IF EXISTS (SELECT 1 FROM pg_trigger WHERE tgrelid = target AND tgname = 'roar_change_' || lower(op)) THEN
+            EXECUTE format('DROP TRIGGER %I ON %s', 'roar_change_' || lower(op), target);
+        END IF;
         EXECUTE format(
             'CREATE TRIGGER %I AFTER %s ON %s REFERENCING %s TABLE AS changed_rows '
             'FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change(%s)',
@@ -238,8 +240,13 @@ CREATE FUNCTION roar.unwatch(target regclass) RETURNS void LANGUAGE plpgsql AS $
 DECLARE
     op text;
 BEGIN
+    IF NOT EXISTS (SELECT 1 FROM roar.watched_table WHERE relation = target) THEN
+        RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+    END IF;
     FOREACH op IN ARRAY ARRAY['insert', 'update', 'delete'] LOOP
-        EXECUTE format('DROP TRIGGER IF EXISTS %I ON %s', 'roar_change_' || op, target);
+        IF EXISTS (SELECT 1 FROM pg_trigger WHERE tgrelid = target AND tgname = 'roar_change_' || op) THEN
+            EXECUTE format('DROP TRIGGER %I ON %s', 'roar_change_' || op, target);
+        END IF;
     END LOOP;
     EXECUTE format('REVOKE SELECT, UPDATE ON %s FROM roar_learner', target);
     PERFORM roar.unregister_watch(target);

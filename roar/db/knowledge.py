@@ -38,6 +38,16 @@ def table_counts(conn: psycopg.Connection) -> list[TableCounts]:
     return counts
 
 
+def freshness(conn: psycopg.Connection) -> list[tuple[str, int, str | None]]:
+    """(table, outbox entries not yet covered by a finished run, when that last run finished)."""
+    return [
+        (name, int(pending), None if finished is None else finished.isoformat(timespec="seconds"))
+        for name, pending, finished in conn.execute(
+            "SELECT table_name, pending_changes, last_finished_at FROM roar.freshness ORDER BY table_name"
+        )
+    ]
+
+
 def resolve_relation(conn: psycopg.Connection, name: str) -> sql.Composable:
     """Quote a table or view name the user gave; unqualified names are looked up in roar first."""
     candidates = [name] if "." in name else [f"roar.{name}", name]

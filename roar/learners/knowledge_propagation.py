@@ -159,7 +159,8 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
     identity_weight, relation_weight, side_weight : mixture weights of the entity kernel.
     relation_shrinkage : pseudo-count λ of the relation kernel's cosine,
         G_ij / sqrt((G_ii + λ)(G_jj + λ)): profiles built from few observations
-        count for little, so sparse data falls back on side features.
+        count for little, so sparse data falls back on side features. "auto":
+        20 with side features, 0.5 without (there is nothing to fall back on).
     marginal_weight : constant added to each entity kernel, so that
         (K_B + m)(K_U + m) = K_B K_U + m K_B + m K_U + m² also contains
         row-only, column-only and bias terms: an effect that depends on one
@@ -190,7 +191,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         relation_weight: float = 0.5,
         side_weight: float = 1.0,
         marginal_weight: float = 0.0,
-        relation_shrinkage: float = 20.0,
+        relation_shrinkage: float | str = "auto",
         propagation_rounds: int = 0,
         output_kernel: str = "centered",
         multiclass: str = "ovr",
@@ -291,6 +292,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         self._train_cells = {(a, b): zz for a, b, zz in zip(r.tolist(), c.tolist(), z.tolist(), strict=True)}
         self._train_keys = (pairs, labels)
         self.temperature_ = 1.0
+        self.cv_accuracy_ = None
         if self.calibrate and k > 1 and len(pairs) >= 10 * self.calibration_folds:
             self.temperature_ = self._calibration_temperature(r, c, z)
         self.n_features_in_ = 2
@@ -347,7 +349,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         if self.relation_weight > 0:
             gram = self._gram_kernel((profiles @ profiles.T).toarray(), self.relation_kernel)
             # shrunk cosine: an entity seen a few times is only a little like itself or anyone
-            d = np.sqrt(np.clip(np.diag(gram), 0.0, None) + self.relation_shrinkage)
+            d = np.sqrt(np.clip(np.diag(gram), 0.0, None) + self._shrinkage(side))
             parts.append(gram / d[:, None] / d[None, :])
             weights.append(self.relation_weight)
         if self.side_weight > 0 and side:
@@ -362,6 +364,12 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
             raise ValueError("all kernel weights are zero")
         total = float(sum(weights))
         return sum(w * p for w, p in zip(weights, parts, strict=True)) / total + self.marginal_weight
+
+    def _shrinkage(self, side: dict) -> float:
+        if self.relation_shrinkage != "auto":
+            return float(self.relation_shrinkage)
+        # with side features a sparse profile defers to them; without, there is nothing to defer to
+        return 20.0 if side and self.side_weight > 0 else 0.5
 
     @staticmethod
     def _gram_kernel(gram: np.ndarray, kind: str) -> np.ndarray:
@@ -487,6 +495,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
             # warm start from the full fit: the fold's optimum is close to it
             models = self._train(r[train], c[train], z[train], [alpha[train] for alpha in full])
             held_scores[test] = self._score(models, r[test], c[test])
+        self.cv_accuracy_ = float((held_scores.argmax(axis=1) == z).mean())
         return fit_temperature(held_scores, z)
 
     def _score(self, models, r: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -1,0 +1,275 @@
+"""The worker process: listen, claim, snapshot, fit, write — and survive.
+
+* A standalone autocommit connection LISTENs on ``roar_change``; a
+  notification only wakes the loop. On start, after every reconnect and every
+  ``worker_poll_interval`` the loop reads the durable outbox, so changes made
+  while no worker listened are never lost.
+* A wake-up is debounced (``worker_debounce``) so that a burst of inserts is
+  one refit; changes committed during a refit are picked up by the next one.
+* A table is claimed with FOR UPDATE SKIP LOCKED and the claim is kept alive
+  by a heartbeat thread; a worker that dies leaves a claim that another worker
+  (or this one restarted) takes over.
+* SIGTERM / SIGINT: a refit still fitting is abandoned (its run is marked
+  ``abandoned``, nothing is written), a write in progress finishes (it is one
+  transaction), and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import psycopg
+
+from roar.db import learning
+from roar.db.connect import DatabaseUnavailable, connect
+from roar.settings import Settings
+from roar.worker import refit
+
+log = logging.getLogger("roar.worker")
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per line: easy to grep, easy to ship."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S"), "level": record.levelname, "event": record.msg}
+        entry.update(getattr(record, "fields", {}))
+        if record.exc_info:
+            entry["error"] = self.formatException(record.exc_info)
+        return json.dumps(entry, default=str)
+
+
+def setup_logging(level: int = logging.INFO) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter())
+    root = logging.getLogger("roar")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
+def event(name: str, **fields: Any) -> None:
+    log.info(name, extra={"fields": fields})
+
+
+class Heartbeat(threading.Thread):
+    """Keeps a claim alive from its own connection; notices when the claim was lost."""
+
+    def __init__(self, settings: Settings, table: str, me: str) -> None:
+        super().__init__(daemon=True)
+        self.settings, self.table, self.me = settings, table, me
+        self.done = threading.Event()
+        self.lost = False
+
+    def run(self) -> None:
+        try:
+            with connect(self.settings, "learner") as conn:
+                while not self.done.wait(self.settings.worker_heartbeat):
+                    if not learning.heartbeat(conn, self.table, self.me):
+                        self.lost = True
+                        return
+        except (psycopg.Error, DatabaseUnavailable):
+            self.lost = True
+
+
+class Worker:
+    def __init__(self, settings: Settings, once: bool = False) -> None:
+        self.settings = settings
+        self.once = once
+        self.me = learning.worker_id()
+        self.stopping = threading.Event()
+        self.listener: psycopg.Connection | None = None
+        self.conn: psycopg.Connection | None = None
+        self.models: dict[str, Any] = {}
+        self.refits = 0
+        self.limits = refit.Limits(settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count)
+
+    # ------------------------------------------------------------------ lifecycle
+    def stop(self, *_: Any) -> None:
+        self.stopping.set()
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+        event("worker started", worker=self.me, once=self.once)
+        backoff = 0.5
+        while not self.stopping.is_set():
+            try:
+                self._connect()
+                backoff = 0.5
+                self.process_pending()
+                if self.once:
+                    break
+                self._wait()
+            except (psycopg.OperationalError, psycopg.InterfaceError, DatabaseUnavailable) as exc:
+                event("database unreachable, reconnecting", error=str(exc).splitlines()[0], retry_in=backoff)
+                self._close()
+                if self.once:
+                    raise
+                self.stopping.wait(backoff)
+                backoff = min(backoff * 2, 10.0)
+        self._close()
+        event("worker stopped", worker=self.me, refits=self.refits)
+        return 0
+
+    def _connect(self) -> None:
+        if self.listener is None or self.listener.closed:
+            self.listener = connect(self.settings, "learner", autocommit=True)
+            self.listener.execute("LISTEN roar_change")
+            event("listening", channel="roar_change")
+        if self.conn is None or self.conn.closed:
+            self.conn = connect(self.settings, "learner")
+
+    def _close(self) -> None:
+        for conn in (self.listener, self.conn):
+            if conn is not None:
+                with contextlib.suppress(psycopg.Error):
+                    conn.close()
+        self.listener = self.conn = None
+
+    def _wait(self) -> None:
+        """Sleep until a notification or the poll interval, in short slices so SIGTERM is prompt."""
+        assert self.listener is not None
+        deadline = time.monotonic() + self.settings.worker_poll_interval
+        while not self.stopping.is_set() and time.monotonic() < deadline:
+            woken = list(self.listener.notifies(timeout=min(0.5, self.settings.worker_poll_interval), stop_after=1))
+            if woken:
+                time.sleep(self.settings.worker_debounce)  # let the rest of a burst arrive
+                list(self.listener.notifies(timeout=0.0))  # and fold it into this wake-up
+                return
+        # a plain timeout: the poll re-reads the outbox anyway
+
+    # ------------------------------------------------------------------ work
+    def process_pending(self) -> None:
+        assert self.conn is not None
+        while not self.stopping.is_set():
+            claimed = learning.claim(self.conn, self.me, self.settings.worker_claim_timeout)
+            if claimed is None:
+                return
+            beat = Heartbeat(self.settings, claimed.table_name, self.me)
+            beat.start()
+            try:
+                self.refit(claimed, beat)
+            finally:
+                beat.done.set()
+                beat.join()
+                if self.conn is not None and not self.conn.closed:
+                    self.conn.rollback()
+                    learning.release(self.conn, claimed.table_name, self.me)
+        learning.prune_outbox(self.conn)
+
+    def refit(self, claimed: learning.Claim, beat: Heartbeat) -> None:
+        conn = self.conn
+        assert conn is not None
+        table, kind = claimed.table_name, claimed.kind
+        started = time.perf_counter()
+        run = learning.start_run(
+            conn, table, "KnowledgePropagation" if kind != "object_feature" else "auto", {}, self.me
+        )
+        try:
+            description = None
+            if kind == "watched":
+                queries, description = learning.watched_queries(conn, table)
+            else:
+                queries = dict(learning.SNAPSHOT_QUERIES[kind])
+                queries["features"] = learning.FEATURES_QUERY
+            snapshot = learning.read_snapshot(conn, table, queries)
+            read = time.perf_counter()
+            result, overwritten = self._fit(kind, table, snapshot, description)
+            fitted = time.perf_counter()
+            if self.settings.worker_fit_delay:
+                self.stopping.wait(self.settings.worker_fit_delay)
+            if self.stopping.is_set() or beat.lost:
+                reason = "shutting down" if self.stopping.is_set() else "claim lost"
+                learning.end_run(conn, run, "abandoned", {"reason": reason})
+                event("refit abandoned", table=table, run=run, reason=reason)
+                return
+            with conn.transaction():  # predictions, outbox marks and the run's record: all or nothing
+                written = self._write(kind, table, run, result, description, overwritten)
+                marked = learning.finish_write(conn, table, snapshot, run, result.suggestions)
+                done = time.perf_counter()
+                timings = {
+                    "read": read - started,
+                    "fit": fitted - read,
+                    "write": done - fitted,
+                    "total": done - started,
+                }
+                learning.end_run(
+                    conn,
+                    run,
+                    "finished",
+                    {**result.metrics, "timings": timings, "changes": marked},
+                    commit=False,
+                    learner=result.learner,
+                    params=result.params,
+                    rows_trained=result.rows_trained,
+                    cells_predicted=written,
+                )
+            self.refits += 1
+            event(
+                "refit finished",
+                table=table,
+                run=run,
+                learner=result.learner,
+                rows=result.rows_trained,
+                cells=written,
+                changes=marked,
+                seconds=round(done - started, 3),
+            )
+        except (psycopg.OperationalError, psycopg.InterfaceError):
+            raise  # the loop reconnects; the run stays 'running' until a later run supersedes it
+        except Exception as exc:
+            conn.rollback()
+            learning.end_run(conn, run, "failed", {"error": f"{type(exc).__name__}: {exc}"})
+            log.exception("refit failed", extra={"fields": {"table": table, "run": run}})
+            # mark the changes as seen so that a table the learner cannot handle does not spin
+            if "snapshot" in locals():
+                with conn.transaction():
+                    learning.mark_processed(conn, table, snapshot, run)
+
+    def _fit(self, kind: str, table: str, snapshot: learning.Snapshot, description):
+        rows = snapshot.rows
+        previous = self.models.get(table)
+        features = refit.object_features(rows.get("features", []))
+        if kind == "action_object":
+            result, model = refit.refit_action_object(rows, features, self.limits, previous)
+            self.models[table] = model
+            return result, []
+        if kind == "interaction":
+            result, models = refit.refit_interaction(rows, features, self.limits, previous)
+            self.models[table] = models
+            return result, []
+        if kind == "object_feature":
+            wide = refit.object_feature_table(rows["cells"], dict(rows["kinds"]))
+            return refit.refit_wide(wide, self.limits), []
+        wide, overwritten = refit.watched_table(rows["rows"], rows["predicted"], description)
+        return refit.refit_wide(wide, self.limits), overwritten
+
+    def _write(self, kind, table, run, result, description, overwritten) -> int:
+        conn = self.conn
+        assert conn is not None
+        if kind in learning.CELL_SPECS:
+            return learning.write_cell_predictions(conn, learning.CELL_SPECS[kind], run, result.predictions)
+        if kind == "object_feature":
+            rows = []
+            for obj, feature, value, confidence in result.predictions:
+                if isinstance(value, bool):
+                    rows.append((obj, feature, value, None, confidence))
+                else:
+                    rows.append((obj, feature, None, float(value), confidence))
+            return learning.write_feature_predictions(conn, run, rows)
+        learning.forget_overwritten_cells(conn, table, overwritten)
+        types = description["types"]
+        predictions = []
+        for key, column, value, confidence in result.predictions:
+            if types[column] in ("smallint", "integer", "bigint") and isinstance(value, float):
+                value = round(value)
+            predictions.append((key, column, value, confidence))
+        return learning.write_watched_predictions(conn, table, description, run, predictions)

@@ -1,0 +1,435 @@
+"""One refit: from a snapshot's rows to predictions for every missing cell.
+
+Pure data in, pure data out (no database code): the loop reads the snapshot
+with roar.db.learning, calls one of the ``refit_*`` functions here, and writes
+what they return with the guarded writers.
+
+Learner choice, by the table's shape:
+
+* relation tables (``roar.action_object`` as objects × (action, role);
+  ``roar.interaction`` per pair action as object × other object, and all
+  single-object actions together as object × action) → KnowledgePropagation,
+  with numeric object features as side information;
+* attribute tables (``roar.object_feature`` as objects × features, watched
+  wide tables) → the best of KGHA, KnowledgePropagation (all-categorical
+  tables) and JointSVM (boolean columns predicted from numeric ones, the rest
+  by KGHA), chosen by accuracy on held-out observed cells.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from roar.learners import KGHA, JointSVM, KnowledgePropagation
+
+SEP = "\x1f"  # joins action and role into one column entity
+
+
+@dataclass
+class RefitResult:
+    learner: str
+    params: dict[str, Any]
+    rows_trained: int
+    metrics: dict[str, Any] = field(default_factory=dict)
+    predictions: list[tuple] = field(default_factory=list)
+    suggestions: list[tuple[dict, Any, float]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Limits:
+    cap: int = 1_000_000
+    top_k: int = 50
+    suggestions: int = 50
+
+
+# ------------------------------------------------------------------ relation matrices
+@dataclass
+class MatrixFit:
+    predictions: list[tuple[Hashable, Hashable, Any, float]]
+    suggestions: list[tuple[Hashable, Hashable, Any, float]]
+    metrics: dict[str, Any]
+    model: KnowledgePropagation | None
+
+
+def fit_relation_matrix(
+    observed: list[tuple[Hashable, Hashable, Any]],
+    requested: list[tuple[Hashable, Hashable]],
+    features: dict[Hashable, np.ndarray] | None,
+    same_entities: bool,
+    limits: Limits,
+    previous: KnowledgePropagation | None = None,
+) -> MatrixFit:
+    """Fit KnowledgePropagation on observed cells; predict requested cells and the untried cross product."""
+    if not observed:
+        return MatrixFit([], [], {"observed": 0}, None)
+    started = time.perf_counter()
+    X = np.array([(r, c) for r, c, _ in observed], dtype=object)
+    y = np.array([v for _, _, v in observed], dtype=object)
+    if len({type(v) for v in y}) == 1:
+        y = np.array(y.tolist())
+    rows_f = cols_f = None
+    if features:
+        entities = {*X[:, 0], *([*X[:, 1]] if same_entities else [])}
+        rows_f = {e: v for e, v in features.items() if e in entities or same_entities}
+        cols_f = rows_f if same_entities else None
+    model = previous if previous is not None else KnowledgePropagation(random_state=0, warm_start=True)
+    model.set_params(same_entities=same_entities)
+    if len(set(y.tolist())) < 2:
+        # one category only (e.g. web mining yields positives alone): nothing tells the cells apart,
+        # so every prediction is that category at confidence 0.5, a coin flip, never a certainty
+        only = _plain(y[0])
+        cells = _cells_to_predict(observed, requested, same_entities, limits, None)
+        predictions = [(r, c, only, 0.5) for r, c in cells]
+        return MatrixFit(predictions, [], {"observed": len(y), "classes": 1}, None)
+    model.fit(X, y, row_features=rows_f, col_features=cols_f)
+    fit_seconds = time.perf_counter() - started
+    cells = _cells_to_predict(observed, requested, same_entities, limits, model)
+    predictions = _predict_cells(model, cells, y)
+    if len(cells) > limits.cap:
+        predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
+    untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in set(requested)]
+    suggestions = []
+    if untried and limits.suggestions > 0:
+        known = [p for p in untried if p[0] in model.row_space_.index and p[1] in model.col_space_.index]
+        if known:
+            picks = model.suggest(min(limits.suggestions, len(known)), candidates=known)
+            proba = model.predict_proba(np.array(picks, dtype=object))
+            labels = model.classes_[proba.argmax(axis=1)]
+            suggestions = [(r, c, _plain(v), float(p.max())) for (r, c), v, p in zip(picks, labels, proba, strict=True)]
+    metrics = {
+        "observed": len(y),
+        "classes": len(model.classes_),
+        "cv_accuracy": model.cv_accuracy_,
+        "coupling": model.coupling_,
+        "solver_sweeps": model.n_sweeps_,
+        "fit_seconds": round(fit_seconds, 4),
+    }
+    return MatrixFit(predictions, suggestions, metrics, model)
+
+
+def _cells_to_predict(observed, requested, same_entities, limits, model) -> list[tuple[Hashable, Hashable]]:
+    seen = {(r, c) for r, c, _ in observed}
+    rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested}, key=str)
+    cols = sorted({c for _, c, _ in observed} | {c for _, c in requested}, key=str)
+    if same_entities:
+        rows = cols = sorted(set(rows) | set(cols), key=str)
+    cells = [(r, c) for r, c in requested if (r, c) not in seen]
+    wanted = set(cells)
+    for r in rows:
+        for c in cols:
+            if (same_entities and r == c) or (r, c) in seen or (r, c) in wanted:
+                continue
+            cells.append((r, c))
+    return cells
+
+
+def _predict_cells(model, cells, y) -> list[tuple[Hashable, Hashable, Any, float]]:
+    known = [i for i, (r, c) in enumerate(cells) if r in model.row_space_.index and c in model.col_space_.index]
+    out: list[tuple[Hashable, Hashable, Any, float] | None] = [None] * len(cells)
+    for start in range(0, len(known), 200_000):
+        chunk = known[start : start + 200_000]
+        proba = model.predict_proba(np.array([cells[i] for i in chunk], dtype=object))
+        labels = model.classes_[proba.argmax(axis=1)]
+        for i, label, p in zip(chunk, labels, proba.max(axis=1), strict=True):
+            out[i] = (cells[i][0], cells[i][1], _plain(label), float(p))
+    # entities the model has never seen: the category frequencies are all there is
+    counts = Counter(y.tolist())
+    prior, n_prior = counts.most_common(1)[0]
+    for i, cell in enumerate(cells):
+        if out[i] is None:
+            out[i] = (cell[0], cell[1], _plain(prior), n_prior / len(y))
+    return [p for p in out if p is not None]
+
+
+def _top_k_per_row(predictions, k, keep) -> list[tuple]:
+    by_row: dict[Hashable, list[tuple]] = {}
+    for p in predictions:
+        by_row.setdefault(p[0], []).append(p)
+    kept = []
+    for items in by_row.values():
+        items.sort(key=lambda p: -p[3])
+        kept += [p for i, p in enumerate(items) if i < k or (p[0], p[1]) in keep]
+    return kept
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value
+
+
+# ------------------------------------------------------------------ knowledge tables
+def object_features(rows: list[tuple]) -> dict[str, np.ndarray]:
+    """Numeric object features as vectors (a missing feature takes the feature's mean)."""
+    if not rows:
+        return {}
+    features = sorted({f for _, f, _ in rows})
+    index = {f: i for i, f in enumerate(features)}
+    table: dict[str, np.ndarray] = {}
+    sums, counts = np.zeros(len(features)), np.zeros(len(features))
+    for obj, feature, value in rows:
+        table.setdefault(obj, np.full(len(features), np.nan))[index[feature]] = float(value)
+        sums[index[feature]] += float(value)
+        counts[index[feature]] += 1
+    means = sums / np.maximum(counts, 1)
+    return {obj: np.where(np.isnan(v), means, v) for obj, v in table.items()}
+
+
+def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits: Limits, previous=None):
+    observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in snapshot_rows["observed"]]
+    requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in snapshot_rows["requested"]]
+    fit = fit_relation_matrix(observed, requested, features, same_entities=False, limits=limits, previous=previous)
+    result = RefitResult("KnowledgePropagation", _params(fit.model), len(observed), fit.metrics)
+    for obj, col, value, confidence in fit.predictions:
+        action, role = col.split(SEP)
+        result.predictions.append((action, role or None, obj, value, confidence))
+    for obj, col, value, confidence in fit.suggestions:
+        action, role = col.split(SEP)
+        result.suggestions.append(({"action": action, "role": role or None, "object": obj}, value, confidence))
+    return result, fit.model
+
+
+def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: Limits, previous=None):
+    arity = dict(snapshot_rows["actions"])
+    by_action: dict[str, list[tuple]] = {}
+    single: list[tuple] = []
+    for action, obj, other, effect in snapshot_rows["observed"]:
+        if arity.get(action) == 2:
+            by_action.setdefault(action, []).append((obj, other, effect))
+        else:
+            single.append((obj, action, effect))
+    requested_pairs: dict[str, list[tuple]] = {}
+    requested_single: list[tuple] = []
+    for action, obj, other in snapshot_rows["requested"]:
+        if arity.get(action) == 2:
+            requested_pairs.setdefault(action, []).append((obj, other))
+        else:
+            requested_single.append((obj, action))
+    result = RefitResult("KnowledgePropagation", {}, len(snapshot_rows["observed"]))
+    models = previous if isinstance(previous, dict) else {}
+    fitted = {}
+    for action in sorted(set(by_action) | set(requested_pairs)):
+        fit = fit_relation_matrix(
+            by_action.get(action, []), requested_pairs.get(action, []), features, True, limits, models.get(action)
+        )
+        fitted[action] = fit.model
+        result.metrics[action] = fit.metrics
+        result.params.setdefault("per_matrix", {})[action] = _params(fit.model)
+        result.predictions += [(action, obj, other, value, conf) for obj, other, value, conf in fit.predictions]
+        result.suggestions += [
+            ({"action": action, "object": obj, "other_object": other}, value, conf)
+            for obj, other, value, conf in fit.suggestions
+        ]
+    if single or requested_single:
+        fit = fit_relation_matrix(single, requested_single, features, False, limits, models.get(None))
+        fitted[None] = fit.model
+        result.metrics["single-object actions"] = fit.metrics
+        result.params.setdefault("per_matrix", {})["single-object actions"] = _params(fit.model)
+        result.predictions += [(action, obj, None, value, conf) for obj, action, value, conf in fit.predictions]
+        result.suggestions += [
+            ({"action": action, "object": obj, "other_object": None}, value, conf)
+            for obj, action, value, conf in fit.suggestions
+        ]
+    result.suggestions.sort(key=lambda s: s[2])
+    result.suggestions = result.suggestions[: limits.suggestions]
+    return result, fitted
+
+
+def _params(model) -> dict[str, Any]:
+    if model is None:
+        return {}
+    return {k: v for k, v in model.get_params().items() if isinstance(v, int | float | str | bool | type(None))}
+
+
+# ------------------------------------------------------------------ wide tables
+@dataclass
+class WideTable:
+    """Rows × columns with None for missing; ``categorical`` marks non-numeric columns."""
+
+    row_keys: list[Any]
+    columns: list[str]
+    values: np.ndarray  # object array
+    categorical: np.ndarray
+    missing: np.ndarray  # cells to predict
+
+
+def refit_wide(table: WideTable, limits: Limits, seed: int = 0) -> RefitResult:
+    """Choose the learner by held-out accuracy on observed cells, refit it on all, fill the missing cells."""
+    observed = ~table.missing & np.array([[v is not None for v in row] for row in table.values])
+    n_observed = int(observed.sum())
+    result = RefitResult("prior", {}, n_observed)
+    if n_observed == 0 or len(table.row_keys) < 2:
+        return result
+    candidates = _wide_candidates(table)
+    scores = {}
+    rng = np.random.default_rng(seed)
+    cells = np.argwhere(observed)
+    held = cells[rng.random(len(cells)) < 0.15] if len(cells) >= 10 else cells[:0]
+    if len(held) and len(candidates) > 1:
+        masked = table.values.copy()
+        masked[held[:, 0], held[:, 1]] = None
+        for name, fill in candidates.items():
+            try:
+                filled, _ = fill(masked, table.categorical)
+                scores[name] = _held_out_score(filled, table.values, held, table.categorical)
+            except ValueError as exc:
+                scores[name] = f"failed: {exc}"
+    usable = {k: v for k, v in scores.items() if isinstance(v, float)}
+    chosen = max(usable, key=usable.get) if usable else next(iter(candidates))
+    filled, confidence = candidates[chosen](table.values, table.categorical)
+    result.learner = chosen
+    result.metrics = {"held_out_score": scores, "held_out_cells": len(held), "chosen": chosen}
+    targets = np.argwhere(table.missing | (~observed & np.array([[v is None for v in r] for r in table.values])))
+    for i, j in targets:
+        value = filled[i, j]
+        if value is None or (isinstance(value, float) and np.isnan(value)):
+            continue
+        conf = confidence[i, j]
+        conf = 0.0 if conf is None or not np.isfinite(conf) else float(np.clip(conf, 0.0, 1.0))
+        result.predictions.append((table.row_keys[i], table.columns[j], _plain(value), conf))
+    ranked = sorted(result.predictions, key=lambda p: p[3])[: limits.suggestions]
+    result.suggestions = [({"row": key, "column": col}, value, conf) for key, col, value, conf in ranked]
+    return result
+
+
+def _wide_candidates(table: WideTable):
+    def kgha(values, categorical):
+        return KGHA(categorical=list(np.flatnonzero(categorical)), random_state=0).fit(values).complete()
+
+    candidates = {"KGHA": kgha}
+    if table.categorical.all():
+        candidates["KnowledgePropagation"] = _kp_fill
+    if table.categorical.any() and (~table.categorical).any():
+        booleans = [j for j in np.flatnonzero(table.categorical) if _is_boolean_column(table.values[:, j])]
+        if booleans:
+            candidates["JointSVM+KGHA"] = lambda values, categorical: _joint_svm_fill(values, categorical, booleans)
+    return candidates
+
+
+def _is_boolean_column(column) -> bool:
+    present = {v for v in column if v is not None}
+    return bool(present) and present <= {True, False}
+
+
+def _kp_fill(values, categorical):
+    pairs, labels = [], []
+    for i, j in np.argwhere(np.array([[v is not None for v in row] for row in values])):
+        pairs.append((i, j))
+        labels.append(str(values[i, j]) if not isinstance(values[i, j], bool) else values[i, j])
+    if len(set(map(type, labels))) > 1:
+        labels = [str(v) for v in labels]
+    model = KnowledgePropagation(random_state=0, same_entities=False).fit(np.array(pairs, dtype=object), labels)
+    holes = [(i, j) for i, j in np.argwhere(np.array([[v is None for v in row] for row in values]))]
+    filled, confidence = values.copy(), np.full(values.shape, np.nan)
+    known = [(i, j) for i, j in holes if i in model.row_space_.index and j in model.col_space_.index]
+    if known:
+        proba = model.predict_proba(np.array(known, dtype=object))
+        for (i, j), p in zip(known, proba, strict=True):
+            label = model.classes_[p.argmax()]
+            original = {str(v): v for v in values[:, j] if v is not None}
+            filled[i, j] = original.get(str(label), _plain(label))
+            confidence[i, j] = float(p.max())
+    return filled, confidence
+
+
+def _joint_svm_fill(values, categorical, booleans):
+    filled, confidence = KGHA(categorical=list(np.flatnonzero(categorical)), random_state=0).fit(values).complete()
+    numeric = [j for j in range(values.shape[1]) if not categorical[j]]
+    X = np.array(
+        [[np.nan if values[i, j] is None else float(values[i, j]) for j in numeric] for i in range(len(values))]
+    )
+    means = np.nanmean(X, axis=0)
+    X = np.where(np.isnan(X), means, X)
+    X = (X - X.mean(0)) / np.where(X.std(0) > 0, X.std(0), 1.0)
+    Y = np.array(
+        [[np.nan if values[i, j] is None else float(bool(values[i, j])) for j in booleans] for i in range(len(values))]
+    )
+    trainable = ~np.isnan(Y).all(axis=1)
+    if trainable.sum() < 4:
+        raise ValueError("too few rows with boolean observations for JointSVM")
+    model = JointSVM(random_state=0).fit(X[trainable], Y[trainable])
+    proba = model.predict_proba(X)
+    predicted = model.predict(X)
+    for t, j in enumerate(booleans):
+        for i in np.flatnonzero(np.isnan(Y[:, t])):
+            filled[i, j] = bool(predicted[i, t])
+            confidence[i, j] = float(max(proba[i, t], 1 - proba[i, t]))
+    return filled, confidence
+
+
+def _held_out_score(filled, truth, held, categorical) -> float:
+    scores = []
+    for i, j in held:
+        if categorical[j]:
+            scores.append(float(filled[i, j] == truth[i, j]))
+        else:
+            column = np.array([float(v) for v in truth[:, j] if v is not None])
+            std = column.std() or 1.0
+            error = (float(filled[i, j]) - float(truth[i, j])) / std
+            scores.append(1.0 - min(error**2, 1.0))
+    return float(np.mean(scores))
+
+
+def object_feature_table(cells: list[tuple], kinds: dict[str, str]) -> WideTable:
+    """Pivot roar.object_feature (object, feature, relation, value) into a wide table."""
+    objects = sorted({c[0] for c in cells})
+    features = sorted({c[1] for c in cells})
+    oi = {o: i for i, o in enumerate(objects)}
+    fi = {f: j for j, f in enumerate(features)}
+    values = np.full((len(objects), len(features)), None, dtype=object)
+    for obj, feature, relation, value in cells:
+        v = relation if kinds.get(feature) == "boolean" else (None if value is None else float(value))
+        values[oi[obj], fi[feature]] = v
+    categorical = np.array([kinds.get(f) == "boolean" for f in features])
+    return WideTable(objects, features, values, categorical, np.zeros(values.shape, dtype=bool))
+
+
+NUMERIC_TYPES = ("smallint", "integer", "bigint", "real", "double precision", "numeric")
+
+
+def watched_table(rows: list[tuple], predicted: list[tuple], description: dict[str, Any]):
+    """Build the wide table of a watched table; cells still holding ROAR's prediction are to be predicted again.
+
+    Returns (table, overwritten) where overwritten lists the cells a client has
+    changed since ROAR wrote them (their provenance is dropped: observations now).
+    """
+    keys, columns, types = description["keys"], description["values"], description["types"]
+    nk = len(keys)
+    written = {(json_key(k), c): v for k, c, v in predicted}
+    values = np.full((len(rows), len(columns)), None, dtype=object)
+    missing = np.zeros(values.shape, dtype=bool)
+    row_keys, overwritten = [], []
+    for i, row in enumerate(rows):
+        key = {k: row[n] for n, k in enumerate(keys)}
+        row_keys.append(key)
+        for j, column in enumerate(columns):
+            value = row[nk + j]
+            if value is not None and types[column].startswith(NUMERIC_TYPES):
+                value = float(value)
+            prediction = written.get((json_key(key), column), _MISSING)
+            if prediction is not _MISSING:
+                if value is None or _same(value, prediction):
+                    missing[i, j] = True  # still ROAR's: predict it again, never train on it
+                    value = None
+                else:
+                    overwritten.append((key, column))
+            values[i, j] = value
+    categorical = np.array([not types[c].startswith(NUMERIC_TYPES) for c in columns])
+    return WideTable(row_keys, columns, values, categorical, missing), overwritten
+
+
+_MISSING = object()
+
+
+def json_key(key: dict) -> tuple:
+    return tuple(sorted((k, str(v)) for k, v in key.items()))
+
+
+def _same(value: Any, prediction: Any) -> bool:
+    if isinstance(value, float) and isinstance(prediction, int | float):
+        return abs(value - float(prediction)) <= 1e-9 * max(1.0, abs(value))
+    return value == prediction

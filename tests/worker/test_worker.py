@@ -1,0 +1,328 @@
+"""The learning loop against a real PostgreSQL and a real `roar worker` subprocess."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import psycopg
+import pytest
+
+from roar.db import embedded, migrate
+from roar.db.connect import connect, with_user
+from roar.settings import Settings
+
+STACK = [
+    # below, above, effect: a tiny stacking world with structure to learn
+    (
+        below,
+        above,
+        "inserted-in"
+        if below.startswith("cup") and above.startswith("ball")
+        else "tumbled-over"
+        if below.startswith("ball")
+        else "piled-up",
+    )
+    for below in ("cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b")
+    for above in ("ball-a", "ball-b", "box-a", "box-b", "cup-a")
+    if below != above
+]
+
+
+def wait_until(predicate: Callable[[], object], timeout: float = 30.0, every: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+def worker_env(settings: Settings, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+    env.update(
+        ROAR_DATABASE_URL=settings.database_url or "",
+        ROAR_WORKER_POLL_INTERVAL="0.5",
+        ROAR_WORKER_CLAIM_TIMEOUT="3",
+        ROAR_WORKER_HEARTBEAT="0.5",
+        **extra,
+    )
+    return env
+
+
+@contextmanager
+def running_worker(settings: Settings, **extra: str) -> Iterator[subprocess.Popen]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "roar.cli", "worker"],
+        env=worker_env(settings, **extra),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def run_once(settings: Settings, **extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "roar.cli", "worker", "--once"],
+        env=worker_env(settings, **extra),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def seed_stack(conn: psycopg.Connection, rows=STACK) -> None:
+    with conn.cursor() as cur:
+        cur.executemany(
+            "INSERT INTO roar.interaction (action, object, other_object, effect, source) "
+            "VALUES ('stack', %s, %s, %s, 'sim')",
+            rows,
+        )
+    conn.commit()
+
+
+def cell(conn, below: str, above: str):
+    return conn.execute(
+        "SELECT effect, source, confidence FROM roar.interaction WHERE action = 'stack' AND object = %s "
+        "AND other_object = %s ORDER BY source = 'predicted'",
+        (below, above),
+    ).fetchall()
+
+
+def test_a_null_inserted_with_psycopg_is_filled(db):
+    with connect(db, "client") as conn, running_worker(db) as worker:
+        seed_stack(conn)
+        conn.execute(
+            "INSERT INTO roar.interaction (action, object, other_object, effect) "
+            "VALUES ('stack', 'ball-a', 'cup-b', NULL)"
+        )
+        conn.commit()
+
+        def fetch():
+            rows = conn.execute(
+                "SELECT effect, source, model_run FROM roar.interaction WHERE object = 'ball-a' "
+                "AND other_object = 'cup-b'"
+            ).fetchall()
+            conn.rollback()
+            return rows if rows and rows[0][0] is not None else None
+
+        filled = wait_until(fetch)
+        assert filled == [("tumbled-over", "predicted", filled[0][2])] and filled[0][2] is not None
+        # the absent cells of the cross product are predicted too, each with its confidence
+        count = conn.execute(
+            "SELECT count(*) FROM roar.interaction WHERE source = 'predicted' AND confidence IS NOT NULL"
+        ).fetchone()[0]
+        assert count >= 7 * 6 - len(STACK)
+        run = conn.execute(
+            "SELECT learner, status, rows_trained, metrics ? 'timings' FROM roar.model_run ORDER BY id DESC LIMIT 1"
+        ).fetchone()
+        assert run == ("KnowledgePropagation", "finished", len(STACK), True)
+        assert worker.poll() is None
+
+
+def test_the_seed_wide_table_example_is_filled(db):
+    with connect(db, "client", autocommit=True) as conn:
+        conn.execute(
+            "CREATE TABLE object_object_feature (object text PRIMARY KEY, cutable boolean, rollable boolean, "
+            "main_color text, edible boolean)"
+        )
+        conn.execute(
+            "INSERT INTO object_object_feature VALUES ('ball', false, true, 'red', false), "
+            "('cucumber', true, true, 'green', true), ('box', false, false, 'brown', false), "
+            "('apple', true, true, 'red', true), ('knife', false, false, 'grey', false), "
+            "('banana', true, false, 'yellow', true)"
+        )
+        assert conn.execute("SELECT roar.watch('public.object_object_feature')").fetchone() == (
+            "public.object_object_feature",
+        )
+        # the seed's INSERT, as written (typos fixed)
+        conn.execute(
+            "INSERT INTO object_object_feature (object, cutable, rollable, main_color, edible) "
+            "VALUES ('carrot', true, NULL, 'orange', true)"
+        )
+        assert run_once(db).returncode == 0
+        rollable = conn.execute("SELECT rollable FROM object_object_feature WHERE object = 'carrot'").fetchone()[0]
+        assert rollable in (True, False)
+        provenance = conn.execute(
+            "SELECT column_name, value, confidence > 0, model_run IS NOT NULL FROM roar.predicted_cell "
+            'WHERE row_key = \'{"object": "carrot"}\''
+        ).fetchall()
+        assert provenance == [("rollable", rollable, True, True)]
+        # a client's write to the predicted cell makes it an observation: the next refit keeps it
+        conn.execute("UPDATE object_object_feature SET rollable = %s WHERE object = 'carrot'", (not rollable,))
+        assert run_once(db).returncode == 0
+        assert conn.execute("SELECT rollable FROM object_object_feature WHERE object = 'carrot'").fetchone() == (
+            not rollable,
+        )
+        assert conn.execute("SELECT count(*) FROM roar.predicted_cell").fetchone() == (0,)
+        conn.execute("SELECT roar.unwatch('public.object_object_feature')")
+        assert conn.execute("SELECT count(*) FROM roar.watched_table").fetchone() == (0,)
+        triggers = conn.execute(
+            "SELECT count(*) FROM pg_trigger WHERE tgrelid = 'object_object_feature'::regclass AND NOT tgisinternal"
+        ).fetchone()
+        assert triggers == (0,)
+
+
+def test_an_observation_committed_mid_refit_is_never_overwritten(db):
+    with connect(db, "client") as conn:
+        seed_stack(conn)
+        for attempt in range(4):
+            below, above = ("ball-a", "cup-b") if attempt % 2 == 0 else ("box-a", "cup-c")
+            conn.execute("DELETE FROM roar.interaction WHERE object = %s AND other_object = %s", (below, above))
+            conn.execute(
+                "INSERT INTO roar.interaction (action, object, other_object, effect) VALUES ('stack', %s, %s, NULL)",
+                (below, above),
+            )
+            conn.commit()
+            worker = subprocess.Popen(
+                [sys.executable, "-m", "roar.cli", "worker", "--once"],
+                env=worker_env(db, ROAR_WORKER_FIT_DELAY="1.5"),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            # wait until the worker has read its snapshot and is fitting, then observe the cell
+            wait_until(
+                lambda: (
+                    conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback()
+                ),
+                timeout=30,
+                every=0.05,
+            )
+            time.sleep(0.5)
+            conn.execute(
+                "UPDATE roar.interaction SET effect = 'covered', confidence = 1 "
+                "WHERE object = %s AND other_object = %s",
+                (below, above),
+            )
+            observed_at = conn.execute("SELECT clock_timestamp()").fetchone()[0]
+            conn.commit()
+            assert worker.wait(timeout=60) == 0, worker.stderr.read()
+            rows = cell(conn, below, above)
+            assert rows[0][:2] == ("covered", "observed"), rows
+            assert all(source != "predicted" for _, source, _ in rows)
+            # the observation arrived after the first run's snapshot, so a later run trained on it
+            covering_run_started = conn.execute(
+                "SELECT r.started_at FROM roar.change c JOIN roar.model_run r ON r.id = c.processed_run "
+                "WHERE c.op = 'UPDATE' ORDER BY c.id DESC LIMIT 1"
+            ).fetchone()[0]
+            conn.rollback()
+            assert covering_run_started > observed_at
+
+
+def test_kill_9_mid_refit_then_restart_loses_nothing(db):
+    with connect(db, "client") as conn:
+        seed_stack(conn)
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "roar.cli", "worker"],
+            env=worker_env(db, ROAR_WORKER_FIT_DELAY="30"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        wait_until(
+            lambda: conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback(),
+            timeout=30,
+            every=0.05,
+        )
+        worker.kill()  # SIGKILL mid-refit
+        worker.wait()
+        assert conn.execute("SELECT count(*) FROM roar.interaction WHERE source = 'predicted'").fetchone() == (0,)
+        pending = conn.execute("SELECT count(*) FROM roar.change WHERE processed_run IS NULL").fetchone()[0]
+        conn.rollback()
+        assert pending == len(STACK)  # nothing was marked: no partial write
+        result = run_once(db)
+        assert result.returncode == 0, result.stderr
+        assert conn.execute("SELECT count(*) FROM roar.change WHERE processed_run IS NULL").fetchone() == (0,)
+        predicted = conn.execute("SELECT count(*) FROM roar.interaction WHERE source = 'predicted'").fetchone()[0]
+        assert predicted == 7 * 6 - len(STACK)  # every untried ordered pair of the 7 objects
+
+
+def test_sigterm_stops_the_worker_cleanly(db):
+    with running_worker(db) as worker:
+        time.sleep(2.0)
+        worker.send_signal(signal.SIGTERM)
+        assert worker.wait(timeout=20) == 0
+        assert '"worker stopped"' in worker.stderr.read()
+
+
+def test_a_forged_notify_costs_only_one_wasted_check(db):
+    with connect(db, "client", autocommit=True) as conn, running_worker(db) as worker:
+        seed_stack(conn)
+        wait_until(lambda: conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'finished'").fetchone()[0])
+        runs = conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0]
+        for _ in range(5):
+            conn.execute("NOTIFY roar_change, 'roar.interaction'")
+            conn.execute("SELECT pg_notify('roar_change', 'no.such_table')")
+        time.sleep(2.0)
+        assert conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0] == runs
+        assert worker.poll() is None
+
+
+def test_a_client_cannot_forge_predictions_even_through_the_worker_tables(db):
+    with connect(db, "client", autocommit=True) as conn:
+        for statement in (
+            "UPDATE roar.refit_job SET worker = 'me'",
+            "UPDATE roar.change SET processed_run = NULL",
+            "INSERT INTO roar.suggestion_entry (table_name, model_run, rank, cell, confidence) "
+            "VALUES ('x', 1, 1, '{}', 0)",
+        ):
+            with pytest.raises(psycopg.errors.InsufficientPrivilege):
+                conn.execute(statement)
+
+
+def test_postgres_restarted_under_the_worker(tmp_path):
+    settings = Settings(data_dir=tmp_path / "pg", database_url=None, database_name="roar")
+    url = embedded.start(settings)
+    migrate.upgrade(url)
+    external = Settings(database_url=url, data_dir=tmp_path / "pg")
+    try:
+        with running_worker(external) as worker:
+            with psycopg.connect(with_user(url, "roar_client")) as conn:
+                seed_stack(conn)
+                wait_until(
+                    lambda: (
+                        conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'finished'").fetchone()[0]
+                        or conn.rollback()
+                    ),
+                    timeout=60,
+                )
+            embedded.stop(settings)
+            time.sleep(1.5)
+            embedded.start(settings)
+            with psycopg.connect(with_user(url, "roar_client")) as conn:
+                conn.execute(
+                    "INSERT INTO roar.interaction (action, object, other_object, effect) VALUES "
+                    "('stack', 'ball-c', 'box-a', 'tumbled-over'), ('stack', 'ball-c', 'box-b', NULL)"
+                )
+                conn.commit()
+
+                def filled():
+                    row = conn.execute(
+                        "SELECT effect, source FROM roar.interaction WHERE object = 'ball-c' AND other_object = 'box-b'"
+                    ).fetchall()
+                    conn.rollback()
+                    return row if row and row[0][0] else None
+
+                assert wait_until(filled, timeout=60) == [("tumbled-over", "predicted")]
+            assert worker.poll() is None
+        log = worker.stderr.read()
+        assert "database unreachable, reconnecting" in log, log
+    finally:
+        embedded.stop(settings)
