@@ -93,7 +93,8 @@ def fit_relation_matrix(
     predictions = _predict_cells(model, cells, y)
     if len(cells) > limits.cap:
         predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
-    untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in set(requested)]
+    asked = set(requested)
+    untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in asked]
     suggestions = []
     if untried and limits.suggestions > 0:
         known = [p for p in untried if p[0] in model.row_space_.index and p[1] in model.col_space_.index]

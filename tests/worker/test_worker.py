@@ -256,7 +256,10 @@ def test_kill_9_mid_refit_then_restart_loses_nothing(db):
 
 def test_sigterm_stops_the_worker_cleanly(db):
     with running_worker(db) as worker:
-        time.sleep(2.0)
+        # Signal only once it is up: before its handlers exist, SIGTERM kills Python like any process.
+        for line in iter(worker.stderr.readline, ""):
+            if '"listening"' in line:
+                break
         worker.send_signal(signal.SIGTERM)
         assert worker.wait(timeout=20) == 0
         assert '"worker stopped"' in worker.stderr.read()
