@@ -258,6 +258,48 @@ def _match(spec: CellSpec, left: str, right: str) -> str:
     return " AND ".join(f"coalesce({left}.{k}, '') = coalesce({right}.{k}, '')" for k in spec.keys)
 
 
+# A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
+# rewriting it would cost two row-trigger calls per cell per refit for no visible difference.
+CONFIDENCE_RESOLUTION = 0.01
+
+
+def _refresh_predicted_rows(
+    conn: psycopg.Connection,
+    *,
+    table: str,
+    match: str,
+    pending: str,
+    keys: Sequence[str],
+    values: dict[str, str],
+    run: int,
+) -> int:
+    """Bring the predicted rows of ``table`` (alias t) in line with temp table roar_prediction (alias p).
+
+    ``values`` maps each value column of the table to its column in p. Only
+    rows whose value changed, or whose confidence moved by at least
+    CONFIDENCE_RESOLUTION, are updated, so an unchanged cell keeps the model
+    run that first predicted its value; cells without a predicted row get
+    one. ``pending`` restricts p to the cells not filled in place.
+    """
+    changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{source}" for column, source in values.items())
+    assignments = ", ".join(f"{column} = p.{source}" for column, source in values.items())
+    updated = conn.execute(
+        f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s "
+        f"FROM roar_prediction p WHERE t.source = 'predicted' AND {match} AND {pending} "
+        f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
+        (run, CONFIDENCE_RESOLUTION),
+    ).rowcount
+    inserted = conn.execute(
+        f"INSERT INTO {table} ({', '.join([*keys, *values])}, confidence, source, model_run) "
+        f"SELECT {', '.join([*(f'p.{k}' for k in keys), *(f'p.{v}' for v in values.values())])}, "
+        f"p.confidence, 'predicted', %s FROM roar_prediction p "
+        f"WHERE {pending} AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' AND {match}) "
+        f"ON CONFLICT DO NOTHING",
+        (run,),
+    ).rowcount
+    return updated + inserted
+
+
 def write_cell_predictions(
     conn: psycopg.Connection,
     spec: CellSpec,
@@ -306,17 +348,18 @@ def write_cell_predictions(
         f"model_run = %s FROM roar_fill f WHERE t.id = f.id AND t.{spec.value} IS NULL",
         (run,),
     ).rowcount
-    # 3. every other cell: its predicted row, inserted or updated while it is still a prediction
-    inserted = conn.execute(
-        f"INSERT INTO {table} AS t ({keys}, {spec.value}, confidence, source, model_run) "
-        f"SELECT {', '.join(f'p.{k}' for k in spec.keys)}, p.value, p.confidence, 'predicted', %s "
-        f"FROM roar_prediction p WHERE NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {_match(spec, 'f', 'p')}) "
-        f"ON CONFLICT ON CONSTRAINT {spec.table}_one_per_source DO UPDATE "
-        f"SET {spec.value} = EXCLUDED.{spec.value}, confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run "
-        f"WHERE t.source = 'predicted'",
-        (run,),
-    ).rowcount
-    return filled + inserted
+    # 3. every other cell: its predicted row, updated only where it changed, or inserted
+    pending = f"NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {_match(spec, 'f', 'p')})"
+    written = _refresh_predicted_rows(
+        conn,
+        table=table,
+        match=_match(spec, "t", "p"),
+        pending=pending,
+        keys=spec.keys,
+        values={spec.value: "value"},
+        run=run,
+    )
+    return filled + written
 
 
 def write_feature_predictions(
@@ -354,16 +397,16 @@ def write_feature_predictions(
         "WHERE t.id = f.id AND t.relation IS NULL AND t.value IS NULL",
         (run,),
     ).rowcount
-    inserted = conn.execute(
-        "INSERT INTO roar.object_feature AS t (object, feature, relation, value, confidence, source, model_run) "
-        "SELECT p.object, p.feature, p.relation, p.value, p.confidence, 'predicted', %s FROM roar_prediction p "
-        "WHERE NOT EXISTS (SELECT 1 FROM roar_fill f WHERE f.object = p.object AND f.feature = p.feature) "
-        "ON CONFLICT ON CONSTRAINT object_feature_one_per_source DO UPDATE SET relation = EXCLUDED.relation, "
-        "value = EXCLUDED.value, confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run "
-        "WHERE t.source = 'predicted'",
-        (run,),
-    ).rowcount
-    return filled + inserted
+    written = _refresh_predicted_rows(
+        conn,
+        table="roar.object_feature",
+        match="t.object = p.object AND t.feature = p.feature",
+        pending="NOT EXISTS (SELECT 1 FROM roar_fill f WHERE f.object = p.object AND f.feature = p.feature)",
+        keys=("object", "feature"),
+        values={"relation": "relation", "value": "value"},
+        run=run,
+    )
+    return filled + written
 
 
 def write_watched_predictions(
