@@ -188,7 +188,8 @@ def large_freshness(url: str) -> tuple[str, dict]:
                 time.sleep(0.05)
             refresh = time.perf_counter() - started
             run = conn.execute(
-                "SELECT cells_predicted, (metrics->'timings'->>'fit')::float, (metrics->'timings'->>'write')::float "
+                "SELECT cells_predicted || ' / ' || coalesce(metrics->>'cells_written', '?'), "
+                "(metrics->'timings'->>'fit')::float, (metrics->'timings'->>'write')::float "
                 "FROM roar.model_run WHERE status = 'finished' ORDER BY id DESC LIMIT 1"
             ).fetchone()
     finally:
@@ -206,7 +207,8 @@ def large_freshness(url: str) -> tuple[str, dict]:
         ]
     ]
     return table(
-        ["matrix", "first fill", "commit → fresh", "fit / write", "cells predicted", "worker peak RSS"], rows
+        ["matrix", "first fill", "commit → fresh", "fit / write", "cells predicted / rewritten", "worker peak RSS"],
+        rows,
     ), stats
 
 

@@ -205,12 +205,12 @@ class Worker:
                     conn,
                     run,
                     "finished",
-                    {**result.metrics, "timings": timings, "changes": marked},
+                    {**result.metrics, "timings": timings, "changes": marked, "cells_written": written},
                     commit=False,
                     learner=result.learner,
                     params=result.params,
                     rows_trained=result.rows_trained,
-                    cells_predicted=written,
+                    cells_predicted=len(result.predictions),
                 )
             self.refits += 1
             event(
@@ -219,7 +219,8 @@ class Worker:
                 run=run,
                 learner=result.learner,
                 rows=result.rows_trained,
-                cells=written,
+                cells=len(result.predictions),
+                written=written,
                 changes=marked,
                 seconds=round(done - started, 3),
             )
