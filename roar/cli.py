@@ -13,10 +13,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from roar.cli_sim import sim_app
+from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import embedded, knowledge, migrate
 from roar.db.importer import TARGETS, ImportRejected, import_file
@@ -34,9 +35,8 @@ app = typer.Typer(
 )
 db_app = typer.Typer(help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
+app.add_typer(sim_app, name="sim")
 
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
 
 RoleOption = Annotated[
     str,
@@ -47,34 +47,25 @@ RoleOption = Annotated[
 ]
 
 
-def _settings() -> Settings:
-    return Settings()
-
-
-def _fail(message: str, code: int = 1) -> typer.Exit:
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
-    return typer.Exit(code)
-
-
 def _role(role: str) -> dbconnect.Role:
     if role not in ("client", "learner", "owner"):
-        raise _fail(f"unknown role '{role}' (choose client, learner or owner)", 2)
+        raise fail(f"unknown role '{role}' (choose client, learner or owner)", 2)
     return role  # type: ignore[return-value]
 
 
 def _ensure_migrated(settings: Settings) -> None:
     url = dbconnect.owner_url(settings)
     if not migrate.is_current(url):
-        raise _fail("the database schema is behind; run `roar migrate` first")
+        raise fail("the database schema is behind; run `roar migrate` first")
 
 
 # ------------------------------------------------------------------ roar db
 @db_app.command("start")
 def db_start() -> None:
     """Start the embedded PostgreSQL (or reuse the running one) and print its URL."""
-    settings = _settings()
+    settings = load_settings()
     if not settings.embedded:
-        raise _fail("ROAR_DATABASE_URL is set: ROAR uses that server and never starts one", 2)
+        raise fail("ROAR_DATABASE_URL is set: ROAR uses that server and never starts one", 2)
     url = embedded.start(settings)
     out.print(f"PostgreSQL running, data in {settings.pgdata}")
     out.print(url, highlight=False)
@@ -83,16 +74,16 @@ def db_start() -> None:
 @db_app.command("stop")
 def db_stop() -> None:
     """Stop the embedded PostgreSQL."""
-    settings = _settings()
+    settings = load_settings()
     if not settings.embedded:
-        raise _fail("ROAR_DATABASE_URL is set: that server is not ROAR's to stop", 2)
+        raise fail("ROAR_DATABASE_URL is set: that server is not ROAR's to stop", 2)
     out.print("stopped" if embedded.stop(settings) else "not running")
 
 
 @db_app.command("status")
 def db_status() -> None:
     """Say whether the database is running and whether its schema is current."""
-    settings = _settings()
+    settings = load_settings()
     if settings.embedded:
         state = embedded.status(settings)
         if not state.running:
@@ -103,23 +94,23 @@ def db_status() -> None:
     try:
         current, head = migrate.current_revision(url), migrate.head_revision()
     except Exception as exc:
-        raise _fail(f"cannot reach the database: {exc}", 3) from exc
+        raise fail(f"cannot reach the database: {exc}", 3) from exc
     out.print(f"schema revision: {current or 'none'} (latest {head})")
 
 
 @db_app.command("url")
 def db_url(role: RoleOption = "client") -> None:
     """Print a libpq URL for psql, psycopg or any PostgreSQL client."""
-    print(dbconnect.role_url(_settings(), _role(role)))
+    print(dbconnect.role_url(load_settings(), _role(role)))
 
 
 @db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
     """Open an interactive psql session (extra arguments are passed to psql)."""
-    url = dbconnect.role_url(_settings(), _role(role))
+    url = dbconnect.role_url(load_settings(), _role(role))
     psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
     if psql is None:
-        raise _fail("psql not found")
+        raise fail("psql not found")
     os.execv(psql, [psql, url, *ctx.args])
 
 
@@ -129,11 +120,11 @@ def migrate_command(
     check: Annotated[bool, typer.Option("--check", help="Only check: exit 1 when the database is behind.")] = False,
 ) -> None:
     """Apply the database migrations (idempotent); with --check, only report."""
-    url = dbconnect.owner_url(_settings())
+    url = dbconnect.owner_url(load_settings())
     current, head = migrate.current_revision(url), migrate.head_revision()
     if check:
         if current != head:
-            raise _fail(f"database is at revision {current or 'none'}, latest is {head}")
+            raise fail(f"database is at revision {current or 'none'}, latest is {head}")
         out.print(f"database is current (revision {head})")
         return
     migrate.upgrade(url)
@@ -155,11 +146,11 @@ def import_command(
     confidence. interaction: action, object, other_object, effect, confidence,
     and any further numeric columns (kept in details).
     """
-    settings = _settings()
+    settings = load_settings()
     if into not in TARGETS:
-        raise _fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
+        raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
     if not file.is_file():
-        raise _fail(f"no such file: {file}", 2)
+        raise fail(f"no such file: {file}", 2)
     _ensure_migrated(settings)
     size = file.stat().st_size
     with (
@@ -178,9 +169,9 @@ def import_command(
         try:
             result = import_file(conn, file, into, source, lambda done: bar.update(task, completed=done))
         except ImportRejected as exc:
-            raise _fail(str(exc)) from exc
+            raise fail(str(exc)) from exc
         except ValueError as exc:
-            raise _fail(str(exc), 2) from exc
+            raise fail(str(exc), 2) from exc
     out.print(f"imported {result.rows} rows into {result.table}")
 
 
@@ -190,18 +181,18 @@ def export_command(
     file: Annotated[Path, typer.Argument(help="Output file (.tsv for tab-separated, else CSV).")],
 ) -> None:
     """Write a table or view to a CSV/TSV file with a header row."""
-    with dbconnect.connect(_settings(), "client") as conn:
+    with dbconnect.connect(load_settings(), "client") as conn:
         try:
             rows = knowledge.export_table(conn, table, file)
         except ValueError as exc:
-            raise _fail(str(exc), 2) from exc
+            raise fail(str(exc), 2) from exc
     out.print(f"exported {rows} rows to {file}")
 
 
 @app.command("status")
 def status_command() -> None:
     """Counts of observed, predicted and missing (NULL) cells per knowledge table."""
-    settings = _settings()
+    settings = load_settings()
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         counts = knowledge.table_counts(conn)
@@ -237,7 +228,7 @@ def worker_command(
 
     from roar.worker.loop import Worker, setup_logging
 
-    settings = _settings()
+    settings = load_settings()
     _ensure_migrated(settings)
     setup_logging(logging.DEBUG if verbose else logging.INFO)
     raise typer.Exit(Worker(settings, once=once).run())
@@ -249,13 +240,13 @@ def suggest_command(
     n: Annotated[int, typer.Option("-n", help="How many suggestions.", min=1)] = 10,
 ) -> None:
     """The untried cells the latest run is least sure about: what to try next."""
-    settings = _settings()
+    settings = load_settings()
     _ensure_migrated(settings)
     name = table if "." in table else f"roar.{table}"
     with dbconnect.connect(settings, "client") as conn:
         known = conn.execute("SELECT 1 FROM roar.refit_job WHERE table_name = %s", (name,)).fetchone()
         if not known:
-            raise _fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
         rows = conn.execute(
             "SELECT rank, cell, predicted, confidence FROM roar.suggestion WHERE table_name = %s "
             "ORDER BY rank LIMIT %s",
@@ -273,7 +264,7 @@ def suggest_command(
 @app.command("seed")
 def seed_command() -> None:
     """Load the seed knowledge shipped in roar/data (Table 3.1, the web-mined sample)."""
-    settings = _settings()
+    settings = load_settings()
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         for result in load_seed_knowledge(conn):
@@ -283,7 +274,7 @@ def seed_command() -> None:
 @app.command("demo")
 def demo_command() -> None:
     """Start the database, migrate, load the seed knowledge and show how to connect."""
-    settings = _settings()
+    settings = load_settings()
     url = dbconnect.owner_url(settings)
     migrate.upgrade(url)
     out.print(f"[bold]1.[/] database ready at revision {migrate.head_revision()}")

@@ -13,12 +13,13 @@ and ``other_object`` the one released above it.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
 from sim import world
+from sim.bullet import pb
 from sim.effects import (
     ON_TABLE,
     Box2,
@@ -41,9 +42,10 @@ APPROACH = 0.03  # m of free travel before the object's bounding box
 POKE_DEPTH = 0.06  # m the finger is commanded into the object's space
 PUSH_DEPTH = 0.12
 POKE_HEIGHT = 0.7  # front/side pokes hit at this fraction of the object's height
-SETTLE_STEPS = 150  # after the motion (0.625 s)
+SETTLE_STEPS = 150  # at most, after the motion (0.625 s); less once the object is at rest
 RELEASE_GAP = 0.012  # m between B's top and A's bottom at release
-STACK_STEPS = 300  # after the release (1.25 s)
+STACK_STEPS = 300  # at most, after the release (1.25 s); less once both objects are at rest
+STACK_MIN_STEPS = 72  # at least (0.3 s): the released object needs that to fall and land
 JITTER = 0.002  # m, standard deviation of a poke's aim error
 RELEASE_JITTER = 0.006  # m, standard deviation of the release point's error (a real hand is not exact)
 
@@ -129,6 +131,11 @@ def _visible(position: np.ndarray) -> bool:
     return bool(abs(position[0]) < world.TABLE_HALF[0] and abs(position[1]) < world.TABLE_HALF[1] and position[2] > 0)
 
 
+def _horizontal_turn(cid: int, body: int) -> float:
+    _, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+    return math.hypot(omega[0], omega[1]) * world.TIME_STEP
+
+
 def _make_actuator(cid: int, action: str, start: np.ndarray) -> tuple[int, int]:
     """The moving body (finger sphere, or flat pusher) and the constraint that drives it."""
     if action == "push":
@@ -171,25 +178,41 @@ def _path_length(action: str, obj: SimObject) -> float:
     return APPROACH + (PUSH_DEPTH if action == "push" else POKE_DEPTH)
 
 
-def single(cid: int, action: str, obj: SimObject, rng: np.random.Generator) -> Interaction:
+Snapshot = Callable[[str], None]  # called with "before" and "after", e.g. to take pictures
+
+
+def _no_snapshot(_: str) -> None:
+    return None
+
+
+def single(
+    cid: int, action: str, obj: SimObject, rng: np.random.Generator, snapshot: Snapshot = _no_snapshot
+) -> Interaction:
     """Poke or push one object standing alone on the table."""
     world.reset(cid)
     body = world.spawn(cid, obj)
     start_pos, start_rot = _pose(cid, body)
     origin, direction = _finger_path(action, obj, rng)
     finger, constraint = _make_actuator(cid, action, origin)
+    snapshot("before")
     length = _path_length(action, obj)
     steps = max(1, math.ceil(length / (FINGER_SPEED * world.TIME_STEP)))
     turn, contact = 0.0, False
-    for k in range(1, steps + SETTLE_STEPS + 1):
-        if k <= steps:
-            target = origin + direction * length * k / steps
-            pb.changeConstraint(constraint, target.tolist(), physicsClientId=cid)
+    for k in range(1, steps + 1):
+        target = origin + direction * length * k / steps
+        pb.changeConstraint(constraint, target.tolist(), physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
-        _, omega = pb.getBaseVelocity(body, physicsClientId=cid)
-        turn += math.hypot(omega[0], omega[1]) * world.TIME_STEP
-        if not contact and k <= steps:
+        turn += _horizontal_turn(cid, body)
+        if not contact:
             contact = bool(pb.getContactPoints(finger, body, physicsClientId=cid))
+    taken = 0
+    while taken < SETTLE_STEPS:  # let it come to rest, still integrating how it turns
+        pb.stepSimulation(physicsClientId=cid)
+        turn += _horizontal_turn(cid, body)
+        taken += 1
+        if taken % world.REST_CHECK == 0 and world.at_rest(cid, body):
+            break
+    snapshot("after")
     end_pos, end_rot = _pose(cid, body)
     finger_end, _ = _pose(cid, finger)
     progress = float((finger_end - origin) @ direction / length)
@@ -216,7 +239,9 @@ def single(cid: int, action: str, obj: SimObject, rng: np.random.Generator) -> I
     return Interaction(action, obj.name, None, classify_single(motion), {k: round(v, 6) for k, v in details.items()})
 
 
-def stack(cid: int, above: SimObject, below: SimObject, rng: np.random.Generator) -> Interaction:
+def stack(
+    cid: int, above: SimObject, below: SimObject, rng: np.random.Generator, snapshot: Snapshot = _no_snapshot
+) -> Interaction:
     """Hold ``above`` level over ``below`` (centres aligned, small aim error), release it, let it settle."""
     table = world.reset(cid)
     lower = world.spawn(cid, below)
@@ -224,7 +249,9 @@ def stack(cid: int, above: SimObject, below: SimObject, rng: np.random.Generator
     upper = world.spawn(cid, above, xy=aim, bottom=below.height + RELEASE_GAP)
     start_below, _ = _pose(cid, lower)
     start_above, start_rot = _pose(cid, upper)
-    world.step(cid, STACK_STEPS)
+    snapshot("before")
+    world.settle(cid, [upper, lower], min_steps=STACK_MIN_STEPS, max_steps=STACK_STEPS)
+    snapshot("after")
     end_above, end_rot = _pose(cid, upper)
     end_below, _ = _pose(cid, lower)
     tilt = 0.0 if above.shape == "ball" else _tilt(above, start_rot, end_rot)
@@ -254,12 +281,21 @@ def stack(cid: int, above: SimObject, below: SimObject, rng: np.random.Generator
     )
 
 
-def perform(cid: int, action: str, obj: SimObject, other: SimObject | None, rng: np.random.Generator) -> Interaction:
+def perform(
+    cid: int,
+    action: str,
+    obj: SimObject,
+    other: SimObject | None,
+    rng: np.random.Generator,
+    snapshot: Snapshot = _no_snapshot,
+) -> Interaction:
     """Run one action. For ``stack``, ``obj`` is released above ``other``."""
     if action == "stack":
         if other is None:
-            raise UnknownAction("stack needs two objects")
-        return stack(cid, obj, other, rng)
+            raise UnknownAction("stack needs two objects: the one released above, then the one below")
+        return stack(cid, obj, other, rng, snapshot)
     if action not in SINGLE_ACTIONS:
         raise UnknownAction(f"unknown action '{action}'; choose from {', '.join(ACTIONS)}")
-    return single(cid, action, obj, rng)
+    if other is not None:
+        raise UnknownAction(f"{action} acts on one object, got two")
+    return single(cid, action, obj, rng, snapshot)

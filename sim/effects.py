@@ -111,6 +111,6 @@ def classify_stack(s: StackOutcome) -> str:
         and (b.contains_footprint(a) or (b.contains_point(*a.centre) and not s.above_on_table))
     ):
         return "inserted-in"
-    if s.touching and level and not s.above_on_table and b.contains_point(*a.centre, slack=0.0):
+    if s.touching and level and not sunk and not s.above_on_table and b.contains_point(*a.centre, slack=0.0):
         return "piled-up"
     return "tumbled-over"

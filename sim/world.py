@@ -14,8 +14,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import pybullet as pb
-
+from sim.bullet import pb
 from sim.objects import WALL, SimObject
 
 TIME_STEP = 1.0 / 240.0
@@ -177,3 +176,28 @@ def spawn(
 def step(cid: int, steps: int) -> None:
     for _ in range(steps):
         pb.stepSimulation(physicsClientId=cid)
+
+
+REST_SPEED = 2e-3  # m/s and rad/s: below this every body counts as at rest
+REST_CHECK = 24  # steps between rest checks (0.1 s)
+
+
+def settle(cid: int, bodies: list[int], min_steps: int, max_steps: int) -> int:
+    """Step until every body is at rest (checked every 0.1 s after ``min_steps``), at most ``max_steps``.
+
+    Most interactions are over long before the worst case, so this halves the
+    cost of a dataset without cutting short a slow topple. Returns the steps taken.
+    """
+    taken = 0
+    while taken < max_steps:
+        chunk = min(REST_CHECK, max_steps - taken)
+        step(cid, chunk)
+        taken += chunk
+        if taken >= min_steps and all(at_rest(cid, b) for b in bodies):
+            break
+    return taken
+
+
+def at_rest(cid: int, body: int) -> bool:
+    linear, angular = pb.getBaseVelocity(body, physicsClientId=cid)
+    return max(map(abs, (*linear, *angular))) < REST_SPEED

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -158,19 +158,68 @@ def import_file(
         except StopIteration:
             raise ImportRejected(path, [(0, "the file is empty")]) from None
         names, extras = _header(path, raw_header, target)
-        with conn.transaction():
-            conn.execute("DROP TABLE IF EXISTS pg_temp.roar_import_stage, pg_temp.roar_import_problem")
-            _stage(conn, names, _rows(reader, len(names), path))
-            errors = _validate(conn, target, names, extras, source)
-            if errors:
-                total = conn.execute("SELECT count(*) FROM roar_import_problem").fetchone()[0]
-                raise ImportRejected(path, errors, more=total - len(errors))
-            try:
-                rows = _insert(conn, target, names, extras, source)
-            except psycopg.Error as exc:
-                message = exc.diag.message_primary or str(exc)
-                raise ImportRejected(path, [(0, f"database rejected the rows: {message}")]) from exc
+        rows = _load(conn, target, names, extras, source, _rows(reader, len(names), path), path)
     return ImportResult(table=f"roar.{target.table}", rows=rows)
+
+
+def import_records(
+    conn: psycopg.Connection,
+    records: Sequence[Mapping[str, object]],
+    into: str,
+    source: str = "observed",
+    label: str = "record",
+) -> ImportResult:
+    """Rows already in memory (the simulator, the REST API), through the same checks and upsert as a file.
+
+    Column names are the records' keys; None and "" are NULL. A rejection
+    numbers the records from 1 (``label:N: reason``).
+    """
+    if into not in TARGETS:
+        raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
+    if source not in SOURCES:
+        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
+    target = TARGETS[into]
+    where = Path(label)
+    if not records:
+        return ImportResult(table=f"roar.{target.table}", rows=0)
+    raw = list(dict.fromkeys(key for record in records for key in record))
+    names, extras = _header(where, raw, target)
+    staged = ([str(number), *(_text(record.get(key)) for key in raw)] for number, record in enumerate(records, 1))
+    rows = _load(conn, target, names, extras, source, staged, where)
+    return ImportResult(table=f"roar.{target.table}", rows=rows)
+
+
+def _text(value: object) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    text = str(value).strip()
+    return text or None
+
+
+def _load(
+    conn: psycopg.Connection,
+    target: Target,
+    names: list[str],
+    extras: list[str],
+    source: str,
+    rows: Iterator[list[str | None]],
+    where: Path,
+) -> int:
+    """Stage, validate and upsert in one transaction; raise ImportRejected (nothing written) on any problem."""
+    with conn.transaction():
+        conn.execute("DROP TABLE IF EXISTS pg_temp.roar_import_stage, pg_temp.roar_import_problem")
+        _stage(conn, names, rows)
+        errors = _validate(conn, target, names, extras, source)
+        if errors:
+            total = conn.execute("SELECT count(*) FROM roar_import_problem").fetchone()[0]
+            raise ImportRejected(where, errors, more=total - len(errors))
+        try:
+            return _insert(conn, target, names, extras, source)
+        except psycopg.Error as exc:
+            message = exc.diag.message_primary or str(exc)
+            raise ImportRejected(where, [(0, f"database rejected the rows: {message}")]) from exc
 
 
 class _CountingReader(io.TextIOBase):

@@ -1,0 +1,110 @@
+"""The seed's active-learning experiment with real physics: which pair should the robot try next?
+
+Start from a few random interactions; at every step fit Knowledge
+Propagation on what has been tried, measure its accuracy on every untried
+cell of the full simulated matrix, then try the ``batch`` untried pairs the
+learner is least sure about (``active``) or random ones (``random``),
+simulating each of them. The learner runs in this process: the learning
+loop's ``roar.suggestion`` lags one refit behind every batch, which would
+make the curve measure the worker's latency rather than the strategy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from roar.learners import KnowledgePropagation
+
+Pair = tuple[str, str]  # (object below, object released above), as in roar.interaction
+STRATEGIES = ("random", "active")
+
+
+@dataclass
+class Curve:
+    """Accuracy on the untried cells after each batch of tried ones."""
+
+    strategy: str
+    tried: list[int] = field(default_factory=list)
+    accuracy: list[float] = field(default_factory=list)
+
+
+def explore(
+    truth: Mapping[Pair, str],
+    strategy: str,
+    budget: int,
+    simulate: Callable[[list[Pair]], list[str]],
+    batch: int = 10,
+    initial: int = 20,
+    seed: int = 0,
+    features: Mapping[str, Sequence[float]] | None = None,
+    on_step: Callable[[Curve, list[tuple[Pair, str]]], None] | None = None,
+) -> Curve:
+    """Spend ``budget`` simulated interactions (beyond ``initial`` random ones) choosing pairs by ``strategy``."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy '{strategy}' (choose {', '.join(STRATEGIES)})")
+    if budget < 1:
+        raise ValueError("the budget must be at least one interaction")
+    if batch < 1:
+        raise ValueError("the batch must be at least one interaction")
+    pairs = sorted(truth)
+    if initial < 2 or initial + budget > len(pairs):
+        raise ValueError(f"initial + budget must be between 2 and the {len(pairs)} pairs of the matrix")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(pairs))
+    tried: dict[Pair, str] = {}
+    first = [pairs[i] for i in order[:initial]]
+    tried.update(zip(first, simulate(first), strict=True))
+    curve = Curve(strategy)
+    if on_step:
+        on_step(curve, list(tried.items()))
+    spent = 0
+    while True:
+        untried = [p for p in pairs if p not in tried]
+        model = _fit(tried, features, seed)
+        predicted = model.predict(np.array(untried, dtype=object)) if model else [None] * len(untried)
+        curve.tried.append(len(tried))
+        curve.accuracy.append(float(np.mean([p == truth[c] for p, c in zip(predicted, untried, strict=True)])))
+        if spent >= budget:
+            return curve
+        size = min(batch, budget - spent)
+        if strategy == "active" and model is not None:
+            chosen = [tuple(p) for p in model.suggest(size, candidates=untried)]
+        else:
+            chosen = [untried[i] for i in rng.choice(len(untried), size=size, replace=False)]
+        results = list(zip(chosen, simulate(chosen), strict=True))
+        tried.update(results)
+        spent += size
+        if on_step:
+            on_step(curve, results)
+
+
+def _fit(tried: Mapping[Pair, str], features, seed: int) -> KnowledgePropagation | None:
+    if len(set(tried.values())) < 2:
+        return None  # one category seen so far: nothing to discriminate yet
+    model = KnowledgePropagation(random_state=seed)
+    return model.fit(
+        np.array(list(tried), dtype=object), list(tried.values()), row_features=features, col_features=features
+    )
+
+
+def plot(curves: Sequence[Curve], out: Path, title: str, cells: int) -> None:
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for curve in curves:
+        axis.plot(np.array(curve.tried) / cells * 100, curve.accuracy, marker=".", label=curve.strategy)
+    axis.set_xlabel("pairs tried (% of the matrix)")
+    axis.set_ylabel("accuracy on untried pairs")
+    axis.set_title(title)
+    axis.grid(alpha=0.3)
+    axis.legend()
+    figure.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=110)
+    plt.close(figure)
