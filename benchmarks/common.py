@@ -49,10 +49,10 @@ def mean_std(values: Sequence[float], digits: int = 3) -> str:
     return f"{a.mean():.{digits}f} ± {a.std():.{digits}f}"
 
 
-def record(name: str, markdown: str) -> None:
-    """Replace the section ``name`` of docs/benchmarks.md (appending it when new)."""
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
+def record(name: str, markdown: str, doc: Path = DOC) -> None:
+    """Replace the section ``name`` of ``doc`` (docs/benchmarks.md; appended when new)."""
+    text = doc.read_text() if doc.exists() else "# Benchmarks\n"
     block = f"<!-- {name}:begin -->\n{markdown.strip()}\n<!-- {name}:end -->"
     pattern = re.compile(rf"<!-- {re.escape(name)}:begin -->.*?<!-- {re.escape(name)}:end -->", re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
-    DOC.write_text(text)
+    doc.write_text(text)

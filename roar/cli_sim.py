@@ -17,7 +17,8 @@ from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import migrate
 from roar.db.importer import ImportRejected, import_records
-from sim import actions, dataset, explore, objects, render
+from sim import objects
+from sim.effects import ACTIONS
 
 sim_app = typer.Typer(
     help="Simulate poke, push and stack interactions with pybullet (headless) and store them in ROAR.",
@@ -79,8 +80,8 @@ def objects_command(
 def run_command(
     objects_spec: ObjectsOption = "all",
     actions_spec: Annotated[
-        str, typer.Option("--actions", help=f"Comma-separated, from: {', '.join(actions.ACTIONS)}.")
-    ] = ",".join(actions.ACTIONS),
+        str, typer.Option("--actions", help=f"Comma-separated, from: {', '.join(ACTIONS)}.")
+    ] = ",".join(ACTIONS),
     seed: SeedOption = 0,
     workers: WorkersOption = 0,
     out_file: Annotated[
@@ -100,6 +101,8 @@ def run_command(
     the one below and other_object the one released onto it. Re-running with
     the same seed writes the same rows again, without duplicates.
     """
+    from sim import actions, dataset
+
     chosen = _objects(objects_spec)
     workers = workers or os.cpu_count() or 1
     try:
@@ -178,6 +181,8 @@ def explore_command(
     step's accuracy is measured on all untried pairs. Prints the curve and
     saves it as a PNG.
     """
+    from sim import dataset, explore
+
     if action != "stack":
         raise fail(f"explore needs a paired action; '{action}' is not one (use stack)", 2)
     strategies = list(explore.STRATEGIES) if strategy == "both" else [strategy]
@@ -196,7 +201,7 @@ def explore_command(
     features = {name: list(v.values()) for name, v in dataset.observe_all(chosen, seed, False, workers)}
     conn = _connect_client() if store else None
 
-    def simulate(pairs: list[explore.Pair]) -> list[str]:
+    def simulate(pairs: list[tuple[str, str]]) -> list[str]:
         done = list(dataset.simulate([dataset.Task("stack", above, below) for below, above in pairs], seed, 1))
         if conn is not None:
             import_records(conn, [i.row() for i in done], "interaction", "sim", label="interaction")
@@ -227,7 +232,9 @@ def explore_command(
     out.print(f"learning curve saved to {out_file}")
 
 
-def _truth(path: Path | None, tasks: list[dataset.Task], seed: int, workers: int) -> dict[explore.Pair, str]:
+def _truth(path: Path | None, tasks: list, seed: int, workers: int) -> dict[tuple[str, str], str]:
+    from sim import dataset
+
     wanted = {(t.below, t.above) for t in tasks}
     if path is not None:
         if not path.is_file():
@@ -250,7 +257,7 @@ def _truth(path: Path | None, tasks: list[dataset.Task], seed: int, workers: int
 
 @sim_app.command("render")
 def render_command(
-    action: Annotated[str, typer.Option("--action", help=f"One of {', '.join(actions.ACTIONS)}.")],
+    action: Annotated[str, typer.Option("--action", help=f"One of {', '.join(ACTIONS)}.")],
     objects_spec: Annotated[
         str, typer.Option("--objects", help="One object, or for stack: the released one, then the one below.")
     ],
@@ -258,6 +265,8 @@ def render_command(
     seed: SeedOption = 0,
 ) -> None:
     """Save before/after pictures of one interaction, and print its effect."""
+    from sim import actions, render
+
     chosen = _objects(objects_spec)
     try:
         result = render.render(action, chosen, out_file, seed)

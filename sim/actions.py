@@ -21,7 +21,9 @@ import numpy as np
 from sim import world
 from sim.bullet import pb
 from sim.effects import (
+    ACTIONS,
     ON_TABLE,
+    SINGLE_ACTIONS,
     Box2,
     SingleMotion,
     StackOutcome,
@@ -29,9 +31,6 @@ from sim.effects import (
     classify_stack,
 )
 from sim.objects import SimObject
-
-SINGLE_ACTIONS = ("front-poke", "side-poke", "top-poke", "push")
-ACTIONS = (*SINGLE_ACTIONS, "stack")
 
 FINGER_RADIUS = 0.008
 FINGER_SPEED = 0.2  # m/s

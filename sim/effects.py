@@ -32,6 +32,8 @@ B_KNOCKED = 0.03  # m: the lower object moving this far means the stack fell apa
 LEVEL_TILT = 30.0  # degrees: a covering or piled-up object sits (nearly) level
 ON_TABLE = 0.004  # m: an object whose bottom is this close to the table top touches it
 
+SINGLE_ACTIONS = ("front-poke", "side-poke", "top-poke", "push")
+ACTIONS = (*SINGLE_ACTIONS, "stack")
 POKE_EFFECTS = ("pushed", "rolled", "toppled", "resisted", "nothing")
 STACK_EFFECTS = ("piled-up", "inserted-in", "covered", "tumbled-over")
 
