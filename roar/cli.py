@@ -289,6 +289,76 @@ def demo_command() -> None:
     out.print('Connect with psql:  roar db psql   (or: psql "$(roar db url)")')
 
 
+# ------------------------------------------------------------------ HTTP
+apikey_app = typer.Typer(help="Create, list and revoke API keys (writes through the REST API need one).")
+app.add_typer(apikey_app, name="apikey")
+
+
+@app.command("api")
+def api_command(
+    host: Annotated[str | None, typer.Option("--host", help="Listen address (default ROAR_API_HOST).")] = None,
+    port: Annotated[int | None, typer.Option("--port", help="Port (default ROAR_API_PORT, 8000).")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Processes (ROAR_API_WORKERS).")] = None,
+) -> None:
+    """Serve the REST API (FastAPI + uvicorn); OpenAPI docs at /docs."""
+    import uvicorn
+
+    settings = load_settings()
+    _ensure_migrated(settings)
+    host, port = host or settings.api_host, port or settings.api_port
+    out.print(f"ROAR API on http://{host}:{port}/v1  (docs: http://{host}:{port}/docs)")
+    uvicorn.run(
+        "roar.api:create_app",
+        factory=True,
+        host=host,
+        port=port,
+        workers=workers or settings.api_workers,
+        log_level="info",
+    )
+
+
+@apikey_app.command("create")
+def apikey_create(name: Annotated[str, typer.Option("--name", help="Who or what the key is for.")]) -> None:
+    """Create a key; it is printed once, as the last line, and stored only as a digest."""
+    from roar.db import apikeys
+
+    settings = load_settings()
+    _ensure_migrated(settings)
+    with dbconnect.connect(settings, "owner") as conn:
+        try:
+            key = apikeys.create(conn, name)
+        except ValueError as exc:
+            raise fail(str(exc), 2) from exc
+    err.print(f"created API key for '{name}'; send it as the X-API-Key header. It is not shown again:")
+    print(key)
+
+
+@apikey_app.command("list")
+def apikey_list() -> None:
+    """List keys (id, name, created, revoked); secrets are never shown."""
+    from roar.db import apikeys
+
+    settings = load_settings()
+    with dbconnect.connect(settings, "owner") as conn:
+        keys = apikeys.list_keys(conn)
+    view = Table("id", "name", "created", "revoked", title="API keys")
+    for key in keys:
+        view.add_row(key.id, key.name, f"{key.created_at:%Y-%m-%d %H:%M}", f"{key.revoked_at or ''}")
+    out.print(view)
+
+
+@apikey_app.command("revoke")
+def apikey_revoke(key_id: Annotated[str, typer.Argument(help="The key's id (the 12 hex digits after roar_).")]) -> None:
+    """Revoke a key: requests with it get 403 from now on."""
+    from roar.db import apikeys
+
+    settings = load_settings()
+    with dbconnect.connect(settings, "owner") as conn:
+        if not apikeys.revoke(conn, key_id):
+            raise fail(f"no live key with id '{key_id}'", 2)
+    out.print(f"revoked {key_id}")
+
+
 def main() -> None:
     try:
         app()

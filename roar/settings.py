@@ -63,6 +63,17 @@ class Settings(BaseSettings):
         default=0.0, description="Testing knob: seconds to sleep between fitting and writing a refit."
     )
 
+    api_host: str = Field(default="127.0.0.1", description="Address `roar api` listens on.")
+    api_port: int = Field(default=8000, description="Port `roar api` listens on.")
+    api_workers: int = Field(default=1, description="uvicorn worker processes of `roar api`.")
+    api_read_key_required: bool = Field(
+        default=False, description="Also require an X-API-Key for reads (writes always need one)."
+    )
+    api_max_rows: int = Field(default=100_000, description="Most observations in one POST /v1/observations.")
+    api_max_body_bytes: int = Field(default=16 * 2**20, description="Largest request body accepted (413 beyond).")
+    api_page_limit: int = Field(default=1000, description="Largest page a list endpoint returns.")
+    api_pool_size: int = Field(default=8, description="Database connections held by each API process.")
+
     @property
     def embedded(self) -> bool:
         """True when ROAR manages its own PostgreSQL (no ROAR_DATABASE_URL given)."""

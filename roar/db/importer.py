@@ -124,6 +124,8 @@ def _rows(reader: Iterator[list[str]], width: int, path: Path) -> Iterator[list[
             continue
         if len(record) != width:
             raise ImportRejected(path, [(number, f"expected {width} fields, found {len(record)}")])
+        if any("\x00" in cell for cell in record):
+            raise ImportRejected(path, [(number, "a field contains a NUL character")])
         yield [str(number), *[(cell.strip() or None) for cell in record]]
 
 
@@ -184,8 +186,13 @@ def import_records(
         return ImportResult(table=f"roar.{target.table}", rows=0)
     raw = list(dict.fromkeys(key for record in records for key in record))
     names, extras = _header(where, raw, target)
-    staged = ([str(number), *(_text(record.get(key)) for key in raw)] for number, record in enumerate(records, 1))
-    rows = _load(conn, target, names, extras, source, staged, where)
+    staged = []
+    for number, record in enumerate(records, 1):
+        try:
+            staged.append([str(number), *(_text(record.get(key)) for key in raw)])
+        except ValueError as exc:
+            raise ImportRejected(where, [(number, str(exc))]) from None
+    rows = _load(conn, target, names, extras, source, iter(staged), where)
     return ImportResult(table=f"roar.{target.table}", rows=rows)
 
 
@@ -195,6 +202,8 @@ def _text(value: object) -> str | None:
     if isinstance(value, bool):
         return "true" if value else "false"
     text = str(value).strip()
+    if "\x00" in text:
+        raise ValueError("a value contains a NUL character, which PostgreSQL text cannot hold")
     return text or None
 
 

@@ -1,0 +1,202 @@
+"""Request and response bodies of the REST API (pydantic v2), so the OpenAPI schema documents them."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+# names are text: no control characters (PostgreSQL text cannot even hold NUL)
+Name = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$")
+]
+Confidence = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Source = Literal["observed", "mined", "planner", "sim"]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)  # no silent coercion: false is not 0.0
+
+
+# ------------------------------------------------------------------ reads
+class Evidence(BaseModel):
+    """ROAR's answer for one cell, with where it came from."""
+
+    action: str
+    role: str | None
+    relation: bool | None = None
+    p_true: float | None = Field(None, description="Probability that the object affords the action in the role.")
+    confidence: float | None = None
+    provenance: Literal["observed", "predicted", "missing"]
+    source: str | None = Field(None, description="observed, mined, planner, sim, mixed, or predicted.")
+    model_run: int | None = Field(None, description="The learner run that predicted it (predicted cells only).")
+
+
+class Affordance(Evidence):
+    object: str
+
+
+class Feature(BaseModel):
+    feature: str
+    relation: bool | None
+    value: float | None
+    confidence: float | None
+    provenance: Literal["observed", "predicted"]
+    source: str
+    model_run: int | None
+
+
+class ObjectSummary(BaseModel):
+    name: str
+    description: str | None
+    affordances: int
+    features: int
+
+
+class ObjectPage(BaseModel):
+    total: int
+    objects: list[ObjectSummary]
+
+
+class ObjectDetail(BaseModel):
+    name: str
+    description: str | None
+    affordances: list[Affordance]
+    features: list[Feature]
+
+
+class Interaction(BaseModel):
+    action: str
+    object: str
+    other_object: str | None
+    effect: str
+    confidence: float | None
+    provenance: Literal["observed", "predicted"]
+    source: str
+    model_run: int | None
+    details: dict[str, Any] | None
+
+
+class TableFreshness(BaseModel):
+    table_name: str
+    pending_changes: int = Field(..., description="Observations committed since the last finished run.")
+    oldest_pending: datetime | None = None
+    last_run: int | None = None
+    last_learner: str | None = None
+    last_finished_at: datetime | None = None
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: Literal["ok"]
+    migrations: Literal["current", "behind"]
+    freshness: list[TableFreshness]
+
+
+class Suggestion(BaseModel):
+    table_name: str
+    model_run: int
+    rank: int
+    cell: dict[str, Any]
+    predicted: Any
+    confidence: float | None
+
+
+class ModelRun(BaseModel):
+    id: int
+    table_name: str
+    learner: str
+    status: str
+    started_at: datetime
+    finished_at: datetime | None
+    rows_trained: int | None
+    cells_predicted: int | None
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+
+
+# ------------------------------------------------------------------ writes
+class ActionObjectObservation(Strict):
+    kind: Literal["action_object"]
+    action: Name
+    role: Name | None = None
+    object: Name
+    relation: bool | None = Field(..., description="true / false, or null for a cell ROAR should fill.")
+    confidence: Confidence | None = None
+    source: Source = "observed"
+
+
+class ObjectFeatureObservation(Strict):
+    kind: Literal["object_feature"]
+    object: Name
+    feature: Name
+    relation: bool | None = None
+    value: Annotated[float, Field(allow_inf_nan=False)] | None = None
+    confidence: Confidence | None = None
+    source: Source = "observed"
+
+
+class InteractionObservation(Strict):
+    kind: Literal["interaction"]
+    action: Name
+    object: Name
+    other_object: Name | None = None
+    effect: Name | None = Field(..., description="The effect category, or null for a cell ROAR should fill.")
+    confidence: Confidence | None = None
+    source: Source = "observed"
+
+
+Observation = Annotated[
+    ActionObjectObservation | ObjectFeatureObservation | InteractionObservation, Field(discriminator="kind")
+]
+
+
+class ObservationBatch(Strict):
+    observations: list[Observation] = Field(..., min_length=1)
+
+
+class Written(BaseModel):
+    written: dict[str, int] = Field(..., description="Rows written per table.")
+
+
+class RowError(BaseModel):
+    row: int = Field(..., description="Index of the observation in the request (from 0).")
+    message: str
+
+
+class Rejected(BaseModel):
+    detail: str
+    errors: list[RowError]
+
+
+# ------------------------------------------------------------------ replacement
+class Requirement(Strict):
+    action: Name
+    role: Name | None = None
+
+
+class ReplacementQuery(Strict):
+    missing: Name = Field(..., description="The object the plan needs but the scene lacks.")
+    required: list[Requirement] | None = Field(
+        None, description="Affordances the stand-in must have; omitted: the missing object's own known affordances."
+    )
+    candidates: list[Name] | None = Field(
+        None, max_length=1000, description="Objects present in the scene; omitted: every known object."
+    )
+    min_confidence: Confidence = 0.5
+
+
+class Replacement(BaseModel):
+    object: str
+    probability: float = Field(..., description="Probability that all required affordances hold.")
+    similarity: float = Field(..., description="Agreement with the missing object's observed affordances.")
+    evidence: list[Evidence]
+
+
+class ReplacementAnswer(BaseModel):
+    missing: str
+    required: list[Requirement]
+    replacements: list[Replacement]
+    reason: str | None = None
+    unknown_candidates: list[str] = Field(default_factory=list, description="Candidates ROAR knows nothing about.")

@@ -1,0 +1,183 @@
+"""Read queries behind the REST API, as async functions on a psycopg AsyncConnection.
+
+Every query is parameterized; names are normalised the way the database
+normalises them (``roar.normalize_name``) so ``"Banana "`` finds ``banana``.
+Rows come back as dicts (the connection's row factory is ``dict_row``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from psycopg import AsyncConnection
+
+from roar.db.sqltext import norm
+
+Row = dict[str, Any]
+EVIDENCE_COLUMNS = "object, action, role, relation, confidence, p_true, provenance, source, model_run"
+
+
+async def _all(conn: AsyncConnection, query: str, params: Sequence[Any] = ()) -> list[Row]:
+    cur = await conn.execute(query, params)
+    return await cur.fetchall()
+
+
+async def _one(conn: AsyncConnection, query: str, params: Sequence[Any] = ()) -> Row | None:
+    cur = await conn.execute(query, params)
+    return await cur.fetchone()
+
+
+async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[str]) -> list[str]:
+    """The names (normalised) that are not in roar.object / roar.action."""
+    if registry not in ("object", "action"):
+        raise ValueError(registry)
+    wanted = list(dict.fromkeys(norm(n) for n in names))
+    rows = await _all(conn, f"SELECT name FROM roar.{registry} WHERE name = ANY(%s)", (wanted,))
+    known = {r["name"] for r in rows}
+    return [n for n in wanted if n not in known]
+
+
+async def action_roles(conn: AsyncConnection, names: Sequence[str]) -> dict[str, list[str]]:
+    rows = await _all(conn, "SELECT name, roles FROM roar.action WHERE name = ANY(%s)", ([norm(n) for n in names],))
+    return {r["name"]: list(r["roles"]) for r in rows}
+
+
+async def freshness(conn: AsyncConnection) -> list[Row]:
+    return await _all(conn, "SELECT * FROM roar.freshness ORDER BY table_name")
+
+
+async def list_objects(conn: AsyncConnection, limit: int, offset: int) -> tuple[int, list[Row]]:
+    total = await _one(conn, "SELECT count(*) AS n FROM roar.object")
+    rows = await _all(
+        conn,
+        "SELECT o.name, o.description, "
+        "(SELECT count(*) FROM roar.affordance a WHERE a.object = o.name AND a.relation IS NOT NULL) AS affordances, "
+        "(SELECT count(DISTINCT f.feature) FROM roar.object_feature f WHERE f.object = o.name) AS features "
+        "FROM roar.object o ORDER BY o.name LIMIT %s OFFSET %s",
+        (limit, offset),
+    )
+    return (total or {"n": 0})["n"], rows
+
+
+async def object_detail(conn: AsyncConnection, name: str) -> Row | None:
+    found = await _one(conn, "SELECT name, description FROM roar.object WHERE name = %s", (norm(name),))
+    if found is None:
+        return None
+    found["affordances"] = await _all(
+        conn,
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = %s AND relation IS NOT NULL "
+        "ORDER BY action, role NULLS FIRST",
+        (found["name"],),
+    )
+    found["features"] = await _all(
+        conn,
+        "SELECT DISTINCT ON (feature) feature, relation, value, confidence, "
+        "CASE WHEN source = 'predicted' THEN 'predicted' ELSE 'observed' END AS provenance, source, model_run "
+        "FROM roar.object_feature WHERE object = %s AND (relation IS NOT NULL OR value IS NOT NULL) "
+        "ORDER BY feature, (source = 'predicted'), updated_at DESC",
+        (found["name"],),
+    )
+    return found
+
+
+async def affordances(
+    conn: AsyncConnection,
+    object_name: str | None,
+    action: str | None,
+    role: str | None,
+    min_confidence: float,
+    limit: int,
+    offset: int,
+) -> list[Row]:
+    return await _all(
+        conn,
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance "
+        "WHERE relation IS NOT NULL AND confidence >= %s "
+        "AND (%s::text IS NULL OR object = %s) AND (%s::text IS NULL OR action = %s) "
+        "AND (%s::text IS NULL OR role = %s) "
+        "ORDER BY object, action, role NULLS FIRST LIMIT %s OFFSET %s",
+        (min_confidence, *_twice(object_name), *_twice(action), *_twice(role), limit, offset),
+    )
+
+
+async def interactions(
+    conn: AsyncConnection,
+    action: str | None,
+    object_name: str | None,
+    other_object: str | None,
+    limit: int,
+    offset: int,
+) -> list[Row]:
+    """One answer per cell: an observation (the most recent) wins over the prediction."""
+    return await _all(
+        conn,
+        "SELECT DISTINCT ON (action, object, other_object) action, object, other_object, effect, confidence, "
+        "CASE WHEN source = 'predicted' THEN 'predicted' ELSE 'observed' END AS provenance, source, model_run, "
+        "details FROM roar.interaction WHERE effect IS NOT NULL "
+        "AND (%s::text IS NULL OR action = %s) AND (%s::text IS NULL OR object = %s) "
+        "AND (%s::text IS NULL OR other_object = %s) "
+        "ORDER BY action, object, other_object NULLS FIRST, (source = 'predicted'), updated_at DESC "
+        "LIMIT %s OFFSET %s",
+        (*_twice(action), *_twice(object_name), *_twice(other_object), limit, offset),
+    )
+
+
+def _twice(value: str | None) -> tuple[str | None, str | None]:
+    cleaned = norm(value) if value is not None else None
+    return cleaned, cleaned
+
+
+async def suggestions(conn: AsyncConnection, table: str | None, n: int) -> list[Row]:
+    return await _all(
+        conn,
+        "SELECT table_name, model_run, rank, cell, predicted, confidence FROM roar.suggestion "
+        "WHERE %s::text IS NULL OR table_name = %s ORDER BY table_name, rank LIMIT %s",
+        (table, table, n),
+    )
+
+
+async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> list[Row]:
+    return await _all(
+        conn,
+        "SELECT id, table_name, learner, status, started_at, finished_at, rows_trained, cells_predicted, "
+        "params, metrics FROM roar.model_run WHERE %s::text IS NULL OR table_name = %s ORDER BY id DESC LIMIT %s",
+        (table, table, limit),
+    )
+
+
+async def affordance_cells(
+    conn: AsyncConnection, objects: Sequence[str], cells: Sequence[tuple[str, str | None]]
+) -> list[Row]:
+    """The consolidated answer (roar.affordance) of each object for each (action, role)."""
+    if not objects or not cells:
+        return []
+    return await _all(
+        conn,
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) "
+        "AND (action, coalesce(role, '')) IN (SELECT * FROM unnest(%s::text[], %s::text[]))",
+        ([norm(o) for o in objects], [norm(a) for a, _ in cells], [norm(r) if r else "" for _, r in cells]),
+    )
+
+
+async def known_affordances(conn: AsyncConnection, name: str) -> list[Row]:
+    """What ROAR believes an object affords (relation true), observed or predicted."""
+    return await _all(
+        conn,
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = %s AND relation ORDER BY action, role",
+        (norm(name),),
+    )
+
+
+async def observed_cells(conn: AsyncConnection, name: str) -> list[Row]:
+    """An object's observed affordance cells (true or false): its profile for similarity."""
+    return await _all(
+        conn,
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = %s AND provenance = 'observed'",
+        (norm(name),),
+    )
+
+
+async def all_objects(conn: AsyncConnection, limit: int) -> list[str]:
+    rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name LIMIT %s", (limit,))
+    return [r["name"] for r in rows]
