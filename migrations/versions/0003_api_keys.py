@@ -1,4 +1,4 @@
-"""API keys for the REST interface.
+"""API keys for the REST interface, and the index its lookups need.
 
 Revision ID: 0003
 Revises: 0002
@@ -9,6 +9,10 @@ A key is ``roar_<id>_<secret>``; only the SHA-256 of the secret is stored
 nothing to brute-force). The API connects as roar_client and may not read
 the table; ``roar.api_key_digest(id)`` hands it the digest of one live key,
 which the API compares with ``hmac.compare_digest`` (constant time).
+
+``action_object (object, action, role)`` replaces the index on ``object``
+alone: a replacement query asks for a few actions of 50 objects, and the
+wider index halves its time (the unique constraint leads with action).
 """
 
 from __future__ import annotations
@@ -38,6 +42,9 @@ LANGUAGE sql STABLE SECURITY DEFINER SET search_path = pg_catalog, pg_temp AS $$
 $$;
 COMMENT ON FUNCTION roar.api_key_digest(text) IS 'Digest of a live key, for a constant-time comparison by the API.';
 REVOKE ALL ON FUNCTION roar.api_key_digest(text) FROM PUBLIC;
+
+CREATE INDEX action_object_lookup ON roar.action_object (object, action, role);
+DROP INDEX roar.action_object_object;
 GRANT EXECUTE ON FUNCTION roar.api_key_digest(text) TO roar_client;
 
 RESET ROLE;
@@ -48,6 +55,8 @@ GRANT SELECT ON alembic_version TO roar_client;
 DOWNGRADE = """
 REVOKE SELECT ON alembic_version FROM roar_client;
 SET LOCAL ROLE roar_owner;
+CREATE INDEX action_object_object ON roar.action_object (object);
+DROP INDEX roar.action_object_lookup;
 DROP FUNCTION roar.api_key_digest(text);
 DROP TABLE roar.api_key;
 RESET ROLE;

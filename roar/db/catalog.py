@@ -152,11 +152,13 @@ async def affordance_cells(
     """The consolidated answer (roar.affordance) of each object for each (action, role)."""
     if not objects or not cells:
         return []
+    actions = list(dict.fromkeys(norm(a) for a, _ in cells))
+    # action = ANY(...) filters on a grouping column of the view, so PostgreSQL applies it before aggregating
     return await _all(
         conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) "
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND action = ANY(%s) "
         "AND (action, coalesce(role, '')) IN (SELECT * FROM unnest(%s::text[], %s::text[]))",
-        ([norm(o) for o in objects], [norm(a) for a, _ in cells], [norm(r) if r else "" for _, r in cells]),
+        ([norm(o) for o in objects], actions, [norm(a) for a, _ in cells], [norm(r) if r else "" for _, r in cells]),
     )
 
 

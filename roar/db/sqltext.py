@@ -7,6 +7,7 @@ anything is written.
 
 from __future__ import annotations
 
+import functools
 import re
 
 BOOLEAN_TRUE = "'t', 'true', 'yes', 'y', '1', 'on'"
@@ -16,8 +17,9 @@ NUMBER_PATTERN = r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$"
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")
 
 
+@functools.lru_cache(maxsize=65_536)
 def norm(name: str) -> str:
-    """Python twin of ``roar.normalize_name``: trimmed, lower case, single spaces."""
+    """Python twin of ``roar.normalize_name``: trimmed, lower case, single spaces (cached: names repeat)."""
     return re.sub(r"\s+", " ", name.strip().lower())
 
 

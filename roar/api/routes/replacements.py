@@ -61,8 +61,9 @@ async def replacements(query: ReplacementQuery, conn: Conn) -> ReplacementAnswer
 
 
 async def _check_roles(conn, required: list[tuple[str, str | None]]) -> None:
-    await ensure_known(conn, "action", [a for a, _ in required])
     roles = await catalog.action_roles(conn, [a for a, _ in required])
+    if unknown := [a for a, _ in required if a not in roles]:
+        raise HTTPException(404, f"unknown action '{unknown[0]}'")
     for action, role in required:
         if role is not None and role not in roles[action]:
             declared = ", ".join(roles[action]) or "none"
