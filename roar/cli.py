@@ -16,6 +16,7 @@ import typer
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from roar.cli_plan import plan_command
 from roar.cli_sim import sim_app
 from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
@@ -36,6 +37,7 @@ app = typer.Typer(
 db_app = typer.Typer(help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 app.add_typer(sim_app, name="sim")
+app.command("plan")(plan_command)
 
 
 RoleOption = Annotated[
@@ -134,8 +136,11 @@ def migrate_command(
 # ------------------------------------------------------------------ data
 @app.command("import")
 def import_command(
-    file: Annotated[Path, typer.Argument(help="CSV or TSV file; the header names the columns.")],
-    into: Annotated[str, typer.Option("--into", help=f"Target table: {', '.join(TARGETS)}.")],
+    file: Annotated[Path, typer.Argument(help="CSV or TSV file; the header names the columns. Or: domain.")],
+    problem: Annotated[
+        Path | None, typer.Argument(help="With `roar import domain`: a problem file in PKS notation.")
+    ] = None,
+    into: Annotated[str | None, typer.Option("--into", help=f"Target table: {', '.join(TARGETS)}.")] = None,
     source: Annotated[str, typer.Option("--source", help="Provenance: observed, mined, planner or sim.")] = "observed",
 ) -> None:
     """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
@@ -145,8 +150,18 @@ def import_command(
     (or score), predicate. object_feature: object, feature, relation or value,
     confidence. interaction: action, object, other_object, effect, confidence,
     and any further numeric columns (kept in details).
+
+    `roar import domain PROBLEM` instead stores a planning problem's affordance
+    facts (K(cutWith(knife)), K(!cutObj(spoon)) ...) as observations with
+    source 'planner', through the predicate mapping in roar.predicate.
     """
     settings = load_settings()
+    if str(file) == "domain":
+        return _import_domain(settings, problem)
+    if problem is not None:
+        raise fail(f"unexpected argument {problem} (did you mean `roar import domain {problem}`?)", 2)
+    if into is None:
+        raise fail("--into is required: action_object, object_feature or interaction", 2)
     if into not in TARGETS:
         raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
     if not file.is_file():
@@ -173,6 +188,28 @@ def import_command(
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
     out.print(f"imported {result.rows} rows into {result.table}")
+
+
+def _import_domain(settings: Settings, problem: Path | None) -> None:
+    from roar.db.planning import predicate_map
+    from roar.planning.affordances import import_problem_facts
+    from roar.planning.language import PlanningSyntaxError, load_problem
+
+    if problem is None:
+        raise fail("usage: roar import domain PROBLEM_FILE", 2)
+    if not problem.is_file():
+        raise fail(f"no such file: {problem}", 2)
+    try:
+        task = load_problem(problem)
+    except PlanningSyntaxError as exc:
+        raise fail(str(exc), 2) from exc
+    _ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        try:
+            result = import_problem_facts(conn, task, predicate_map(conn))
+        except (ImportRejected, ValueError) as exc:
+            raise fail(str(exc)) from exc
+    out.print(f"imported {result.rows} affordance facts of {task.name} into {result.table} (source planner)")
 
 
 @app.command("export")

@@ -1,0 +1,151 @@
+"""``roar plan``: the knowledge-level planner and the plan-execution monitor with replacement through ROAR."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from roar.clitools import err, fail, load_settings, out
+from roar.db import connect as dbconnect
+from roar.planning.model import Domain, Problem, Step
+
+SCENARIOS = Path(__file__).resolve().parent / "planning" / "data"
+
+
+def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Domain, Problem]:
+    from roar.planning.language import PlanningSyntaxError, load_domain, load_problem
+
+    domain = domain or SCENARIOS / f"{name}.pks"
+    problem = problem or SCENARIOS / f"{name}.problem"
+    for path in (domain, problem):
+        if not path.is_file():
+            known = ", ".join(sorted(p.stem for p in SCENARIOS.glob("*.pks")))
+            raise fail(f"no such file: {path} (shipped scenarios: {known}; or pass --domain and --problem)", 2)
+    try:
+        return load_domain(domain), load_problem(problem)
+    except PlanningSyntaxError as exc:
+        raise fail(str(exc), 2) from exc
+
+
+def _show(title: str, steps: list[Step]) -> None:
+    out.print(f"[bold]{title}[/]")
+    for step in steps:
+        out.print(f"  {step}", highlight=False)
+
+
+def plan_command(
+    scenario: Annotated[str, typer.Argument(help="A shipped scenario (salad), or a name with --domain/--problem.")],
+    scene: Annotated[
+        str | None, typer.Option("--scene", help="Comma-separated objects present; missing ones are replaced.")
+    ] = None,
+    domain_file: Annotated[Path | None, typer.Option("--domain", help="Domain file in PKS notation.")] = None,
+    problem_file: Annotated[Path | None, typer.Option("--problem", help="Problem file.")] = None,
+    api: Annotated[
+        str | None, typer.Option("--api", help="ROAR API base URL (default from ROAR_API_HOST/PORT).")
+    ] = None,
+    threshold: Annotated[
+        float, typer.Option("--threshold", min=0.5, max=1.0, help="Affordance facts from ROAR need p ≥ this.")
+    ] = 0.5,
+    offline: Annotated[
+        bool, typer.Option("--offline", help="Use the problem file's own affordance facts, not ROAR's.")
+    ] = False,
+    validate: Annotated[
+        bool, typer.Option("--validate", help="Check the plan with unified-planning and compare with pyperplan.")
+    ] = False,
+    pddl_out: Annotated[
+        Path | None, typer.Option("--pddl-out", help="Also write domain.pddl/problem.pddl here.")
+    ] = None,
+) -> None:
+    """Plan a task (default: the salad of the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
+
+    Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
+    observed, or predicted with probability ≥ --threshold. The mapping of
+    predicates to (action, role) is roar.predicate (`roar seed` loads the
+    salad's). Missing objects are replaced through POST /v1/replacements, so
+    `roar api` must be running.
+    """
+    from roar.planning import affordances, monitor, pddl, search
+
+    domain, problem = _scenario(scenario, domain_file, problem_file)
+    settings = load_settings()
+    conn = None if offline else dbconnect.connect(settings, "client")
+    try:
+        mapping = {} if conn is None else _mapping(conn)
+
+        def facts_for(task: Problem) -> Problem:
+            if conn is None:
+                return task
+            objects = [*task.objects, *(scene.split(",") if scene else [])]
+            found = affordances.facts_from_roar(conn, domain, [o.strip() for o in objects], mapping, threshold)
+            return affordances.with_roar_facts(task, domain, found, mapping)
+
+        try:
+            if not scene:
+                task = facts_for(problem)
+                steps = search.plan(domain, task)
+                _show(f"plan for {problem.name} ({len(steps)} steps)", steps)
+            else:
+                present = [s.strip().lower() for s in scene.split(",") if s.strip()]
+                url = api or f"http://{settings.api_host}:{settings.api_port}"
+                report = monitor.monitor(domain, problem, present, url, mapping, facts_for, threshold)
+                _report(report)
+                task = facts_for(_replaced(problem, report))
+                steps = report.updated
+        except (search.PlanningError, monitor.ReplacementError) as exc:
+            raise fail(str(exc)) from exc
+    finally:
+        if conn is not None:
+            conn.close()
+    if pddl_out:
+        pddl_out.mkdir(parents=True, exist_ok=True)
+        (pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, task))
+        (pddl_out / "problem.pddl").write_text(pddl.problem_pddl(task))
+        out.print(f"PDDL written to {pddl_out}/domain.pddl and problem.pddl")
+    if validate:
+        check = pddl.check_with_unified_planning(domain, task, steps)
+        verdict = "valid" if check.valid else f"INVALID ({check.reason})"
+        out.print(f"unified-planning sequential validator: {verdict}; pyperplan's plan: {check.external_length} steps "
+                  f"(ours {len(steps)})")  # fmt: skip
+        if not check.valid:
+            raise typer.Exit(1)
+
+
+def _mapping(conn):
+    from roar.db.planning import predicate_map
+
+    mapping = predicate_map(conn)
+    if not mapping:
+        err.print("ROAR maps no planning predicate yet (roar.predicate is empty): run `roar seed`")
+    return mapping
+
+
+def _replaced(problem: Problem, report) -> Problem:
+    for r in report.replacements:
+        problem = problem.renamed(r.missing, r.chosen)
+    return problem
+
+
+def _report(report) -> None:
+    _show(f"original plan ({len(report.original)} steps)", report.original)
+    if not report.missing:
+        out.print("every object of the plan is in the scene")
+    for r in report.replacements:
+        out.print(f"[bold]{r.missing}[/] is missing; it must afford {', '.join(r.required)}")
+        out.print(f"  ROAR: [bold]{r.chosen}[/] replaces it (p = {r.probability:.2f})")
+        for e in r.evidence:
+            role = e["role"] or "null"
+            out.print(
+                f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})", highlight=False
+            )
+    if report.replacements:
+        _show(f"updated plan ({len(report.updated)} steps)", report.updated)
+    run = report.execution
+    if run.ok:
+        out.print(f"executed {len(run.done)} steps: every precondition held, goal reached")
+    elif run.failed_at is not None:
+        unmet = ", ".join(f"K({lit})" for lit in run.unmet)
+        out.print(f"[red]execution failed at step {run.failed_at + 1} ({report.updated[run.failed_at]}): {unmet}[/]")
+    else:
+        out.print("[red]the plan ran but the goal is not reached[/]")

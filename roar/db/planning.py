@@ -1,0 +1,54 @@
+"""SQL for planning: the predicate ↔ (action, role) mapping, and affordance answers for objects."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import psycopg
+
+from roar.db.sqltext import norm
+
+
+@dataclass(frozen=True)
+class PredicateCell:
+    predicate: str
+    action: str
+    role: str | None
+
+
+def predicate_map(conn: psycopg.Connection) -> dict[str, PredicateCell]:
+    """Planning predicates ROAR knows, keyed by lower-case name (the seed spells PPObj and PPobj)."""
+    rows = conn.execute("SELECT name, action, role FROM roar.predicate").fetchall()
+    return {name.lower(): PredicateCell(name, action, role) for name, action, role in rows}
+
+
+def load_predicates(conn: psycopg.Connection, path: Path) -> int:
+    """Register a TSV of (predicate, action, role); a cell or name already mapped is left as it is."""
+    with Path(path).open(encoding="utf-8", newline="") as handle:
+        reader = csv.DictReader(handle, delimiter="\t")
+        rows = [(r["predicate"].strip(), r["action"], r["role"] or None) for r in reader]
+    with conn.transaction():
+        added = 0
+        for name, action, role in rows:
+            added += conn.execute(
+                "INSERT INTO roar.predicate (name, action, role) VALUES (%s, %s, %s) ON CONFLICT DO NOTHING",
+                (name, action, role),
+            ).rowcount
+    return added
+
+
+def affordance_answers(
+    conn: psycopg.Connection, objects: Sequence[str], cells: Sequence[tuple[str, str | None]]
+) -> dict[tuple[str, str, str | None], tuple[float, str]]:
+    """(object, action, role) → (p_true, provenance) from roar.affordance, for the given objects and cells."""
+    if not objects or not cells:
+        return {}
+    rows = conn.execute(
+        "SELECT object, action, role, p_true, provenance FROM roar.affordance WHERE object = ANY(%s) "
+        "AND (action, coalesce(role, '')) IN (SELECT * FROM unnest(%s::text[], %s::text[])) AND p_true IS NOT NULL",
+        ([norm(o) for o in objects], [a for a, _ in cells], [r or "" for _, r in cells]),
+    ).fetchall()
+    return {(o, a, r): (float(p), prov) for o, a, r, p, prov in rows}

@@ -1,0 +1,71 @@
+"""Between planning predicates and ROAR: affordance facts from ROAR, and a problem's facts into ROAR.
+
+Which predicates are affordances is data in ROAR (``roar.predicate``: cutWith
+= (cut, with)), not code. A fact K(cutWith(knife)) holds when ROAR says the
+knife affords cut-with with probability ≥ the threshold (observed, or
+predicted with that calibrated confidence), K(!cutWith(knife)) when it says
+so of the opposite, and neither when ROAR does not know.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import psycopg
+
+from roar.db import planning as sql
+from roar.db.importer import ImportResult, import_records
+from roar.planning.model import Domain, Literal, Problem
+
+PredicateMap = Mapping[str, sql.PredicateCell]
+
+
+def affordance_predicates(domain: Domain, mapping: PredicateMap) -> dict[str, sql.PredicateCell]:
+    """The domain's predicates that stand for ROAR cells (by the domain's own spelling)."""
+    used = {lit.predicate for action in domain.actions for lit in action.preconds}
+    return {p: mapping[p.lower()] for p in sorted(used) if p.lower() in mapping}
+
+
+def facts_from_roar(
+    conn: psycopg.Connection, domain: Domain, objects: Iterable[str], mapping: PredicateMap, threshold: float
+) -> list[Literal]:
+    predicates = affordance_predicates(domain, mapping)
+    objects = list(dict.fromkeys(objects))
+    answers = sql.affordance_answers(conn, objects, [(c.action, c.role) for c in predicates.values()])
+    facts = []
+    for obj in objects:
+        for predicate, cell in predicates.items():
+            found = answers.get((obj, cell.action, cell.role))
+            if found is None:
+                continue
+            p_true, _ = found
+            if p_true >= threshold:
+                facts.append(Literal(predicate, (obj,), True))
+            elif p_true <= 1 - threshold:
+                facts.append(Literal(predicate, (obj,), False))
+    return facts
+
+
+def with_roar_facts(problem: Problem, domain: Domain, facts: Iterable[Literal], mapping: PredicateMap) -> Problem:
+    """The problem with its own affordance facts replaced by ROAR's."""
+    predicates = {p.lower() for p in affordance_predicates(domain, mapping)}
+    kept = [lit for lit in problem.init if lit.predicate.lower() not in predicates]
+    return problem.with_init([*kept, *facts])
+
+
+def import_problem_facts(conn: psycopg.Connection, problem: Problem, mapping: PredicateMap) -> ImportResult:
+    """Module B of the seed's Figure 2.1: a problem's affordance facts become ROAR observations (source planner)."""
+    records = []
+    unmapped = set()
+    for lit in problem.init:
+        cell = mapping.get(lit.predicate.lower())
+        if cell is None:
+            unmapped.add(lit.predicate)
+            continue
+        if len(lit.args) != 1:
+            raise ValueError(f"affordance predicate {lit.predicate} must have one argument, got {lit}")
+        records.append({"action": cell.action, "role": cell.role, "object": lit.args[0], "relation": lit.positive,
+                        "predicate": cell.predicate})  # fmt: skip
+    if not records:
+        raise ValueError(f"problem {problem.name} has no fact whose predicate ROAR maps (see roar.predicate)")
+    return import_records(conn, records, "action_object", "planner", label=problem.name)
