@@ -1,0 +1,114 @@
+"""The monitor with ROAR: affordances from the database, replacement over real HTTP, `roar import domain`."""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from roar.cli import app
+from roar.db.connect import connect
+from roar.db.importer import import_file
+from roar.db.planning import load_predicates, predicate_map
+from roar.db.seed import DATA_DIR, PREDICATES_FILE
+from roar.planning import affordances
+from roar.planning.language import load_domain, load_problem
+from roar.planning.monitor import monitor
+from tests.api.conftest import serve
+from tests.conftest import REPO
+
+DATA = REPO / "roar" / "planning" / "data"
+SCENE = ["banana", "carrot", "hand", "table", "board", "knife", "jar", "sand", "bowl", "spoon"]
+runner = CliRunner()
+
+
+def prepare(settings, table_3_1: bool = True) -> None:
+    """The salad's predicates, the recipe's affordances (roar import domain), and optionally Table 3.1."""
+    with connect(settings, "client") as conn:
+        load_predicates(conn, PREDICATES_FILE)
+        if table_3_1:
+            import_file(conn, DATA_DIR / "table_3_1.tsv", "action_object", "planner")
+        affordances.import_problem_facts(conn, load_problem(DATA / "salad.problem"), predicate_map(conn))
+
+
+def run_monitor(settings, url):
+    domain, problem = load_domain(DATA / "salad.pks"), load_problem(DATA / "salad.problem")
+    with connect(settings, "client") as conn:
+        mapping = predicate_map(conn)
+
+        def facts_for(task):
+            found = affordances.facts_from_roar(conn, domain, [*task.objects, *SCENE], mapping, 0.5)
+            return affordances.with_roar_facts(task, domain, found, mapping)
+
+        return monitor(domain, problem, SCENE, url, mapping, facts_for)
+
+
+def test_import_domain_writes_the_problems_affordance_facts(db, env_for):
+    env_for(db)
+    with connect(db, "client") as conn:
+        load_predicates(conn, PREDICATES_FILE)
+    result = runner.invoke(app, ["import", "domain", str(DATA / "salad.problem")])
+    assert result.exit_code == 0, result.output
+    with connect(db, "client") as conn:
+        rows = conn.execute(
+            "SELECT object, action, role, relation, source FROM roar.action_object ORDER BY object, action, role"
+        ).fetchall()
+    assert ("knife", "cut", "with", True, "planner") in rows
+    assert ("cucumber", "pick place", None, True, "planner") in rows
+    assert ("spoon", "stir", "with", True, "planner") in rows
+    assert len(rows) == 14  # the problem's 14 affordance facts, nothing else
+
+
+def test_the_monitor_replaces_the_cucumber_with_the_banana_from_observations(db):
+    prepare(db)
+    for url in serve(db):
+        report = run_monitor(db, url)
+    assert report.missing == ["cucumber"]
+    [replacement] = report.replacements
+    assert replacement.chosen == "banana" and replacement.required == ["PPobj", "cutObj", "dropObj"]
+    assert {e["provenance"] for e in replacement.evidence} == {"observed"}
+    assert [str(s) for s in report.updated][:2] == ["pick_place(banana,hand,table,board)", "cut(banana,knife,board)"]
+    assert report.execution.ok
+
+
+def test_the_monitor_replaces_the_cucumber_from_predictions_only(db):
+    """No observation says what the banana affords: only the learner's predictions do."""
+    prepare(db, table_3_1=False)
+    with connect(db, "learner") as conn:
+        run = conn.execute(
+            "INSERT INTO roar.model_run (table_name, learner, status) VALUES ('roar.action_object', 'test', "
+            "'finished') RETURNING id"
+        ).fetchone()[0]
+        for action, p in (("pick place", 0.93), ("cut", 0.88), ("drop", 0.91)):
+            conn.execute(
+                "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
+                "VALUES (%s, 'banana', true, %s, 'predicted', %s)",
+                (action, p, run),
+            )
+        conn.commit()
+    for url in serve(db):
+        report = run_monitor(db, url)
+    [replacement] = report.replacements
+    assert replacement.chosen == "banana"
+    assert {e["provenance"] for e in replacement.evidence} == {"predicted"}
+    assert abs(replacement.probability - 0.93 * 0.88 * 0.91) < 1e-3
+    assert report.execution.ok
+
+
+def test_roar_plan_cli_prints_figure_3_7_and_validates(db, env_for):
+    env_for(db)
+    prepare(db)
+    result = runner.invoke(app, ["plan", "salad", "--validate"])
+    assert result.exit_code == 0, result.output
+    assert "cut(cucumber,knife,board)" in result.output
+    assert "unified-planning sequential validator: valid; pyperplan's plan: 5 steps (ours 5)" in result.output
+
+
+def test_roar_plan_without_roar_knowledge_says_why(db, env_for):
+    """The predicates are mapped but ROAR knows no affordance: the file's own facts are not used."""
+    env_for(db)
+    with connect(db, "client") as conn:
+        load_predicates(conn, PREDICATES_FILE)
+    result = runner.invoke(app, ["plan", "salad"])
+    assert result.exit_code == 1
+    assert "goal is unreachable" in result.output
+    offline = runner.invoke(app, ["plan", "salad", "--offline"])  # the problem file's facts instead
+    assert offline.exit_code == 0 and "stir(bowl,spoon)" in offline.output
