@@ -22,7 +22,6 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,6 +33,7 @@ import numpy as np
 import psycopg
 
 from benchmarks.common import record, stamp, table
+from roar.api.serve import free_port
 from roar.db import apikeys, embedded, migrate
 from roar.db.connect import with_user
 from roar.settings import Settings
@@ -71,12 +71,6 @@ def populate(url: str, rng: np.random.Generator) -> None:
         conn.commit()
         conn.execute("ANALYZE roar.action_object")
         conn.commit()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_api(url: str, port: int, workers: int) -> subprocess.Popen:

@@ -16,6 +16,7 @@ import typer
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from roar.cli_demo import demo_command
 from roar.cli_plan import plan_command
 from roar.cli_sim import sim_app
 from roar.clitools import err, fail, load_settings, out
@@ -38,6 +39,7 @@ db_app = typer.Typer(help="Manage the embedded PostgreSQL server and connect to 
 app.add_typer(db_app, name="db")
 app.add_typer(sim_app, name="sim")
 app.command("plan")(plan_command)
+app.command("demo")(demo_command)
 
 
 RoleOption = Annotated[
@@ -306,24 +308,6 @@ def seed_command() -> None:
     with dbconnect.connect(settings, "client") as conn:
         for result in load_seed_knowledge(conn):
             out.print(f"imported {result.rows} rows into {result.table}")
-
-
-@app.command("demo")
-def demo_command() -> None:
-    """Start the database, migrate, load the seed knowledge and show how to connect."""
-    settings = load_settings()
-    url = dbconnect.owner_url(settings)
-    migrate.upgrade(url)
-    out.print(f"[bold]1.[/] database ready at revision {migrate.head_revision()}")
-    with dbconnect.connect(settings, "client") as conn:
-        for result in load_seed_knowledge(conn):
-            out.print(f"[bold]2.[/] loaded {result.rows} rows into {result.table}")
-        counts = knowledge.table_counts(conn)
-    table = Table("table", "observed", "predicted", "missing", title="ROAR knowledge")
-    for row in counts:
-        table.add_row(row.table, str(row.observed), str(row.predicted), str(row.missing))
-    out.print(table)
-    out.print('Connect with psql:  roar db psql   (or: psql "$(roar db url)")')
 
 
 # ------------------------------------------------------------------ HTTP

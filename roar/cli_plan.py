@@ -46,7 +46,10 @@ def plan_command(
         str | None, typer.Option("--api", help="ROAR API base URL (default from ROAR_API_HOST/PORT).")
     ] = None,
     threshold: Annotated[
-        float, typer.Option("--threshold", min=0.5, max=1.0, help="Affordance facts from ROAR need p ≥ this.")
+        float, typer.Option("--threshold", min=0.5, max=1.0, help="A predicted affordance is a fact when p > this.")
+    ] = 0.9,
+    min_confidence: Annotated[
+        float, typer.Option("--min-confidence", min=0.0, max=1.0, help="Least probability of a replacement.")
     ] = 0.5,
     offline: Annotated[
         bool, typer.Option("--offline", help="Use the problem file's own affordance facts, not ROAR's.")
@@ -61,7 +64,7 @@ def plan_command(
     """Plan a task (default: the salad of the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
 
     Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
-    observed, or predicted with probability ≥ --threshold. The mapping of
+    observed, or predicted with probability > --threshold. The mapping of
     predicates to (action, role) is roar.predicate (`roar seed` loads the
     salad's). Missing objects are replaced through POST /v1/replacements, so
     `roar api` must be running.
@@ -77,8 +80,7 @@ def plan_command(
         def facts_for(task: Problem) -> Problem:
             if conn is None:
                 return task
-            objects = [*task.objects, *(scene.split(",") if scene else [])]
-            found = affordances.facts_from_roar(conn, domain, [o.strip() for o in objects], mapping, threshold)
+            found = affordances.facts_from_roar(conn, domain, task.objects, mapping, threshold)
             return affordances.with_roar_facts(task, domain, found, mapping)
 
         try:
@@ -89,7 +91,7 @@ def plan_command(
             else:
                 present = [s.strip().lower() for s in scene.split(",") if s.strip()]
                 url = api or f"http://{settings.api_host}:{settings.api_port}"
-                report = monitor.monitor(domain, problem, present, url, mapping, facts_for, threshold)
+                report = monitor.monitor(domain, problem, present, url, mapping, facts_for, min_confidence)
                 _report(report)
                 task = facts_for(_replaced(problem, report))
                 steps = report.updated

@@ -1,10 +1,11 @@
 """Between planning predicates and ROAR: affordance facts from ROAR, and a problem's facts into ROAR.
 
 Which predicates are affordances is data in ROAR (``roar.predicate``: cutWith
-= (cut, with)), not code. A fact K(cutWith(knife)) holds when ROAR says the
-knife affords cut-with with probability ≥ the threshold (observed, or
-predicted with that calibrated confidence), K(!cutWith(knife)) when it says
-so of the opposite, and neither when ROAR does not know.
+= (cut, with)), not code. An observed cell is a fact either way (K(cutWith(knife))
+or K(!cutWith(knife))); a predicted one only when its calibrated probability is
+beyond the threshold (p > t makes it known true, p < 1 − t known false); in
+between, and where ROAR knows nothing, the fact is unknown -- a coin-flip
+prediction never becomes knowledge the planner acts on.
 """
 
 from __future__ import annotations
@@ -38,10 +39,11 @@ def facts_from_roar(
             found = answers.get((obj, cell.action, cell.role))
             if found is None:
                 continue
-            p_true, _ = found
-            if p_true >= threshold:
+            p_true, provenance = found
+            bar = 0.5 if provenance == "observed" else threshold
+            if p_true > bar or (provenance == "observed" and p_true == bar):
                 facts.append(Literal(predicate, (obj,), True))
-            elif p_true <= 1 - threshold:
+            elif p_true < 1 - bar:
                 facts.append(Literal(predicate, (obj,), False))
     return facts
 

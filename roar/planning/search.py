@@ -72,7 +72,10 @@ def _bindings(action: Action, statics: list[Literal], init: set[Literal], object
                 yield from extend(trial, others)
 
     seen = set()
+    declared = set(objects)
     for binding in extend({}, statics):
+        if not declared.issuperset(binding.values()):
+            continue  # a fact about an object the problem does not declare
         key = tuple(binding[p] for p in action.params)
         if key not in seen:
             seen.add(key)

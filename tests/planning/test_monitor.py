@@ -35,7 +35,7 @@ def run_monitor(settings, url):
         mapping = predicate_map(conn)
 
         def facts_for(task):
-            found = affordances.facts_from_roar(conn, domain, [*task.objects, *SCENE], mapping, 0.5)
+            found = affordances.facts_from_roar(conn, domain, task.objects, mapping, 0.9)
             return affordances.with_roar_facts(task, domain, found, mapping)
 
         return monitor(domain, problem, SCENE, url, mapping, facts_for)
@@ -77,7 +77,7 @@ def test_the_monitor_replaces_the_cucumber_from_predictions_only(db):
             "INSERT INTO roar.model_run (table_name, learner, status) VALUES ('roar.action_object', 'test', "
             "'finished') RETURNING id"
         ).fetchone()[0]
-        for action, p in (("pick place", 0.93), ("cut", 0.88), ("drop", 0.91)):
+        for action, p in (("pick place", 0.97), ("cut", 0.93), ("drop", 0.95)):
             conn.execute(
                 "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
                 "VALUES (%s, 'banana', true, %s, 'predicted', %s)",
@@ -89,7 +89,7 @@ def test_the_monitor_replaces_the_cucumber_from_predictions_only(db):
     [replacement] = report.replacements
     assert replacement.chosen == "banana"
     assert {e["provenance"] for e in replacement.evidence} == {"predicted"}
-    assert abs(replacement.probability - 0.93 * 0.88 * 0.91) < 1e-3
+    assert abs(replacement.probability - 0.97 * 0.93 * 0.95) < 1e-3
     assert report.execution.ok
 
 

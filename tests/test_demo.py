@@ -1,0 +1,28 @@
+"""`roar demo` end to end: its output tells the whole story, and its figures are written."""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from roar.cli import app
+
+runner = CliRunner()
+
+
+def test_demo_runs_and_shows_the_banana_replacing_the_cucumber(db, env_for, tmp_path):
+    env_for(db)
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "learning loop:" in text and "every table fresh" in text
+    assert "cells that were NULL, now predicted" in text and "rollable (wide table)" in text
+    assert "untried stack pairs predicted" in text
+    assert "cucumber is missing; it must afford PPobj, cutObj, dropObj" in text
+    assert "ROAR: banana replaces it" in text
+    assert "cut(banana,knife,board)" in text
+    assert "executed 5 steps: every precondition held, goal reached" in text
+    assert "roar db psql" in text and "roar api" in text
+    for figure in ("relation_matrix.png", "learning_curve.png", "simulator.png"):
+        assert (tmp_path / figure).stat().st_size > 10_000, figure
+    again = runner.invoke(app, ["demo", "--out", str(tmp_path), "--workers", "1"])  # re-running is fine
+    assert again.exit_code == 0, again.output
