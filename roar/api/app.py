@@ -20,6 +20,7 @@ from psycopg.rows import dict_row
 from psycopg_pool import AsyncConnectionPool, ConnectionPool, PoolTimeout
 
 from roar.api.deps import ReadKey
+from roar.api.knowledge_cache import KnowledgeCache
 from roar.api.routes import health, learning, objects, observations, replacements
 from roar.db.connect import DatabaseUnavailable, role_url
 from roar.settings import Settings
@@ -86,6 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await pool.open(wait=False)  # a database that is down now gives 503s, not a dead server
         write_pool.open(wait=False)
         app.state.pool, app.state.write_pool = pool, write_pool
+        app.state.knowledge = KnowledgeCache()
         try:
             yield
         finally:

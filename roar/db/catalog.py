@@ -38,11 +38,6 @@ async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[st
     return [n for n in wanted if n not in known]
 
 
-async def action_roles(conn: AsyncConnection, names: Sequence[str]) -> dict[str, list[str]]:
-    rows = await _all(conn, "SELECT name, roles FROM roar.action WHERE name = ANY(%s)", ([norm(n) for n in names],))
-    return {r["name"]: list(r["roles"]) for r in rows}
-
-
 async def freshness(conn: AsyncConnection) -> list[Row]:
     return await _all(conn, "SELECT * FROM roar.freshness ORDER BY table_name")
 
@@ -146,38 +141,35 @@ async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> li
     )
 
 
-async def affordance_cells(
-    conn: AsyncConnection, objects: Sequence[str], cells: Sequence[tuple[str, str | None]]
-) -> list[Row]:
-    """The consolidated answer (roar.affordance) of each object for each (action, role)."""
-    if not objects or not cells:
-        return []
-    actions = list(dict.fromkeys(norm(a) for a, _ in cells))
-    # action = ANY(...) filters on a grouping column of the view, so PostgreSQL applies it before aggregating
+async def knowledge_version(conn: AsyncConnection) -> tuple[Any, ...]:
+    """Moves whenever roar.affordance may have changed: a client write (outbox) or a finished refit.
+
+    The snapshot's xmin covers a write that commits after a later one: its
+    outbox id is below max(id), but while it runs it holds xmin back, and
+    xmin moves when it ends. Reads take no transaction id, so under read-only
+    load the version stands still.
+    """
+    row = await _one(
+        conn,
+        "SELECT (SELECT max(id) FROM roar.change) AS change, (SELECT max(last_run) FROM roar.refit_job) AS run, "
+        "pg_snapshot_xmin(pg_current_snapshot())::text AS xmin",
+    )
+    assert row is not None
+    return row["change"], row["run"], row["xmin"]
+
+
+async def cells_of_objects(conn: AsyncConnection, objects: Sequence[str]) -> list[Row]:
+    """Every consolidated affordance cell (roar.affordance) of the given objects."""
     return await _all(
         conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND action = ANY(%s) "
-        "AND (action, coalesce(role, '')) IN (SELECT * FROM unnest(%s::text[], %s::text[]))",
-        ([norm(o) for o in objects], actions, [norm(a) for a, _ in cells], [norm(r) if r else "" for _, r in cells]),
+        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND p_true IS NOT NULL",
+        (list(objects),),
     )
 
 
-async def known_affordances(conn: AsyncConnection, name: str) -> list[Row]:
-    """What ROAR believes an object affords (relation true), observed or predicted."""
-    return await _all(
-        conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = %s AND relation ORDER BY action, role",
-        (norm(name),),
-    )
-
-
-async def observed_cells(conn: AsyncConnection, name: str) -> list[Row]:
-    """An object's observed affordance cells (true or false): its profile for similarity."""
-    return await _all(
-        conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = %s AND provenance = 'observed'",
-        (norm(name),),
-    )
+async def all_action_roles(conn: AsyncConnection) -> dict[str, list[str]]:
+    rows = await _all(conn, "SELECT name, roles FROM roar.action")
+    return {r["name"]: list(r["roles"]) for r in rows}
 
 
 async def all_objects(conn: AsyncConnection, limit: int) -> list[str]:

@@ -285,3 +285,18 @@ def test_a_database_outage_is_a_503_not_a_stack_trace(db):
         answer = httpx.get(f"{url}/v1/health", timeout=30)
         assert answer.status_code == 503
         assert answer.json() == {"detail": "the database is unavailable; try again shortly"}
+
+
+def test_replacements_see_a_write_committed_after_a_cached_answer(api):
+    """The per-process knowledge cache never serves an answer older than the last commit."""
+    table_3_1(api.settings)
+    query = {"missing": "cucumber", "required": [{"action": "cut"}], "candidates": ["banana", "melon"]}
+    with api.client(api.key) as http:
+        first = http.post("/v1/replacements", json=query).json()
+        assert [r["object"] for r in first["replacements"]] == ["banana"]
+        with connect(api.settings, "client") as conn:
+            conn.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'melon', true)")
+            conn.execute("UPDATE roar.action_object SET relation = false WHERE object = 'banana' AND action = 'cut'")
+            conn.commit()
+        second = http.post("/v1/replacements", json=query).json()
+    assert [r["object"] for r in second["replacements"]] == ["melon"]

@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Request
 
 from roar.api import ranking
 from roar.api.deps import Conn
-from roar.api.routes.objects import ensure_known
+from roar.api.knowledge_cache import KnowledgeCache
 from roar.api.schemas import Replacement, ReplacementAnswer, ReplacementQuery, Requirement
-from roar.db import catalog
 from roar.db.sqltext import norm
 
 router = APIRouter(tags=["replacement"])
-MAX_ALL_CANDIDATES = 10_000
 
 
 @router.post("/replacements", response_model=ReplacementAnswer, responses={404: {"description": "Unknown name"}})
-async def replacements(query: ReplacementQuery, conn: Conn) -> ReplacementAnswer:
+async def replacements(query: ReplacementQuery, conn: Conn, request: Request) -> ReplacementAnswer:
     """Rank candidates by the probability that they afford every required (action, role).
 
     ``required`` omitted: the missing object's own known affordances. For a
@@ -24,30 +22,30 @@ async def replacements(query: ReplacementQuery, conn: Conn) -> ReplacementAnswer
     [{"action": "cut", "role": "with"}]}``. Observations beat predictions;
     ties go to the candidate most similar to the missing object.
     """
+    cache: KnowledgeCache = request.app.state.knowledge
+    await cache.sync(conn)
+    known = await cache.known_objects(conn)
     missing = norm(query.missing)
+    if query.required is None and missing not in known:
+        raise HTTPException(404, f"unknown object '{missing}'")
+    if query.candidates is None:
+        names, unknown = sorted(known - {missing}), []
+    else:
+        names = list(dict.fromkeys(norm(c) for c in query.candidates if norm(c) != missing))
+        unknown = [n for n in names if n not in known]
+        names = [n for n in names if n in known]
+    cells = await cache.cells_of(conn, [missing, *names] if missing in known else names)
+    own = cells.pop(missing, {})
     if query.required is None:
-        await ensure_known(conn, "object", [missing])
-        own = await catalog.known_affordances(conn, missing)
-        required = list(dict.fromkeys((r["action"], r["role"]) for r in own))
+        required = list(dict.fromkeys(cell for cell, row in own.items() if row["relation"]))
         if not required:
             return ReplacementAnswer(missing=missing, required=[], replacements=[],
                                      reason=f"ROAR knows no affordance of '{missing}'; pass 'required'")  # fmt: skip
     else:
         required = list(dict.fromkeys((norm(r.action), norm(r.role) if r.role else None) for r in query.required))
-        await _check_roles(conn, required)
-    unknown: list[str] = []
-    if query.candidates is None:
-        candidates = [o for o in await catalog.all_objects(conn, MAX_ALL_CANDIDATES) if o != missing]
-    else:
-        names = list(dict.fromkeys(norm(c) for c in query.candidates if norm(c) != missing))
-        unknown = await catalog.unknown_names(conn, "object", names)
-        candidates = [n for n in names if n not in unknown]
-    profile_rows = await catalog.observed_cells(conn, missing)
-    profile = {(r["action"], r["role"]): float(r["p_true"]) for r in profile_rows if r["p_true"] is not None}
-    cells: dict[str, dict] = {}
-    for row in await catalog.affordance_cells(conn, candidates, [*required, *profile]):
-        cells.setdefault(row["object"], {})[(row["action"], row["role"])] = row
-    qualified, rest = ranking.rank(required, cells, candidates, profile, query.min_confidence)
+        _check_roles(await cache.action_roles(conn), required)
+    profile = {cell: float(row["p_true"]) for cell, row in own.items() if row["provenance"] == "observed"}
+    qualified, rest = ranking.rank(required, cells, names, profile, query.min_confidence)
     return ReplacementAnswer(
         missing=missing,
         required=[Requirement(action=a, role=r) for a, r in required],
@@ -60,11 +58,10 @@ async def replacements(query: ReplacementQuery, conn: Conn) -> ReplacementAnswer
     )
 
 
-async def _check_roles(conn, required: list[tuple[str, str | None]]) -> None:
-    roles = await catalog.action_roles(conn, [a for a, _ in required])
-    if unknown := [a for a, _ in required if a not in roles]:
-        raise HTTPException(404, f"unknown action '{unknown[0]}'")
+def _check_roles(roles: dict[str, list[str]], required: list[tuple[str, str | None]]) -> None:
     for action, role in required:
+        if action not in roles:
+            raise HTTPException(404, f"unknown action '{action}'")
         if role is not None and role not in roles[action]:
             declared = ", ".join(roles[action]) or "none"
             raise HTTPException(422, f"action '{action}' has no role '{role}' (declared: {declared})")
