@@ -134,24 +134,18 @@ def spawn(
     pieces = parts(obj)
     if len(pieces) > MAX_COMPOUND_PARTS:  # pybullet would silently drop the rest
         raise ValueError(f"{obj.name}: {len(pieces)} collision parts, pybullet keeps only {MAX_COMPOUND_PARTS}")
+    geometry = {
+        "shapeTypes": [p.kind for p in pieces],
+        "radii": [p.radius for p in pieces],
+        "halfExtents": [p.half_extents for p in pieces],
+        "lengths": [p.length for p in pieces],
+        "physicsClientId": cid,
+    }
+    positions, orientations = [p.position for p in pieces], [p.orientation for p in pieces]
     collision = pb.createCollisionShapeArray(
-        shapeTypes=[p.kind for p in pieces],
-        radii=[p.radius for p in pieces],
-        halfExtents=[p.half_extents for p in pieces],
-        lengths=[p.length for p in pieces],
-        collisionFramePositions=[p.position for p in pieces],
-        collisionFrameOrientations=[p.orientation for p in pieces],
-        physicsClientId=cid,
+        **geometry, collisionFramePositions=positions, collisionFrameOrientations=orientations
     )
-    visual = pb.createVisualShapeArray(
-        shapeTypes=[p.kind for p in pieces],
-        radii=[p.radius for p in pieces],
-        halfExtents=[p.half_extents for p in pieces],
-        lengths=[p.length for p in pieces],
-        visualFramePositions=[p.position for p in pieces],
-        visualFrameOrientations=[p.orientation for p in pieces],
-        physicsClientId=cid,
-    )
+    visual = pb.createVisualShapeArray(**geometry, visualFramePositions=positions, visualFrameOrientations=orientations)
     body = pb.createMultiBody(
         obj.mass,
         collision,

@@ -142,11 +142,7 @@ def import_file(
     Everything happens in one transaction (a savepoint when the caller already
     has one open, which the caller then commits).
     """
-    if into not in TARGETS:
-        raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
-    if source not in SOURCES:
-        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
-    target = TARGETS[into]
+    target = _target(into, source)
     path = Path(path)
     if not path.is_file():
         raise ImportRejected(path, [(0, "no such file")])
@@ -176,11 +172,7 @@ def import_records(
     Column names are the records' keys; None and "" are NULL. A rejection
     numbers the records from 1 (``label:N: reason``).
     """
-    if into not in TARGETS:
-        raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
-    if source not in SOURCES:
-        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
-    target = TARGETS[into]
+    target = _target(into, source)
     where = Path(label)
     if not records:
         return ImportResult(table=f"roar.{target.table}", rows=0)
@@ -229,6 +221,14 @@ def _load(
         except psycopg.Error as exc:
             message = exc.diag.message_primary or str(exc)
             raise ImportRejected(where, [(0, f"database rejected the rows: {message}")]) from exc
+
+
+def _target(into: str, source: str) -> Target:
+    if into not in TARGETS:
+        raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
+    if source not in SOURCES:
+        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
+    return TARGETS[into]
 
 
 class _CountingReader(io.TextIOBase):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import httpx
@@ -29,6 +30,42 @@ def serve(settings: Settings) -> Iterator[str]:
     """The API on a free loopback port (a generator, so tests write ``for url in serve(db):``)."""
     with serving(settings) as url:
         yield url
+
+
+@contextmanager
+def seeded_api(server) -> Iterator[Api]:
+    """A database of its own holding the seed knowledge, an API key, and the API in front of it."""
+    from roar.db.seed import load_seed_knowledge
+    from tests.conftest import create_database, drop_database
+
+    name = create_database(server)
+    db = Settings(database_url=server.url(name), data_dir=server.settings.data_dir)
+    with connect(db, "client") as conn:
+        load_seed_knowledge(conn)
+    with connect(db, "owner") as conn:
+        key = apikeys.create(conn, "seeded")
+    try:
+        with serving(db) as url:
+            yield Api(url, db, key)
+    finally:
+        drop_database(server, name)
+
+
+def insert_predictions(settings: Settings, obj: str, probabilities: dict[str, float]) -> int:
+    """What a refit would write for an object: predicted (action, null) cells of one finished run."""
+    with connect(settings, "learner") as conn:
+        run = conn.execute(
+            "INSERT INTO roar.model_run (table_name, learner, status) VALUES ('roar.action_object', 'test', "
+            "'finished') RETURNING id"
+        ).fetchone()[0]
+        for action, p in probabilities.items():
+            conn.execute(
+                "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
+                "VALUES (%s, %s, true, %s, 'predicted', %s)",
+                (action, obj, p, run),
+            )
+        conn.commit()
+    return run
 
 
 @pytest.fixture

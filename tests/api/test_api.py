@@ -9,6 +9,7 @@ import pytest
 from roar.db.connect import connect
 from roar.db.importer import import_file
 from roar.db.seed import DATA_DIR, load_seed_knowledge
+from tests.api.conftest import insert_predictions
 
 
 def seed(settings) -> None:
@@ -105,23 +106,8 @@ def test_nothing_qualifies_gives_an_empty_list_and_a_reason(api):
 
 def test_ranking_uses_predictions_when_observations_are_missing(api):
     table_3_1(api.settings)
-    with connect(api.settings, "learner") as conn:  # what a refit would have written for an untried object
-        run = conn.execute(
-            "INSERT INTO roar.model_run (table_name, learner, status) VALUES ('roar.action_object', 'test', "
-            "'finished') RETURNING id"
-        ).fetchone()[0]
-        for action, p in (("cut", 0.9), ("drop", 0.8), ("pick place", 0.95)):
-            conn.execute(
-                "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
-                "VALUES (%s, 'courgette', true, %s, 'predicted', %s)",
-                (action, p, run),
-            )
-        conn.execute(
-            "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
-            "VALUES ('cut', 'carrot', true, 0.6, 'predicted', %s)",
-            (run,),
-        )
-        conn.commit()
+    run = insert_predictions(api.settings, "courgette", {"cut": 0.9, "drop": 0.8, "pick place": 0.95})
+    insert_predictions(api.settings, "carrot", {"cut": 0.6})
     with api.client() as http:
         answer = http.post(
             "/v1/replacements",

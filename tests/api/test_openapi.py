@@ -9,27 +9,16 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 
 from roar.api import create_app
-from roar.db import apikeys
-from roar.db.connect import connect
-from roar.db.seed import load_seed_knowledge
 from roar.settings import Settings
-from tests.api.conftest import serve
-from tests.conftest import create_database, drop_database
+from tests.api.conftest import seeded_api
 
 schema = schemathesis.openapi.from_dict(create_app(Settings(database_url="postgresql://unused@/x")).openapi())
 
 
 @pytest.fixture(scope="module")
 def live(pg_server) -> Iterator[tuple[str, str]]:
-    name = create_database(pg_server)
-    db = Settings(database_url=pg_server.url(name), data_dir=pg_server.settings.data_dir)
-    with connect(db, "client") as conn:
-        load_seed_knowledge(conn)
-    with connect(db, "owner") as conn:
-        key = apikeys.create(conn, "fuzz")
-    for url in serve(db):
-        yield url, key
-    drop_database(pg_server, name)
+    with seeded_api(pg_server) as api:
+        yield api.url, api.key
 
 
 @schema.parametrize()

@@ -10,9 +10,7 @@ import subprocess
 
 import pytest
 
-from roar.db.connect import connect
-from roar.db.seed import load_seed_knowledge
-from tests.api.conftest import Api, serve
+from tests.api.conftest import seeded_api
 from tests.conftest import REPO
 
 PAGE = (REPO / "docs" / "api.md").read_text()
@@ -27,19 +25,8 @@ def test_the_page_has_examples():
 
 @pytest.fixture(scope="module")
 def live(pg_server):
-    from roar.db import apikeys
-    from roar.settings import Settings
-    from tests.conftest import create_database, drop_database
-
-    name = create_database(pg_server)
-    db = Settings(database_url=pg_server.url(name), data_dir=pg_server.settings.data_dir)
-    with connect(db, "client") as conn:
-        load_seed_knowledge(conn)
-    with connect(db, "owner") as conn:
-        key = apikeys.create(conn, "docs")
-    for url in serve(db):
-        yield Api(url, db, key)
-    drop_database(pg_server, name)
+    with seeded_api(pg_server) as api:
+        yield api
 
 
 def test_curl_examples_answer_as_documented(live):

@@ -12,7 +12,7 @@ from roar.db.seed import DATA_DIR, PREDICATES_FILE
 from roar.planning import affordances
 from roar.planning.language import load_domain, load_problem
 from roar.planning.monitor import monitor
-from tests.api.conftest import serve
+from tests.api.conftest import insert_predictions, serve
 from tests.conftest import REPO
 
 DATA = REPO / "roar" / "planning" / "data"
@@ -72,18 +72,7 @@ def test_the_monitor_replaces_the_cucumber_with_the_banana_from_observations(db)
 def test_the_monitor_replaces_the_cucumber_from_predictions_only(db):
     """No observation says what the banana affords: only the learner's predictions do."""
     prepare(db, table_3_1=False)
-    with connect(db, "learner") as conn:
-        run = conn.execute(
-            "INSERT INTO roar.model_run (table_name, learner, status) VALUES ('roar.action_object', 'test', "
-            "'finished') RETURNING id"
-        ).fetchone()[0]
-        for action, p in (("pick place", 0.97), ("cut", 0.93), ("drop", 0.95)):
-            conn.execute(
-                "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
-                "VALUES (%s, 'banana', true, %s, 'predicted', %s)",
-                (action, p, run),
-            )
-        conn.commit()
+    insert_predictions(db, "banana", {"pick place": 0.97, "cut": 0.93, "drop": 0.95})
     for url in serve(db):
         report = run_monitor(db, url)
     [replacement] = report.replacements
