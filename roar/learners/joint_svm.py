@@ -42,6 +42,8 @@ from roar.learners.kernels import kernel_matrix
 from roar.learners.mmr import HadamardKernel, solve_dual
 
 ODDS_WEIGHTS = (0.0, 0.5, 1.0)
+# samples the odds-ratio weight is chosen on: three probe fits must cost a fraction of the real one
+PROBE_SIZE = 500
 
 
 def _check_X(X: Any, what: str = "X") -> np.ndarray:
@@ -187,7 +189,7 @@ class JointSVM(BaseEstimator):
         return pm, means
 
     def _choose_odds_weight(self, K: np.ndarray, codes: np.ndarray, Y: np.ndarray) -> float:
-        """Pick the odds-ratio weight by leave-one-out label transfer on at most 1000 training samples.
+        """Pick the odds-ratio weight by leave-one-out label transfer on at most PROBE_SIZE training samples.
 
         The dependency structure helps on some problems and hurts on others
         (the papers' own finding), so it is chosen from the data: each
@@ -200,7 +202,7 @@ class JointSVM(BaseEstimator):
         if self.odds_weight != "auto":
             return float(self.odds_weight)
         rng = np.random.default_rng(self.random_state)
-        probe = np.sort(rng.permutation(len(K))[:1000])
+        probe = np.sort(rng.permutation(len(K))[:PROBE_SIZE])
         K_p, codes_p, Y_p = K[np.ix_(probe, probe)], codes[probe], Y[probe]
         known = ~np.isnan(Y_p)
         truth = np.nan_to_num(Y_p) > 0.5
