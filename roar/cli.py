@@ -302,7 +302,7 @@ def suggest_command(
 
 @app.command("seed")
 def seed_command() -> None:
-    """Load the seed knowledge shipped in roar/data (Table 3.1, the web-mined sample)."""
+    """Load the seed knowledge shipped in roar/data (Table 3.1, the web-mined sample, the salad predicates)."""
     settings = load_settings()
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:

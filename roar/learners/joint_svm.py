@@ -42,8 +42,9 @@ from roar.learners.kernels import kernel_matrix
 from roar.learners.mmr import HadamardKernel, solve_dual
 
 ODDS_WEIGHTS = (0.0, 0.5, 1.0)
-# samples the odds-ratio weight is chosen on: three probe fits must cost a fraction of the real one
-PROBE_SIZE = 500
+# samples the odds-ratio weight is chosen on: three probe fits must cost a fraction of the real one;
+# 500 chose a worse weight on the 150-label benchmark (micro-F1 0.014 vs 0.061) for little time saved
+PROBE_SIZE = 1000
 
 
 def _check_X(X: Any, what: str = "X") -> np.ndarray:
