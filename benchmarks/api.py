@@ -110,9 +110,23 @@ def _bodies(seed: int, n: int) -> list[bytes]:
     return out
 
 
+def _requests(baseline: bool) -> list[bytes]:
+    """Whole HTTP requests: replacement queries, or the static OpenAPI document as the baseline."""
+    if baseline:
+        return [b"GET /openapi.json HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"]
+    return [
+        (
+            f"POST /v1/replacements HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n"
+        ).encode()
+        + body
+        for body in _bodies(0, 512)
+    ]
+
+
 async def _client(
     port: int,
-    bodies: list[bytes],
+    requests: list[bytes],
     stop: float,
     latencies: list[float],
     errors: list[int],
@@ -129,19 +143,15 @@ async def _client(
     k = 0
     scheduled = time.perf_counter() + interval * np.random.default_rng(index).random()  # spread the clients out
     while time.perf_counter() < stop:
-        body = bodies[k % len(bodies)]
+        request = requests[k % len(requests)]
         k += 1
-        head = (
-            f"POST /v1/replacements HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-            f"Content-Length: {len(body)}\r\n\r\n"
-        ).encode()
         if interval:
             await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
             started = scheduled
             scheduled += interval
         else:
             started = time.perf_counter()
-        writer.write(head + body)
+        writer.write(request)
         await writer.drain()
         status = await reader.readline()
         length = 0
@@ -155,27 +165,31 @@ async def _client(
     writer.close()
 
 
-def _load(port: int, seconds: float, rate: float, queue) -> None:
+def _load(port: int, seconds: float, rate: float, baseline: bool, queue) -> None:
     async def run() -> tuple[list[float], list[int]]:
         latencies: list[float] = []
         errors: list[int] = []
-        bodies = _bodies(0, 512)
+        requests = _requests(baseline)
         warm = time.perf_counter() + 2.0
-        await asyncio.gather(*(_client(port, bodies, warm, [], []) for _ in range(CONCURRENCY)))
+        await asyncio.gather(*(_client(port, requests, warm, [], []) for _ in range(CONCURRENCY)))
         stop = time.perf_counter() + seconds
         interval = CONCURRENCY / rate if rate else 0.0
         await asyncio.gather(
-            *(_client(port, bodies, stop, latencies, errors, interval, index) for index in range(CONCURRENCY))
+            *(_client(port, requests, stop, latencies, errors, interval, index) for index in range(CONCURRENCY))
         )
         return latencies, errors
 
     queue.put(asyncio.run(run()))
 
 
-def replacement_latency(port: int, seconds: float, rate: float = 0.0) -> dict:
-    """Closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s in total."""
+def replacement_latency(port: int, seconds: float, rate: float = 0.0, baseline: bool = False) -> dict:
+    """Closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s in total.
+
+    ``baseline``: the same load on GET /openapi.json (static, no database), which shows what the
+    machine, uvicorn and the load generator cost by themselves.
+    """
     queue: mp.Queue = mp.Queue()
-    proc = mp.Process(target=_load, args=(port, seconds, rate, queue))
+    proc = mp.Process(target=_load, args=(port, seconds, rate, baseline, queue))
     proc.start()
     latencies, errors = queue.get()
     proc.join()
@@ -239,6 +253,7 @@ def main() -> None:
                 closed = replacement_latency(port, args.seconds)
                 rates = [args.rate] if args.rate else [round(closed["rate"] * f, -1) for f in (0.25, 0.5)]
                 opened = [(rate, replacement_latency(port, args.seconds, rate)) for rate in rates]
+                static = [(rate, replacement_latency(port, args.seconds, rate, baseline=True)) for rate in rates]
                 loaded = ingest(port, key, url, Path(tmp))
             finally:
                 api.terminate()
@@ -250,7 +265,8 @@ def main() -> None:
         [[load, r["requests"], f"{r['rate']:.0f}/s", f"{r['p50']:.1f} ms", f"{r['p99']:.1f} ms", r["errors"],
           "met" if r["p99"] <= 20 else "NOT met"]
          for load, r in [("closed loop (back to back)", closed),
-                         *((f"open loop, {rate:.0f} requests/s offered", r) for rate, r in opened)]],
+                         *((f"open loop, {rate:.0f} requests/s offered", r) for rate, r in opened),
+                         *((f"baseline: GET /openapi.json, open loop {rate:.0f}/s", r) for rate, r in static)]],
     )  # fmt: skip
     ingest_table = table(
         ["rows", "POST /v1/observations", "`roar import` (baseline)", "ratio", "target ≥ 50,000 rows/s"],
