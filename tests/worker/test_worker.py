@@ -329,3 +329,36 @@ def test_postgres_restarted_under_the_worker(tmp_path):
         assert "database unreachable, reconnecting" in log, log
     finally:
         embedded.stop(settings)
+
+
+def test_suggestions_and_freshness_are_visible_in_sql_and_the_cli(db, env_for):
+    from typer.testing import CliRunner
+
+    from roar.cli import app
+
+    env_for(db)
+    runner = CliRunner()
+    with connect(db, "client", autocommit=True) as conn:
+        seed_stack(conn)
+        assert conn.execute(
+            "SELECT pending_changes > 0 FROM roar.freshness WHERE table_name = 'roar.interaction'"
+        ).fetchone() == (True,)
+        stale = " ".join(runner.invoke(app, ["status"]).output.split())
+        assert run_once(db).returncode == 0
+        fresh = conn.execute(
+            "SELECT pending_changes, last_run IS NOT NULL FROM roar.freshness WHERE table_name = 'roar.interaction'"
+        ).fetchone()
+        assert fresh == (0, True)
+        tried = {(below, above) for below, above, _ in STACK}
+        suggested = conn.execute(
+            "SELECT cell->>'object', cell->>'other_object' FROM roar.suggestion "
+            "WHERE table_name = 'roar.interaction' ORDER BY rank"
+        ).fetchall()
+    assert suggested and not tried & set(suggested)  # only untried cells are suggested
+    assert "never" in stale
+    listed = runner.invoke(app, ["suggest", "--table", "interaction", "-n", "3"])
+    assert listed.exit_code == 0, listed.output
+    assert "least certain untried cells of roar.interaction" in " ".join(listed.output.split())
+    assert sum(1 for line in listed.output.splitlines() if "action=stack" in line) == 3
+    unknown = runner.invoke(app, ["suggest", "--table", "nope"])
+    assert unknown.exit_code == 2 and "does not learn roar.nope" in unknown.output
