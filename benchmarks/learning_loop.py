@@ -48,15 +48,19 @@ def start_worker(url: str, **env: str) -> subprocess.Popen:
     )
 
 
-def wait_fresh(conn: psycopg.Connection, timeout: float = 120.0) -> float:
-    """Seconds until no outbox entry is pending (every committed change covered by a finished run)."""
+def wait_fresh(conn: psycopg.Connection, timeout: float = 120.0, every: float = 0.005, sample=lambda: None) -> float:
+    """Seconds until no outbox entry is pending (every committed change covered by a finished run).
+
+    ``sample`` is called at every poll (the large benchmark records the worker's memory there).
+    """
     started = time.perf_counter()
     while time.perf_counter() - started < timeout:
+        sample()
         pending = conn.execute("SELECT count(*) FROM roar.change WHERE processed_run IS NULL").fetchone()[0]
         conn.rollback()
         if pending == 0:
             return time.perf_counter() - started
-        time.sleep(0.005)
+        time.sleep(every)
     raise TimeoutError("the worker did not catch up")
 
 
@@ -158,19 +162,15 @@ def large_freshness(url: str) -> tuple[str, dict]:
                 cp.write_row((columns[c][0], columns[c][1], objects[o], bool(truth[o, c]), "observed"))
         conn.commit()
     worker = start_worker(url)
-    peak = 0.0
+    peaks = [0.0]
     try:
         with psycopg.connect(client) as conn:
-            started = time.perf_counter()
             process = psutil.Process(worker.pid)
-            while True:
-                peak = max(peak, process.memory_info().rss / 2**30)
-                pending = conn.execute("SELECT count(*) FROM roar.change WHERE processed_run IS NULL").fetchone()[0]
-                conn.rollback()
-                if pending == 0:
-                    break
-                time.sleep(0.05)
-            first = time.perf_counter() - started
+
+            def sample() -> None:
+                peaks.append(process.memory_info().rss / 2**30)
+
+            first = wait_fresh(conn, timeout=600, every=0.05, sample=sample)
             o, c = 7, 11
             started = time.perf_counter()
             conn.execute(
@@ -179,13 +179,7 @@ def large_freshness(url: str) -> tuple[str, dict]:
                 (columns[c][0], columns[c][1], objects[o], bool(truth[o, c])),
             )
             conn.commit()
-            while True:
-                peak = max(peak, process.memory_info().rss / 2**30)
-                pending = conn.execute("SELECT count(*) FROM roar.change WHERE processed_run IS NULL").fetchone()[0]
-                conn.rollback()
-                if pending == 0:
-                    break
-                time.sleep(0.05)
+            wait_fresh(conn, timeout=600, every=0.05, sample=sample)
             refresh = time.perf_counter() - started
             run = conn.execute(
                 "SELECT cells_predicted || ' / ' || coalesce(metrics->>'cells_written', '?'), "
@@ -195,7 +189,14 @@ def large_freshness(url: str) -> tuple[str, dict]:
     finally:
         worker.terminate()
         worker.wait()
-    stats = {"first": first, "refresh": refresh, "peak_gib": peak, "cells": run[0], "fit": run[1], "write": run[2]}
+    stats = {
+        "first": first,
+        "refresh": refresh,
+        "peak_gib": max(peaks),
+        "cells": run[0],
+        "fit": run[1],
+        "write": run[2],
+    }
     rows = [
         [
             "1000 objects × 200 action-roles, 5 % observed",
@@ -203,7 +204,7 @@ def large_freshness(url: str) -> tuple[str, dict]:
             f"{refresh:.1f} s",
             f"{run[1]:.1f} s / {run[2]:.1f} s",
             str(run[0]),
-            f"{peak:.2f} GiB",
+            f"{stats['peak_gib']:.2f} GiB",
         ]
     ]
     return table(

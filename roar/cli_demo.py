@@ -23,7 +23,7 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from roar.cli_plan import SCENARIOS, _report
+from roar.cli_plan import SCENARIOS, show_report
 from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import migrate
@@ -224,16 +224,13 @@ def _plan_with_replacement(settings) -> None:
     with dbconnect.connect(settings, "client") as conn, serving(settings) as api:
         mapping = predicate_map(conn)
 
-        def facts_for(task):
-            found = affordances.facts_from_roar(conn, domain, task.objects, mapping, PLANNING_THRESHOLD)
-            return affordances.with_roar_facts(task, domain, found, mapping)
-
+        facts_for = affordances.roar_facts(conn, domain, mapping, PLANNING_THRESHOLD)
         try:
             report = monitor(domain, problem, list(SCENE), api, mapping, facts_for)
         except ReplacementError as exc:
             raise fail(str(exc)) from exc
     out.print(f"   (replacements asked over HTTP from {api}/v1/replacements)")
-    _report(report)
+    show_report(report)
 
 
 def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None:

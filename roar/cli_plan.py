@@ -29,7 +29,7 @@ def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Dom
         raise fail(str(exc), 2) from exc
 
 
-def _show(title: str, steps: list[Step]) -> None:
+def show_plan(title: str, steps: list[Step]) -> None:
     out.print(f"[bold]{title}[/]")
     for step in steps:
         out.print(f"  {step}", highlight=False)
@@ -77,22 +77,18 @@ def plan_command(
     try:
         mapping = {} if conn is None else _mapping(conn)
 
-        def facts_for(task: Problem) -> Problem:
-            if conn is None:
-                return task
-            found = affordances.facts_from_roar(conn, domain, task.objects, mapping, threshold)
-            return affordances.with_roar_facts(task, domain, found, mapping)
+        facts_for = (lambda task: task) if conn is None else affordances.roar_facts(conn, domain, mapping, threshold)
 
         try:
             if not scene:
                 task = facts_for(problem)
                 steps = search.plan(domain, task)
-                _show(f"plan for {problem.name} ({len(steps)} steps)", steps)
+                show_plan(f"plan for {problem.name} ({len(steps)} steps)", steps)
             else:
                 present = [s.strip().lower() for s in scene.split(",") if s.strip()]
                 url = api or f"http://{settings.api_host}:{settings.api_port}"
                 report = monitor.monitor(domain, problem, present, url, mapping, facts_for, min_confidence)
-                _report(report)
+                show_report(report)
                 task = facts_for(_replaced(problem, report))
                 steps = report.updated
         except (search.PlanningError, monitor.ReplacementError) as exc:
@@ -129,8 +125,8 @@ def _replaced(problem: Problem, report) -> Problem:
     return problem
 
 
-def _report(report) -> None:
-    _show(f"original plan ({len(report.original)} steps)", report.original)
+def show_report(report) -> None:
+    show_plan(f"original plan ({len(report.original)} steps)", report.original)
     if not report.missing:
         out.print("every object of the plan is in the scene")
     for r in report.replacements:
@@ -142,7 +138,7 @@ def _report(report) -> None:
                 f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})", highlight=False
             )
     if report.replacements:
-        _show(f"updated plan ({len(report.updated)} steps)", report.updated)
+        show_plan(f"updated plan ({len(report.updated)} steps)", report.updated)
     run = report.execution
     if run.ok:
         out.print(f"executed {len(run.done)} steps: every precondition held, goal reached")

@@ -34,8 +34,6 @@ ON_TABLE = 0.004  # m: an object whose bottom is this close to the table top tou
 
 SINGLE_ACTIONS = ("front-poke", "side-poke", "top-poke", "push")
 ACTIONS = (*SINGLE_ACTIONS, "stack")
-POKE_EFFECTS = ("pushed", "rolled", "toppled", "resisted", "nothing")
-STACK_EFFECTS = ("piled-up", "inserted-in", "covered", "tumbled-over")
 
 
 @dataclass(frozen=True)

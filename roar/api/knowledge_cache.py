@@ -31,7 +31,6 @@ class KnowledgeCache:
         self.cells: OrderedDict[str, dict[Cell, dict[str, Any]]] = OrderedDict()
         self.objects: set[str] | None = None
         self.roles: dict[str, list[str]] | None = None
-        self.hits = self.misses = 0
 
     async def sync(self, conn: AsyncConnection) -> None:
         """Read the knowledge version; forget everything if it moved."""
@@ -42,7 +41,7 @@ class KnowledgeCache:
 
     async def known_objects(self, conn: AsyncConnection) -> set[str]:
         if self.objects is None:
-            self.objects = set(await catalog.all_objects(conn, 10_000_000))
+            self.objects = set(await catalog.all_objects(conn))
         return self.objects
 
     async def action_roles(self, conn: AsyncConnection) -> dict[str, list[str]]:
@@ -54,8 +53,6 @@ class KnowledgeCache:
         """Every affordance cell of each object (loaded together for the ones not cached)."""
         store = self.cells  # rows loaded below are never older than the version this store belongs to
         wanted = [o for o in objects if o not in store]
-        self.hits += len(objects) - len(wanted)
-        self.misses += len(wanted)
         answer = {o: store[o] for o in objects if o in store}
         if wanted:
             loaded: dict[str, dict[Cell, dict[str, Any]]] = {o: {} for o in wanted}

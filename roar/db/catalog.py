@@ -172,6 +172,6 @@ async def all_action_roles(conn: AsyncConnection) -> dict[str, list[str]]:
     return {r["name"]: list(r["roles"]) for r in rows}
 
 
-async def all_objects(conn: AsyncConnection, limit: int) -> list[str]:
-    rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name LIMIT %s", (limit,))
+async def all_objects(conn: AsyncConnection) -> list[str]:
+    rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name")
     return [r["name"] for r in rows]

@@ -10,7 +10,7 @@ prediction never becomes knowledge the planner acts on.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import psycopg
 
@@ -53,6 +53,18 @@ def with_roar_facts(problem: Problem, domain: Domain, facts: Iterable[Literal], 
     predicates = {p.lower() for p in affordance_predicates(domain, mapping)}
     kept = [lit for lit in problem.init if lit.predicate.lower() not in predicates]
     return problem.with_init([*kept, *facts])
+
+
+def roar_facts(
+    conn: psycopg.Connection, domain: Domain, mapping: PredicateMap, threshold: float
+) -> Callable[[Problem], Problem]:
+    """A function giving any task of this domain ROAR's affordance facts for its objects (what the monitor needs)."""
+
+    def facts_for(task: Problem) -> Problem:
+        found = facts_from_roar(conn, domain, task.objects, mapping, threshold)
+        return with_roar_facts(task, domain, found, mapping)
+
+    return facts_for
 
 
 def import_problem_facts(conn: psycopg.Connection, problem: Problem, mapping: PredicateMap) -> ImportResult:

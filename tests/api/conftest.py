@@ -26,12 +26,6 @@ class Api:
         return httpx.Client(base_url=self.url, headers=headers, timeout=30)
 
 
-def serve(settings: Settings) -> Iterator[str]:
-    """The API on a free loopback port (a generator, so tests write ``for url in serve(db):``)."""
-    with serving(settings) as url:
-        yield url
-
-
 @contextmanager
 def seeded_api(server) -> Iterator[Api]:
     """A database of its own holding the seed knowledge, an API key, and the API in front of it."""
@@ -72,5 +66,5 @@ def insert_predictions(settings: Settings, obj: str, probabilities: dict[str, fl
 def api(db: Settings) -> Iterator[Api]:
     with connect(db, "owner") as conn:
         key = apikeys.create(conn, "tests")
-    for url in serve(db):
+    with serving(db) as url:
         yield Api(url, db, key)

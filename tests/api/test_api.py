@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 
+import httpx
 import pytest
 
+from roar.api.serve import serving
 from roar.db.connect import connect
 from roar.db.importer import import_file
 from roar.db.seed import DATA_DIR, load_seed_knowledge
@@ -251,23 +253,15 @@ def test_suggestions_and_models(api):
 
 
 def test_reads_can_require_a_key(db):
-    from tests.api.conftest import serve
-
     settings = db.model_copy(update={"api_read_key_required": True})
-    for url in serve(settings):
-        import httpx
-
+    with serving(settings) as url:
         assert httpx.get(f"{url}/v1/objects").status_code == 401
 
 
 def test_a_database_outage_is_a_503_not_a_stack_trace(db):
-    from tests.api.conftest import serve
-
     broken = db.model_copy(update={"database_url": "postgresql://postgres@/nowhere?host=/nonexistent&connect_timeout=1",
                                    "client_url": None})  # fmt: skip
-    for url in serve(broken):
-        import httpx
-
+    with serving(broken) as url:
         answer = httpx.get(f"{url}/v1/health", timeout=30)
         assert answer.status_code == 503
         assert answer.json() == {"detail": "the database is unavailable; try again shortly"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
+from roar.api.serve import serving
 from roar.cli import app
 from roar.db.connect import connect
 from roar.db.importer import import_file
@@ -12,7 +13,7 @@ from roar.db.seed import DATA_DIR, PREDICATES_FILE
 from roar.planning import affordances
 from roar.planning.language import load_domain, load_problem
 from roar.planning.monitor import monitor
-from tests.api.conftest import insert_predictions, serve
+from tests.api.conftest import insert_predictions
 from tests.conftest import REPO
 
 DATA = REPO / "roar" / "planning" / "data"
@@ -34,11 +35,7 @@ def run_monitor(settings, url):
     with connect(settings, "client") as conn:
         mapping = predicate_map(conn)
 
-        def facts_for(task):
-            found = affordances.facts_from_roar(conn, domain, task.objects, mapping, 0.9)
-            return affordances.with_roar_facts(task, domain, found, mapping)
-
-        return monitor(domain, problem, SCENE, url, mapping, facts_for)
+        return monitor(domain, problem, SCENE, url, mapping, affordances.roar_facts(conn, domain, mapping, 0.9))
 
 
 def test_import_domain_writes_the_problems_affordance_facts(db, env_for):
@@ -59,7 +56,7 @@ def test_import_domain_writes_the_problems_affordance_facts(db, env_for):
 
 def test_the_monitor_replaces_the_cucumber_with_the_banana_from_observations(db):
     prepare(db)
-    for url in serve(db):
+    with serving(db) as url:
         report = run_monitor(db, url)
     assert report.missing == ["cucumber"]
     [replacement] = report.replacements
@@ -73,7 +70,7 @@ def test_the_monitor_replaces_the_cucumber_from_predictions_only(db):
     """No observation says what the banana affords: only the learner's predictions do."""
     prepare(db, table_3_1=False)
     insert_predictions(db, "banana", {"pick place": 0.97, "cut": 0.93, "drop": 0.95})
-    for url in serve(db):
+    with serving(db) as url:
         report = run_monitor(db, url)
     [replacement] = report.replacements
     assert replacement.chosen == "banana"

@@ -47,16 +47,20 @@ def test_csv_output_starts_with_the_cell_columns(tmp_path):
     assert inserted[0]["other_object"] == "box-small" and inserted[0]["effect"] == "inserted-in"
 
 
+def sim_interactions(conn) -> list[tuple]:
+    return conn.execute(
+        "SELECT action, object, other_object, effect, details FROM roar.interaction WHERE source = 'sim' "
+        "ORDER BY 1, 2, 3"
+    ).fetchall()
+
+
 def test_run_writes_interactions_and_features_into_roar_idempotently(db, env_for):
     env_for(db)
     args = ["sim", "run", "--objects", "box-small,ball-large,cup-large", "--workers", "1", "--seed", "3"]
     first = runner.invoke(app, args)
     assert first.exit_code == 0, first.output
     with connect(db, "client") as conn:
-        rows = conn.execute(
-            "SELECT action, object, other_object, effect, details FROM roar.interaction WHERE source = 'sim' "
-            "ORDER BY 1, 2, 3"
-        ).fetchall()
+        rows = sim_interactions(conn)
         features = conn.execute(
             "SELECT count(*), count(DISTINCT object) FROM roar.object_feature WHERE source = 'sim'"
         ).fetchone()
@@ -70,10 +74,7 @@ def test_run_writes_interactions_and_features_into_roar_idempotently(db, env_for
     second = runner.invoke(app, args)
     assert second.exit_code == 0, second.output
     with connect(db, "client") as conn:
-        again = conn.execute(
-            "SELECT action, object, other_object, effect, details FROM roar.interaction WHERE source = 'sim' "
-            "ORDER BY 1, 2, 3"
-        ).fetchall()
+        again = sim_interactions(conn)
         assert conn.execute("SELECT count(*) FROM roar.change").fetchone()[0] == changes  # nothing changed
     assert again == rows
 
