@@ -9,6 +9,7 @@ they are parsed.
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -87,7 +88,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await pool.open(wait=False)  # a database that is down now gives 503s, not a dead server
         write_pool.open(wait=False)
         app.state.pool, app.state.write_pool = pool, write_pool
-        app.state.knowledge = KnowledgeCache()
+        app.state.knowledge = KnowledgeCache(pool)
+        # The ~100,000 objects of the imported modules live as long as the process; a full garbage
+        # collection that traverses them stalls every request in flight for tens of milliseconds.
+        # Freezing them leaves the collector only the objects created from here on.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:

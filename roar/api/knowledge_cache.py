@@ -1,63 +1,118 @@
-"""A per-process cache of ROAR's affordance answers, checked against the database on every request.
+"""A per-process cache of ROAR's affordance answers, checked against the database before every answer.
 
 A replacement query reads the same few thousand ``roar.affordance`` cells
 again and again; they change only when somebody writes (an outbox entry in
-``roar.change``) or a refit finishes (``roar.refit_job.last_run``). So each
-request first reads that version -- one cheap indexed query -- and answers
-from memory when it has not moved; any change empties the cache. Every
-answer is as fresh as a direct query (read-your-writes holds: a client's
-committed write moves the version before its next request), at a fraction
-of the cost when reads dominate, and no worse than direct queries when
-writes do.
+``roar.change``) or a refit finishes (``roar.refit_job.last_run``). So before
+answering, a request learns that version and answers from memory when it has
+not moved; any change empties the cache.
+
+The version check is *shared*: requests that arrive while a check is in
+flight wait for the next one, and one query then serves all of them
+(:class:`SharedCheck`). Every request still gets a version read by a query
+that started after it arrived, so read-your-writes holds -- a write committed
+before a request was sent is always seen -- while 64 concurrent requests cost
+a handful of version queries instead of 64.
 """
 
 from __future__ import annotations
 
+import asyncio
 from collections import OrderedDict
-from typing import Any
+from collections.abc import Awaitable, Callable
+from typing import Any, Generic, TypeVar
 
-from psycopg import AsyncConnection
+from psycopg_pool import AsyncConnectionPool
 
+from roar.api.ranking import ObjectKnowledge
 from roar.db import catalog
 
-Cell = tuple[str, str | None]
 MAX_OBJECTS = 20_000  # least recently used objects beyond this are dropped
+T = TypeVar("T")
+
+
+class SharedCheck(Generic[T]):
+    """Run ``read`` on behalf of many callers, each answered by a run that started after it called.
+
+    At most one run is in flight; callers arriving meanwhile join the next
+    run, which starts as soon as the current one ends. A failure reaches
+    exactly the callers of that run.
+    """
+
+    def __init__(self, read: Callable[[], Awaitable[T]]) -> None:
+        self._read = read
+        self._next: asyncio.Future[T] | None = None
+        self._running = False
+
+    async def __call__(self) -> T:
+        if self._next is None:
+            self._next = asyncio.get_running_loop().create_future()
+            self._next.add_done_callback(_consume_exception)  # every waiter may have gone: no "never retrieved"
+            if not self._running:
+                self._running = True
+                asyncio.get_running_loop().create_task(self._drain())
+        return await asyncio.shield(self._next)  # a cancelled caller must not cancel the others' answer
+
+    async def _drain(self) -> None:
+        try:
+            while self._next is not None:
+                answer, self._next = self._next, None
+                try:
+                    answer.set_result(await self._read())
+                except Exception as exc:  # handed to the callers, who raise it
+                    answer.set_exception(exc)
+        finally:
+            self._running = False
+
+
+def _consume_exception(future: asyncio.Future) -> None:
+    if not future.cancelled():
+        future.exception()
 
 
 class KnowledgeCache:
-    def __init__(self, max_objects: int = MAX_OBJECTS) -> None:
+    def __init__(self, pool: AsyncConnectionPool, max_objects: int = MAX_OBJECTS) -> None:
+        self.pool = pool
         self.max_objects = max_objects
         self.version: tuple[Any, ...] | None = None
-        self.cells: OrderedDict[str, dict[Cell, dict[str, Any]]] = OrderedDict()
+        self.knowledge: OrderedDict[str, ObjectKnowledge] = OrderedDict()
         self.objects: set[str] | None = None
         self.roles: dict[str, list[str]] | None = None
+        self._check = SharedCheck(self._read_version)
 
-    async def sync(self, conn: AsyncConnection) -> None:
-        """Read the knowledge version; forget everything if it moved."""
-        version = await catalog.knowledge_version(conn)
+    async def _read_version(self) -> tuple[Any, ...]:
+        async with self.pool.connection() as conn:
+            return await catalog.knowledge_version(conn)
+
+    async def sync(self) -> None:
+        """Learn the current knowledge version (a shared check); forget everything if it moved."""
+        version = await self._check()
         if version != self.version:
             # new containers, not clear(): a request still holding the old ones stays consistent
-            self.version, self.cells, self.objects, self.roles = version, OrderedDict(), None, None
+            self.version, self.knowledge, self.objects, self.roles = version, OrderedDict(), None, None
 
-    async def known_objects(self, conn: AsyncConnection) -> set[str]:
+    async def known_objects(self) -> set[str]:
         if self.objects is None:
-            self.objects = set(await catalog.all_objects(conn))
+            async with self.pool.connection() as conn:
+                self.objects = set(await catalog.all_objects(conn))
         return self.objects
 
-    async def action_roles(self, conn: AsyncConnection) -> dict[str, list[str]]:
+    async def action_roles(self) -> dict[str, list[str]]:
         if self.roles is None:
-            self.roles = await catalog.all_action_roles(conn)
+            async with self.pool.connection() as conn:
+                self.roles = await catalog.all_action_roles(conn)
         return self.roles
 
-    async def cells_of(self, conn: AsyncConnection, objects: list[str]) -> dict[str, dict[Cell, dict[str, Any]]]:
-        """Every affordance cell of each object (loaded together for the ones not cached)."""
-        store = self.cells  # rows loaded below are never older than the version this store belongs to
+    async def knowledge_of(self, objects: list[str]) -> dict[str, ObjectKnowledge]:
+        """Each object's answered cells (the ones not cached are loaded together, in one query)."""
+        store = self.knowledge  # rows loaded below are never older than the version this store belongs to
         wanted = [o for o in objects if o not in store]
         answer = {o: store[o] for o in objects if o in store}
         if wanted:
-            loaded: dict[str, dict[Cell, dict[str, Any]]] = {o: {} for o in wanted}
-            for row in await catalog.cells_of_objects(conn, wanted):
-                loaded[row["object"]][(row["action"], row["role"])] = row
+            rows: dict[str, list[dict[str, Any]]] = {o: [] for o in wanted}
+            async with self.pool.connection() as conn:
+                for row in await catalog.cells_of_objects(conn, wanted):
+                    rows[row["object"]].append(row)
+            loaded = {o: ObjectKnowledge.from_rows(found) for o, found in rows.items()}
             store.update(loaded)
             answer.update(loaded)
         for o in objects:

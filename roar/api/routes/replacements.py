@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request
+from fastapi.responses import JSONResponse
 
 from roar.api import ranking
-from roar.api.deps import Conn
 from roar.api.knowledge_cache import KnowledgeCache
-from roar.api.schemas import Replacement, ReplacementAnswer, ReplacementQuery, Requirement
+from roar.api.ranking import NOTHING_KNOWN, Cell
+from roar.api.schemas import ReplacementAnswer, ReplacementQuery
 from roar.db.sqltext import norm
 
 router = APIRouter(tags=["replacement"])
 
 
 @router.post("/replacements", response_model=ReplacementAnswer, responses={404: {"description": "Unknown name"}})
-async def replacements(query: ReplacementQuery, conn: Conn, request: Request) -> ReplacementAnswer:
+async def replacements(query: ReplacementQuery, request: Request) -> JSONResponse:
     """Rank candidates by the probability that they afford every required (action, role).
 
     ``required`` omitted: the missing object's own known affordances. For a
@@ -23,8 +24,8 @@ async def replacements(query: ReplacementQuery, conn: Conn, request: Request) ->
     ties go to the candidate most similar to the missing object.
     """
     cache: KnowledgeCache = request.app.state.knowledge
-    await cache.sync(conn)
-    known = await cache.known_objects(conn)
+    await cache.sync()
+    known = await cache.known_objects()
     missing = norm(query.missing)
     if query.required is None and missing not in known:
         raise HTTPException(404, f"unknown object '{missing}'")
@@ -34,27 +35,38 @@ async def replacements(query: ReplacementQuery, conn: Conn, request: Request) ->
         names = list(dict.fromkeys(norm(c) for c in query.candidates if norm(c) != missing))
         unknown = [n for n in names if n not in known]
         names = [n for n in names if n in known]
-    cells = await cache.cells_of(conn, [missing, *names] if missing in known else names)
-    own = cells.pop(missing, {})
+    knowledge = await cache.knowledge_of([missing, *names] if missing in known else names)
+    own = knowledge.pop(missing, NOTHING_KNOWN)
     if query.required is None:
-        required = list(dict.fromkeys(cell for cell, row in own.items() if row["relation"]))
+        required = list(own.affords)
         if not required:
-            return ReplacementAnswer(missing=missing, required=[], replacements=[],
-                                     reason=f"ROAR knows no affordance of '{missing}'; pass 'required'")  # fmt: skip
+            return _answer(missing, [], [], f"ROAR knows no affordance of '{missing}'; pass 'required'", unknown)
     else:
         required = list(dict.fromkeys((norm(r.action), norm(r.role) if r.role else None) for r in query.required))
-        _check_roles(await cache.action_roles(conn), required)
-    profile = {cell: float(row["p_true"]) for cell, row in own.items() if row["provenance"] == "observed"}
-    qualified, rest = ranking.rank(required, cells, names, profile, query.min_confidence)
-    return ReplacementAnswer(
-        missing=missing,
-        required=[Requirement(action=a, role=r) for a, r in required],
-        replacements=[
-            Replacement(object=c.object, probability=c.probability, similarity=c.similarity, evidence=c.evidence)
-            for c in qualified
-        ],
-        reason=None if qualified else ranking.reason(required, rest, query.min_confidence),
-        unknown_candidates=unknown,
+        _check_roles(await cache.action_roles(), required)
+    qualified, rest = ranking.rank(required, knowledge, names, own.observed, query.min_confidence)
+    found = [
+        {"object": c.object, "probability": c.probability, "similarity": c.similarity, "evidence": c.evidence}
+        for c in qualified
+    ]
+    reason = None if qualified else ranking.reason(required, rest, query.min_confidence)
+    return _answer(missing, required, found, reason, unknown)
+
+
+def _answer(missing: str, required: list[Cell], replacements: list[dict], reason: str | None,
+            unknown: list[str]) -> JSONResponse:  # fmt: skip
+    """The ReplacementAnswer document, serialised directly: every part of it was built by this module.
+
+    Validating the response model again would cost more than the ranking itself.
+    """
+    return JSONResponse(
+        {
+            "missing": missing,
+            "required": [{"action": action, "role": role} for action, role in required],
+            "replacements": replacements,
+            "reason": reason,
+            "unknown_candidates": unknown,
+        }
     )
 
 
