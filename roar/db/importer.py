@@ -400,6 +400,7 @@ def _validate(
 
 
 def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str) -> int:
+    """Hand the staged rows, typed, to the table's set-based merge function (migration 0004) in one call."""
     c = {name: _col(names, name) for name in ("relation", "confidence", "score", "value", "source")}
     relation = f"(lower({c['relation']}) IN ({BOOLEAN_TRUE}))"
     relation = f"CASE WHEN {c['relation']} IS NULL THEN NULL ELSE {relation} END"
@@ -410,19 +411,9 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     src = f"coalesce({c['source']}, '{source}')"
     table = target.table
     if table == "action_object":
-        select = (
-            f"SELECT s.action, s.role, s.object, {relation}, {confidence}, {src} "
-            f"FROM roar_import_stage s ORDER BY s.line"
-        )
-        columns = "action, role, object, relation, confidence, source"
-        update = ("relation", "confidence")
+        arguments = ["s.action", "s.role", "s.object", relation, confidence, src]
     elif table == "object_feature":
-        select = (
-            f"SELECT s.object, s.feature, {relation}, {c['value']}::double precision, "
-            f"{confidence}, {src} FROM roar_import_stage s ORDER BY s.line"
-        )
-        columns = "object, feature, relation, value, confidence, source"
-        update = ("relation", "value", "confidence")
+        arguments = ["s.object", "s.feature", relation, f"{c['value']}::double precision", confidence, src]
     else:
         details = "NULL::jsonb"
         if extras:
@@ -432,21 +423,11 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
                 for e in extras
             )
             details = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
-        select = (
-            f"SELECT s.action, s.object, {_col(names, 'other_object')}, {_col(names, 'effect')}, "
-            f"{confidence}, {src}, {details} FROM roar_import_stage s ORDER BY s.line"
-        )
-        columns = "action, object, other_object, effect, confidence, source, details"
-        update = ("effect", "confidence", "details")
-    # unchanged rows are left alone, so re-importing a file records no changes
-    assignments = ", ".join(f"{col} = EXCLUDED.{col}" for col in update)
-    old = ", ".join(f"t.{col}" for col in update)
-    new = ", ".join(f"EXCLUDED.{col}" for col in update)
-    conn.execute(
-        f"INSERT INTO roar.{table} AS t ({columns}) {select} "
-        f"ON CONFLICT ON CONSTRAINT {table}_one_per_source DO UPDATE SET {assignments} "
-        f"WHERE ({old}) IS DISTINCT FROM ({new})"
-    )
+        pair = [_col(names, "other_object"), _col(names, "effect")]
+        arguments = ["s.action", "s.object", *pair, confidence, src, details]
+    # unchanged rows are left alone by the merge, so re-importing a file records no changes
+    aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
+    conn.execute(f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s")
     written = conn.execute("SELECT count(*) FROM roar_import_stage").fetchone()[0]
     if "predicate" in names and "predicate" in target.columns:
         conn.execute(

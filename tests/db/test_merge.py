@@ -1,0 +1,120 @@
+"""The set-based write path (migration 0004): the row rules, applied once per batch, and nobody else past them."""
+
+from __future__ import annotations
+
+import psycopg
+import pytest
+
+from roar.db.connect import connect
+
+
+@pytest.fixture
+def client(db):
+    with connect(db, "client", autocommit=True) as conn:
+        yield conn
+
+
+def merge_affordances(conn, rows: list[tuple]) -> int:
+    columns = list(zip(*rows, strict=True))
+    return conn.execute(
+        "SELECT roar.merge_action_object(%s::text[], %s::text[], %s::text[], %s::boolean[], %s::real[], %s::text[])",
+        [list(c) for c in columns],
+    ).fetchone()[0]
+
+
+def counts(conn) -> tuple[int, int, int]:
+    return conn.execute(
+        "SELECT (SELECT count(*) FROM roar.action_object), (SELECT count(*) FROM roar.change), "
+        "(SELECT count(*) FROM roar.object)"
+    ).fetchone()
+
+
+def test_a_batch_is_normalised_registered_recorded_and_idempotent(client):
+    rows = [("Cut", "WITH", "  Big  Knife ", True, 0.9, "observed"), ("drop", None, "cup", False, None, "sim")]
+    assert merge_affordances(client, rows) == 2
+    stored = client.execute(
+        "SELECT action, role, object, relation, confidence, source, model_run FROM roar.action_object ORDER BY action"
+    ).fetchall()
+    assert stored == [("cut", "with", "big knife", True, pytest.approx(0.9), "observed", None),
+                      ("drop", None, "cup", False, None, "sim", None)]  # fmt: skip
+    keys = client.execute("SELECT keys FROM roar.change ORDER BY id").fetchall()
+    assert [k for (k,) in keys] == [{"action": "cut", "role": "with", "object": "big knife"},
+                                    {"action": "drop", "role": None, "object": "cup"}]  # fmt: skip
+    assert merge_affordances(client, rows) == 0  # unchanged rows are left alone: no new outbox entries
+    assert counts(client) == (2, 2, 2)
+    assert merge_affordances(client, [("drop", None, "cup", True, None, "sim")]) == 1
+    assert client.execute("SELECT relation FROM roar.action_object WHERE object = 'cup'").fetchone() == (True,)
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        (("fly", None, "cup", True, None, "observed"), "row 2: unknown action 'fly'"),
+        (("cut", "under", "cup", True, None, "observed"), "row 2: action 'cut' has no role 'under'"),
+        (("cut", None, "  ", True, None, "observed"), "row 2: object name must be non-empty"),
+        (("cut", None, "cup", True, 0.9, "predicted"), "source 'predicted': a batch holds observations"),
+    ],
+)
+def test_a_bad_row_refuses_the_whole_batch(client, row, message):
+    with pytest.raises(psycopg.errors.CheckViolation, match=message):
+        merge_affordances(client, [("cut", None, "apple", True, None, "observed"), row])
+    assert counts(client) == (0, 0, 0)
+
+
+def test_confidence_ranges_are_still_the_tables_constraint(client):
+    with pytest.raises(psycopg.errors.CheckViolation, match="confidence_in_unit_interval"):
+        merge_affordances(client, [("cut", None, "apple", True, 1.5, "observed")])
+    assert counts(client) == (0, 0, 0)
+
+
+def test_arrays_of_different_lengths_are_refused(client):
+    with pytest.raises(psycopg.errors.CheckViolation, match="differ in length"):
+        client.execute(
+            "SELECT roar.merge_action_object('{cut,cut}', '{NULL,NULL}', '{apple,pear}', '{true}', "
+            "'{NULL,NULL}', '{observed,observed}')"
+        )
+    assert counts(client) == (0, 0, 0)
+
+
+def test_features_keep_their_kind(client):
+    merge = (
+        "SELECT roar.merge_object_feature(%s::text[], %s::text[], %s::boolean[], %s::float8[], %s::real[], %s::text[])"
+    )
+    client.execute(merge, (["apple", "pear"], ["Height", "soft"], [None, True], [0.12, None], [None, None],
+                           ["observed", "observed"]))  # fmt: skip
+    kinds = dict(client.execute("SELECT name, kind FROM roar.feature WHERE name IN ('height', 'soft')").fetchall())
+    assert kinds == {"height": "numeric", "soft": "boolean"}
+    with pytest.raises(psycopg.errors.CheckViolation, match="row 1: feature 'height' is numeric, set value instead"):
+        client.execute(merge, (["melon"], ["height"], [True], [None], [None], ["observed"]))
+    with pytest.raises(psycopg.errors.CheckViolation, match="feature 'width' is given both values and relations"):
+        client.execute(merge, (["melon", "kiwi"], ["width", "width"], [True, None], [None, 0.1], [None, None],
+                               ["observed", "observed"]))  # fmt: skip
+    assert client.execute("SELECT count(*) FROM roar.object_feature").fetchone() == (2,)
+
+
+def test_interactions_check_arity_and_effects(client):
+    merge = (
+        "SELECT roar.merge_interaction(%s::text[], %s::text[], %s::text[], %s::text[], %s::real[], %s::text[], "
+        "%s::jsonb[])"
+    )
+    client.execute(merge, (["stack"], ["cup"], ["box"], ["inserted-in"], [None], ["sim"], ['{"dz": 0.01}']))
+    stored = client.execute("SELECT action, object, other_object, effect, details FROM roar.interaction").fetchall()
+    assert stored == [("stack", "cup", "box", "inserted-in", {"dz": 0.01})]
+    with pytest.raises(psycopg.errors.CheckViolation, match="acts on a pair: other_object is required"):
+        client.execute(merge, (["stack"], ["cup"], [None], [None], [None], ["sim"], [None]))
+    with pytest.raises(psycopg.errors.CheckViolation, match="effect 'flew' is not declared for action 'push'"):
+        client.execute(merge, (["push"], ["cup"], [None], ["flew"], [None], ["sim"], [None]))
+    assert client.execute("SELECT count(*) FROM roar.interaction").fetchone() == (1,)
+
+
+def test_nobody_can_act_as_the_bulk_writer(client):
+    """The row triggers step aside for roar_bulk_writer only; a client cannot become it."""
+    with pytest.raises(psycopg.errors.InsufficientPrivilege):
+        client.execute("SET ROLE roar_bulk_writer")
+    can_login = client.execute("SELECT rolcanlogin FROM pg_roles WHERE rolname = 'roar_bulk_writer'").fetchone()
+    assert can_login == (False,)
+    members = client.execute(
+        "SELECT count(*) FROM pg_auth_members m JOIN pg_roles r ON r.oid = m.roleid "
+        "WHERE r.rolname = 'roar_bulk_writer'"
+    ).fetchone()
+    assert members == (0,)
