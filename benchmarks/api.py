@@ -6,13 +6,18 @@ Runs its own embedded PostgreSQL (temporary directory) with 1,000 known
 objects × 20 action-roles (5 % observed, the rest predicted, as after a
 refit), serves the API with uvicorn (``--workers`` processes) and measures
 
+* the machine itself: a busy loop that records every gap of more than 2 ms
+  in its own progress (time the VM did not run it) -- the floor under any
+  tail latency measured here;
 * POST /v1/replacements with 50 candidates per request from 64 concurrent
-  keep-alive connections (a closed loop: each sends its next request when the
-  answer arrives), p50/p99 latency and throughput; the load generator is a
-  minimal asyncio HTTP/1.1 client in its own process, sharing the 2 cores;
-* POST /v1/observations with 100,000 rows in batches of 20,000, rows/s,
-  against the baseline of importing the same rows from a CSV file with
-  `roar import` (same staging, validation and upsert, no HTTP or JSON).
+  keep-alive connections, closed loop (each sends its next request when the
+  answer arrives), with wrk (``apt-get install wrk``; the issue's load
+  generator) and, for comparison with earlier runs, a minimal asyncio client;
+  the baseline is GET /openapi.json (static, no database) under the same load;
+* POST /v1/observations with 100,000 rows in batches of 20,000, from one
+  client and from two at once, rows/s, against the baseline of importing the
+  same rows from a CSV file with `roar import` (same staging, validation and
+  merge, no HTTP or JSON).
 """
 
 from __future__ import annotations
@@ -22,10 +27,12 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -110,10 +117,57 @@ def _bodies(seed: int, n: int) -> list[bytes]:
     return out
 
 
-def _requests(baseline: bool) -> list[bytes]:
-    """Whole HTTP requests: replacement queries, or the static OpenAPI document as the baseline."""
-    if baseline:
-        return [b"GET /openapi.json HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"]
+def machine_stalls(seconds: float = 10.0) -> dict:
+    """Run a busy loop and collect every gap of more than 2 ms in its progress: time the machine stole."""
+    gaps: list[float] = []
+    end = time.perf_counter() + seconds
+    last = time.perf_counter()
+    while (now := time.perf_counter()) < end:
+        if now - last > 0.002:
+            gaps.append(now - last)
+        last = now
+    return {"lost": sum(gaps) / seconds, "per_second": len(gaps) / seconds, "worst": max(gaps, default=0.0) * 1000,
+            "over_20ms": sum(g > 0.020 for g in gaps) / seconds}  # fmt: skip
+
+
+# wrk's Lua hooks: rotate through the request bodies; print the figures in one parseable line
+WRK_REQUESTS = """
+bodies = {BODIES}
+counter = 0
+request = function()
+  counter = counter + 1
+  local body = bodies[(counter % #bodies) + 1]
+  return wrk.format("POST", "/v1/replacements", {["Content-Type"] = "application/json"}, body)
+end
+"""
+WRK_REPORT = """
+done = function(summary, latency, requests)
+  local e = summary.errors
+  local errors = e.status + e.connect + e.read + e.write + e.timeout
+  local p50, p99 = latency:percentile(50), latency:percentile(99)
+  io.write(string.format("ROAR %d %d %f %f\\n", summary.requests, errors, p50, p99))
+end
+"""
+
+
+def wrk_latency(port: int, seconds: float, tmp: Path, baseline: bool = False) -> dict:
+    """wrk, one thread, 64 connections, closed loop: replacements (or GET /openapi.json as the baseline)."""
+    script = tmp / ("static.lua" if baseline else "replacements.lua")
+    bodies = ",".join("[==[" + body.decode() + "]==]" for body in _bodies(0, 512))
+    script.write_text(WRK_REPORT if baseline else WRK_REQUESTS.replace("{BODIES}", "{" + bodies + "}") + WRK_REPORT)
+    url = f"http://127.0.0.1:{port}" + ("/openapi.json" if baseline else "/v1/replacements")
+    wrk = shutil.which("wrk") or "wrk"
+    subprocess.run([wrk, "-t1", f"-c{CONCURRENCY}", "-d2s", "-s", str(script), url], check=True, capture_output=True)
+    out = subprocess.run([wrk, "-t1", f"-c{CONCURRENCY}", f"-d{seconds:.0f}s", "-s", str(script), url],
+                         check=True, capture_output=True, text=True).stdout  # fmt: skip
+    line = next(row for row in out.splitlines() if row.startswith("ROAR "))
+    requests, errors, p50, p99 = line.split()[1:]
+    return {"requests": int(requests), "rate": int(requests) / seconds, "p50": float(p50) / 1000,
+            "p99": float(p99) / 1000, "errors": int(errors)}  # fmt: skip
+
+
+def _requests() -> list[bytes]:
+    """Whole HTTP requests (replacement queries) for the asyncio client."""
     return [
         (
             f"POST /v1/replacements HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
@@ -165,11 +219,11 @@ async def _client(
     writer.close()
 
 
-def _load(port: int, seconds: float, rate: float, baseline: bool, queue) -> None:
+def _load(port: int, seconds: float, rate: float, queue) -> None:
     async def run() -> tuple[list[float], list[int]]:
         latencies: list[float] = []
         errors: list[int] = []
-        requests = _requests(baseline)
+        requests = _requests()
         warm = time.perf_counter() + 2.0
         await asyncio.gather(*(_client(port, requests, warm, [], []) for _ in range(CONCURRENCY)))
         stop = time.perf_counter() + seconds
@@ -182,14 +236,10 @@ def _load(port: int, seconds: float, rate: float, baseline: bool, queue) -> None
     queue.put(asyncio.run(run()))
 
 
-def replacement_latency(port: int, seconds: float, rate: float = 0.0, baseline: bool = False) -> dict:
-    """Closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s in total.
-
-    ``baseline``: the same load on GET /openapi.json (static, no database), which shows what the
-    machine, uvicorn and the load generator cost by themselves.
-    """
+def replacement_latency(port: int, seconds: float, rate: float = 0.0) -> dict:
+    """The asyncio client: closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s."""
     queue: mp.Queue = mp.Queue()
-    proc = mp.Process(target=_load, args=(port, seconds, rate, baseline, queue))
+    proc = mp.Process(target=_load, args=(port, seconds, rate, queue))
     proc.start()
     latencies, errors = queue.get()
     proc.join()
@@ -203,42 +253,92 @@ def replacement_latency(port: int, seconds: float, rate: float = 0.0, baseline: 
     }
 
 
-def ingest(port: int, key: str, url: str, tmp: Path) -> dict:
-    rows = [
+def _observation_bodies(prefix: str, rows: int, batch: int = 20_000) -> list[bytes]:
+    """Request bodies of ``batch`` observations each, on objects named after ``prefix`` (encoded before timing)."""
+    records = [
         {"kind": "action_object", "action": ACTION_ROLES[k % 20][0], "role": ACTION_ROLES[k % 20][1],
-         "object": f"ingest-{k // 20:05d}", "relation": bool(k % 3), "confidence": 0.9}
-        for k in range(100_000)
+         "object": f"{prefix}-{k // 20:05d}", "relation": bool(k % 3), "confidence": 0.9}
+        for k in range(rows)
     ]  # fmt: skip
+    return [json.dumps({"observations": records[i : i + batch]}).encode() for i in range(0, rows, batch)]
+
+
+def _post(port: int, key: str, bodies: list[bytes]) -> None:
+    headers = {"X-API-Key": key, "Content-Type": "application/json"}
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=headers, timeout=300) as http:
+        for body in bodies:
+            http.post("/v1/observations", content=body).raise_for_status()
+
+
+def ingest(port: int, key: str, url: str, tmp: Path, rows: int = 100_000) -> dict:
+    """rows/s through POST /v1/observations from one client, from two at once, and through `roar import`."""
+    one = _observation_bodies("one", rows)
     started = time.perf_counter()
-    with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers={"X-API-Key": key}, timeout=300) as http:
-        for start in range(0, len(rows), 20_000):
-            answer = http.post("/v1/observations", json={"observations": rows[start : start + 20_000]})
-            answer.raise_for_status()
-    api_seconds = time.perf_counter() - started
-    # baseline: the same rows (other object names) through `roar import` of a CSV file
+    _post(port, key, one)
+    one_client = rows / (time.perf_counter() - started)
+    halves = [_observation_bodies(f"two{i}", rows // 2) for i in range(2)]
+    started = time.perf_counter()
+    with ThreadPoolExecutor(2) as clients:
+        list(clients.map(lambda bodies: _post(port, key, bodies), halves))
+    two_clients = rows / (time.perf_counter() - started)
     csv = tmp / "ingest.csv"
     csv.write_text(
         "action,role,object,relation,confidence\n"
-        + "".join(
-            f"{r['action']},{r['role'] or ''},file-{r['object']},{str(r['relation']).lower()},0.9\n" for r in rows
-        )
-    )
+        + "".join(f"{ACTION_ROLES[k % 20][0]},{ACTION_ROLES[k % 20][1] or ''},file-{k // 20:05d},"
+                  f"{str(bool(k % 3)).lower()},0.9\n" for k in range(rows))
+    )  # fmt: skip
     env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
     env["ROAR_DATABASE_URL"] = url
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "roar.cli", "import", str(csv), "--into", "action_object"], env=env,
                    check=True, capture_output=True)  # fmt: skip
-    file_seconds = time.perf_counter() - started
-    return {"rows": len(rows), "api": len(rows) / api_seconds, "file": len(rows) / file_seconds}
+    file_rate = rows / (time.perf_counter() - started)
+    return {"rows": rows, "one": one_client, "two": two_clients, "file": file_rate, "database": merge_rate(url, rows)}
+
+
+def merge_rate(url: str, rows: int) -> float:
+    """rows/s of the database's own write path: roar.merge_action_object on rows staged in SQL (no Python, no HTTP).
+
+    The same cells as above on new objects, in batches of 20,000: what PostgreSQL itself sustains for this table
+    with its indexes, foreign keys and outbox, i.e. the ceiling of every client-side path.
+    """
+    actions = "ARRAY[" + ", ".join(f"'{a}'" for a, _ in ACTION_ROLES) + "]"
+    roles = "ARRAY[" + ", ".join(f"'{r}'" if r else "NULL" for _, r in ACTION_ROLES) + "]::text[]"
+    elapsed = 0.0
+    with psycopg.connect(with_user(url, "roar_client")) as conn:
+        for start in range(0, rows, 20_000):
+            conn.execute(
+                "CREATE TEMP TABLE batch ON COMMIT DROP AS SELECT k, "
+                f"({actions})[k %% 20 + 1] AS action, ({roles})[k %% 20 + 1] AS role, "
+                "'db-' || lpad((k / 20)::text, 5, '0') AS object, k %% 3 <> 0 AS relation, 0.9::real AS confidence "
+                "FROM generate_series(%s::int, %s::int) AS k",
+                (start, start + 19_999),
+            )
+            began = time.perf_counter()
+            conn.execute(
+                "SELECT roar.merge_action_object(array_agg(action ORDER BY k), array_agg(role ORDER BY k), "
+                "array_agg(object ORDER BY k), array_agg(relation ORDER BY k), array_agg(confidence ORDER BY k), "
+                "array_fill('observed'::text, ARRAY[count(*)::int])) FROM batch"
+            )
+            conn.commit()
+            elapsed += time.perf_counter() - began
+    return rows / elapsed
+
+
+def _latency_row(label: str, r: dict) -> list[object]:
+    return [label, r["requests"], f"{r['rate']:.0f}/s", f"{r['p50']:.1f} ms", f"{r['p99']:.1f} ms", r["errors"],
+            "met" if r["p99"] <= 20 else "NOT met"]  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=20.0)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--rate", type=float, default=0.0, help="open-loop rate (default: 1/4 and 1/2 of capacity)")
-    parser.add_argument("--record", action="store_true")
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of each latency run")
+    parser.add_argument("--workers", type=int, default=2, help="uvicorn worker processes")
+    parser.add_argument("--record", action="store_true", help="write the tables into docs/benchmarks.md")
     args = parser.parse_args()
+    if shutil.which("wrk") is None:
+        sys.exit("wrk is not installed (apt-get install wrk); it is the load generator of this benchmark")
+    stalls = machine_stalls()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
         url = embedded.start(settings)
@@ -250,30 +350,37 @@ def main() -> None:
             port = free_port()
             api = start_api(url, port, args.workers)
             try:
-                closed = replacement_latency(port, args.seconds)
-                rates = [args.rate] if args.rate else [round(closed["rate"] * f, -1) for f in (0.25, 0.5)]
-                opened = [(rate, replacement_latency(port, args.seconds, rate)) for rate in rates]
-                static = [(rate, replacement_latency(port, args.seconds, rate, baseline=True)) for rate in rates]
+                runs = [
+                    ("wrk, closed loop", wrk_latency(port, args.seconds, Path(tmp))),
+                    ("asyncio client, closed loop", replacement_latency(port, args.seconds)),
+                ]
+                half = round(runs[0][1]["rate"] / 2, -1)
+                runs.append((f"asyncio client, open loop {half:.0f}/s", replacement_latency(port, args.seconds, half)))
+                runs.append(("baseline: GET /openapi.json, wrk, closed loop",
+                             wrk_latency(port, args.seconds, Path(tmp), baseline=True)))  # fmt: skip
                 loaded = ingest(port, key, url, Path(tmp))
             finally:
                 api.terminate()
                 api.wait()
         finally:
             embedded.stop(settings)
+    stall_table = table(
+        ["time lost to stalls > 2 ms", "stalls per second", "of them > 20 ms, per second", "worst stall"],
+        [[f"{stalls['lost']:.1%}", f"{stalls['per_second']:.1f}", f"{stalls['over_20ms']:.1f}",
+          f"{stalls['worst']:.0f} ms"]],
+    )  # fmt: skip
     latency_table = table(
         ["load (64 connections)", "requests", "throughput", "p50", "p99", "errors", "target p99 ≤ 20 ms"],
-        [[load, r["requests"], f"{r['rate']:.0f}/s", f"{r['p50']:.1f} ms", f"{r['p99']:.1f} ms", r["errors"],
-          "met" if r["p99"] <= 20 else "NOT met"]
-         for load, r in [("closed loop (back to back)", closed),
-                         *((f"open loop, {rate:.0f} requests/s offered", r) for rate, r in opened),
-                         *((f"baseline: GET /openapi.json, open loop {rate:.0f}/s", r) for rate, r in static)]],
-    )  # fmt: skip
+        [_latency_row(label, r) for label, r in runs],
+    )
     ingest_table = table(
-        ["rows", "POST /v1/observations", "`roar import` (baseline)", "ratio", "target ≥ 50,000 rows/s"],
-        [[loaded["rows"], f"{loaded['api']:,.0f} rows/s", f"{loaded['file']:,.0f} rows/s",
-          f"{loaded['api'] / loaded['file']:.2f}", "met" if loaded["api"] >= 50_000 else "NOT met"]],
+        ["path (100,000 rows)", "rows/s", "ratio to `roar import` (baseline)", "target ≥ 50,000 rows/s"],
+        [[label, f"{loaded[k]:,.0f}", f"{loaded[k] / loaded['file']:.2f}", "met" if loaded[k] >= 50_000 else "NOT met"]
+         for label, k in (("POST /v1/observations, 1 client", "one"), ("POST /v1/observations, 2 clients", "two"),
+                          ("`roar import` of a CSV file (baseline)", "file"),
+                          ("the database alone: roar.merge_action_object on rows staged in SQL", "database"))],
     )  # fmt: skip
-    print(latency_table + "\n\n" + ingest_table)
+    print(stall_table + "\n\n" + latency_table + "\n\n" + ingest_table)
     if args.record:
         command = f"python -m benchmarks.api --seconds {args.seconds:.0f} --workers {args.workers} --record"
         record(
@@ -281,9 +388,10 @@ def main() -> None:
             f"## REST API (issue 7)\n\n{stamp(command)}\n\n"
             f"1,000 objects × 20 action-roles (5 % observed, the rest predicted); uvicorn with "
             f"{args.workers} worker processes; the load generator shares the same 2 cores.\n\n"
+            f"### The machine: a busy loop, alone, for 10 s\n\n{stall_table}\n\n"
             f"### POST /v1/replacements, 50 candidates, 3 required affordances, 64 connections\n\n"
             f"{latency_table}\n\n"
-            f"### Bulk ingest\n\n{ingest_table}",
+            f"### Bulk ingest, batches of 20,000 rows\n\n{ingest_table}",
         )
 
 

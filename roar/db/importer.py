@@ -30,6 +30,7 @@ from roar.db.sqltext import (
 )
 
 SOURCES = ("observed", "mined", "planner", "sim")
+NAME_COLUMNS = ("action", "role", "object", "other_object", "feature", "effect")  # normalised when staged
 MAX_REPORTED_ERRORS = 20
 
 
@@ -262,7 +263,13 @@ def _stage(conn: psycopg.Connection, names: list[str], rows: Iterator[list[str |
     ) as copy:
         for row in rows:
             copy.write_row(row)
-    conn.execute("ALTER TABLE roar_import_stage ALTER COLUMN line TYPE integer USING line::integer")
+    # one rewrite types the line number and normalises every name once, so no check below repeats it
+    changes = [sql.SQL("ALTER COLUMN line TYPE integer USING line::integer")] + [
+        sql.SQL("ALTER COLUMN {0} TYPE text USING {1}").format(sql.Identifier(n), sql.SQL(norm_sql(n)))
+        for n in names
+        if n in NAME_COLUMNS
+    ]
+    conn.execute(sql.SQL("ALTER TABLE roar_import_stage {}").format(sql.SQL(", ").join(changes)))
 
 
 def _col(names: list[str], name: str) -> str:
@@ -317,15 +324,15 @@ def _validate(
         checks.append(
             (
                 f"btrim(coalesce({c['action']}, '')) <> '' AND a.name IS NULL",
-                f"'unknown action ' || quote_literal({norm_sql(c['action'])})",
+                f"'unknown action ' || quote_literal({c['action']})",
             )
         )
     if target.table == "action_object":
         checks.append(
             (
-                f"a.name IS NOT NULL AND {c['role']} IS NOT NULL AND NOT {norm_sql(c['role'])} = ANY (a.roles)",
+                f"a.name IS NOT NULL AND {c['role']} IS NOT NULL AND NOT {c['role']} = ANY (a.roles)",
                 f"format('action %s has no role %s (declared: %s)', quote_literal(a.name), "
-                f"quote_literal({norm_sql(c['role'])}), array_to_string(a.roles, ', '))",
+                f"quote_literal({c['role']}), array_to_string(a.roles, ', '))",
             )
         )
     if target.table == "interaction":
@@ -339,9 +346,9 @@ def _validate(
                 "format('action %s acts on one object: other_object must be empty', quote_literal(a.name))",
             ),
             (
-                f"a.name IS NOT NULL AND {c['effect']} IS NOT NULL AND NOT {norm_sql(c['effect'])} = ANY (a.effects)",
+                f"a.name IS NOT NULL AND {c['effect']} IS NOT NULL AND NOT {c['effect']} = ANY (a.effects)",
                 f"format('effect %s is not declared for action %s (declared: %s)', "
-                f"quote_literal({norm_sql(c['effect'])}), quote_literal(a.name), array_to_string(a.effects, ', '))",
+                f"quote_literal({c['effect']}), quote_literal(a.name), array_to_string(a.effects, ', '))",
             ),
         ]
     for extra in extras:
@@ -371,19 +378,20 @@ def _validate(
                 "format('feature %s is numeric: use value, not relation', quote_literal(f.name))",
             ),
         ]
-    key_expr = ", ".join(norm_sql(c[k]) for k in target.key)
+    key_expr = ", ".join(c[k] for k in target.key)
     joins = ""
     if "action" in target.key:
-        joins += f" LEFT JOIN roar.action a ON a.name = {norm_sql(c['action'])}"
+        joins += f" LEFT JOIN roar.action a ON a.name = {c['action']}"
     if target.table == "object_feature":
-        joins += f" LEFT JOIN roar.feature f ON f.name = {norm_sql(c['feature'])}"
+        joins += f" LEFT JOIN roar.feature f ON f.name = {c['feature']}"
     union = " UNION ALL ".join(
         f"SELECT s.line, {reason} AS reason FROM roar_import_stage s{joins} WHERE {cond}" for cond, reason in checks
     )
+    # a hash aggregate over the cells: no sort, and nothing to join when there are no duplicates
     duplicates = (
-        f"SELECT line, 'same cell as line ' || first_line AS reason FROM ("
-        f" SELECT s.line, first_value(s.line) OVER w AS first_line FROM roar_import_stage s"
-        f" WINDOW w AS (PARTITION BY {key_expr}, {src} ORDER BY s.line)) d WHERE line <> first_line"
+        "SELECT line, 'same cell as line ' || first_line AS reason FROM ("
+        f" SELECT min(s.line) AS first_line, array_agg(s.line) AS lines FROM roar_import_stage s"
+        f" GROUP BY {key_expr}, {src} HAVING count(*) > 1) d, unnest(d.lines) AS line WHERE line <> first_line"
     )
     conn.execute(f"CREATE TEMP TABLE roar_import_problem ON COMMIT DROP AS {union} UNION ALL {duplicates}")
     if "predicate" in names and "predicate" in target.columns:
@@ -391,7 +399,7 @@ def _validate(
             "INSERT INTO roar_import_problem "
             "SELECT min(s.line), 'predicate ' || quote_literal(s.predicate) || ' names two different cells' "
             "FROM roar_import_stage s WHERE s.predicate IS NOT NULL GROUP BY s.predicate "
-            f"HAVING count(DISTINCT ({norm_sql('s.action')}, {norm_sql('s.role')})) > 1"
+            "HAVING count(DISTINCT (s.action, s.role)) > 1"
         )
     found = conn.execute(
         f"SELECT line, reason FROM roar_import_problem ORDER BY line, reason LIMIT {MAX_REPORTED_ERRORS}"
