@@ -354,8 +354,10 @@ def main() -> None:
                     ("wrk, closed loop", wrk_latency(port, args.seconds, Path(tmp))),
                     ("asyncio client, closed loop", replacement_latency(port, args.seconds)),
                 ]
-                half = round(runs[0][1]["rate"] / 2, -1)
-                runs.append((f"asyncio client, open loop {half:.0f}/s", replacement_latency(port, args.seconds, half)))
+                quarter = round(runs[0][1]["rate"] / 4, -1)  # well below capacity: latency without queueing
+                runs.append(
+                    (f"asyncio client, open loop {quarter:.0f}/s", replacement_latency(port, args.seconds, quarter))
+                )
                 runs.append(("baseline: GET /openapi.json, wrk, closed loop",
                              wrk_latency(port, args.seconds, Path(tmp), baseline=True)))  # fmt: skip
                 loaded = ingest(port, key, url, Path(tmp))
