@@ -13,7 +13,9 @@ refit), serves the API with uvicorn (``--workers`` processes) and measures
   keep-alive connections, closed loop (each sends its next request when the
   answer arrives), with wrk (``apt-get install wrk``; the issue's load
   generator) and, for comparison with earlier runs, a minimal asyncio client;
-  the baseline is GET /openapi.json (static, no database) under the same load;
+  the baselines are GET /openapi.json (static, no database) and, as the
+  floor, a minimal ASGI app (``benchmarks/minimal_asgi.py``: no FastAPI, no
+  ROAR) under the same load, and with a single connection;
 * POST /v1/observations with 100,000 rows in batches of 20,000, from one
   client and from two at once, rows/s, against the baseline of importing the
   same rows from a CSV file with `roar import` (same staging, validation and
@@ -39,7 +41,7 @@ import httpx
 import numpy as np
 import psycopg
 
-from benchmarks.common import record, stamp, table
+from benchmarks.common import REPO, record, stamp, table
 from roar.api.serve import free_port
 from roar.db import apikeys, embedded, migrate
 from roar.db.connect import with_user
@@ -80,18 +82,21 @@ def populate(url: str, rng: np.random.Generator) -> None:
         conn.commit()
 
 
-def start_api(url: str, port: int, workers: int) -> subprocess.Popen:
+def start_api(url: str, port: int, workers: int, app: str = "roar.api:create_app") -> subprocess.Popen:
+    """uvicorn serving ``app`` (the ROAR API, or the minimal ASGI floor) once it answers."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
     env.update(ROAR_DATABASE_URL=url, ROAR_API_POOL_SIZE="16")
+    factory = ["--factory"] if app.endswith("create_app") else []
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "roar.api:create_app", "--factory", "--port", str(port),
+        [sys.executable, "-m", "uvicorn", app, *factory, "--port", str(port),
          "--workers", str(workers), "--log-level", "warning", "--no-access-log"],
-        env=env,
+        env=env, cwd=REPO,
     )  # fmt: skip
+    probe = "/v1/health" if factory else "/"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
-            if httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=2).status_code == 200:
+            if httpx.get(f"http://127.0.0.1:{port}{probe}", timeout=2).status_code == 200:
                 return proc
         except httpx.HTTPError:
             time.sleep(0.2)
@@ -150,16 +155,16 @@ end
 """
 
 
-def wrk_latency(port: int, seconds: float, tmp: Path, baseline: bool = False) -> dict:
-    """wrk, one thread, 64 connections, closed loop: replacements (or GET /openapi.json as the baseline)."""
-    script = tmp / ("static.lua" if baseline else "replacements.lua")
+def wrk_latency(port: int, seconds: float, tmp: Path, get: str | None = None, connections: int = CONCURRENCY) -> dict:
+    """wrk, one thread, closed loop: replacement queries, or plain GETs of ``get`` (the baselines)."""
+    script = tmp / ("get.lua" if get else "replacements.lua")
     bodies = ",".join("[==[" + body.decode() + "]==]" for body in _bodies(0, 512))
-    script.write_text(WRK_REPORT if baseline else WRK_REQUESTS.replace("{BODIES}", "{" + bodies + "}") + WRK_REPORT)
-    url = f"http://127.0.0.1:{port}" + ("/openapi.json" if baseline else "/v1/replacements")
+    script.write_text(WRK_REPORT if get else WRK_REQUESTS.replace("{BODIES}", "{" + bodies + "}") + WRK_REPORT)
+    url = f"http://127.0.0.1:{port}" + (get or "/v1/replacements")
     wrk = shutil.which("wrk") or "wrk"
-    subprocess.run([wrk, "-t1", f"-c{CONCURRENCY}", "-d2s", "-s", str(script), url], check=True, capture_output=True)
-    out = subprocess.run([wrk, "-t1", f"-c{CONCURRENCY}", f"-d{seconds:.0f}s", "-s", str(script), url],
-                         check=True, capture_output=True, text=True).stdout  # fmt: skip
+    load = [wrk, "-t1", f"-c{connections}", "-s", str(script), url]
+    subprocess.run([*load, "-d2s"], check=True, capture_output=True)  # warm-up
+    out = subprocess.run([*load, f"-d{seconds:.0f}s"], check=True, capture_output=True, text=True).stdout
     line = next(row for row in out.splitlines() if row.startswith("ROAR "))
     requests, errors, p50, p99 = line.split()[1:]
     return {"requests": int(requests), "rate": int(requests) / seconds, "p50": float(p50) / 1000,
@@ -358,12 +363,20 @@ def main() -> None:
                 runs.append(
                     (f"asyncio client, open loop {quarter:.0f}/s", replacement_latency(port, args.seconds, quarter))
                 )
-                runs.append(("baseline: GET /openapi.json, wrk, closed loop",
-                             wrk_latency(port, args.seconds, Path(tmp), baseline=True)))  # fmt: skip
+                runs.append(("baseline: GET /openapi.json (static, FastAPI), wrk, closed loop",
+                             wrk_latency(port, args.seconds, Path(tmp), get="/openapi.json")))  # fmt: skip
                 loaded = ingest(port, key, url, Path(tmp))
             finally:
                 api.terminate()
                 api.wait()
+            floor = start_api(url, port, args.workers, app="benchmarks.minimal_asgi:app")
+            try:
+                for connections in (CONCURRENCY, 1):
+                    label = f"floor: minimal ASGI app (no FastAPI, no ROAR), wrk, {connections} connection(s)"
+                    runs.append((label, wrk_latency(port, args.seconds, Path(tmp), get="/", connections=connections)))
+            finally:
+                floor.terminate()
+                floor.wait()
         finally:
             embedded.stop(settings)
     stall_table = table(
@@ -372,7 +385,7 @@ def main() -> None:
           f"{stalls['worst']:.0f} ms"]],
     )  # fmt: skip
     latency_table = table(
-        ["load (64 connections)", "requests", "throughput", "p50", "p99", "errors", "target p99 ≤ 20 ms"],
+        ["load (64 connections unless said)", "requests", "throughput", "p50", "p99", "errors", "target p99 ≤ 20 ms"],
         [_latency_row(label, r) for label, r in runs],
     )
     ingest_table = table(
