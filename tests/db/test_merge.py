@@ -118,3 +118,30 @@ def test_nobody_can_act_as_the_bulk_writer(client):
         "WHERE r.rolname = 'roar_bulk_writer'"
     ).fetchone()
     assert members == (0,)
+
+
+def test_the_migration_goes_down_and_up_again(db):
+    """Downgrading 0004 restores the unconditional row triggers and removes the merge functions."""
+    from alembic import command
+
+    from roar.db import migrate
+
+    url = db.database_url
+    config = migrate._config()
+    with migrate._engine(url).begin() as conn:
+        config.attributes["connection"] = conn
+        command.downgrade(config, "0003")
+
+    def state() -> tuple[int, str]:
+        with psycopg.connect(url) as conn:
+            merges = conn.execute("SELECT count(*) FROM pg_proc WHERE proname LIKE 'merge\\_%'").fetchone()[0]
+            trigger = conn.execute(
+                "SELECT pg_get_triggerdef(oid) FROM pg_trigger WHERE tgname = 'action_object_validate'"
+            ).fetchone()[0]
+        return merges, trigger
+
+    merges, trigger = state()
+    assert merges == 0 and "WHEN" not in trigger
+    migrate.upgrade(url)
+    merges, trigger = state()
+    assert merges == 3 and "roar_bulk_writer" in trigger
