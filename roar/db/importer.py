@@ -18,6 +18,7 @@ from pathlib import Path
 
 import psycopg
 from psycopg import sql
+from psycopg.types.json import Jsonb
 
 from roar.db.sqltext import (
     BOOLEAN_FALSE,
@@ -187,6 +188,39 @@ def import_records(
             raise ImportRejected(where, [(number, str(exc))]) from None
     rows = _load(conn, target, names, extras, source, iter(staged), where)
     return ImportResult(table=f"roar.{target.table}", rows=rows)
+
+
+# the merge functions' arguments (migration 0004), per table: (record key, SQL array type)
+MERGE_COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
+    "action_object": (("action", "text"), ("role", "text"), ("object", "text"), ("relation", "boolean"),
+                      ("confidence", "real"), ("source", "text")),
+    "object_feature": (("object", "text"), ("feature", "text"), ("relation", "boolean"),
+                       ("value", "double precision"), ("confidence", "real"), ("source", "text")),
+    "interaction": (("action", "text"), ("object", "text"), ("other_object", "text"), ("effect", "text"),
+                    ("confidence", "real"), ("source", "text"), ("details", "jsonb")),
+}  # fmt: skip
+
+
+def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, object]], into: str) -> ImportResult:
+    """Typed records (already validated by their producer, e.g. pydantic) straight into the merge function.
+
+    One round trip, no staging: the database still checks every rule and
+    refuses the whole batch on the first bad row (``psycopg.Error``; nothing is
+    written). Callers that need every problem reported row by row then run
+    :func:`import_records` on the same records to diagnose them.
+    """
+    target = _target(into, "observed")
+    columns = MERGE_COLUMNS[target.table]
+    arrays = [[_json(record.get(key)) if kind == "jsonb" else record.get(key) for record in records]
+              for key, kind in columns]  # fmt: skip
+    arrays[[key for key, _ in columns].index("source")] = [record.get("source") or "observed" for record in records]
+    casts = ", ".join(f"%s::{kind}[]" for _, kind in columns)
+    conn.execute(f"SELECT roar.merge_{target.table}({casts})", arrays)
+    return ImportResult(table=f"roar.{target.table}", rows=len(records))
+
+
+def _json(value: object) -> Jsonb | None:
+    return None if value is None else Jsonb(value)
 
 
 def _text(value: object) -> str | None:

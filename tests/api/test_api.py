@@ -185,7 +185,20 @@ def test_rows_the_database_rejects_are_reported_by_row_and_nothing_is_written(ap
     assert answer.status_code == 422
     errors = answer.json()["errors"]
     assert any(e["row"] == 2 and "unknown action 'juggle'" in e["message"] for e in errors), errors
+    assert any(e["row"] == 1 and "other_object is required" in e["message"] for e in errors), errors
+    assert any(e["row"] == 3 and "effect 'exploded' is not declared" in e["message"] for e in errors), errors
     assert count(api.settings, "action_object") == 0 and count(api.settings, "interaction") == 0
+
+
+def test_the_same_cell_twice_in_one_request_is_reported_and_nothing_is_written(api):
+    row = {"kind": "action_object", "action": "cut", "role": "with", "object": "knife", "relation": True}
+    other = {"kind": "object_feature", "object": "knife", "feature": "sharp", "relation": True}
+    body = {"observations": [other, row, {**row, "object": "Knife ", "relation": False}]}
+    with api.client(api.key) as http:
+        answer = http.post("/v1/observations", json=body)
+    assert answer.status_code == 422
+    assert answer.json()["errors"] == [{"row": 2, "message": "same cell as row 1"}]
+    assert count(api.settings, "action_object") == 0 and count(api.settings, "object_feature") == 0
 
 
 def test_writes_need_a_valid_key(api):
