@@ -1,11 +1,18 @@
-"""Bulk import of CSV/TSV files into ROAR's knowledge tables, all or nothing.
+"""Bulk import of CSV/TSV files and in-memory records into ROAR's knowledge tables, all or nothing.
 
 The file is streamed with COPY into a temporary staging table (every column as
-text, plus the line number), validated there with one set-based query, and only
-then inserted into the target table -- all in one transaction. A file with any
-bad row is rejected whole, with line numbers and reasons, and nothing is
-written. Re-importing a file is idempotent: a (cell, source) pair is one row,
-so a second import updates the values instead of duplicating them.
+text, plus the line number; names normalised once), validated there with one
+set-based query, and only then handed to the table's merge function
+(``roar.merge_*``, migration 0004), which applies the database's rules to the
+whole batch and upserts it -- all in one transaction. A file with any bad row
+is rejected whole, with line numbers and reasons, and nothing is written.
+Re-importing a file is idempotent: a (cell, source) pair is one row, so a
+second import updates the values instead of duplicating them.
+
+Records that their producer has already validated (the REST API's pydantic
+models) may skip the staging: :func:`merge_records` sends them to the merge
+function in one round trip, and the staged path then only diagnoses a batch
+the database refused.
 """
 
 from __future__ import annotations
@@ -211,9 +218,15 @@ def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, objec
     """
     target = _target(into, "observed")
     columns = MERGE_COLUMNS[target.table]
-    arrays = [[_json(record.get(key)) if kind == "jsonb" else record.get(key) for record in records]
-              for key, kind in columns]  # fmt: skip
-    arrays[[key for key, _ in columns].index("source")] = [record.get("source") or "observed" for record in records]
+
+    def column(key: str, kind: str) -> list[object]:
+        if key == "source":
+            return [record.get("source") or "observed" for record in records]
+        if kind == "jsonb":
+            return [_json(record.get(key)) for record in records]
+        return [record.get(key) for record in records]
+
+    arrays = [column(key, kind) for key, kind in columns]
     casts = ", ".join(f"%s::{kind}[]" for _, kind in columns)
     conn.execute(f"SELECT roar.merge_{target.table}({casts})", arrays)
     return ImportResult(table=f"roar.{target.table}", rows=len(records))
