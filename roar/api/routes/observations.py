@@ -35,6 +35,9 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
 
     A null ``relation`` / ``effect`` asks ROAR to fill that cell. Observations
     never carry ``source = 'predicted'``: only the learner writes predictions.
+    The validated rows go to the database's set-based merge in one round trip;
+    should the database refuse the batch, the importer's checks then list every
+    bad row (the fast path stops at the first).
     """
     rows = batch.observations
     if len(rows) > settings.api_max_rows:
