@@ -91,9 +91,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.knowledge = KnowledgeCache(pool)
         # The ~100,000 objects of the imported modules live as long as the process; a full garbage
         # collection that traverses them stalls every request in flight for tens of milliseconds.
-        # Freezing them leaves the collector only the objects created from here on.
+        # Freezing them leaves the collector only the objects created from here on. With the default
+        # threshold (700) the objects of 64 requests in flight alone set off ~140 young collections a
+        # second, which promote them and lead to full ones (measured: 18 in 10 s, up to 220 ms); at
+        # 10,000 a loaded worker ran 10 s without a single collection.
         gc.collect()
         gc.freeze()
+        gc.set_threshold(10_000, 20, 20)
         try:
             yield
         finally:
