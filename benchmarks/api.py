@@ -83,15 +83,13 @@ def populate(url: str, rng: np.random.Generator) -> None:
 
 
 def start_api(url: str, port: int, workers: int, app: str = "roar.api:create_app") -> subprocess.Popen:
-    """uvicorn serving ``app`` (the ROAR API, or the minimal ASGI floor) once it answers."""
+    """``app`` (the ROAR API, or the minimal ASGI floor) served as `roar api` serves it, once it answers."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
     env.update(ROAR_DATABASE_URL=url, ROAR_API_POOL_SIZE="16")
-    factory = ["--factory"] if app.endswith("create_app") else []
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", app, *factory, "--port", str(port),
-         "--workers", str(workers), "--log-level", "warning", "--no-access-log"],
-        env=env, cwd=REPO,
-    )  # fmt: skip
+    factory = app.endswith("create_app")
+    run = (f"from roar.api.workers import serve; serve('127.0.0.1', {port}, {workers}, app={app!r}, "
+           f"factory={factory}, log_level='warning', access_log=False)")  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", run], env=env, cwd=REPO)
     probe = "/v1/health" if factory else "/"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:

@@ -321,21 +321,23 @@ def api_command(
     port: Annotated[int | None, typer.Option("--port", help="Port (default ROAR_API_PORT, 8000).")] = None,
     workers: Annotated[int | None, typer.Option("--workers", min=1, help="Processes (ROAR_API_WORKERS).")] = None,
 ) -> None:
-    """Serve the REST API (FastAPI + uvicorn); OpenAPI docs at /docs."""
-    import uvicorn
+    """Serve the REST API (FastAPI + uvicorn); OpenAPI docs at /docs.
+
+    With several workers on Linux, each process has its own listening socket
+    (SO_REUSEPORT), so the kernel spreads connections evenly over them.
+    """
+    from roar.api import workers as api_workers
 
     settings = load_settings()
     _ensure_migrated(settings)
     host, port = host or settings.api_host, port or settings.api_port
     out.print(f"ROAR API on http://{host}:{port}/v1  (docs: http://{host}:{port}/docs)")
-    uvicorn.run(
-        "roar.api:create_app",
-        factory=True,
-        host=host,
-        port=port,
-        workers=workers or settings.api_workers,
-        log_level="info",
-    )
+    try:
+        api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log)
+    except OSError as exc:
+        raise fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}", 1) from exc
+    except ValueError as exc:
+        raise fail(str(exc), 2) from exc
 
 
 @apikey_app.command("create")

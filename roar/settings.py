@@ -66,6 +66,7 @@ class Settings(BaseSettings):
     api_host: str = Field(default="127.0.0.1", description="Address `roar api` listens on.")
     api_port: int = Field(default=8000, description="Port `roar api` listens on.")
     api_workers: int = Field(default=1, description="uvicorn worker processes of `roar api`.")
+    api_access_log: bool = Field(default=True, description="Log one line per request (`roar api`).")
     api_read_key_required: bool = Field(
         default=False, description="Also require an X-API-Key for reads (writes always need one)."
     )

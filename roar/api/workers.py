@@ -1,0 +1,102 @@
+"""`roar api --workers N`: N server processes that share the connections evenly.
+
+uvicorn's own ``--workers`` binds one listening socket in the parent and lets
+every process accept from it. The kernel then hands a burst of new
+connections to whichever process wakes first: with 64 keep-alive clients and
+two workers we measured all 64 connections on one worker while the other
+idled (the throughput of one core, and queues twice as long). So on Linux
+each worker binds its own ``SO_REUSEPORT`` socket on the same address, and the
+kernel spreads new connections over the group by their address hash. The
+parent only supervises: it restarts a worker that dies and stops them all on
+SIGINT/SIGTERM. Elsewhere, or with one worker, uvicorn serves as usual.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import signal
+import socket
+import sys
+import time
+from multiprocessing.connection import wait
+
+import uvicorn
+
+APP = "roar.api:create_app"
+log = logging.getLogger("roar.api")
+
+
+def balanced_workers_supported() -> bool:
+    """Whether the kernel balances connections across SO_REUSEPORT sockets (Linux)."""
+    return sys.platform.startswith("linux") and hasattr(socket, "SO_REUSEPORT")
+
+
+def listener(host: str, port: int, reuse_port: bool) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    if reuse_port:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    sock.listen(2048)
+    return sock
+
+
+def _worker(host: str, port: int, options: dict) -> None:
+    sock = listener(host, port, reuse_port=True)
+    uvicorn.Server(uvicorn.Config(**options)).run(sockets=[sock])
+
+
+def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = True, log_level: str = "info",
+          access_log: bool = True) -> None:  # fmt: skip
+    """Serve ``app`` (an import string; by default the ROAR API) until SIGINT/SIGTERM.
+
+    Raises OSError when the address is taken.
+    """
+    options = {"app": app, "factory": factory, "log_level": log_level, "access_log": access_log}
+    if workers == 1 or not balanced_workers_supported():
+        uvicorn.run(host=host, port=port, workers=workers, **options)
+        return
+    if port == 0:
+        raise ValueError("several workers need a fixed port (each binds it), not port 0")
+    # fail fast when anything listens there already: a plain bind fails even against a SO_REUSEPORT
+    # group, where a bind with SO_REUSEPORT would silently join it
+    listener(host, port, reuse_port=False).close()
+    spawn = multiprocessing.get_context("spawn")
+    stopping = False
+
+    def stop(signum: int, frame: object) -> None:
+        nonlocal stopping
+        stopping = True
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def start(index: int) -> multiprocessing.Process:
+        process = spawn.Process(target=_worker, args=(host, port, options), name=f"roar-api-{index}")
+        process.start()
+        return process
+
+    processes = [start(i) for i in range(workers)]
+    try:
+        while not stopping:
+            wait([p.sentinel for p in processes], timeout=0.5)
+            for i, process in enumerate(processes):
+                if not process.is_alive() and not stopping:
+                    log.warning("API worker %s exited with %s; starting another", process.name, process.exitcode)
+                    time.sleep(0.5)  # a worker that cannot start must not spin
+                    processes[i] = start(i)
+    finally:
+        for process in processes:
+            if process.is_alive():
+                process.terminate()  # SIGTERM: uvicorn finishes the requests in flight
+        for process in processes:
+            process.join(timeout=10)
+            if process.is_alive():
+                process.kill()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,90 @@
+"""`roar api --workers 2`: two processes, one listening socket each, connections spread over both."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from roar.api.serve import free_port
+from roar.api.workers import balanced_workers_supported
+
+pytestmark = pytest.mark.skipif(not balanced_workers_supported(), reason="SO_REUSEPORT balancing is Linux's")
+
+
+def socket_inodes(pid: int) -> set[int]:
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(int(target[8:-1]))
+    return inodes
+
+
+def tcp_sockets(port: int, state: str) -> set[int]:
+    """Inodes of the IPv4 sockets on local ``port`` in ``state`` (0A listening, 01 established)."""
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if int(fields[1].split(":")[1], 16) == port and fields[3] == state:
+            found.add(int(fields[9]))
+    return found
+
+
+def children(pid: int) -> list[int]:
+    tasks = Path(f"/proc/{pid}/task")
+    return [int(c) for task in tasks.iterdir() for c in (task / "children").read_text().split()]
+
+
+def test_two_workers_each_listen_and_share_the_connections(db):
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+    env["ROAR_DATABASE_URL"] = db.database_url
+    server = subprocess.Popen([sys.executable, "-m", "roar.cli", "api", "--port", str(port), "--workers", "2"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    clients: list[httpx.Client] = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(tcp_sockets(port, "0A")) < 2:
+            assert server.poll() is None, server.stderr.read().decode()
+            assert time.monotonic() < deadline, "the workers did not start"
+            time.sleep(0.2)
+        for _ in range(40):  # keep-alive connections, as a load generator opens them
+            client = httpx.Client(base_url=f"http://127.0.0.1:{port}")
+            assert client.get("/v1/health").status_code == 200
+            clients.append(client)
+        established = tcp_sockets(port, "01")
+        workers = [pid for pid in children(server.pid) if socket_inodes(pid) & tcp_sockets(port, "0A")]
+        assert len(workers) == 2
+        per_worker = [len(socket_inodes(pid) & established) for pid in workers]
+        assert sum(per_worker) == 40 and min(per_worker) > 0, per_worker  # all on one: chance 2^-39
+    finally:
+        for client in clients:
+            client.close()
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=30) == 0
+    with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port), timeout=1):
+        pass  # and nothing is left listening
+
+
+def test_a_taken_port_is_a_clear_error(db):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+        env["ROAR_DATABASE_URL"] = db.database_url
+        done = subprocess.run([sys.executable, "-m", "roar.cli", "api", "--port", str(port), "--workers", "2"],
+                              env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 1
+    assert f"cannot listen on 127.0.0.1:{port}" in done.stderr
