@@ -3,8 +3,11 @@
 A replacement query reads the same few thousand ``roar.affordance`` cells
 again and again; they change only when somebody writes (an outbox entry in
 ``roar.change``) or a refit finishes (``roar.refit_job.last_run``). So before
-answering, a request learns that version and answers from memory when it has
-not moved; any change empties the cache.
+answering, a request learns that version (:func:`catalog.knowledge_version`,
+which also catches a transaction that commits its outbox rows after a later
+one) and answers from memory when it has not moved; any change empties the
+cache. Transactions that change no knowledge -- the worker's heartbeats,
+autovacuum -- leave it alone.
 
 The version check is *shared*: requests that arrive while a check is in
 flight wait for the next one, and one query then serves all of them
@@ -74,21 +77,24 @@ class KnowledgeCache:
         self.pool = pool
         self.max_objects = max_objects
         self.version: tuple[Any, ...] | None = None
+        self.running: tuple[str, ...] = ()
         self.knowledge: OrderedDict[str, ObjectKnowledge] = OrderedDict()
         self.objects: set[str] | None = None
         self.roles: dict[str, list[str]] | None = None
-        self._check = SharedCheck(self._read_version)
+        self._check = SharedCheck(self._refresh)
 
-    async def _read_version(self) -> tuple[Any, ...]:
+    async def _refresh(self) -> None:
+        """Read the version (one run at a time, through the shared check); forget everything if it moved."""
         async with self.pool.connection() as conn:
-            return await catalog.knowledge_version(conn)
+            version = await catalog.knowledge_version(conn, self.running)
+        if version.committed != self.version or version.late:
+            # new containers, not clear(): a request still holding the old ones stays consistent
+            self.knowledge, self.objects, self.roles = OrderedDict(), None, None
+        self.version, self.running = version.committed, version.running
 
     async def sync(self) -> None:
-        """Learn the current knowledge version (a shared check); forget everything if it moved."""
-        version = await self._check()
-        if version != self.version:
-            # new containers, not clear(): a request still holding the old ones stays consistent
-            self.version, self.knowledge, self.objects, self.roles = version, OrderedDict(), None, None
+        """Return once a version check that started after this call has run (a shared one)."""
+        await self._check()
 
     async def known_objects(self) -> set[str]:
         if self.objects is None:

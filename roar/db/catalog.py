@@ -8,6 +8,7 @@ Rows come back as dicts (the connection's row factory is ``dict_row``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from psycopg import AsyncConnection
@@ -141,21 +142,34 @@ async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> li
     )
 
 
-async def knowledge_version(conn: AsyncConnection) -> tuple[Any, ...]:
-    """Moves whenever roar.affordance may have changed: a client write (outbox) or a finished refit.
+@dataclass(frozen=True)
+class KnowledgeVersion:
+    """Where ``roar.affordance`` stands, as far as a cache of it needs to know."""
 
-    The snapshot's xmin covers a write that commits after a later one: its
-    outbox id is below max(id), but while it runs it holds xmin back, and
-    xmin moves when it ends. Reads take no transaction id, so under read-only
-    load the version stands still.
+    committed: tuple[Any, ...]  # (newest outbox id, newest finished refit)
+    running: tuple[str, ...]  # transactions in progress at this check
+    late: bool  # one of the transactions in progress at the previous check has committed outbox rows since
+
+
+async def knowledge_version(conn: AsyncConnection, running_before: Sequence[str]) -> KnowledgeVersion:
+    """Read the version, given the transactions that were in progress at the previous check.
+
+    A client write adds outbox rows (``roar.change``) and a finished refit moves
+    ``refit_job.last_run``, so a new commit moves ``committed`` -- except when a
+    transaction took its outbox ids before another one and commits after it.
+    That transaction was in progress at the previous check, so ``late`` catches
+    it. Transactions that touch no knowledge (heartbeats, autovacuum) move
+    neither. One statement, one snapshot.
     """
     row = await _one(
         conn,
         "SELECT (SELECT max(id) FROM roar.change) AS change, (SELECT max(last_run) FROM roar.refit_job) AS run, "
-        "pg_snapshot_xmin(pg_current_snapshot())::text AS xmin",
+        "ARRAY(SELECT x::text FROM pg_snapshot_xip(pg_current_snapshot()) AS x) AS running, "
+        "EXISTS (SELECT 1 FROM roar.change WHERE txid = ANY(%s::text[]::xid8[])) AS late",
+        (list(running_before),),
     )
     assert row is not None
-    return row["change"], row["run"], row["xmin"]
+    return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"])
 
 
 async def cells_of_objects(conn: AsyncConnection, objects: Sequence[str]) -> list[Row]:

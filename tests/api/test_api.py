@@ -293,3 +293,19 @@ def test_replacements_see_a_write_committed_after_a_cached_answer(api):
             conn.commit()
         second = http.post("/v1/replacements", json=query).json()
     assert [r["object"] for r in second["replacements"]] == ["melon"]
+
+
+def test_replacements_see_a_write_that_commits_after_a_later_one(api):
+    """A transaction that took its outbox ids before another one and commits after it is still seen."""
+    table_3_1(api.settings)
+    query = {"missing": "cucumber", "required": [{"action": "cut"}], "candidates": ["banana", "melon"]}
+    with api.client(api.key) as http, connect(api.settings, "client") as early, connect(api.settings, "client") as late:
+        early.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'melon', true)")
+        early.execute("UPDATE roar.action_object SET relation = false WHERE object = 'banana' AND action = 'cut'")
+        late.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('drop', 'plate', true)")
+        late.commit()  # the newest outbox id is now past the open transaction's ids
+        first = http.post("/v1/replacements", json=query).json()
+        assert [r["object"] for r in first["replacements"]] == ["banana"]
+        early.commit()
+        second = http.post("/v1/replacements", json=query).json()
+    assert [r["object"] for r in second["replacements"]] == ["melon"]
