@@ -82,10 +82,15 @@ def populate(url: str, rng: np.random.Generator) -> None:
         conn.commit()
 
 
+def _environment(url: str, **settings: str) -> dict[str, str]:
+    """This process's environment with every ROAR_* replaced: the benchmark's database, and ``settings``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+    return {**env, "ROAR_DATABASE_URL": url, **settings}
+
+
 def start_api(url: str, port: int, workers: int, app: str = "roar.api:create_app") -> subprocess.Popen:
     """``app`` (the ROAR API, or the minimal ASGI floor) served as `roar api` serves it, once it answers."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
-    env.update(ROAR_DATABASE_URL=url, ROAR_API_POOL_SIZE="16")
+    env = _environment(url, ROAR_API_POOL_SIZE="16")
     factory = app.endswith("create_app")
     run = (f"from roar.api.workers import serve; serve('127.0.0.1', {port}, {workers}, app={app!r}, "
            f"factory={factory}, log_level='warning', access_log=False)")  # fmt: skip
@@ -290,8 +295,7 @@ def ingest(port: int, key: str, url: str, tmp: Path, rows: int = 100_000) -> dic
         + "".join(f"{ACTION_ROLES[k % 20][0]},{ACTION_ROLES[k % 20][1] or ''},file-{k // 20:05d},"
                   f"{str(bool(k % 3)).lower()},0.9\n" for k in range(rows))
     )  # fmt: skip
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
-    env["ROAR_DATABASE_URL"] = url
+    env = _environment(url)
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "roar.cli", "import", str(csv), "--into", "action_object"], env=env,
                    check=True, capture_output=True)  # fmt: skip

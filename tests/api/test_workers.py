@@ -41,6 +41,15 @@ def tcp_sockets(port: int, state: str) -> set[int]:
     return found
 
 
+def roar_api(port: int) -> list[str]:
+    return [sys.executable, "-m", "roar.cli", "api", "--port", str(port), "--workers", "2"]
+
+
+def environment(db) -> dict[str, str]:
+    """This process's environment with every ROAR_* replaced by the test database's URL."""
+    return {**{k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}, "ROAR_DATABASE_URL": db.database_url}
+
+
 def children(pid: int) -> list[int]:
     tasks = Path(f"/proc/{pid}/task")
     return [int(c) for task in tasks.iterdir() for c in (task / "children").read_text().split()]
@@ -48,10 +57,7 @@ def children(pid: int) -> list[int]:
 
 def test_two_workers_each_listen_and_share_the_connections(db):
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
-    env["ROAR_DATABASE_URL"] = db.database_url
-    server = subprocess.Popen([sys.executable, "-m", "roar.cli", "api", "--port", str(port), "--workers", "2"],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    server = subprocess.Popen(roar_api(port), env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     clients: list[httpx.Client] = []
     try:
         deadline = time.monotonic() + 60
@@ -82,9 +88,6 @@ def test_a_taken_port_is_a_clear_error(db):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
-        env["ROAR_DATABASE_URL"] = db.database_url
-        done = subprocess.run([sys.executable, "-m", "roar.cli", "api", "--port", str(port), "--workers", "2"],
-                              env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+        done = subprocess.run(roar_api(port), env=environment(db), capture_output=True, text=True, timeout=60)
     assert done.returncode == 1
     assert f"cannot listen on 127.0.0.1:{port}" in done.stderr
