@@ -84,6 +84,21 @@ def db_stop() -> None:
     out.print("stopped" if embedded.stop(settings) else "not running")
 
 
+@db_app.command("upgrade")
+def db_upgrade() -> None:
+    """Upgrade a data directory made by an older PostgreSQL major (an earlier ROAR) to the one ROAR runs."""
+    settings = load_settings()
+    if not settings.embedded:
+        raise fail("ROAR_DATABASE_URL is set: upgrade that server with its own tools", 2)
+    err.print(f"upgrading {settings.pgdata} with pg_upgrade (this takes a while) ...")
+    old = embedded.upgrade(settings)
+    if old is None:
+        out.print(f"nothing to upgrade: {settings.pgdata} is PostgreSQL {embedded.POSTGRES_MAJOR} or does not exist")
+        return
+    out.print(f"upgraded {settings.pgdata} from PostgreSQL {old} to {embedded.POSTGRES_MAJOR}; "
+              f"the old files are in {settings.pgdata}.old")  # fmt: skip
+
+
 @db_app.command("status")
 def db_status() -> None:
     """Say whether the database is running and whether its schema is current."""
@@ -388,6 +403,9 @@ def main() -> None:
     except dbconnect.DatabaseUnavailable as exc:
         err.print(f"[bold red]error:[/] {exc}", highlight=False)
         sys.exit(3)
+    except embedded.EmbeddedServerError as exc:
+        err.print(f"[bold red]error:[/] {exc}", highlight=False)
+        sys.exit(1)
 
 
 if __name__ == "__main__":
