@@ -23,7 +23,6 @@ from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import embedded, knowledge, migrate
 from roar.db.importer import TARGETS, ImportRejected, import_file
-from roar.db.seed import load_seed_knowledge
 from roar.settings import Settings
 
 app = typer.Typer(
@@ -208,8 +207,7 @@ def import_command(
 
 
 def _import_domain(settings: Settings, problem: Path | None) -> None:
-    from roar.db.planning import predicate_map
-    from roar.planning.affordances import import_problem_facts
+    from roar.db.seed import import_planner_facts
     from roar.planning.language import PlanningSyntaxError, load_problem
 
     if problem is None:
@@ -223,7 +221,7 @@ def _import_domain(settings: Settings, problem: Path | None) -> None:
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         try:
-            result = import_problem_facts(conn, task, predicate_map(conn))
+            result = import_planner_facts(conn, task.name, task.init)
         except (ImportRejected, ValueError) as exc:
             raise fail(str(exc)) from exc
     out.print(f"imported {result.rows} affordance facts of {task.name} into {result.table} (source planner)")
@@ -317,11 +315,17 @@ def suggest_command(
 
 @app.command("seed")
 def seed_command() -> None:
-    """Load the seed knowledge shipped in roar/data (Table 3.1, the web-mined sample, the salad predicates)."""
+    """Load the knowledge shipped in roar/data: Table 3.1, the web-mined sample, the salad's predicates,
+    the salad recipe's affordance facts and common-sense negatives (idempotent).
+
+    Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
+    """
+    from roar.cli_plan import load_shipped_knowledge
+
     settings = load_settings()
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        for result in load_seed_knowledge(conn):
+        for result in load_shipped_knowledge(conn):
             out.print(f"imported {result.rows} rows into {result.table}")
 
 

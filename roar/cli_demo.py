@@ -23,13 +23,12 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from roar.cli_plan import SCENARIOS, show_report
+from roar.cli_plan import SCENARIOS, load_shipped_knowledge, show_report
 from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import migrate
-from roar.db.importer import import_file, import_records
+from roar.db.importer import import_records
 from roar.db.planning import predicate_map
-from roar.db.seed import DATA_DIR, load_seed_knowledge
 
 DEMO_OBJECTS = (
     "box-small", "box-large", "ball-large", "cup-large", "tube-large", "inverted-cup-large",
@@ -87,16 +86,12 @@ def demo_command(
 
 
 def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
-    from roar.planning.affordances import import_problem_facts
-    from roar.planning.language import load_problem
     from sim import dataset, objects
 
     with dbconnect.connect(settings, "client") as conn:
-        for result in load_seed_knowledge(conn):
-            out.print(f"[bold]2.[/] loaded {result.rows} seed rows into {result.table}")
-        facts = import_problem_facts(conn, load_problem(SCENARIOS / "salad.problem"), predicate_map(conn))
-        out.print(f"   the salad recipe's {facts.rows} affordance facts (source planner)")
-        negatives = import_file(conn, DATA_DIR / "salad_negatives.tsv", "action_object")
+        table_3_1, mined, recipe, negatives = load_shipped_knowledge(conn)
+        out.print(f"[bold]2.[/] loaded the seed: Table 3.1 ({table_3_1.rows} rows), the web-mined sample "
+                  f"({mined.rows}), the salad recipe's {recipe.rows} affordance facts (source planner) and")
         out.print(f"   {negatives.rows} common-sense negatives (roar/data/salad_negatives.tsv: not from the seed)")
         import_records(conn, NULL_REQUESTS, "action_object", label="request")
         with conn.transaction():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -12,6 +14,17 @@ from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
 
 SCENARIOS = Path(__file__).resolve().parent / "planning" / "data"
+
+
+def load_shipped_knowledge(conn) -> list:
+    """Everything `roar seed` loads: the seed's tables and predicates, the salad recipe's affordance facts
+    (source planner) and the common-sense negatives; idempotent. Enough for `roar plan salad` to plan."""
+    from roar.db import seed
+    from roar.planning.language import load_problem
+
+    recipe = load_problem(SCENARIOS / "salad.problem")
+    return [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
+            seed.load_negatives(conn)]  # fmt: skip
 
 
 def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Domain, Problem]:
@@ -43,7 +56,12 @@ def plan_command(
     domain_file: Annotated[Path | None, typer.Option("--domain", help="Domain file in PKS notation.")] = None,
     problem_file: Annotated[Path | None, typer.Option("--problem", help="Problem file.")] = None,
     api: Annotated[
-        str | None, typer.Option("--api", help="ROAR API base URL (default from ROAR_API_HOST/PORT).")
+        str | None,
+        typer.Option(
+            "--api",
+            help="ROAR API base URL. Default: ROAR_API_HOST/PORT if a `roar api` answers there, else an API "
+            "served inside this command on a free loopback port.",
+        ),
     ] = None,
     threshold: Annotated[
         float, typer.Option("--threshold", min=0.5, max=1.0, help="A predicted affordance is a fact when p > this.")
@@ -66,8 +84,9 @@ def plan_command(
     Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
     observed, or predicted with probability > --threshold. The mapping of
     predicates to (action, role) is roar.predicate (`roar seed` loads the
-    salad's). Missing objects are replaced through POST /v1/replacements, so
-    `roar api` must be running.
+    salad's). Missing objects are replaced through POST /v1/replacements: at
+    --api, or at the running `roar api`, or (when none answers and no --api is
+    given) by an API this command serves itself for its duration.
     """
     from roar.planning import affordances, monitor, pddl, search
 
@@ -86,8 +105,8 @@ def plan_command(
                 show_plan(f"plan for {problem.name} ({len(steps)} steps)", steps)
             else:
                 present = [s.strip().lower() for s in scene.split(",") if s.strip()]
-                url = api or f"http://{settings.api_host}:{settings.api_port}"
-                report = monitor.monitor(domain, problem, present, url, mapping, facts_for, min_confidence)
+                with _replacement_api(settings, api) as url:
+                    report = monitor.monitor(domain, problem, present, url, mapping, facts_for, min_confidence)
                 show_report(report)
                 task = facts_for(_replaced(problem, report))
                 steps = report.updated
@@ -108,6 +127,36 @@ def plan_command(
                   f"(ours {len(steps)})")  # fmt: skip
         if not check.valid:
             raise typer.Exit(1)
+
+
+@contextmanager
+def _replacement_api(settings, explicit: str | None) -> Iterator[str]:
+    """The API the monitor asks: the one named, else the running `roar api`, else one served here, for now.
+
+    An explicit --api that does not answer stays an error (the monitor says so):
+    serving another database than the one the user named would be wrong.
+    """
+    if explicit:
+        yield explicit
+        return
+    default = f"http://{settings.api_host}:{settings.api_port}"
+    if _answers(default):
+        yield default
+        return
+    from roar.api.serve import serving
+
+    with serving(settings) as url:
+        err.print(f"no `roar api` answers at {default}: serving one for this command at {url}")
+        yield url
+
+
+def _answers(url: str) -> bool:
+    import httpx
+
+    try:
+        return httpx.get(f"{url}/v1/health", timeout=2.0).status_code < 500
+    except httpx.HTTPError:
+        return False
 
 
 def _mapping(conn):

@@ -15,7 +15,6 @@ from collections.abc import Callable, Iterable, Mapping
 import psycopg
 
 from roar.db import planning as sql
-from roar.db.importer import ImportResult, import_records
 from roar.planning.model import Domain, Literal, Problem
 
 PredicateMap = Mapping[str, sql.PredicateCell]
@@ -29,30 +28,32 @@ def affordance_predicates(domain: Domain, mapping: PredicateMap) -> dict[str, sq
 
 def facts_from_roar(
     conn: psycopg.Connection, domain: Domain, objects: Iterable[str], mapping: PredicateMap, threshold: float
-) -> list[Literal]:
+) -> dict[Literal, float]:
+    """Known affordance facts of ``objects`` with the probability that each holds (1 when observed as such)."""
     predicates = affordance_predicates(domain, mapping)
     objects = list(dict.fromkeys(objects))
     answers = sql.affordance_answers(conn, objects, [(c.action, c.role) for c in predicates.values()])
-    facts = []
+    facts: dict[Literal, float] = {}
     for obj in objects:
         for predicate, cell in predicates.items():
             found = answers.get((obj, cell.action, cell.role))
             if found is None:
                 continue
             p_true, provenance = found
-            bar = 0.5 if provenance == "observed" else threshold
-            if p_true > bar or (provenance == "observed" and p_true == bar):
-                facts.append(Literal(predicate, (obj,), True))
+            observed = provenance == "observed"
+            bar = 0.5 if observed else threshold
+            if p_true > bar or (observed and p_true == bar):
+                facts[Literal(predicate, (obj,), True)] = 1.0 if observed else p_true
             elif p_true < 1 - bar:
-                facts.append(Literal(predicate, (obj,), False))
+                facts[Literal(predicate, (obj,), False)] = 1.0 if observed else 1.0 - p_true
     return facts
 
 
-def with_roar_facts(problem: Problem, domain: Domain, facts: Iterable[Literal], mapping: PredicateMap) -> Problem:
-    """The problem with its own affordance facts replaced by ROAR's."""
+def with_roar_facts(problem: Problem, domain: Domain, facts: Mapping[Literal, float], mapping: PredicateMap) -> Problem:
+    """The problem with its own affordance facts replaced by ROAR's, each with its probability."""
     predicates = {p.lower() for p in affordance_predicates(domain, mapping)}
     kept = [lit for lit in problem.init if lit.predicate.lower() not in predicates]
-    return problem.with_init([*kept, *facts])
+    return problem.with_init([*kept, *facts], {lit: p for lit, p in facts.items() if p < 1.0})
 
 
 def roar_facts(
@@ -65,21 +66,3 @@ def roar_facts(
         return with_roar_facts(task, domain, found, mapping)
 
     return facts_for
-
-
-def import_problem_facts(conn: psycopg.Connection, problem: Problem, mapping: PredicateMap) -> ImportResult:
-    """Module B of the seed's Figure 2.1: a problem's affordance facts become ROAR observations (source planner)."""
-    records = []
-    unmapped = set()
-    for lit in problem.init:
-        cell = mapping.get(lit.predicate.lower())
-        if cell is None:
-            unmapped.add(lit.predicate)
-            continue
-        if len(lit.args) != 1:
-            raise ValueError(f"affordance predicate {lit.predicate} must have one argument, got {lit}")
-        records.append({"action": cell.action, "role": cell.role, "object": lit.args[0], "relation": lit.positive,
-                        "predicate": cell.predicate})  # fmt: skip
-    if not records:
-        raise ValueError(f"problem {problem.name} has no fact whose predicate ROAR maps (see roar.predicate)")
-    return import_records(conn, records, "action_object", "planner", label=problem.name)

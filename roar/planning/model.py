@@ -73,20 +73,30 @@ class Domain:
 
 @dataclass(frozen=True)
 class Problem:
+    """A task: objects, the known facts, the goal.
+
+    ``certainty`` gives the probability of facts that were predicted rather
+    than observed (a fact not in it is certain). The planner never acts on an
+    unknown fact; among equally short plans it prefers the one relying least
+    on predictions.
+    """
+
     name: str
     objects: tuple[str, ...]
     init: tuple[Literal, ...]
     goal: tuple[Literal, ...]
+    certainty: Mapping[Literal, float] = field(default_factory=dict, compare=False)
 
     def renamed(self, old: str, new: str) -> Problem:
         """The same task with object ``old`` replaced by ``new`` everywhere."""
         swap = {old: new}
         objects = tuple(dict.fromkeys(new if o == old else o for o in self.objects))
         init = tuple(lit.bind(swap) for lit in self.init)
-        return Problem(self.name, objects, init, tuple(lit.bind(swap) for lit in self.goal))
+        certainty = {lit.bind(swap): p for lit, p in self.certainty.items()}
+        return Problem(self.name, objects, init, tuple(lit.bind(swap) for lit in self.goal), certainty)
 
-    def with_init(self, init: Iterable[Literal]) -> Problem:
-        return Problem(self.name, self.objects, tuple(init), self.goal)
+    def with_init(self, init: Iterable[Literal], certainty: Mapping[Literal, float] | None = None) -> Problem:
+        return Problem(self.name, self.objects, tuple(init), self.goal, dict(certainty or {}))
 
 
 @dataclass(frozen=True)

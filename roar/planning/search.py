@@ -9,13 +9,21 @@ actions were generated in (domain order, then object order), which makes
 the result deterministic. With an admissible tie-free problem it returns a
 shortest plan; h_FF is not admissible in general, so "shortest" is checked
 against an external planner in the tests (pyperplan, same length).
+
+Among plans of the same length the search prefers the one that relies least
+on predictions: each step's risk is Σ −ln p over the predicted facts its
+preconditions need (``Problem.certainty``; observed facts cost nothing), and
+ties in f = g + h go to the lower accumulated risk. So stirring with the
+spoon the recipe names beats stirring with a hand ROAR only predicts can stir
+(p = 0.92), while a step that only a prediction makes possible is still taken.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
-from collections.abc import Iterator
+import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 from roar.planning.model import Action, Domain, Effect, KnowledgeState, Literal, Problem, Step
@@ -34,6 +42,10 @@ class GroundAction:
     @property
     def adds(self) -> tuple[Literal, ...]:
         return tuple(e.literal for e in self.effects if e.op == "add")
+
+    def risk(self, certainty: Mapping[Literal, float]) -> float:
+        """−ln of the probability that every precondition holds, counting only predicted facts."""
+        return sum(-math.log(max(certainty[p], 1e-12)) for p in self.preconds if p in certainty)
 
 
 def ground(domain: Domain, problem: Problem) -> list[GroundAction]:
@@ -127,29 +139,31 @@ def plan(domain: Domain, problem: Problem, max_states: int = 200_000) -> list[St
     h0 = relaxed_plan_length(start, goal, actions)
     if h0 is None:
         raise PlanningError(_unreachable(start, goal, actions))
+    risks = [action.risk(problem.certainty) for action in actions]
     counter = itertools.count()
-    frontier = [(h0, h0, next(counter), start, ())]
-    best = {start: 0}
+    frontier = [(h0, 0.0, h0, next(counter), start, ())]
+    best = {start: (0, 0.0)}
     expanded = 0
     while frontier:
-        _, _, _, state, steps = heapq.heappop(frontier)
+        _, risk, _, _, state, steps = heapq.heappop(frontier)
         if all(g in state for g in goal):
             return list(steps)
         expanded += 1
         if expanded > max_states:
             raise PlanningError(f"no plan found within {max_states} states")
         g = len(steps) + 1
-        for action in actions:
+        for action, step_risk in zip(actions, risks, strict=True):
             if not all(p in state for p in action.preconds):
                 continue
             successor = KnowledgeState(state).apply(action.effects).known
-            if best.get(successor, g + 1) <= g:
+            cost = (g, risk + step_risk)
+            if best.get(successor, (g + 1, 0.0)) <= cost:
                 continue
             h = relaxed_plan_length(successor, goal, actions)
             if h is None:
                 continue
-            best[successor] = g
-            heapq.heappush(frontier, (g + h, h, next(counter), successor, (*steps, action.step)))
+            best[successor] = cost
+            heapq.heappush(frontier, (g + h, cost[1], h, next(counter), successor, (*steps, action.step)))
     raise PlanningError("the goal is unreachable: every sequence of actions gets stuck " + _goal_text(goal))
 
 

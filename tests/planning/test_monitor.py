@@ -9,7 +9,7 @@ from roar.cli import app
 from roar.db.connect import connect
 from roar.db.importer import import_file
 from roar.db.planning import load_predicates, predicate_map
-from roar.db.seed import DATA_DIR, PREDICATES_FILE
+from roar.db.seed import DATA_DIR, PREDICATES_FILE, import_planner_facts
 from roar.planning import affordances
 from roar.planning.language import load_domain, load_problem
 from roar.planning.monitor import monitor
@@ -27,7 +27,8 @@ def prepare(settings, table_3_1: bool = True) -> None:
         load_predicates(conn, PREDICATES_FILE)
         if table_3_1:
             import_file(conn, DATA_DIR / "table_3_1.tsv", "action_object", "planner")
-        affordances.import_problem_facts(conn, load_problem(DATA / "salad.problem"), predicate_map(conn))
+        recipe = load_problem(DATA / "salad.problem")
+        import_planner_facts(conn, recipe.name, recipe.init)
 
 
 def run_monitor(settings, url):

@@ -1,0 +1,60 @@
+"""The documented path from an empty database: `roar seed`, then `roar plan salad` (with and without a scene).
+
+Nothing but what `roar seed` ships is loaded, `roar worker --once` is run
+where the docs run it, and no `roar api` is started: the command serves one
+itself when none answers.
+"""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from roar.api.serve import free_port
+from roar.cli import app
+from tests.planning.test_planner import FIGURE_3_7
+
+runner = CliRunner()
+SCENE = "banana,knife,board,bowl,spoon,hand,table,jar,sand"
+
+
+def plan_lines(output: str) -> list[str]:
+    return [line.strip() for line in output.splitlines() if line.startswith("  ") and "(" in line]
+
+
+@pytest.fixture
+def seeded(db, env_for, monkeypatch):
+    env_for(db)
+    monkeypatch.setenv("ROAR_API_PORT", str(free_port()))  # nothing listens there
+    seeded = runner.invoke(app, ["seed"])
+    assert seeded.exit_code == 0, seeded.output
+    return db
+
+
+@pytest.mark.parametrize("learn_first", [False, True], ids=["seed", "seed+worker"])
+def test_seed_then_plan_salad_prints_figure_3_7(seeded, learn_first):
+    if learn_first:
+        assert runner.invoke(app, ["worker", "--once"]).exit_code == 0
+    result = runner.invoke(app, ["plan", "salad"])
+    assert result.exit_code == 0, result.output
+    assert plan_lines(result.output) == FIGURE_3_7
+
+
+@pytest.mark.parametrize("learn_first", [False, True], ids=["seed", "seed+worker"])
+def test_seed_then_plan_with_a_scene_replaces_the_cucumber_through_its_own_api(seeded, learn_first):
+    if learn_first:
+        assert runner.invoke(app, ["worker", "--once"]).exit_code == 0
+    result = runner.invoke(app, ["plan", "salad", "--scene", SCENE])
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "no `roar api` answers at" in text and "serving one for this command at http://127.0.0.1:" in text
+    assert "cucumber is missing; it must afford PPobj, cutObj, dropObj" in text
+    assert "ROAR: banana replaces it" in text
+    assert "executed 5 steps: every precondition held, goal reached" in text
+
+
+def test_an_explicit_api_that_does_not_answer_is_still_an_error(seeded):
+    dead = f"http://127.0.0.1:{free_port()}"
+    result = runner.invoke(app, ["plan", "salad", "--scene", SCENE, "--api", dead])
+    assert result.exit_code == 1
+    assert f"cannot reach the ROAR API at {dead}" in " ".join(result.output.split())
