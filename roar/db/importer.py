@@ -18,10 +18,10 @@ the database refused.
 from __future__ import annotations
 
 import csv
-import io
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import psycopg
 from psycopg import sql
@@ -156,10 +156,10 @@ def import_file(
     if not path.is_file():
         raise ImportRejected(path, [(0, "no such file")])
 
-    with path.open(encoding="utf-8", newline="") as handle:
-        first = handle.readline()
-        handle.seek(0)
-        reader = csv.reader(_CountingReader(handle, progress), delimiter=_delimiter(path, first))
+    with path.open("rb") as handle:
+        lines = _TextLines(handle, path, progress)
+        first = lines.peek()
+        reader = csv.reader(lines, delimiter=_delimiter(path, first))
         try:
             raw_header = next(reader)
         except StopIteration:
@@ -279,23 +279,44 @@ def _target(into: str, source: str) -> Target:
     return TARGETS[into]
 
 
-class _CountingReader(io.TextIOBase):
-    """Line iterator that reports how many characters were consumed (progress bars)."""
+class _TextLines:
+    """The lines of a file as text, for the csv module: UTF-8 checked line by line, a BOM dropped, bytes counted.
 
-    def __init__(self, handle: io.TextIOBase, progress: Callable[[int], None] | None) -> None:
-        self._handle = handle
-        self._progress = progress
+    Decoding here rather than in ``open()`` is what lets a Latin-1 or binary
+    file be refused with its line number instead of a bare codec error.
+    """
+
+    def __init__(self, handle: BinaryIO, path: Path, progress: Callable[[int], None] | None) -> None:
+        self._handle, self._path, self._progress = handle, path, progress
         self._read = 0
+        self._number = 0
+        self._pending: str | None = None
 
-    def __iter__(self) -> _CountingReader:
+    def peek(self) -> str:
+        """The first line ("" for an empty file), which the next iteration still returns."""
+        if self._pending is None:
+            self._pending = next(self, None)
+        return self._pending or ""
+
+    def __iter__(self) -> _TextLines:
         return self
 
     def __next__(self) -> str:
-        line = next(self._handle)
-        self._read += len(line.encode("utf-8"))
+        if self._pending is not None:
+            line, self._pending = self._pending, None
+            return line
+        raw = self._handle.readline()
+        if not raw:
+            raise StopIteration
+        self._number += 1
+        self._read += len(raw)
         if self._progress is not None:
             self._progress(self._read)
-        return line
+        try:
+            return raw.decode("utf-8-sig" if self._number == 1 else "utf-8")
+        except UnicodeDecodeError as exc:
+            reason = f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at column {exc.start + 1}): save it as UTF-8"
+            raise ImportRejected(self._path, [(self._number, reason)]) from None
 
 
 def _stage(conn: psycopg.Connection, names: list[str], rows: Iterator[list[str | None]]) -> None:
@@ -446,7 +467,7 @@ def _validate(
             "INSERT INTO roar_import_problem "
             "SELECT min(s.line), 'predicate ' || quote_literal(s.predicate) || ' names two different cells' "
             "FROM roar_import_stage s WHERE s.predicate IS NOT NULL GROUP BY s.predicate "
-            "HAVING count(DISTINCT (s.action, s.role)) > 1"
+            f"HAVING count(DISTINCT (s.action, {c['role']})) > 1"
         )
     found = conn.execute(
         f"SELECT line, reason FROM roar_import_problem ORDER BY line, reason LIMIT {MAX_REPORTED_ERRORS}"
@@ -466,7 +487,7 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     src = f"coalesce({c['source']}, '{source}')"
     table = target.table
     if table == "action_object":
-        arguments = ["s.action", "s.role", "s.object", relation, confidence, src]
+        arguments = ["s.action", _col(names, "role"), "s.object", relation, confidence, src]
     elif table == "object_feature":
         arguments = ["s.object", "s.feature", relation, f"{c['value']}::double precision", confidence, src]
     else:
@@ -487,8 +508,8 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     if "predicate" in names and "predicate" in target.columns:
         conn.execute(
             "INSERT INTO roar.predicate (name, action, role) "
-            "SELECT DISTINCT btrim(predicate), action, role FROM roar_import_stage "
-            "WHERE predicate IS NOT NULL "
+            f"SELECT DISTINCT btrim(s.predicate), s.action, {_col(names, 'role')} FROM roar_import_stage s "
+            "WHERE s.predicate IS NOT NULL "
             "ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role"
         )
     return written

@@ -147,3 +147,32 @@ def test_cli_import_reports_and_exits_nonzero(db, env_for, tmp_path):
     assert "bad.tsv:2: score must be a number in [0, 1], got '9'" in rejected.output
     wrong_source = runner.invoke(app, ["import", str(good), "--into", "action_object", "--source", "predicted"])
     assert wrong_source.exit_code == 2 and "unknown source" in wrong_source.output
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("action\tobject\trelation\ncut\tcr\u00e8me\ttrue\n".encode("latin-1"), "2: not UTF-8 text (byte 0xe8"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00", "1: not UTF-8 text (byte 0x89 at column 1)"),
+    ],
+    ids=["latin-1", "binary"],
+)
+def test_a_file_that_is_not_utf8_is_refused_with_its_line(db, env_for, tmp_path, content, message):
+    env_for(db)
+    path = tmp_path / "bad.tsv"
+    path.write_bytes(content)
+    result = runner.invoke(app, ["import", str(path), "--into", "action_object"])
+    assert result.exit_code == 1
+    assert f"{path}:{message}" in " ".join(result.output.split()) and "Traceback" not in result.output
+    with connect(db, "client") as conn:
+        assert conn.execute("SELECT count(*) FROM roar.action_object").fetchone() == (0,)
+
+
+def test_a_utf8_file_with_a_bom_and_without_optional_columns_imports(db, tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_bytes("\ufeffaction,object,relation\r\ncut,cr\u00e8me br\u00fbl\u00e9e,true\r\n".encode())
+    with connect(db, "client") as conn:
+        assert import_file(conn, path, "action_object").rows == 1
+        assert conn.execute("SELECT action, role, object FROM roar.action_object").fetchall() == [
+            ("cut", None, "crème brûlée")
+        ]
