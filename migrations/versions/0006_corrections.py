@@ -209,7 +209,9 @@ $$;
 DROP FUNCTION roar.guard_provenance(text, text, bigint, text);
 """
 
-# Identical to 0004's but for the filter: a deleted prediction is news (the cell is to be predicted again).
+# 0004's, but a deleted prediction is news (the cell is to be predicted again), and a row deleted from a
+# watched table takes the provenance of its predicted cells with it: a new row with the same key is the
+# user's, even where its value equals what ROAR had written.
 RECORD_CHANGE = """
 CREATE OR REPLACE FUNCTION roar.record_change() RETURNS trigger
 LANGUAGE plpgsql SECURITY DEFINER SET search_path = pg_catalog, pg_temp AS $$
@@ -229,6 +231,11 @@ BEGIN
         'SELECT %L, %L, jsonb_build_object(%s) FROM changed_rows AS r %s',
         qualified, TG_OP, keys, row_filter);
     GET DIAGNOSTICS recorded = ROW_COUNT;
+    IF TG_OP = 'DELETE' AND TG_ARGV[0] = 'all' THEN
+        EXECUTE format(
+            'DELETE FROM roar.cell_prediction WHERE table_name = %L '
+            'AND row_key IN (SELECT jsonb_build_object(%s) FROM changed_rows AS r)', qualified, keys);
+    END IF;
     IF recorded > 0 THEN
         PERFORM pg_notify('roar_change', qualified);
     END IF;

@@ -309,3 +309,20 @@ def test_replacements_see_a_write_that_commits_after_a_later_one(api):
         early.commit()
         second = http.post("/v1/replacements", json=query).json()
     assert [r["object"] for r in second["replacements"]] == ["melon"]
+
+
+def test_a_correction_in_sql_is_what_the_api_answers_next(api):
+    """issue 12: `UPDATE ... SET relation = false` on a prediction must stop the object being offered."""
+    table_3_1(api.settings)
+    insert_predictions(api.settings, "zucchini", {"cut": 0.5, "drop": 0.95, "pick place": 0.95})
+    query = {"missing": "cucumber", "candidates": ["zucchini"], "min_confidence": 0.4}
+    with api.client() as http:
+        assert [r["object"] for r in http.post("/v1/replacements", json=query).json()["replacements"]] == ["zucchini"]
+        with connect(api.settings, "client", autocommit=True) as conn:
+            conn.execute(
+                "UPDATE roar.action_object SET relation = false "
+                "WHERE action = 'cut' AND role IS NULL AND object = 'zucchini' AND source = 'predicted'"
+            )
+        assert http.post("/v1/replacements", json=query).json()["replacements"] == []
+        cut = http.get("/v1/affordances", params={"object": "zucchini", "action": "cut"}).json()
+    assert [(a["relation"], a["p_true"], a["provenance"]) for a in cut] == [(False, 0.0, "observed")]

@@ -146,3 +146,49 @@ def test_a_tie_between_observations_goes_to_the_newest(client):
     client.execute("INSERT INTO roar.action_object (action, object, relation, confidence) "
                    "VALUES ('cut', 'zucchini', false, 0.5)")  # fmt: skip
     assert affordance(client) == (False, 0.5, "observed")
+
+
+WIDE = (
+    "CREATE TABLE public.object_object_feature (object text PRIMARY KEY, cutable boolean, rollable boolean, "
+    "main_color text, edible boolean)",
+    "INSERT INTO public.object_object_feature VALUES ('ball', false, true, 'red', false), "
+    "('cucumber', true, true, 'green', true), ('box', false, false, 'brown', false), "
+    "('apple', true, true, 'red', true), ('knife', false, false, 'grey', false), "
+    "('banana', true, false, 'yellow', true), ('carrot', true, NULL, 'orange', true)",
+    "SELECT roar.watch('public.object_object_feature')",
+)
+CARROT = '{"object": "carrot"}'
+
+
+def predicted_cells(client) -> list[tuple]:
+    return client.execute("SELECT row_key->>'object', column_name FROM roar.predicted_cell").fetchall()
+
+
+def test_watched_tables_follow_the_same_rule(db, client):
+    for statement in WIDE:
+        client.execute(statement)
+    Worker(db, once=True).run()
+    assert predicted_cells(client) == [("carrot", "rollable")]
+    # an update that writes the value back cannot be told from no update: the cell stays a prediction
+    client.execute("UPDATE object_object_feature SET rollable = rollable WHERE object = 'carrot'")
+    Worker(db, once=True).run()
+    assert predicted_cells(client) == [("carrot", "rollable")]
+    # confirming makes it an observation, and the refits leave it alone
+    assert client.execute("SELECT roar.confirm_cell('object_object_feature', %s, 'rollable')", (CARROT,)).fetchone()[0]
+    confirmed = client.execute("SELECT rollable FROM object_object_feature WHERE object = 'carrot'").fetchone()
+    Worker(db, once=True).run()
+    assert predicted_cells(client) == []
+    assert client.execute("SELECT rollable FROM object_object_feature WHERE object = 'carrot'").fetchone() == confirmed
+    assert client.execute("SELECT roar.confirm_cell('object_object_feature', %s, 'rollable')", (CARROT,)).fetchone() \
+        == (False,)  # fmt: skip
+
+
+def test_a_deleted_row_of_a_watched_table_forgets_its_predictions(db, client):
+    for statement in WIDE:
+        client.execute(statement)
+    Worker(db, once=True).run()
+    (guess,) = client.execute("SELECT rollable FROM object_object_feature WHERE object = 'carrot'").fetchone()
+    client.execute("DELETE FROM object_object_feature WHERE object = 'carrot'")
+    client.execute("INSERT INTO object_object_feature VALUES ('carrot', true, %s, 'orange', true)", (guess,))
+    Worker(db, once=True).run()
+    assert predicted_cells(client) == []  # the re-inserted value is the user's, not ROAR's
