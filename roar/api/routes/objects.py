@@ -5,16 +5,17 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query
+from pydantic import BeforeValidator
 
 from roar.api.deps import Conn, SettingsDep
-from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage
+from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage, valid_text
 from roar.db import catalog
 
 router = APIRouter(tags=["knowledge"])
 
 Limit = Annotated[int, Query(ge=1, description="Page size (at most the configured api_page_limit).")]
 Offset = Annotated[int, Query(ge=0)]
-NameQuery = Annotated[str | None, Query(min_length=1, max_length=200)]
+NameQuery = Annotated[str | None, BeforeValidator(valid_text), Query(min_length=1, max_length=200)]
 
 
 def _page(limit: int, settings) -> int:
@@ -38,7 +39,7 @@ async def list_objects(conn: Conn, settings: SettingsDep, limit: Limit = 100, of
 
 
 @router.get("/objects/{name}", response_model=ObjectDetail, responses={404: {"description": "Unknown object"}})
-async def get_object(conn: Conn, name: str) -> ObjectDetail:
+async def get_object(conn: Conn, name: Annotated[str, BeforeValidator(valid_text)]) -> ObjectDetail:
     """One object's features and affordances, each with value, confidence and provenance."""
     found = await catalog.object_detail(conn, name)
     if found is None:
@@ -53,7 +54,7 @@ async def list_affordances(
     object: NameQuery = None,
     action: NameQuery = None,
     role: NameQuery = None,
-    min_confidence: Annotated[float, Query(ge=0, le=1)] = 0.0,
+    min_confidence: Annotated[float, Query(ge=0, le=1, allow_inf_nan=False)] = 0.0,
     limit: Limit = 100,
     offset: Offset = 0,
 ) -> list[Affordance]:

@@ -1,0 +1,107 @@
+"""Hostile values anywhere in a request: always a 4xx with a JSON body, never a 5xx (issue 12, item 5).
+
+schemathesis (test_openapi.py) only sends what the schema allows JSON to say;
+JSON as parsed in Python can also say NaN, Infinity, 1e400 (infinity again)
+and lone surrogates, and a body can arrive chunked without a length. Each
+request here is a valid request with one leaf replaced by a hostile value.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.api.conftest import seeded_api
+
+VALID = {
+    "/v1/replacements": {
+        "missing": "cucumber",
+        "required": [{"action": "cut", "role": None}],
+        "candidates": ["banana", "knife"],
+        "min_confidence": 0.5,
+    },
+    "/v1/observations": {
+        "observations": [
+            {"kind": "action_object", "action": "cut", "role": "with", "object": "knife", "relation": True,
+             "confidence": 0.9, "source": "observed"},
+            {"kind": "object_feature", "object": "knife", "feature": "length", "value": 0.2, "confidence": 1.0},
+            {"kind": "interaction", "action": "stack", "object": "cup", "other_object": "ball",
+             "effect": "inserted-in", "confidence": 0.8},
+        ]
+    },
+}  # fmt: skip
+HOSTILE = ["NaN", "Infinity", "-Infinity", "1e400", '"\\ud800"', '"x\\udfffy"', '"\\u0000"', "[]", "{}", "true",
+           '"' + "a" * 5000 + '"', "-1e-400", "123456789012345678901234567890"]  # fmt: skip
+
+
+def leaves(value, path=()) -> Iterator[tuple]:
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from leaves(item, (*path, key))
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from leaves(item, (*path, index))
+    else:
+        yield path
+
+
+MARK = "__HOSTILE__"
+
+
+def with_hostile(body: dict, path: tuple, token: str) -> bytes:
+    """The JSON text of ``body`` with the leaf at ``path`` replaced by the raw JSON token ``token``."""
+    copy = json.loads(json.dumps(body))
+    target = copy
+    for step in path[:-1]:
+        target = target[step]
+    target[path[-1]] = MARK
+    return json.dumps(copy).replace(f'"{MARK}"', token).encode()
+
+
+CASES = [(url, path) for url, body in VALID.items() for path in leaves(body)]
+
+
+@pytest.fixture(scope="module")
+def live(pg_server) -> Iterator[tuple[str, str]]:
+    with seeded_api(pg_server) as api:
+        yield api.url, api.key
+
+
+@given(case=st.sampled_from(CASES), token=st.sampled_from(HOSTILE))
+@settings(max_examples=120, deadline=None, suppress_health_check=list(HealthCheck))
+def test_a_hostile_value_anywhere_is_a_4xx(live, case, token):
+    url, key = live
+    path, where = case
+    body = with_hostile(VALID[path], where, token)
+    response = httpx.post(f"{url}{path}", content=body, headers={"X-API-Key": key, "Content-Type": "application/json"},
+                          timeout=30)  # fmt: skip
+    assert response.status_code < 500, f"{path} {where} = {token} → {response.status_code}: {response.text[:300]}"
+    response.json()  # a JSON body, whatever the value
+
+
+@pytest.mark.parametrize("query", ["min_confidence=nan", "min_confidence=inf", "object=%ED%A0%80", "object=%00",
+                                   "limit=1e400", "offset=-1"])  # fmt: skip
+def test_hostile_query_parameters_are_a_4xx(live, query):
+    url, _ = live
+    response = httpx.get(f"{url}/v1/affordances?{query}", timeout=30)
+    assert 400 <= response.status_code < 500, response.text
+
+
+def test_a_chunked_body_over_the_limit_is_a_413(live):
+    url, key = live
+
+    def chunks():
+        yield b'{"observations": ['
+        for _ in range(17):
+            yield b" " * 2**20
+        yield b"]}"
+
+    response = httpx.post(f"{url}/v1/observations", content=chunks(), timeout=60,
+                          headers={"X-API-Key": key, "Content-Type": "application/json"})  # fmt: skip
+    assert response.status_code == 413, response.text
+    assert "larger than" in response.json()["detail"]
