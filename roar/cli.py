@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
@@ -16,6 +17,7 @@ import typer
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from roar import shutdown
 from roar.cli_demo import demo_command
 from roar.cli_plan import plan_command
 from roar.cli_sim import sim_app
@@ -39,6 +41,13 @@ app.add_typer(db_app, name="db")
 app.add_typer(sim_app, name="sim")
 app.command("plan")(plan_command)
 app.command("demo")(demo_command)
+SERVICES = ("worker", "api")  # long-running: they stop on roar.shutdown.requested
+
+
+@app.callback()
+def _start(ctx: typer.Context) -> None:
+    if ctx.invoked_subcommand not in SERVICES and threading.current_thread() is threading.main_thread():
+        shutdown.release()
 
 
 RoleOption = Annotated[
@@ -280,10 +289,10 @@ def worker_command(
 
     from roar.worker.loop import Worker, setup_logging
 
+    setup_logging(logging.DEBUG if verbose else logging.INFO)
     settings = load_settings()
     _ensure_migrated(settings)
-    setup_logging(logging.DEBUG if verbose else logging.INFO)
-    raise typer.Exit(Worker(settings, once=once).run())
+    raise typer.Exit(Worker(settings, once=once, stopping=shutdown.requested).run())
 
 
 @app.command("suggest")
@@ -350,6 +359,8 @@ def api_command(
     settings = load_settings()
     _ensure_migrated(settings)
     host, port = host or settings.api_host, port or settings.api_port
+    if shutdown.requested.is_set():
+        return  # stopped while starting
     out.print(f"ROAR API on http://{host}:{port}/v1  (docs: http://{host}:{port}/docs)")
     try:
         api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log)
@@ -413,4 +424,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from roar.__main__ import main as entry
+
+    entry()

@@ -8,20 +8,23 @@ idled (the throughput of one core, and queues twice as long). So on Linux
 each worker binds its own ``SO_REUSEPORT`` socket on the same address, and the
 kernel spreads new connections over the group by their address hash. The
 parent only supervises: it restarts a worker that dies and stops them all on
-SIGINT/SIGTERM. Elsewhere, or with one worker, uvicorn serves as usual.
+SIGINT/SIGTERM (``roar.shutdown``: the first signal lets the workers finish
+the requests in flight, a second kills them and exits). Elsewhere, or with
+one worker, uvicorn serves as usual.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-import signal
 import socket
 import sys
 import time
 from multiprocessing.connection import wait
 
 import uvicorn
+
+from roar import shutdown
 
 APP = "roar.api:create_app"
 log = logging.getLogger("roar.api")
@@ -68,25 +71,28 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
     # group, where a bind with SO_REUSEPORT would silently join it
     listener(host, port, reuse_port=False).close()
     spawn = multiprocessing.get_context("spawn")
-    stopping = False
+    shutdown.install()  # already there under the `roar` entry point; not when called from a script
+    processes: list[multiprocessing.Process] = []
 
-    def stop(signum: int, frame: object) -> None:
-        nonlocal stopping
-        stopping = True
+    def kill_all() -> None:
+        for process in processes:
+            if process.is_alive():
+                process.kill()
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    shutdown.on_force(kill_all)
 
     def start(index: int) -> multiprocessing.Process:
         process = spawn.Process(target=_worker, args=(host, port, options), name=f"roar-api-{index}")
         process.start()
         return process
 
-    processes = [start(i) for i in range(workers)]
+    processes += [start(i) for i in range(workers)]
+    stopping = shutdown.requested
     try:
-        while not stopping:
+        while not stopping.is_set():
             wait([p.sentinel for p in processes], timeout=0.5)
             for i, process in enumerate(processes):
-                if not process.is_alive() and not stopping:
+                if not process.is_alive() and not stopping.is_set():
                     log.warning("API worker %s exited with %s; starting another", process.name, process.exitcode)
                     time.sleep(0.5)  # a worker that cannot start must not spin
                     processes[i] = start(i)
@@ -98,5 +104,3 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
             process.join(timeout=10)
             if process.is_alive():
                 process.kill()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)

@@ -33,23 +33,37 @@ def with_user(url: str, user: str) -> str:
     return urlunsplit(parts._replace(netloc=f"{user}@{host}"))
 
 
-def owner_url(settings: Settings) -> str:
-    """URL of the owner account; starts the embedded server on demand."""
+def owner_url(settings: Settings, start_server: bool = True) -> str:
+    """URL of the owner account; starts the embedded server on demand unless ``start_server`` is False.
+
+    Long-running processes reconnect with ``start_server=False``: a server
+    the user stopped (`roar db stop`) must stay stopped.
+    """
     if settings.database_url is not None:
         return settings.database_url
-    return embedded.start(settings)
+    if start_server:
+        return embedded.start(settings)
+    running = embedded.status(settings)
+    if not running.running or running.socket_dir is None:
+        raise DatabaseUnavailable(
+            f"the embedded PostgreSQL in {settings.pgdata} is not running (stopped with `roar db stop`?); "
+            "start it with `roar db start`"
+        )
+    return embedded.url(running.socket_dir, embedded.SUPERUSER, settings.database_name)
 
 
-def role_url(settings: Settings, role: Role) -> str:
+def role_url(settings: Settings, role: Role, start_server: bool = True) -> str:
     if role == "owner":
-        return owner_url(settings)
+        return owner_url(settings, start_server)
     explicit = settings.client_url if role == "client" else settings.learner_url
-    return explicit or with_user(owner_url(settings), ROLE_NAMES[role])
+    return explicit or with_user(owner_url(settings, start_server), ROLE_NAMES[role])
 
 
-def connect(settings: Settings, role: Role = "client", **kwargs: object) -> psycopg.Connection:
+def connect(
+    settings: Settings, role: Role = "client", start_server: bool = True, **kwargs: object
+) -> psycopg.Connection:
     """Open a psycopg connection as ``role``, with a clear error when the server is down."""
-    url = role_url(settings, role)
+    url = role_url(settings, role, start_server)
     try:
         return psycopg.connect(url, **kwargs)  # type: ignore[arg-type]
     except psycopg.OperationalError as exc:

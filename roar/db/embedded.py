@@ -82,7 +82,8 @@ def _check_major(pgdata: Path) -> None:
     )
 
 
-def _url(socket_dir: Path, user: str, database: str) -> str:
+def url(socket_dir: Path, user: str, database: str) -> str:
+    """libpq URL of a database of the embedded server, over its Unix socket."""
     return f"postgresql://{user}@/{database}?host={socket_dir}"
 
 
@@ -108,8 +109,8 @@ def start(settings: Settings) -> str:
     socket_dir = server.get_postmaster_info().socket_dir
     assert socket_dir is not None, "embedded PostgreSQL listens on a Unix socket"
     with fasteners.InterProcessLock(settings.data_dir / ".createdb.lock"):
-        _ensure_database(_url(socket_dir, SUPERUSER, "postgres"), settings.database_name)
-    return _url(socket_dir, SUPERUSER, settings.database_name)
+        _ensure_database(url(socket_dir, SUPERUSER, "postgres"), settings.database_name)
+    return url(socket_dir, SUPERUSER, settings.database_name)
 
 
 def stop(settings: Settings) -> bool:

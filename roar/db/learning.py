@@ -37,6 +37,7 @@ class Claim:
     table_name: str
     kind: str
     pending: int
+    abandoned: int = 0  # runs of this table left 'running' by a worker that died, now marked abandoned
 
 
 def _dead_local_workers(conn: psycopg.Connection) -> list[str]:
@@ -81,7 +82,14 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float) -> Claim | No
             "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
             (me, row[0]),
         )
-    return Claim(row[0], row[1], int(row[2]))
+        # whoever held this table before cannot be running anything on it now: its runs died with it
+        abandoned = conn.execute(
+            "UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), "
+            "metrics = metrics || jsonb_build_object('reason', 'its worker died (' || coalesce(worker, '?') || ')') "
+            "WHERE table_name = %s AND status = 'running'",
+            (row[0],),
+        ).rowcount
+    return Claim(row[0], row[1], int(row[2]), abandoned)
 
 
 def heartbeat(conn: psycopg.Connection, table_name: str, me: str) -> bool:

@@ -9,9 +9,15 @@
 * A table is claimed with FOR UPDATE SKIP LOCKED and the claim is kept alive
   by a heartbeat thread; a worker that dies leaves a claim that another worker
   (or this one restarted) takes over.
-* SIGTERM / SIGINT: a refit still fitting is abandoned (its run is marked
-  ``abandoned``, nothing is written), a write in progress finishes (it is one
-  transaction), and the process exits 0.
+* SIGTERM / SIGINT (``roar.shutdown``, installed by the entry point before
+  anything else, so a signal during start-up is no different): a refit still
+  fitting is abandoned (its run is marked ``abandoned``, nothing is written),
+  a write in progress finishes (it is one transaction), and the process exits
+  0; a second signal ends it at once, leaving its claim to expire.
+* A run left ``running`` by a worker that died (kill -9, a lost connection)
+  is marked ``abandoned`` when its table is claimed again.
+* The worker never starts the embedded server on a reconnect: a `roar db
+  stop` holds, and the worker waits with backoff until the server is back.
 """
 
 from __future__ import annotations
@@ -19,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import signal
 import sys
 import threading
 import time
@@ -70,7 +75,7 @@ class Heartbeat(threading.Thread):
 
     def run(self) -> None:
         try:
-            with connect(self.settings, "learner") as conn:
+            with connect(self.settings, "learner", start_server=False) as conn:
                 while not self.done.wait(self.settings.worker_heartbeat):
                     if not learning.heartbeat(conn, self.table, self.me):
                         self.lost = True
@@ -80,11 +85,11 @@ class Heartbeat(threading.Thread):
 
 
 class Worker:
-    def __init__(self, settings: Settings, once: bool = False) -> None:
+    def __init__(self, settings: Settings, once: bool = False, stopping: threading.Event | None = None) -> None:
         self.settings = settings
         self.once = once
         self.me = learning.worker_id()
-        self.stopping = threading.Event()
+        self.stopping = stopping or threading.Event()
         self.listener: psycopg.Connection | None = None
         self.conn: psycopg.Connection | None = None
         self.models: dict[str, Any] = {}
@@ -96,8 +101,6 @@ class Worker:
         self.stopping.set()
 
     def run(self) -> int:
-        signal.signal(signal.SIGTERM, self.stop)
-        signal.signal(signal.SIGINT, self.stop)
         event("worker started", worker=self.me, once=self.once)
         backoff = 0.5
         while not self.stopping.is_set():
@@ -121,11 +124,11 @@ class Worker:
 
     def _connect(self) -> None:
         if self.listener is None or self.listener.closed:
-            self.listener = connect(self.settings, "learner", autocommit=True)
+            self.listener = connect(self.settings, "learner", start_server=False, autocommit=True)
             self.listener.execute("LISTEN roar_change")
             event("listening", channel="roar_change")
         if self.conn is None or self.conn.closed:
-            self.conn = connect(self.settings, "learner")
+            self.conn = connect(self.settings, "learner", start_server=False)
 
     def _close(self) -> None:
         for conn in (self.listener, self.conn):
@@ -153,6 +156,8 @@ class Worker:
             claimed = learning.claim(self.conn, self.me, self.settings.worker_claim_timeout)
             if claimed is None:
                 return
+            if claimed.abandoned:
+                event("runs of a dead worker marked abandoned", table=claimed.table_name, runs=claimed.abandoned)
             beat = Heartbeat(self.settings, claimed.table_name, self.me)
             beat.start()
             try:
@@ -225,7 +230,7 @@ class Worker:
                 seconds=round(done - started, 3),
             )
         except (psycopg.OperationalError, psycopg.InterfaceError):
-            raise  # the loop reconnects; the run stays 'running' until a later run supersedes it
+            raise  # the loop reconnects; the next claim of this table marks the run abandoned
         except Exception as exc:
             conn.rollback()
             learning.end_run(conn, run, "failed", {"error": f"{type(exc).__name__}: {exc}"})

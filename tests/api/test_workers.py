@@ -91,3 +91,36 @@ def test_a_taken_port_is_a_clear_error(db):
         done = subprocess.run(roar_api(port), env=environment(db), capture_output=True, text=True, timeout=60)
     assert done.returncode == 1
     assert f"cannot listen on 127.0.0.1:{port}" in done.stderr
+
+
+def test_sigterm_to_the_process_group_stops_every_api_process_cleanly(db):
+    port = free_port()
+    command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
+    server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        assert time.monotonic() < deadline, "the API did not start"
+        time.sleep(0.2)
+    os.killpg(server.pid, signal.SIGTERM)
+    assert server.wait(timeout=30) == 0, server.stderr.read()
+    time.sleep(0.5)
+    assert live_processes_of_group(server.pid) == []  # no worker process is left behind
+
+
+def live_processes_of_group(pgid: int) -> list[str]:
+    """Processes of the group that have not exited (an exited child nobody has reaped yet is a zombie: Z)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            found.append(stat.parent.name)
+    return found

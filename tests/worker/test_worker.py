@@ -362,3 +362,80 @@ def test_suggestions_and_freshness_are_visible_in_sql_and_the_cli(db, env_for):
     assert sum(1 for line in listed.output.splitlines() if "action=stack" in line) == 3
     unknown = runner.invoke(app, ["suggest", "--table", "nope"])
     assert unknown.exit_code == 2 and "does not learn roar.nope" in unknown.output
+
+
+def roar_entry(*args: str) -> list[str]:
+    """`roar ARGS` as the console script runs it (the entry point installs the signal handlers first)."""
+    return [sys.executable, "-m", "roar", *args]
+
+
+@pytest.mark.parametrize("delay", [0.2, 0.7, 1.5, None], ids=["importing", "connecting", "migrating", "listening"])
+def test_sigterm_to_the_process_group_at_any_moment_stops_cleanly(db, delay):
+    """systemd and most supervisors signal the whole group, often while the service is still starting."""
+    worker = subprocess.Popen(roar_entry("worker"), env=worker_env(db), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    if delay is None:
+        for line in iter(worker.stderr.readline, ""):
+            if '"listening"' in line:
+                break
+    else:
+        time.sleep(delay)
+    os.killpg(worker.pid, signal.SIGTERM)
+    assert worker.wait(timeout=30) == 0
+    log = worker.stderr.read()
+    assert log.count('"worker stopped"') <= 1 and "Traceback" not in log
+
+
+def test_a_second_signal_forces_the_exit():
+    script = ("import os, signal, time; from roar import shutdown; shutdown.install(); "
+              "os.kill(os.getpid(), signal.SIGTERM); assert shutdown.requested.is_set(); "
+              "os.kill(os.getpid(), signal.SIGTERM); time.sleep(30)")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 128 + signal.SIGTERM
+    assert "second SIGTERM: exiting now" in done.stderr
+
+
+def test_a_run_killed_with_kill_9_is_marked_abandoned_when_its_table_is_claimed_again(db):
+    with connect(db, "client") as conn:
+        seed_stack(conn)
+        worker = subprocess.Popen(roar_entry("worker"), env=worker_env(db, ROAR_WORKER_FIT_DELAY="30"),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        (killed,) = wait_until(
+            lambda: conn.execute("SELECT id FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback()
+        )
+        worker.kill()
+        worker.wait()
+        assert run_once(db).returncode == 0
+        status, reason = conn.execute("SELECT status, metrics->>'reason' FROM roar.model_run WHERE id = %s",
+                                      (killed,)).fetchone()  # fmt: skip
+        assert status == "abandoned" and "its worker died" in reason
+        assert conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'running'").fetchone() == (0,)
+
+
+def test_roar_db_stop_holds_while_a_worker_runs(tmp_path_factory):
+    """The worker must not restart the embedded server the user stopped; it waits, says why, and comes back."""
+    data = tmp_path_factory.mktemp("r", numbered=True)  # short: the server's Unix socket path is limited
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+    env.update(ROAR_DATA_DIR=str(data), ROAR_WORKER_POLL_INTERVAL="0.5")
+    own = Settings(data_dir=data, database_url=None)
+    assert subprocess.run(roar_entry("migrate"), env=env, capture_output=True, timeout=120).returncode == 0
+    worker = subprocess.Popen(roar_entry("worker"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    try:
+        for line in iter(worker.stderr.readline, ""):
+            if '"listening"' in line:
+                break
+        assert subprocess.run(roar_entry("db", "stop"), env=env, capture_output=True, timeout=60).returncode == 0
+        time.sleep(4)  # several reconnect attempts
+        assert not embedded.status(own).running and worker.poll() is None
+        assert subprocess.run(roar_entry("db", "start"), env=env, capture_output=True, timeout=60).returncode == 0
+        seen = []
+        for line in iter(worker.stderr.readline, ""):
+            seen.append(line)
+            if '"listening"' in line:
+                break
+        assert any("is not running (stopped with `roar db stop`?)" in line for line in seen), seen
+    finally:
+        worker.send_signal(signal.SIGTERM)
+        assert worker.wait(timeout=30) == 0
+        embedded.stop(own)
