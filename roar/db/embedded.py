@@ -19,6 +19,7 @@ import os
 import re
 import shutil
 import subprocess
+import tempfile
 import threading
 import warnings
 from dataclasses import dataclass
@@ -157,21 +158,24 @@ def upgrade(settings: Settings) -> int | None:
     shutil.rmtree(fresh, ignore_errors=True)
     new = get_server(fresh, cleanup_mode=None, start=False, postgres_version=POSTGRES_MAJOR)
     new.ensure_pgdata_inited()
-    work = fresh.parent / f".{pgdata.name}-upgrade-work"  # pg_upgrade writes its logs into its working folder
-    work.mkdir(exist_ok=True)
+    # pg_upgrade writes into its working folder and puts both servers' sockets there: a short path of
+    # its own (a Unix socket path has at most 107 bytes), writable by the server's system user
+    work = Path(tempfile.mkdtemp(prefix="roar-upgrade-"))
     if new.system_user is not None:
         shutil.chown(work, new.system_user)
     try:
         pgexec(
             "pg_upgrade",
-            ("-b", str(old.bin_path), "-B", str(new.bin_path), "-d", str(pgdata), "-D", str(fresh), "-U", SUPERUSER),
+            ("-b", str(old.bin_path), "-B", str(new.bin_path), "-d", str(pgdata), "-D", str(fresh), "-U", SUPERUSER,
+             "-s", str(work)),
             bin_path=new.bin_path,
             user=new.system_user,
             cwd=work,
-        )
+        )  # fmt: skip
     except subprocess.CalledProcessError as exc:
         raise EmbeddedServerError(f"pg_upgrade failed; its logs are in {fresh}/pg_upgrade_output.d") from exc
-    shutil.rmtree(work, ignore_errors=True)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     pgdata.rename(kept)
     fresh.rename(pgdata)
     return found
