@@ -1,4 +1,4 @@
-"""``roar demo``: the whole product on the embedded database, from a fresh install, in about a minute.
+"""``roar demo``: the whole product on the embedded database, from a fresh install, in about 20 s on 2 cores.
 
 1. start PostgreSQL and migrate; 2. load the seed knowledge (Table 3.1, the
 web-mined sample, the salad's predicates and the recipe's affordances), the
@@ -51,11 +51,12 @@ SEED_INSERT = (  # the seed report's example, as written (typos fixed)
     "INSERT INTO object_object_feature (object, cutable, rollable, main_color, edible) "
     "VALUES ('carrot', true, NULL, 'orange', true) ON CONFLICT DO NOTHING"
 )
-NULL_REQUESTS = [
+NULL_REQUESTS = [  # cells a user asks ROAR to fill; chosen before any run, shown whatever ROAR answers
     {"action": "cut", "role": None, "object": "carrot", "relation": None},
     {"action": "drop", "role": None, "object": "carrot", "relation": None},
     {"action": "pick place", "role": None, "object": "carrot", "relation": None},
-    {"action": "cut", "role": "with", "object": "spoon", "relation": None},
+    {"action": "pick place", "role": None, "object": "knife", "relation": None},
+    {"action": "drop", "role": None, "object": "spoon", "relation": None},
 ]
 
 
@@ -82,7 +83,7 @@ def demo_command(
     out.print('   psql "$(roar db url)"             # the same with your own psql')
     out.print("   roar worker                       # keep predictions fresh as you insert")
     out.print("   roar apikey create --name me      # then: roar api  (REST on http://127.0.0.1:8000/docs)")
-    out.print("   roar plan salad --scene banana,hand,table,board,knife,jar,sand,bowl,spoon   # needs roar api")
+    out.print("   roar plan salad --scene banana,hand,table,board,knife,jar,sand,bowl,spoon")
 
 
 def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
@@ -179,16 +180,24 @@ def _learn(settings) -> None:
 
 
 def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
+    """Every requested cell as ROAR filled it, and stack effects checked against the simulator and a baseline.
+
+    No cherry-picking: the requested cells are fixed in NULL_REQUESTS, the
+    stack rows are the three most and the three least confident predictions,
+    and each table's held-out accuracy is printed beside the accuracy of
+    always answering the most common observed value.
+    """
     with dbconnect.connect(settings, "client") as conn:
         filled = conn.execute(
-            "SELECT object, action || coalesce('/' || role, ''), relation, confidence FROM roar.affordance "
-            "WHERE provenance = 'predicted' AND (object, action, coalesce(role, '')) IN "
+            "SELECT object, action || coalesce('/' || role, ''), relation, confidence, provenance FROM roar.affordance "
+            "WHERE (object, action, coalesce(role, '')) IN "
             "(SELECT * FROM unnest(%s::text[], %s::text[], %s::text[])) ORDER BY object, 2",
             ([r["object"] for r in NULL_REQUESTS], [r["action"] for r in NULL_REQUESTS],
              [r["role"] or "" for r in NULL_REQUESTS]),
         ).fetchall()  # fmt: skip
         wide = conn.execute(
-            "SELECT 'carrot', 'rollable (wide table)', value::boolean, confidence FROM roar.predicted_cell "
+            "SELECT 'carrot', 'rollable (wide table)', value::boolean, confidence, 'predicted' "
+            "FROM roar.predicted_cell "
             "WHERE table_name = 'public.object_object_feature' AND row_key->>'object' = 'carrot'"
         ).fetchall()
         stack = conn.execute(
@@ -196,15 +205,39 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
             "WHERE action = 'stack' AND source = 'predicted' AND object = ANY(%s) AND other_object = ANY(%s)",
             (list(DEMO_OBJECTS), list(DEMO_OBJECTS)),
         ).fetchall()
-    view = Table("object", "cell", "predicted", "confidence", title="cells that were NULL, now predicted")
-    for obj, cell, value, confidence in [*filled, *wide]:
-        view.add_row(obj, cell, str(value), f"{confidence:.2f}")
-    for below, above, effect, confidence in sorted(stack, key=lambda r: -r[3])[:6]:
-        view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}")
+        held_out = conn.execute(
+            "SELECT DISTINCT ON (table_name) table_name, coalesce(metrics->>'cv_accuracy', "
+            "metrics->'stack'->>'cv_accuracy') FROM roar.model_run WHERE status = 'finished' "
+            "AND table_name IN ('roar.action_object', 'roar.interaction') ORDER BY table_name, id DESC"
+        ).fetchall()
+        majority = dict(conn.execute(
+            "SELECT 'roar.action_object', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.affordance "
+            "WHERE provenance = 'observed' GROUP BY relation) v UNION ALL "
+            "SELECT 'roar.interaction', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.interaction "
+            "WHERE action = 'stack' AND source <> 'predicted' AND effect IS NOT NULL GROUP BY effect) w"
+        ).fetchall())  # fmt: skip
+        common = conn.execute(
+            "SELECT effect FROM roar.interaction WHERE action = 'stack' AND source <> 'predicted' "
+            "AND effect IS NOT NULL GROUP BY effect ORDER BY count(*) DESC, effect LIMIT 1"
+        ).fetchone()
+    view = Table("object", "cell", "ROAR says", "confidence", "provenance", title="cells that were NULL, filled")
+    for obj, cell, value, confidence, provenance in [*filled, *wide]:
+        view.add_row(obj, cell, str(value), f"{confidence:.2f}", provenance)
+    ranked = sorted(stack, key=lambda r: -r[3])
+    for below, above, effect, confidence in [*ranked[:3], *ranked[-3:]] if len(ranked) > 6 else ranked:
+        right = "right" if truth.get((below, above)) == effect else f"wrong: {truth.get((below, above))}"
+        view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}", f"predicted ({right})")
     out.print("[bold]4.[/]", view)
+    for table, accuracy in held_out:
+        if accuracy is not None:
+            out.print(f"   {table}: held-out accuracy {float(accuracy):.2f} (cross-validated on the observed cells); "
+                      f"always the most common observed value: {majority.get(table, 0.0):.2f}")  # fmt: skip
     if stack:
         right = np.mean([truth.get((b, a)) == e for b, a, e, _ in stack])
-        out.print(f"   {len(stack)} untried stack pairs predicted; {100 * right:.0f} % agree with the simulator")
+        plain = np.mean([truth.get((b, a)) == common[0] for b, a, _, _ in stack]) if common else 0.0
+        baseline = f"always '{common[0]}', the most common tried effect: {100 * plain:.0f} %" if common else ""
+        out.print(f"   {len(stack)} untried stack pairs predicted: {100 * right:.0f} % agree with the simulator "
+                  f"({baseline})")  # fmt: skip
 
 
 def _plan_with_replacement(settings) -> None:
@@ -279,7 +312,12 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
         explore.explore(lookup, s, 40, lambda pairs: [lookup[p] for p in pairs], 8, 10, 0, features)
         for s in explore.STRATEGIES
     ]
-    explore.plot(curves, out_dir / "learning_curve.png", "stack effects: active vs random", len(truth))
+    active, chance = (next(c for c in curves if c.strategy == name) for name in ("active", "random"))
+    ahead = sum(a >= r for a, r in zip(active.accuracy, chance.accuracy, strict=True))
+    verdict = f"active >= random at {ahead} of {len(chance.accuracy)} points"
+    explore.plot(curves, out_dir / "learning_curve.png", f"stack effects: {verdict}", len(truth))
     render.render("stack", [objects.BY_NAME["ball-large"], objects.BY_NAME["cup-large"]],
                   out_dir / "simulator.png")  # fmt: skip
     out.print(f"[bold]6.[/] figures in {out_dir}/: relation_matrix.png, learning_curve.png, simulator.png")
+    out.print(f"   learning_curve.png, active learning against random choice of the next pairs: {verdict} "
+              f"(mean accuracy {np.mean(active.accuracy):.2f} vs {np.mean(chance.accuracy):.2f})")  # fmt: skip

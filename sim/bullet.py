@@ -1,7 +1,9 @@
-"""pybullet, imported once with its start-up banner sent to stderr.
+"""pybullet, imported once with its start-up banner discarded.
 
-The C extension prints "pybullet build time ..." on stdout when imported,
-which would corrupt machine-readable output such as `roar sim objects --json`.
+The C extension writes "pybullet build time ..." when imported (to stderr in
+the pinned versions, to stdout in older ones), in every simulator process:
+it would corrupt machine-readable output such as `roar sim objects --json`,
+and it is not ROAR's to print.
 """
 
 from __future__ import annotations
@@ -12,14 +14,18 @@ import sys
 
 def _import_quietly():
     sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    sink = os.open(os.devnull, os.O_WRONLY)
+    for fd in saved:
+        os.dup2(sink, fd)
     try:
         import pybullet
     finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(sink)
     return pybullet
 
 

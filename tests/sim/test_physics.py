@@ -83,3 +83,12 @@ def test_every_object_rests_where_it_is_placed():
         position, _ = world.pb.getBasePositionAndOrientation(body, physicsClientId=cid)
         assert abs(position[2] - obj.height / 2) < 0.003, obj.name
         assert np.hypot(position[0], position[1]) < 0.003, obj.name
+
+
+def test_the_simulator_prints_no_third_party_banner():
+    """pybullet announces its build time on import, in every process; ROAR's output must not carry it."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", "import sim.dataset"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout == "" and "pybullet" not in done.stderr
