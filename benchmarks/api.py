@@ -227,27 +227,31 @@ async def _client(
     writer.close()
 
 
-def _load(port: int, seconds: float, rate: float, queue) -> None:
+def _load(port: int, seconds: float, rate: float, requests: list[bytes], connections: int, queue) -> None:
     async def run() -> tuple[list[float], list[int]]:
         latencies: list[float] = []
         errors: list[int] = []
-        requests = _requests()
         warm = time.perf_counter() + 2.0
-        await asyncio.gather(*(_client(port, requests, warm, [], []) for _ in range(CONCURRENCY)))
+        await asyncio.gather(*(_client(port, requests, warm, [], []) for _ in range(connections)))
         stop = time.perf_counter() + seconds
-        interval = CONCURRENCY / rate if rate else 0.0
+        interval = connections / rate if rate else 0.0
         await asyncio.gather(
-            *(_client(port, requests, stop, latencies, errors, interval, index) for index in range(CONCURRENCY))
+            *(_client(port, requests, stop, latencies, errors, interval, index) for index in range(connections))
         )
         return latencies, errors
 
     queue.put(asyncio.run(run()))
 
 
-def replacement_latency(port: int, seconds: float, rate: float = 0.0) -> dict:
-    """The asyncio client: closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s."""
+def replacement_latency(
+    port: int, seconds: float, rate: float = 0.0, requests: list[bytes] | None = None, connections: int = CONCURRENCY
+) -> dict:
+    """The asyncio client: closed loop (rate 0: as fast as answers come) or open loop at ``rate`` requests/s.
+
+    ``requests`` defaults to the replacement queries; ``connections`` to the issue's 64.
+    """
     queue: mp.Queue = mp.Queue()
-    proc = mp.Process(target=_load, args=(port, seconds, rate, queue))
+    proc = mp.Process(target=_load, args=(port, seconds, rate, requests or _requests(), connections, queue))
     proc.start()
     latencies, errors = queue.get()
     proc.join()

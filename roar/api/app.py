@@ -26,8 +26,9 @@ from psycopg_pool import AsyncConnectionPool, ConnectionPool, PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from roar.api.deps import ReadKey
-from roar.api.knowledge_cache import KnowledgeCache
+from roar.api.knowledge_cache import KnowledgeCache, SharedCheck
 from roar.api.routes import health, learning, objects, observations, replacements
+from roar.db import catalog
 from roar.db.connect import DatabaseUnavailable, role_url
 from roar.settings import Settings
 
@@ -118,6 +119,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         write_pool.open(wait=False)
         app.state.pool, app.state.write_pool = pool, write_pool
         app.state.knowledge = KnowledgeCache(pool)
+
+        async def read_health():
+            async with pool.connection() as conn:
+                return await catalog.health(conn)
+
+        app.state.health = SharedCheck(read_health)
         # The ~100,000 objects of the imported modules live as long as the process; a full garbage
         # collection that traverses them stalls every request in flight for tens of milliseconds.
         # Freezing them leaves the collector only the objects created from here on. With the default

@@ -39,8 +39,17 @@ async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[st
     return [n for n in wanted if n not in known]
 
 
-async def freshness(conn: AsyncConnection) -> list[Row]:
-    return await _all(conn, "SELECT * FROM roar.freshness ORDER BY table_name")
+async def health(conn: AsyncConnection) -> Row:
+    """The migration revision and per-table freshness, in one round trip (GET /v1/health)."""
+    row = await _one(
+        conn,
+        "SELECT (SELECT version_num FROM alembic_version) AS version, coalesce(jsonb_agg(jsonb_build_object("
+        "'table_name', table_name, 'pending_changes', pending_changes, 'oldest_pending', oldest_pending, "
+        "'last_run', last_run, 'last_learner', last_learner, 'last_finished_at', last_finished_at) "
+        "ORDER BY table_name), '[]') AS freshness FROM roar.freshness",
+    )
+    assert row is not None
+    return row
 
 
 async def list_objects(conn: AsyncConnection, limit: int, offset: int) -> tuple[int, list[Row]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import psycopg
@@ -41,7 +42,9 @@ def _engine(url: str):
     return create_engine("postgresql+psycopg://", creator=creator, poolclass=NullPool)
 
 
+@functools.cache
 def head_revision() -> str:
+    """The newest migration's revision (read once: parsing the migration scripts costs milliseconds)."""
     head = ScriptDirectory.from_config(_config()).get_current_head()
     assert head is not None, "no migrations found"
     return head
