@@ -32,3 +32,25 @@ def test_sql_session_in_docs_runs_as_documented(db, tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.rstrip("\n") == block(page, "output")
     assert 'relation "object_action" already exists, skipping' in done.stderr
+
+
+def test_correcting_and_confirming_predictions_as_documented(db, env_for, tmp_path):
+    """The documented path: `roar seed`, `roar worker --once`, then the page's corrections through psql."""
+    from typer.testing import CliRunner
+
+    from roar.cli import app
+    from roar.worker.loop import Worker
+
+    env_for(db)
+    assert CliRunner().invoke(app, ["seed"]).exit_code == 0
+    Worker(db, once=True).run()
+    page = (REPO / "docs" / "sql.md").read_text()
+    corrections = tmp_path / "corrections.sql"
+    corrections.write_text(block(page, "corrections") + "\n")
+    psql = shutil.which("psql", path=str(embedded.bin_dir()))
+    done = subprocess.run(
+        [psql, "-X", "-q", "-v", "ON_ERROR_STOP=1", role_url(db, "client"), "-f", str(corrections)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == block(page, "corrections-output") + "\n"
