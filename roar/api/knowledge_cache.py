@@ -30,6 +30,7 @@ from roar.api.ranking import ObjectKnowledge
 from roar.db import catalog
 
 MAX_OBJECTS = 20_000  # least recently used objects beyond this are dropped
+MAX_SPELLINGS = 100_000  # remembered name spellings beyond this are forgotten
 T = TypeVar("T")
 
 
@@ -81,7 +82,23 @@ class KnowledgeCache:
         self.knowledge: OrderedDict[str, ObjectKnowledge] = OrderedDict()
         self.objects: set[str] | None = None
         self.roles: dict[str, list[str]] | None = None
+        self.spellings: dict[str, str | None] = {}
         self._check = SharedCheck(self._refresh)
+
+    async def clean(self, names: list[str]) -> dict[str, str | None]:
+        """Each name as the database cleans it (``roar.clean_name``: the rule is the database's alone).
+
+        The function is immutable, so a spelling is asked once and then
+        remembered across versions; only spellings not seen yet cost a query.
+        """
+        unseen = [n for n in dict.fromkeys(names) if n not in self.spellings]
+        if unseen:
+            async with self.pool.connection() as conn:
+                found = await catalog.clean_names(conn, unseen)
+            if len(self.spellings) + len(found) > MAX_SPELLINGS:
+                self.spellings = {}
+            self.spellings.update(found)
+        return {n: self.spellings[n] for n in names}
 
     async def _refresh(self) -> None:
         """Read the version (one run at a time, through the shared check); forget everything if it moved."""

@@ -7,6 +7,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints
 
+from roar.vocabulary import CONFIDENCE_MAX, CONFIDENCE_MIN, OBSERVATION_SOURCES
+
 
 def valid_text(value: object) -> object:
     """Refuse strings that are not Unicode text: JSON can carry a lone surrogate, UTF-8 (and PostgreSQL) cannot."""
@@ -24,8 +26,8 @@ Name = Annotated[
     BeforeValidator(valid_text),
     StringConstraints(strip_whitespace=True, min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$"),
 ]
-Confidence = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
-Source = Literal["observed", "mined", "planner", "sim"]
+Confidence = Annotated[float, Field(ge=CONFIDENCE_MIN, le=CONFIDENCE_MAX, allow_inf_nan=False)]
+Source = Literal[OBSERVATION_SOURCES]  # type: ignore[valid-type]  # the database's list (roar/vocabulary.py)
 
 
 class Strict(BaseModel):

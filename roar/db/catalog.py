@@ -1,7 +1,7 @@
 """Read queries behind the REST API, as async functions on a psycopg AsyncConnection.
 
-Every query is parameterized; names are normalised the way the database
-normalises them (``roar.normalize_name``) so ``"Banana "`` finds ``banana``.
+Every query is parameterized; names are cleaned by the database's own rule
+(``roar.clean_name``, in the query) so ``"Banana "`` finds ``banana``.
 Rows come back as dicts (the connection's row factory is ``dict_row``).
 """
 
@@ -12,8 +12,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from psycopg import AsyncConnection
-
-from roar.db.sqltext import norm
 
 Row = dict[str, Any]
 EVIDENCE_COLUMNS = "object, action, role, relation, confidence, p_true, provenance, source, model_run"
@@ -30,13 +28,23 @@ async def _one(conn: AsyncConnection, query: str, params: Sequence[Any] = ()) ->
 
 
 async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[str]) -> list[str]:
-    """The names (normalised) that are not in roar.object / roar.action."""
+    """The names (cleaned) that are not in roar.object / roar.action, in the order given."""
     if registry not in ("object", "action"):
         raise ValueError(registry)
-    wanted = list(dict.fromkeys(norm(n) for n in names))
-    rows = await _all(conn, f"SELECT name FROM roar.{registry} WHERE name = ANY(%s)", (wanted,))
-    known = {r["name"] for r in rows}
-    return [n for n in wanted if n not in known]
+    rows = await _all(
+        conn,
+        "SELECT w.name FROM (SELECT roar.clean_name(n) AS name, min(i) AS first "
+        "FROM unnest(%s::text[]) WITH ORDINALITY AS u(n, i) GROUP BY 1) w "
+        f"WHERE NOT EXISTS (SELECT 1 FROM roar.{registry} r WHERE r.name = w.name) ORDER BY w.first",
+        (list(names),),
+    )
+    return [r["name"] for r in rows]
+
+
+async def clean_names(conn: AsyncConnection, names: Sequence[str]) -> list[tuple[str, str | None]]:
+    """(name, cleaned) by the database's rule, roar.clean_name."""
+    rows = await _all(conn, "SELECT n, roar.clean_name(n) AS cleaned FROM unnest(%s::text[]) AS n", (list(names),))
+    return [(r["n"], r["cleaned"]) for r in rows]
 
 
 async def health(conn: AsyncConnection) -> Row:
@@ -66,7 +74,7 @@ async def list_objects(conn: AsyncConnection, limit: int, offset: int) -> tuple[
 
 
 async def object_detail(conn: AsyncConnection, name: str) -> Row | None:
-    found = await _one(conn, "SELECT name, description FROM roar.object WHERE name = %s", (norm(name),))
+    found = await _one(conn, "SELECT name, description FROM roar.object WHERE name = roar.clean_name(%s)", (name,))
     if found is None:
         return None
     found["affordances"] = await _all(
@@ -99,8 +107,8 @@ async def affordances(
         conn,
         f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance "
         "WHERE relation IS NOT NULL AND confidence >= %s "
-        "AND (%s::text IS NULL OR object = %s) AND (%s::text IS NULL OR action = %s) "
-        "AND (%s::text IS NULL OR role = %s) "
+        "AND (%s::text IS NULL OR object = roar.clean_name(%s)) AND (%s::text IS NULL OR action = roar.clean_name(%s)) "
+        "AND (%s::text IS NULL OR role = roar.clean_name(%s)) "
         "ORDER BY object, action, role NULLS FIRST LIMIT %s OFFSET %s",
         (min_confidence, *_twice(object_name), *_twice(action), *_twice(role), limit, offset),
     )
@@ -120,8 +128,8 @@ async def interactions(
         "SELECT DISTINCT ON (action, object, other_object) action, object, other_object, effect, confidence, "
         "CASE WHEN source = 'predicted' THEN 'predicted' ELSE 'observed' END AS provenance, source, model_run, "
         "details FROM roar.interaction WHERE effect IS NOT NULL "
-        "AND (%s::text IS NULL OR action = %s) AND (%s::text IS NULL OR object = %s) "
-        "AND (%s::text IS NULL OR other_object = %s) "
+        "AND (%s::text IS NULL OR action = roar.clean_name(%s)) AND (%s::text IS NULL OR object = roar.clean_name(%s)) "
+        "AND (%s::text IS NULL OR other_object = roar.clean_name(%s)) "
         "ORDER BY action, object, other_object NULLS FIRST, (source = 'predicted'), updated_at DESC "
         "LIMIT %s OFFSET %s",
         (*_twice(action), *_twice(object_name), *_twice(other_object), limit, offset),
@@ -129,8 +137,7 @@ async def interactions(
 
 
 def _twice(value: str | None) -> tuple[str | None, str | None]:
-    cleaned = norm(value) if value is not None else None
-    return cleaned, cleaned
+    return value, value
 
 
 async def suggestions(conn: AsyncConnection, table: str | None, n: int) -> list[Row]:

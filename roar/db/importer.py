@@ -18,6 +18,7 @@ the database refused.
 from __future__ import annotations
 
 import csv
+import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,17 +28,9 @@ import psycopg
 from psycopg import sql
 from psycopg.types.json import Jsonb
 
-from roar.db.sqltext import (
-    BOOLEAN_FALSE,
-    BOOLEAN_TRUE,
-    IDENTIFIER,
-    NUMBER_PATTERN,
-    norm,
-    norm_sql,
-    not_unit_interval,
-)
+from roar.vocabulary import OBSERVATION_SOURCES
 
-SOURCES = ("observed", "mined", "planner", "sim")
+IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
 NAME_COLUMNS = ("action", "role", "object", "other_object", "feature", "effect")  # normalised when staged
 MAX_REPORTED_ERRORS = 20
 
@@ -105,7 +98,7 @@ def _delimiter(path: Path, first_line: str) -> str:
 
 def _header(path: Path, raw: list[str], target: Target) -> tuple[list[str], list[str]]:
     """Return (staging columns, extra detail columns) for a file header."""
-    names = [target.aliases.get(norm(name), norm(name)) for name in raw]
+    names = [target.aliases.get(name.strip().lower(), name.strip().lower()) for name in raw]
     problems: list[tuple[int, str]] = []
     if len(set(names)) != len(names):
         problems.append((1, f"duplicate column names in header: {raw}"))
@@ -274,8 +267,8 @@ def _load(
 def _target(into: str, source: str) -> Target:
     if into not in TARGETS:
         raise ValueError(f"unknown target table '{into}' (choose from {', '.join(TARGETS)})")
-    if source not in SOURCES:
-        raise ValueError(f"unknown source '{source}' (choose from {', '.join(SOURCES)})")
+    if source not in OBSERVATION_SOURCES:
+        raise ValueError(f"unknown source '{source}' (choose from {', '.join(OBSERVATION_SOURCES)})")
     return TARGETS[into]
 
 
@@ -331,9 +324,9 @@ def _stage(conn: psycopg.Connection, names: list[str], rows: Iterator[list[str |
     ) as copy:
         for row in rows:
             copy.write_row(row)
-    # one rewrite types the line number and normalises every name once, so no check below repeats it
+    # one rewrite types the line number and cleans every name once (roar.clean_name, the database's rule)
     changes = [sql.SQL("ALTER COLUMN line TYPE integer USING line::integer")] + [
-        sql.SQL("ALTER COLUMN {0} TYPE text USING {1}").format(sql.Identifier(n), sql.SQL(norm_sql(n)))
+        sql.SQL("ALTER COLUMN {0} TYPE text USING roar.clean_name({0})").format(sql.Identifier(n))
         for n in names
         if n in NAME_COLUMNS
     ]
@@ -345,129 +338,89 @@ def _col(names: list[str], name: str) -> str:
     return f"s.{name}" if name in names else "NULL::text"
 
 
+def _number(expression: str) -> str:
+    """SQL: the text ``expression`` as a float, NULL when it is no number (PostgreSQL's own parsing decides)."""
+    return f"CASE WHEN pg_input_is_valid({expression}, 'double precision') THEN {expression}::float8 END"
+
+
+def _boolean(expression: str) -> str:
+    return f"CASE WHEN pg_input_is_valid({expression}, 'boolean') THEN {expression}::boolean END"
+
+
+# the database's own check of each typed column: (column, condition on its text c, problem code)
+TYPE_CHECKS = (
+    ("relation", "NOT pg_input_is_valid(c, 'boolean')", "not_boolean"),
+    ("confidence", f"NOT coalesce(roar.valid_confidence({_number('c')}), false)", "not_confidence"),
+    ("score", f"NOT coalesce(roar.valid_confidence({_number('c')}), false)", "not_confidence"),
+    ("value", f"NOT coalesce(roar.finite({_number('c')}), false)", "not_finite"),
+)
+
+# the arguments of each table's rule function (migration 0007), as SQL over the staged rows
+PROBLEM_ARGUMENTS: dict[str, tuple[str, ...]] = {
+    "action_object": ("action", "role", "object", "source"),
+    "object_feature": ("object", "feature", "relation::boolean", "value::float8", "source"),
+    "interaction": ("action", "object", "other_object", "effect", "source"),
+}
+
+
+def _table_problems(table: str, names: list[str], src: str) -> str:
+    """SQL: the problems ``roar.<table>_problems`` finds in the staged rows, as (line, reason).
+
+    The function numbers rows by their position in its arrays; the staged
+    lines, aggregated in the same order, turn positions back into line
+    numbers (also in "same cell as line N").
+    """
+    typed = {"relation::boolean": _boolean(_col(names, "relation")), "value::float8": _number(_col(names, "value")),
+             "source": src}  # fmt: skip
+    columns = [typed.get(argument, _col(names, argument)) for argument in PROBLEM_ARGUMENTS[table]]
+    aggregates = ", ".join(f"array_agg({column} ORDER BY s.line) AS a{i}" for i, column in enumerate(columns))
+    arguments = ", ".join(f"b.a{i}" for i in range(len(columns)))
+    return (
+        "SELECT b.lines[p.n], roar.problem_message(p.code, CASE WHEN p.code = 'duplicate' "
+        "THEN ARRAY[(b.lines[p.args[1]::int])::text] ELSE p.args END, 'file') "
+        f"FROM (SELECT array_agg(s.line ORDER BY s.line) AS lines, {aggregates} FROM roar_import_stage s) b, "
+        f"roar.{table}_problems({arguments}) p"
+    )
+
+
 def _validate(
     conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str
 ) -> list[tuple[int, str]]:
-    """Collect every problem into a temp table; return the first ones, by line."""
-    c = {
-        name: _col(names, name)
-        for name in (
-            "action",
-            "role",
-            "object",
-            "other_object",
-            "feature",
-            "relation",
-            "confidence",
-            "score",
-            "value",
-            "effect",
-            "predicate",
-            "source",
-        )
-    }
-    src = f"coalesce({c['source']}, '{source}')"
-    checks: list[tuple[str, str]] = []  # (condition, reason expression)
-    for name in target.required:
-        checks.append((f"btrim(coalesce({c[name]}, '')) = ''", f"'{name} is empty'"))
-    checks += [
-        (
-            f"{c['relation']} IS NOT NULL AND lower({c['relation']}) NOT IN ({BOOLEAN_TRUE}, {BOOLEAN_FALSE})",
-            f"'relation must be true or false, got ' || quote_literal({c['relation']})",
-        ),
-        (
-            f"{c['confidence']} IS NOT NULL AND {not_unit_interval(c['confidence'])}",
-            f"'confidence must be a number in [0, 1], got ' || quote_literal({c['confidence']})",
-        ),
-        (
-            f"{c['score']} IS NOT NULL AND {not_unit_interval(c['score'])}",
-            f"'score must be a number in [0, 1], got ' || quote_literal({c['score']})",
-        ),
-        (
-            f"{src} NOT IN ({', '.join(repr(s) for s in SOURCES)})",
-            f"'source must be one of {', '.join(SOURCES)}, got ' || quote_literal({src})",
-        ),
+    """Collect every problem into a temp table; return the first ones, by line.
+
+    Every rule is the database's: PostgreSQL's parsing of booleans and
+    numbers, ``roar.valid_confidence``, ``roar.finite`` and
+    ``roar.observation_sources()`` for the typed columns, and the table's
+    ``roar.<table>_problems`` function (the one the merge and the row
+    triggers call) for names, actions, roles, effects, kinds and duplicates,
+    all worded by ``roar.problem_message``.
+    """
+    src = f"coalesce({_col(names, 'source')}, {sql.Literal(source).as_string(conn)})"
+    checks = [
+        f"SELECT s.line, roar.problem_message('{code}', ARRAY['{column}', s.{column}], 'file') "
+        f"FROM roar_import_stage s, LATERAL (SELECT s.{column} AS c) v WHERE s.{column} IS NOT NULL AND {condition}"
+        for column, condition, code in TYPE_CHECKS
+        if column in names
     ]
-    if target.table in ("action_object", "interaction"):
-        checks.append(
-            (
-                f"btrim(coalesce({c['action']}, '')) <> '' AND a.name IS NULL",
-                f"'unknown action ' || quote_literal({c['action']})",
-            )
-        )
-    if target.table == "action_object":
-        checks.append(
-            (
-                f"a.name IS NOT NULL AND {c['role']} IS NOT NULL AND NOT {c['role']} = ANY (a.roles)",
-                f"format('action %s has no role %s (declared: %s)', quote_literal(a.name), "
-                f"quote_literal({c['role']}), array_to_string(a.roles, ', '))",
-            )
-        )
-    if target.table == "interaction":
-        checks += [
-            (
-                f"a.arity = 2 AND {c['other_object']} IS NULL",
-                "format('action %s acts on a pair: other_object is required', quote_literal(a.name))",
-            ),
-            (
-                f"a.arity = 1 AND {c['other_object']} IS NOT NULL",
-                "format('action %s acts on one object: other_object must be empty', quote_literal(a.name))",
-            ),
-            (
-                f"a.name IS NOT NULL AND {c['effect']} IS NOT NULL AND NOT {c['effect']} = ANY (a.effects)",
-                f"format('effect %s is not declared for action %s (declared: %s)', "
-                f"quote_literal({c['effect']}), quote_literal(a.name), array_to_string(a.effects, ', '))",
-            ),
-        ]
-    for extra in extras:
-        checks.append(
-            (
-                f"s.{extra} IS NOT NULL AND s.{extra} !~ '{NUMBER_PATTERN}'",
-                f"'column {extra} must hold numbers (extra columns are numeric details), got ' "
-                f"|| quote_literal(s.{extra})",
-            )
-        )
-    if target.table == "object_feature":
-        checks += [
-            (
-                f"{c['value']} IS NOT NULL AND ({c['value']} !~ '{NUMBER_PATTERN}')",
-                f"'value must be a finite number, got ' || quote_literal({c['value']})",
-            ),
-            (
-                f"{c['value']} IS NOT NULL AND {c['relation']} IS NOT NULL",
-                "'give either relation (boolean feature) or value (numeric feature), not both'",
-            ),
-            (
-                f"f.kind = 'boolean' AND {c['value']} IS NOT NULL",
-                "format('feature %s is boolean: use relation, not value', quote_literal(f.name))",
-            ),
-            (
-                f"f.kind = 'numeric' AND {c['relation']} IS NOT NULL",
-                "format('feature %s is numeric: use value, not relation', quote_literal(f.name))",
-            ),
-        ]
-    key_expr = ", ".join(c[k] for k in target.key)
-    joins = ""
-    if "action" in target.key:
-        joins += f" LEFT JOIN roar.action a ON a.name = {c['action']}"
-    if target.table == "object_feature":
-        joins += f" LEFT JOIN roar.feature f ON f.name = {c['feature']}"
-    union = " UNION ALL ".join(
-        f"SELECT s.line, {reason} AS reason FROM roar_import_stage s{joins} WHERE {cond}" for cond, reason in checks
+    checks.append(
+        f"SELECT s.line, roar.problem_message('not_observation', ARRAY[{src}], 'file') FROM roar_import_stage s "
+        f"WHERE NOT {src} = ANY (roar.observation_sources())"
     )
-    # a hash aggregate over the cells: no sort, and nothing to join when there are no duplicates
-    duplicates = (
-        "SELECT line, 'same cell as line ' || first_line AS reason FROM ("
-        f" SELECT min(s.line) AS first_line, array_agg(s.line) AS lines FROM roar_import_stage s"
-        f" GROUP BY {key_expr}, {src} HAVING count(*) > 1) d, unnest(d.lines) AS line WHERE line <> first_line"
-    )
-    conn.execute(f"CREATE TEMP TABLE roar_import_problem ON COMMIT DROP AS {union} UNION ALL {duplicates}")
+    checks += [
+        f"SELECT s.line, roar.problem_message('not_detail', ARRAY['{extra}', s.{extra}], 'file') "
+        f"FROM roar_import_stage s "
+        f"WHERE s.{extra} IS NOT NULL AND NOT coalesce(roar.finite({_number('s.' + extra)}), false)"
+        for extra in extras
+    ]
+    checks.append(_table_problems(target.table, names, src))
+    conn.execute("CREATE TEMP TABLE roar_import_problem (line integer, reason text) ON COMMIT DROP")
+    conn.execute(f"INSERT INTO roar_import_problem {' UNION ALL '.join(checks)}")
     if "predicate" in names and "predicate" in target.columns:
         conn.execute(
             "INSERT INTO roar_import_problem "
             "SELECT min(s.line), 'predicate ' || quote_literal(s.predicate) || ' names two different cells' "
             "FROM roar_import_stage s WHERE s.predicate IS NOT NULL GROUP BY s.predicate "
-            f"HAVING count(DISTINCT (s.action, {c['role']})) > 1"
+            f"HAVING count(DISTINCT (s.action, {_col(names, 'role')})) > 1"
         )
     found = conn.execute(
         f"SELECT line, reason FROM roar_import_problem ORDER BY line, reason LIMIT {MAX_REPORTED_ERRORS}"
@@ -478,13 +431,12 @@ def _validate(
 def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str) -> int:
     """Hand the staged rows, typed, to the table's set-based merge function (migration 0004) in one call."""
     c = {name: _col(names, name) for name in ("relation", "confidence", "score", "value", "source")}
-    relation = f"(lower({c['relation']}) IN ({BOOLEAN_TRUE}))"
-    relation = f"CASE WHEN {c['relation']} IS NULL THEN NULL ELSE {relation} END"
+    relation = _boolean(c["relation"])
     confidence = f"{c['confidence']}::real"
     if "score" in names:
         relation = f"({c['score']}::double precision >= 0.5)"
         confidence = f"greatest({c['score']}::double precision, 1 - {c['score']}::double precision)::real"
-    src = f"coalesce({c['source']}, '{source}')"
+    src = f"coalesce({c['source']}, {sql.Literal(source).as_string(conn)})"
     table = target.table
     if table == "action_object":
         arguments = ["s.action", _col(names, "role"), "s.object", relation, confidence, src]
@@ -493,11 +445,7 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     else:
         details = "NULL::jsonb"
         if extras:
-            pairs = ", ".join(
-                f"'{e}', CASE WHEN s.{e} ~ '{NUMBER_PATTERN}' THEN to_jsonb(s.{e}::double precision) "
-                f"ELSE to_jsonb(s.{e}) END"
-                for e in extras
-            )
+            pairs = ", ".join(f"'{e}', to_jsonb({_number('s.' + e)})" for e in extras)
             details = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
         pair = [_col(names, "other_object"), _col(names, "effect")]
         arguments = ["s.action", "s.object", *pair, confidence, src, details]

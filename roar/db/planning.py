@@ -9,8 +9,6 @@ from pathlib import Path
 
 import psycopg
 
-from roar.db.sqltext import norm
-
 
 @dataclass(frozen=True)
 class PredicateCell:
@@ -47,8 +45,9 @@ def affordance_answers(
     if not objects or not cells:
         return {}
     rows = conn.execute(
-        "SELECT object, action, role, p_true, provenance FROM roar.affordance WHERE object = ANY(%s) "
+        "SELECT object, action, role, p_true, provenance FROM roar.affordance "
+        "WHERE object = ANY (ARRAY(SELECT roar.clean_name(o) FROM unnest(%s::text[]) AS o)) "
         "AND (action, coalesce(role, '')) IN (SELECT * FROM unnest(%s::text[], %s::text[])) AND p_true IS NOT NULL",
-        ([norm(o) for o in objects], [a for a, _ in cells], [r or "" for _, r in cells]),
+        (list(objects), [a for a, _ in cells], [r or "" for _, r in cells]),
     ).fetchall()
     return {(o, a, r): (float(p), prov) for o, a, r, p, prov in rows}

@@ -9,7 +9,6 @@ from roar.api import ranking
 from roar.api.knowledge_cache import KnowledgeCache
 from roar.api.ranking import NOTHING_KNOWN, Cell
 from roar.api.schemas import ReplacementAnswer, ReplacementQuery
-from roar.db.sqltext import norm
 
 router = APIRouter(tags=["replacement"])
 
@@ -26,13 +25,16 @@ async def replacements(query: ReplacementQuery, request: Request) -> JSONRespons
     cache: KnowledgeCache = request.app.state.knowledge
     await cache.sync()
     known = await cache.known_objects()
-    missing = norm(query.missing)
+    asked = [(r.action, r.role) for r in query.required or ()]
+    spelled = [query.missing, *(query.candidates or ()), *(n for cell in asked for n in cell if n)]
+    clean = await cache.clean(spelled)
+    missing = clean[query.missing]
     if query.required is None and missing not in known:
         raise HTTPException(404, f"unknown object '{missing}'")
     if query.candidates is None:
         names, unknown = sorted(known - {missing}), []
     else:
-        names = list(dict.fromkeys(norm(c) for c in query.candidates if norm(c) != missing))
+        names = [n for n in dict.fromkeys(clean[c] for c in query.candidates) if n is not None and n != missing]
         unknown = [n for n in names if n not in known]
         names = [n for n in names if n in known]
     knowledge = await cache.knowledge_of([missing, *names] if missing in known else names)
@@ -42,7 +44,7 @@ async def replacements(query: ReplacementQuery, request: Request) -> JSONRespons
         if not required:
             return _answer(missing, [], [], f"ROAR knows no affordance of '{missing}'; pass 'required'", unknown)
     else:
-        required = list(dict.fromkeys((norm(r.action), norm(r.role) if r.role else None) for r in query.required))
+        required = list(dict.fromkeys((clean[r.action], clean[r.role] if r.role else None) for r in query.required))
         _check_roles(await cache.action_roles(), required)
     qualified, rest = ranking.rank(required, knowledge, names, own.observed, query.min_confidence)
     found = [
