@@ -225,6 +225,38 @@ def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, objec
     return ImportResult(table=f"roar.{target.table}", rows=len(records))
 
 
+def diagnose_records(
+    conn: psycopg.Connection, records: Sequence[Mapping[str, object]], into: str, positions: Sequence[int]
+) -> list[tuple[int, str]]:
+    """Every problem the table's rule function (``roar.<table>_problems``) finds in typed records.
+
+    Returns (position, message), ``positions[i]`` being how the caller numbers
+    record ``i`` (the REST API: its index in the request), also inside "same
+    cell as row N". For records :func:`merge_records` was refused.
+    """
+    target = _target(into, "observed")
+    kinds = dict(MERGE_COLUMNS[target.table])
+    names = PROBLEM_ARGUMENTS[target.table]
+    arrays = []
+    for argument in names:
+        key = argument.split("::")[0]
+        values = [record.get(key) or "observed" for record in records] if key == "source" else [
+            record.get(key) for record in records
+        ]
+        kind = kinds[key]
+        cleaned = "roar.clean_name(x)" if key in NAME_COLUMNS else "x"
+        arrays.append((f"ARRAY(SELECT {cleaned} FROM unnest(%s::{kind}[]) WITH ORDINALITY AS u(x, i) ORDER BY i)",
+                       values))  # fmt: skip
+    numbered = list(positions)
+    rows = conn.execute(
+        "SELECT p.n, roar.problem_message(p.code, CASE WHEN p.code = 'duplicate' "
+        "THEN ARRAY[(%s::int[])[p.args[1]::int]::text] ELSE p.args END) "
+        f"FROM roar.{target.table}_problems({', '.join(expression for expression, _ in arrays)}) p ORDER BY p.n",
+        (numbered, *(values for _, values in arrays)),
+    ).fetchall()
+    return [(numbered[n - 1], message) for n, message in rows]
+
+
 def _json(value: object) -> Jsonb | None:
     return None if value is None else Jsonb(value)
 

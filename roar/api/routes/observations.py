@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import re
 from collections import defaultdict
-from pathlib import Path
 
 import psycopg
 from fastapi import APIRouter, HTTPException, Request
@@ -13,7 +11,7 @@ from fastapi.responses import JSONResponse
 
 from roar.api.deps import SettingsDep, WriteKey
 from roar.api.schemas import ObservationBatch, Rejected, Written
-from roar.db.importer import ImportRejected, import_records, merge_records
+from roar.db.importer import diagnose_records, merge_records
 
 router = APIRouter(tags=["observations"])
 
@@ -66,52 +64,31 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
 
 
 class _Rejected(Exception):
-    """Import rejections, each with its record numbers mapped back to positions in the request."""
+    """The problems the database's rules found, each at its row of the request."""
 
-    def __init__(self, rejections: list[tuple[ImportRejected, list[int]]]) -> None:
-        self.rejections = rejections
+    def __init__(self, errors: list[tuple[int, str]]) -> None:
+        self.errors = sorted(errors)
 
     def body(self) -> dict:
-        errors = [
-            {"row": _position(positions, line), "message": _renumbered(reason, positions)}
-            for exc, positions in self.rejections
-            for line, reason in exc.errors
-        ]
-        errors.sort(key=lambda e: e["row"])
-        more = sum(exc.more for exc, _ in self.rejections)
-        tail = f" (and {more} more problems)" if more else ""
-        return {"detail": f"observations rejected, nothing written{tail}", "errors": errors}
+        return {"detail": "observations rejected, nothing written", "errors": [
+            {"row": row, "message": message} for row, message in self.errors]}  # fmt: skip
 
-
-def _position(positions: list[int], line: int) -> int:
-    return positions[line - 1] if 0 < line <= len(positions) else -1
-
-
-def _renumbered(reason: str, positions: list[int]) -> str:
-    """The importer numbers records from 1 within their kind; the request's rows count from 0 overall."""
-    return SAME_CELL.sub(lambda m: f"same cell as row {_position(positions, int(m.group(1)))}", reason)
-
-
-SAME_CELL = re.compile(r"same cell as line (\d+)")
 
 # what the merge functions raise for a bad batch (a database outage is not among them: it becomes a 503)
 REFUSALS = (psycopg.IntegrityError, psycopg.DataError, psycopg.errors.CardinalityViolation)
 
 
 def _diagnose(conn: psycopg.Connection, groups: dict[str, list[tuple[int, dict]]], refused: psycopg.Error) -> _Rejected:
-    """The fast path refused the batch: find every problem, row by row, with the importer, and roll that back.
+    """The fast path refused the batch: list every problem, each at its request row, with the rules it broke.
 
-    The importer's checks cover every rule the merge enforces; should they find
-    nothing, the database's own message is the answer.
+    The merge stops at the first problem; ``diagnose_records`` asks the same
+    rule functions for all of them. Should they find nothing (a constraint
+    only the table knows), the database's own message is the answer.
     """
-    rejections = []
+    errors = []
     with conn.transaction(force_rollback=True):
         for kind, items in groups.items():
-            try:
-                import_records(conn, [record for _, record in items], kind, label=kind)
-            except ImportRejected as exc:
-                rejections.append((exc, [index for index, _ in items]))
-    if not rejections:
-        message = refused.diag.message_primary or str(refused)
-        rejections = [(ImportRejected(Path("observations"), [(0, f"database rejected the rows: {message}")]), [])]
-    return _Rejected(rejections)
+            errors += diagnose_records(conn, [record for _, record in items], kind, [index for index, _ in items])
+    if not errors:
+        errors = [(-1, f"database rejected the rows: {refused.diag.message_primary or refused}")]
+    return _Rejected(errors)
