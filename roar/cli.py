@@ -22,8 +22,8 @@ from roar.cli_demo import demo_command
 from roar.cli_plan import plan_command
 from roar.cli_sim import sim_app
 from roar.clitools import err, fail, load_settings, out
+from roar.db import catalog, embedded, migrate
 from roar.db import connect as dbconnect
-from roar.db import embedded, knowledge, migrate
 from roar.db.importer import TARGETS, ImportRejected, import_file
 from roar.settings import Settings
 
@@ -244,7 +244,7 @@ def export_command(
     """Write a table or view to a CSV/TSV file with a header row."""
     with dbconnect.connect(load_settings(), "client") as conn:
         try:
-            rows = knowledge.export_table(conn, table, file)
+            rows = catalog.export_table(conn, table, file)
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
     out.print(f"exported {rows} rows to {file}")
@@ -256,8 +256,8 @@ def status_command() -> None:
     settings = load_settings()
     _ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        counts = knowledge.table_counts(conn)
-        fresh = {r[0]: r[1:] for r in knowledge.freshness(conn)}
+        counts = catalog.table_counts(conn)
+        fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
     table = Table("table", "observed", "predicted", "missing", "pending changes", "last run")
     for row in counts:
         pending, last = fresh.get(row.table, (0, None))
@@ -305,14 +305,9 @@ def suggest_command(
     _ensure_migrated(settings)
     name = table if "." in table else f"roar.{table}"
     with dbconnect.connect(settings, "client") as conn:
-        known = conn.execute("SELECT 1 FROM roar.refit_job WHERE table_name = %s", (name,)).fetchone()
-        if not known:
+        if not catalog.is_learned(conn, name):
             raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
-        rows = conn.execute(
-            "SELECT rank, cell, predicted, confidence FROM roar.suggestion WHERE table_name = %s "
-            "ORDER BY rank LIMIT %s",
-            (name, n),
-        ).fetchall()
+        rows = catalog.suggestions_of(conn, name, n)
     if not rows:
         out.print(f"no suggestions for {name} yet: has the worker run?")
         return

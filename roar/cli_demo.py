@@ -28,7 +28,7 @@ from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import migrate
 from roar.db.importer import import_records
-from roar.db.planning import predicate_map
+from roar.db.predicates import predicate_map
 
 DEMO_OBJECTS = (
     "box-small", "box-large", "ball-large", "cup-large", "tube-large", "inverted-cup-large",

@@ -160,7 +160,7 @@ def _answers(url: str) -> bool:
 
 
 def _mapping(conn):
-    from roar.db.planning import predicate_map
+    from roar.db.predicates import predicate_map
 
     mapping = predicate_map(conn)
     if not mapping:

@@ -1,23 +1,26 @@
-"""Read queries behind the REST API, as async functions on a psycopg AsyncConnection.
+"""Catalog reads: what ROAR knows, as the REST API (async) and the CLI (sync) show it.
 
 Every query is parameterized; names are cleaned by the database's own rule
-(``roar.clean_name``, in the query) so ``"Banana "`` finds ``banana``.
-Rows come back as dicts (the connection's row factory is ``dict_row``).
+(``roar.clean_name``, in the query) so ``"Banana "`` finds ``banana``. The
+API's rows come back as dicts (its connections' row factory is ``dict_row``).
+A query both front ends run is written once, as a module constant.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from psycopg import AsyncConnection
+import psycopg
+from psycopg import AsyncConnection, sql
 
 Row = dict[str, Any]
 EVIDENCE_COLUMNS = "object, action, role, relation, confidence, p_true, provenance, source, model_run"
 
 
-async def _all(conn: AsyncConnection, query: str, params: Sequence[Any] = ()) -> list[Row]:
+async def _all(conn: AsyncConnection, query: str, params: Sequence[Any] | dict[str, Any] = ()) -> list[Row]:
     cur = await conn.execute(query, params)
     return await cur.fetchall()
 
@@ -140,13 +143,24 @@ def _twice(value: str | None) -> tuple[str | None, str | None]:
     return value, value
 
 
+SUGGESTIONS = (
+    "SELECT table_name, model_run, rank, cell, predicted, confidence FROM roar.suggestion "
+    "WHERE %(table)s::text IS NULL OR table_name = %(table)s ORDER BY table_name, rank LIMIT %(n)s"
+)
+
+
 async def suggestions(conn: AsyncConnection, table: str | None, n: int) -> list[Row]:
-    return await _all(
-        conn,
-        "SELECT table_name, model_run, rank, cell, predicted, confidence FROM roar.suggestion "
-        "WHERE %s::text IS NULL OR table_name = %s ORDER BY table_name, rank LIMIT %s",
-        (table, table, n),
-    )
+    return await _all(conn, SUGGESTIONS, {"table": table, "n": n})  # type: ignore[arg-type]
+
+
+def suggestions_of(conn: psycopg.Connection, table: str, n: int) -> list[tuple]:
+    """The CLI's view of :data:`SUGGESTIONS`: (rank, cell, predicted, confidence) of one table."""
+    return [(r[2], r[3], r[4], r[5]) for r in conn.execute(SUGGESTIONS, {"table": table, "n": n})]
+
+
+def is_learned(conn: psycopg.Connection, table: str) -> bool:
+    """Whether ROAR keeps ``table`` filled (it has a row in roar.refit_job)."""
+    return conn.execute("SELECT 1 FROM roar.refit_job WHERE table_name = %s", (table,)).fetchone() is not None
 
 
 async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> list[Row]:
@@ -205,3 +219,72 @@ async def all_action_roles(conn: AsyncConnection) -> dict[str, list[str]]:
 async def all_objects(conn: AsyncConnection) -> list[str]:
     rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name")
     return [r["name"] for r in rows]
+
+
+# ------------------------------------------------------------------ the CLI's summaries
+# value column of each knowledge table: NULL there means "to be predicted"
+KNOWLEDGE_TABLES: dict[str, str] = {
+    "action_object": "relation",
+    "object_feature": "coalesce(relation::text, value::text)",
+    "interaction": "effect",
+}
+
+
+@dataclass(frozen=True)
+class TableCounts:
+    table: str
+    observed: int
+    predicted: int
+    missing: int
+
+
+def table_counts(conn: psycopg.Connection) -> list[TableCounts]:
+    """Observed, predicted and missing (NULL, not yet filled) rows per knowledge table."""
+    counts = []
+    for table, value in KNOWLEDGE_TABLES.items():
+        query = sql.SQL(
+            "SELECT count(*) FILTER (WHERE source <> 'predicted' AND {v} IS NOT NULL), "
+            "count(*) FILTER (WHERE source = 'predicted'), "
+            "count(*) FILTER (WHERE {v} IS NULL) FROM roar.{t}"
+        ).format(v=sql.SQL(value), t=sql.Identifier(table))
+        observed, predicted, missing = conn.execute(query).fetchone()
+        counts.append(TableCounts(f"roar.{table}", observed, predicted, missing))
+    return counts
+
+
+def freshness(conn: psycopg.Connection) -> list[tuple[str, int, str | None]]:
+    """(table, outbox entries not yet covered by a finished run, when that last run finished)."""
+    return [
+        (name, int(pending), None if finished is None else finished.isoformat(timespec="seconds"))
+        for name, pending, finished in conn.execute(
+            "SELECT table_name, pending_changes, last_finished_at FROM roar.freshness ORDER BY table_name"
+        )
+    ]
+
+
+def resolve_relation(conn: psycopg.Connection, name: str) -> sql.Composable:
+    """Quote a table or view name the user gave; unqualified names are looked up in roar first."""
+    candidates = [name] if "." in name else [f"roar.{name}", name]
+    for candidate in candidates:
+        row = conn.execute(
+            "SELECT n.nspname, c.relname FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+            "WHERE c.oid = to_regclass(%s)",
+            (candidate,),
+        ).fetchone()
+        if row:
+            return sql.Identifier(row[0], row[1])
+    raise ValueError(f"no table or view named '{name}'")
+
+
+def export_table(conn: psycopg.Connection, name: str, path: Path) -> int:
+    """Write a table or view to CSV (or TSV for a .tsv file) with a header; return rows written."""
+    relation = resolve_relation(conn, name)
+    delimiter = "\t" if Path(path).suffix.lower() == ".tsv" else ","
+    query = sql.SQL("COPY (SELECT * FROM {}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
+        relation, sql.Literal(delimiter)
+    )
+    with Path(path).open("wb") as out, conn.cursor() as cursor:
+        with cursor.copy(query) as copy:
+            for chunk in copy:
+                out.write(chunk)
+        return cursor.rowcount

@@ -9,7 +9,7 @@ from typing import Protocol
 import psycopg
 
 from roar.db.importer import ImportResult, import_file, import_records
-from roar.db.planning import load_predicates, predicate_map
+from roar.db.predicates import load_predicates, predicate_map
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Mapping
 
 import psycopg
 
-from roar.db import planning as sql
+from roar.db import predicates as sql
 from roar.planning.model import Domain, Literal, Problem
 
 PredicateMap = Mapping[str, sql.PredicateCell]

@@ -32,10 +32,10 @@ from typing import Any
 
 import psycopg
 
-from roar.db import learning
+from roar.db import jobs, predictions, snapshots
 from roar.db.connect import DatabaseUnavailable, connect
 from roar.settings import Settings
-from roar.worker import refit
+from roar.worker import kinds, refit
 
 log = logging.getLogger("roar.worker")
 
@@ -77,7 +77,7 @@ class Heartbeat(threading.Thread):
         try:
             with connect(self.settings, "learner", start_server=False) as conn:
                 while not self.done.wait(self.settings.worker_heartbeat):
-                    if not learning.heartbeat(conn, self.table, self.me):
+                    if not jobs.heartbeat(conn, self.table, self.me):
                         self.lost = True
                         return
         except (psycopg.Error, DatabaseUnavailable):
@@ -88,13 +88,14 @@ class Worker:
     def __init__(self, settings: Settings, once: bool = False, stopping: threading.Event | None = None) -> None:
         self.settings = settings
         self.once = once
-        self.me = learning.worker_id()
+        self.me = jobs.worker_id()
         self.stopping = stopping or threading.Event()
         self.listener: psycopg.Connection | None = None
         self.conn: psycopg.Connection | None = None
         self.models: dict[str, Any] = {}
         self.refits = 0
         self.limits = refit.Limits(settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count)
+        self.kinds = kinds.registry()
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self, *_: Any) -> None:
@@ -125,7 +126,7 @@ class Worker:
     def _connect(self) -> None:
         if self.listener is None or self.listener.closed:
             self.listener = connect(self.settings, "learner", start_server=False, autocommit=True)
-            self.listener.execute("LISTEN roar_change")
+            jobs.listen(self.listener)
             event("listening", channel="roar_change")
         if self.conn is None or self.conn.closed:
             self.conn = connect(self.settings, "learner", start_server=False)
@@ -153,7 +154,7 @@ class Worker:
     def process_pending(self) -> None:
         assert self.conn is not None
         while not self.stopping.is_set():
-            claimed = learning.claim(self.conn, self.me, self.settings.worker_claim_timeout)
+            claimed = jobs.claim(self.conn, self.me, self.settings.worker_claim_timeout)
             if claimed is None:
                 return
             if claimed.abandoned:
@@ -167,56 +168,40 @@ class Worker:
                 beat.join()
                 if self.conn is not None and not self.conn.closed:
                     self.conn.rollback()
-                    learning.release(self.conn, claimed.table_name, self.me)
-        learning.prune_outbox(self.conn)
+                    jobs.release(self.conn, claimed.table_name, self.me)
+        jobs.prune_outbox(self.conn)
 
-    def refit(self, claimed: learning.Claim, beat: Heartbeat) -> None:
+    def refit(self, claimed: jobs.Claim, beat: Heartbeat) -> None:
         conn = self.conn
         assert conn is not None
-        table, kind = claimed.table_name, claimed.kind
+        table, kind = claimed.table_name, self.kinds[claimed.kind]
         started = time.perf_counter()
-        run = learning.start_run(
-            conn, table, "KnowledgePropagation" if kind != "object_feature" else "auto", {}, self.me
-        )
+        run = jobs.start_run(conn, table, "to be chosen", self.me)
+        snapshot = None
         try:
-            description = None
-            if kind == "watched":
-                queries, description = learning.watched_queries(conn, table)
-            else:
-                queries = dict(learning.SNAPSHOT_QUERIES[kind])
-                queries["features"] = learning.FEATURES_QUERY
-            snapshot = learning.read_snapshot(conn, table, queries)
+            snapshot = snapshots.read(conn, table, kind.queries(conn, table))
             read = time.perf_counter()
-            result, overwritten = self._fit(kind, table, snapshot, description)
-            fitted = time.perf_counter()
+            fitted = kind.fit(snapshot, self.limits, self.models.get(table))
+            self.models[table] = fitted.model
+            result = fitted.result
+            done_fitting = time.perf_counter()
             if self.settings.worker_fit_delay:
                 self.stopping.wait(self.settings.worker_fit_delay)
             if self.stopping.is_set() or beat.lost:
                 reason = "shutting down" if self.stopping.is_set() else "claim lost"
-                learning.end_run(conn, run, "abandoned", {"reason": reason})
+                with conn.transaction():
+                    jobs.end_run(conn, run, jobs.RunOutcome("abandoned", {"reason": reason}))
                 event("refit abandoned", table=table, run=run, reason=reason)
                 return
             with conn.transaction():  # predictions, outbox marks and the run's record: all or nothing
-                written = self._write(kind, table, run, result, description, overwritten)
-                marked = learning.finish_write(conn, table, snapshot, run, result.suggestions)
+                written = kind.write(conn, run, fitted)
+                marked = predictions.finish_write(conn, snapshot, run, result.suggestions)
                 done = time.perf_counter()
-                timings = {
-                    "read": read - started,
-                    "fit": fitted - read,
-                    "write": done - fitted,
-                    "total": done - started,
-                }
-                learning.end_run(
-                    conn,
-                    run,
-                    "finished",
-                    {**result.metrics, "timings": timings, "changes": marked, "cells_written": written},
-                    commit=False,
-                    learner=result.learner,
-                    params=result.params,
-                    rows_trained=result.rows_trained,
-                    cells_predicted=len(result.predictions),
-                )
+                timings = {"read": read - started, "fit": done_fitting - read, "write": done - done_fitting,
+                           "total": done - started}  # fmt: skip
+                metrics = {**result.metrics, "timings": timings, "changes": marked, "cells_written": written}
+                jobs.end_run(conn, run, jobs.RunOutcome("finished", metrics, result.learner, result.params,
+                                                        result.rows_trained, len(result.predictions)))  # fmt: skip
             self.refits += 1
             event(
                 "refit finished",
@@ -233,49 +218,8 @@ class Worker:
             raise  # the loop reconnects; the next claim of this table marks the run abandoned
         except Exception as exc:
             conn.rollback()
-            learning.end_run(conn, run, "failed", {"error": f"{type(exc).__name__}: {exc}"})
             log.exception("refit failed", extra={"fields": {"table": table, "run": run}})
-            # mark the changes as seen so that a table the learner cannot handle does not spin
-            if "snapshot" in locals():
-                with conn.transaction():
-                    learning.mark_processed(conn, table, snapshot, run)
-
-    def _fit(self, kind: str, table: str, snapshot: learning.Snapshot, description):
-        rows = snapshot.rows
-        previous = self.models.get(table)
-        features = refit.object_features(rows.get("features", []))
-        if kind == "action_object":
-            result, model = refit.refit_action_object(rows, features, self.limits, previous)
-            self.models[table] = model
-            return result, []
-        if kind == "interaction":
-            result, models = refit.refit_interaction(rows, features, self.limits, previous)
-            self.models[table] = models
-            return result, []
-        if kind == "object_feature":
-            wide = refit.object_feature_table(rows["cells"], dict(rows["kinds"]))
-            return refit.refit_wide(wide, self.limits), []
-        wide, overwritten = refit.watched_table(rows["rows"], rows["predicted"], description)
-        return refit.refit_wide(wide, self.limits), overwritten
-
-    def _write(self, kind, table, run, result, description, overwritten) -> int:
-        conn = self.conn
-        assert conn is not None
-        if kind in learning.CELL_SPECS:
-            return learning.write_cell_predictions(conn, learning.CELL_SPECS[kind], run, result.predictions)
-        if kind == "object_feature":
-            rows = []
-            for obj, feature, value, confidence in result.predictions:
-                if isinstance(value, bool):
-                    rows.append((obj, feature, value, None, confidence))
-                else:
-                    rows.append((obj, feature, None, float(value), confidence))
-            return learning.write_feature_predictions(conn, run, rows)
-        learning.forget_overwritten_cells(conn, table, overwritten)
-        types = description["types"]
-        predictions = []
-        for key, column, value, confidence in result.predictions:
-            if types[column] in ("smallint", "integer", "bigint") and isinstance(value, float):
-                value = round(value)
-            predictions.append((key, column, value, confidence))
-        return learning.write_watched_predictions(conn, table, description, run, predictions)
+            with conn.transaction():
+                jobs.end_run(conn, run, jobs.RunOutcome("failed", {"error": f"{type(exc).__name__}: {exc}"}))
+                if snapshot is not None:  # the changes were seen: a table the learner cannot handle must not spin
+                    predictions.mark_processed(conn, snapshot, run)

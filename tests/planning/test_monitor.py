@@ -8,7 +8,7 @@ from roar.api.serve import serving
 from roar.cli import app
 from roar.db.connect import connect
 from roar.db.importer import import_file
-from roar.db.planning import load_predicates, predicate_map
+from roar.db.predicates import load_predicates, predicate_map
 from roar.db.seed import DATA_DIR, PREDICATES_FILE, import_planner_facts
 from roar.planning import affordances
 from roar.planning.language import load_domain, load_problem

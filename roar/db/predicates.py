@@ -1,4 +1,4 @@
-"""SQL for planning: the predicate ↔ (action, role) mapping, and affordance answers for objects."""
+"""Planning predicates in ROAR: the predicate ↔ (action, role) mapping, and affordance answers for objects."""
 
 from __future__ import annotations
 

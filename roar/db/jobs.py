@@ -1,0 +1,154 @@
+"""SQL of the worker's jobs: claims on tables, wake-ups, and the records of learner runs.
+
+* **claims** — one ``roar.refit_job`` row per learned table, taken with
+  ``FOR UPDATE SKIP LOCKED``; a claim whose heartbeat is older than the
+  timeout, or whose worker process on this host is gone, is taken over, and
+  the runs its worker left ``running`` are marked ``abandoned``;
+* **wake-ups** — ``LISTEN roar_change`` (the outbox, not the notification, is
+  the record of work: see :mod:`roar.db.predictions` for how it is marked);
+* **runs** — ``roar.model_run``, started before a refit and finished, failed
+  or abandoned after it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from dataclasses import dataclass, field
+from typing import Any
+
+import psycopg
+
+
+def worker_id() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class Claim:
+    table_name: str
+    kind: str
+    pending: int
+    abandoned: int = 0  # runs of this table left 'running' by a worker that died, now marked abandoned
+
+
+def listen(conn: psycopg.Connection) -> None:
+    """Subscribe an autocommit connection to the outbox's wake-ups."""
+    conn.execute("LISTEN roar_change")
+
+
+def _dead_local_workers(conn: psycopg.Connection) -> list[str]:
+    """Workers on this host whose process no longer exists (a kill -9 leaves its claim behind)."""
+    host = socket.gethostname()
+    dead = []
+    for (worker,) in conn.execute("SELECT DISTINCT worker FROM roar.refit_job WHERE worker LIKE %s", (f"{host}:%",)):
+        try:
+            pid = int(worker.rsplit(":", 1)[1])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            dead.append(worker)
+        except (ValueError, PermissionError):
+            continue
+    return dead
+
+
+def claim(conn: psycopg.Connection, me: str, claim_timeout: float) -> Claim | None:
+    """Claim one table with pending outbox entries, or return None. Commits."""
+    with conn.transaction():
+        dead = _dead_local_workers(conn)
+        row = conn.execute(
+            """
+            SELECT j.table_name, j.kind,
+                   (SELECT count(*) FROM roar.change c
+                     WHERE c.table_name = j.table_name AND c.processed_run IS NULL) AS pending
+            FROM roar.refit_job j
+            WHERE (j.worker IS NULL OR j.worker = %(me)s OR j.worker = ANY(%(dead)s)
+                   OR j.heartbeat_at < now() - make_interval(secs => %(timeout)s))
+              AND EXISTS (SELECT 1 FROM roar.change c
+                          WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+            ORDER BY (SELECT min(c.id) FROM roar.change c
+                      WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+            LIMIT 1
+            FOR UPDATE OF j SKIP LOCKED
+            """,
+            {"me": me, "dead": dead, "timeout": claim_timeout},
+        ).fetchone()
+        if row is None:
+            return None
+        conn.execute(
+            "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
+            (me, row[0]),
+        )
+        # whoever held this table before cannot be running anything on it now: its runs died with it
+        abandoned = conn.execute(
+            "UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), "
+            "metrics = metrics || jsonb_build_object('reason', 'its worker died (' || coalesce(worker, '?') || ')') "
+            "WHERE table_name = %s AND status = 'running'",
+            (row[0],),
+        ).rowcount
+    return Claim(row[0], row[1], int(row[2]), abandoned)
+
+
+def heartbeat(conn: psycopg.Connection, table_name: str, me: str) -> bool:
+    """Refresh the claim; False when it was lost to another worker."""
+    cur = conn.execute(
+        "UPDATE roar.refit_job SET heartbeat_at = now() WHERE table_name = %s AND worker = %s", (table_name, me)
+    )
+    conn.commit()
+    return cur.rowcount == 1
+
+
+def release(conn: psycopg.Connection, table_name: str, me: str) -> None:
+    conn.execute("UPDATE roar.refit_job SET worker = NULL WHERE table_name = %s AND worker = %s", (table_name, me))
+    conn.commit()
+
+
+def prune_outbox(conn: psycopg.Connection, keep_seconds: float = 3600.0) -> int:
+    """Delete processed outbox entries older than ``keep_seconds`` (they were kept for inspection)."""
+    removed = conn.execute(
+        "DELETE FROM roar.change WHERE processed_run IS NOT NULL AND created_at < now() - make_interval(secs => %s)",
+        (keep_seconds,),
+    ).rowcount
+    conn.commit()
+    return removed
+
+
+# ------------------------------------------------------------------ runs
+def start_run(conn: psycopg.Connection, table_name: str, learner: str, me: str) -> int:
+    run = conn.execute(
+        "INSERT INTO roar.model_run (table_name, learner, worker) VALUES (%s, %s, %s) RETURNING id",
+        (table_name, learner, me),
+    ).fetchone()[0]
+    conn.commit()
+    return int(run)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended: its status and what it learned (None keeps what the run's row already says)."""
+
+    status: str
+    metrics: dict[str, Any] = field(default_factory=dict)
+    learner: str | None = None
+    params: dict[str, Any] | None = None
+    rows_trained: int | None = None
+    cells_predicted: int | None = None
+
+
+def end_run(conn: psycopg.Connection, run: int, outcome: RunOutcome) -> None:
+    """Record the outcome in ``roar.model_run``; the caller commits (with the predictions, for a finished run)."""
+    conn.execute(
+        "UPDATE roar.model_run SET status = %s, finished_at = now(), metrics = metrics || %s, "
+        "learner = coalesce(%s, learner), params = coalesce(%s, params), "
+        "rows_trained = coalesce(%s, rows_trained), cells_predicted = coalesce(%s, cells_predicted) WHERE id = %s",
+        (
+            outcome.status,
+            json.dumps(outcome.metrics, default=str),
+            outcome.learner,
+            None if outcome.params is None else json.dumps(outcome.params, default=str),
+            outcome.rows_trained,
+            outcome.cells_predicted,
+            run,
+        ),
+    )

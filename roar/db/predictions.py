@@ -1,0 +1,195 @@
+"""SQL of guarded writes: the learner's predictions go in, and never over an observation.
+
+One algorithm for every knowledge table (:func:`write`), one for watched
+tables (:func:`write_watched`), both in the caller's transaction together
+with :func:`finish_write`, which marks exactly the outbox entries the
+training snapshot saw, stores the suggestions and moves the job on:
+
+1. cells that have an observation at write time are skipped, and stale
+   predictions of such cells are removed — **an observation is never
+   overwritten**;
+2. a NULL row a client inserted ("please predict this") is filled in place
+   (the first one of its cell; other requests of the same cell are merged
+   into it);
+3. every other cell gets its one predicted row, inserted, or updated only
+   while it is still a prediction and only where it changed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import psycopg
+from psycopg import sql
+
+from roar.db.snapshots import Snapshot, WatchedTable
+
+# A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
+# rewriting it would cost two row-trigger calls per cell per refit for no visible difference.
+CONFIDENCE_RESOLUTION = 0.01
+
+
+@dataclass(frozen=True)
+class CellTable:
+    """How a knowledge table stores a cell: its key columns and its value column(s) with their SQL types."""
+
+    table: str
+    keys: tuple[str, ...]
+    values: tuple[tuple[str, str], ...]
+
+    def match(self, left: str, right: str) -> str:
+        """Join on the cell key; NULL-able keys compare through coalesce so the join can hash."""
+        return " AND ".join(f"coalesce({left}.{k}, '') = coalesce({right}.{k}, '')" for k in self.keys)
+
+    def has_value(self, alias: str) -> str:
+        return "(" + " OR ".join(f"{alias}.{column} IS NOT NULL" for column, _ in self.values) + ")"
+
+
+ACTION_OBJECT = CellTable("roar.action_object", ("action", "role", "object"), (("relation", "boolean"),))
+INTERACTION = CellTable("roar.interaction", ("action", "object", "other_object"), (("effect", "text"),))
+OBJECT_FEATURE = CellTable(
+    "roar.object_feature", ("object", "feature"), (("relation", "boolean"), ("value", "double precision"))
+)
+
+
+def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Iterable[Sequence[Any]]) -> int:
+    """Write (key..., value..., confidence) predictions; return how many cells were written. The caller commits."""
+    keys = ", ".join(cells.keys)
+    values = ", ".join(column for column, _ in cells.values)
+    conn.execute(
+        f"CREATE TEMP TABLE roar_prediction ({', '.join(f'{k} text' for k in cells.keys)}, "
+        f"{', '.join(f'{column} {kind}' for column, kind in cells.values)}, confidence real) ON COMMIT DROP"
+    )
+    with conn.cursor().copy(f"COPY roar_prediction ({keys}, {values}, confidence) FROM STDIN") as copy:
+        for row in predictions:
+            copy.write_row(row)
+    table = cells.table
+    observed = f"o.source <> 'predicted' AND {cells.has_value('o')}"
+    # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
+    conn.execute(f"DELETE FROM roar_prediction p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
+    conn.execute(
+        f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} "
+        f"AND {observed}"
+    )
+    # 2. NULL request rows: the first of each cell takes the prediction in place
+    conn.execute(
+        f"CREATE TEMP TABLE roar_fill ON COMMIT DROP AS "
+        f"SELECT DISTINCT ON ({', '.join(f'o.{k}' for k in cells.keys)}) o.id, "
+        f"{', '.join(f'p.{column}' for column, _ in cells.values)}, p.confidence, "
+        f"{', '.join(f'o.{k}' for k in cells.keys)} "
+        f"FROM roar_prediction p JOIN {table} o ON {cells.match('o', 'p')} "
+        f"WHERE NOT {cells.has_value('o')} AND o.source <> 'predicted' "
+        f"ORDER BY {', '.join(f'o.{k}' for k in cells.keys)}, o.id"
+    )
+    conn.execute(
+        f"DELETE FROM {table} t USING roar_fill f WHERE {cells.match('t', 'f')} AND t.id <> f.id "
+        f"AND (t.source = 'predicted' OR NOT {cells.has_value('t')})"
+    )
+    assignments = ", ".join(f"{column} = f.{column}" for column, _ in cells.values)
+    filled = conn.execute(
+        f"UPDATE {table} t SET {assignments}, confidence = f.confidence, source = 'predicted', model_run = %s "
+        f"FROM roar_fill f WHERE t.id = f.id AND NOT {cells.has_value('t')}",
+        (run,),
+    ).rowcount
+    # 3. every other cell: its predicted row, updated only where it changed, or inserted
+    pending = f"NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {cells.match('f', 'p')})"
+    changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{column}" for column, _ in cells.values)
+    assignments = ", ".join(f"{column} = p.{column}" for column, _ in cells.values)
+    updated = conn.execute(
+        f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s "
+        f"FROM roar_prediction p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
+        f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
+        (run, CONFIDENCE_RESOLUTION),
+    ).rowcount
+    inserted = conn.execute(
+        f"INSERT INTO {table} ({keys}, {values}, confidence, source, model_run) "
+        f"SELECT {', '.join(f'p.{k}' for k in cells.keys)}, {', '.join(f'p.{c}' for c, _ in cells.values)}, "
+        f"p.confidence, 'predicted', %s FROM roar_prediction p "
+        f"WHERE {pending} AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' "
+        f"AND {cells.match('t', 'p')}) ON CONFLICT DO NOTHING",
+        (run,),
+    ).rowcount
+    conn.execute("DROP TABLE roar_prediction, roar_fill")
+    return filled + updated + inserted
+
+
+def write_watched(
+    conn: psycopg.Connection, table: WatchedTable, run: int, predictions: Iterable[tuple[dict, str, Any, float]]
+) -> int:
+    """(row key, column, value, confidence) into a watched table, guarded per cell.
+
+    A cell is written only while it is NULL or still holds the value ROAR
+    wrote there last (recorded in roar.cell_prediction); a different value is
+    a client's observation and is never overwritten.
+    """
+    conn.execute(
+        "CREATE TEMP TABLE roar_prediction (row_key jsonb, column_name text, value jsonb, confidence real) "
+        "ON COMMIT DROP"
+    )
+    with conn.cursor().copy("COPY roar_prediction FROM STDIN") as copy:
+        for key, column, value, confidence in predictions:
+            copy.write_row((json.dumps(key, default=str), column, json.dumps(value, default=str), confidence))
+    match = " AND ".join(
+        f"t.{sql.Identifier(k).as_string(conn)} = (p.row_key ->> {sql.Literal(k).as_string(conn)})::{table.types[k]}"
+        for k in table.keys
+    )
+    literal = sql.Literal(table.name).as_string(conn)
+    written = 0
+    for column in table.values:
+        ident = sql.Identifier(column).as_string(conn)
+        written += conn.execute(
+            f"UPDATE {table.name} t SET {ident} = (p.value #>> '{{}}')::{table.types[column]} "
+            f"FROM roar_prediction p WHERE p.column_name = %s AND {match} AND (t.{ident} IS NULL OR EXISTS ("
+            f"SELECT 1 FROM roar.cell_prediction c WHERE c.table_name = {literal} AND c.row_key = p.row_key "
+            f"AND c.column_name = p.column_name AND c.value = to_jsonb(t.{ident})))",
+            (column,),
+        ).rowcount
+    conn.execute(
+        f"INSERT INTO roar.cell_prediction (table_name, row_key, column_name, value, confidence, model_run) "
+        f"SELECT {literal}, row_key, column_name, value, confidence, %s FROM roar_prediction "
+        f"ON CONFLICT (table_name, row_key, column_name) DO UPDATE SET value = EXCLUDED.value, "
+        f"confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = now()",
+        (run,),
+    )
+    conn.execute("DROP TABLE roar_prediction")
+    return written
+
+
+def forget_overwritten(conn: psycopg.Connection, table: WatchedTable, overwritten: list[tuple[dict, str]]) -> None:
+    """Drop provenance of cells a client has overwritten since ROAR wrote them (they are observations now)."""
+    for key, column in overwritten:
+        conn.execute(
+            "DELETE FROM roar.cell_prediction WHERE table_name = %s AND row_key = %s AND column_name = %s",
+            (table.name, json.dumps(key, default=str), column),
+        )
+
+
+def finish_write(
+    conn: psycopg.Connection, snapshot: Snapshot, run: int, suggestions: list[tuple[dict, Any, float]]
+) -> int:
+    """Mark the outbox entries the snapshot saw as processed, store suggestions, move the job on.
+
+    Returns how many outbox entries were marked. The caller commits.
+    """
+    marked = mark_processed(conn, snapshot, run)
+    if suggestions:
+        with conn.cursor().copy(
+            "COPY roar.suggestion_entry (table_name, model_run, rank, cell, predicted, confidence) FROM STDIN"
+        ) as copy:
+            for rank, (cell, predicted, confidence) in enumerate(suggestions, start=1):
+                copy.write_row((snapshot.table_name, run, rank, json.dumps(cell, default=str),
+                                json.dumps(predicted, default=str), confidence))  # fmt: skip
+    conn.execute("UPDATE roar.refit_job SET last_run = %s WHERE table_name = %s", (run, snapshot.table_name))
+    return marked
+
+
+def mark_processed(conn: psycopg.Connection, snapshot: Snapshot, run: int) -> int:
+    """Mark exactly the outbox entries the snapshot could see: a late commit stays pending."""
+    return conn.execute(
+        "UPDATE roar.change SET processed_run = %s WHERE table_name = %s AND processed_run IS NULL "
+        "AND pg_visible_in_snapshot(txid, %s::pg_snapshot)",
+        (run, snapshot.table_name, snapshot.pg_snapshot),
+    ).rowcount

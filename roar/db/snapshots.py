@@ -1,0 +1,119 @@
+"""SQL of training snapshots: what one refit trains on, read in a single REPEATABLE READ transaction.
+
+The snapshot also remembers that transaction's ``pg_current_snapshot()``, so
+the guarded write can mark exactly the outbox entries the training saw
+(:func:`roar.db.predictions.finish_write`): an entry committed during
+training stays pending and triggers the next refit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import psycopg
+from psycopg import sql
+
+
+@dataclass
+class Snapshot:
+    """What one refit trains on, read in a single REPEATABLE READ transaction."""
+
+    table_name: str
+    pg_snapshot: str
+    rows: dict[str, list[tuple]] = field(default_factory=dict)
+
+
+def read(conn: psycopg.Connection, table_name: str, queries: dict[str, str]) -> Snapshot:
+    """Run ``queries`` (name → SQL) in one REPEATABLE READ transaction, with its pg_snapshot."""
+    conn.rollback()
+    conn.isolation_level = psycopg.IsolationLevel.REPEATABLE_READ
+    try:
+        with conn.transaction():
+            snap = conn.execute("SELECT pg_current_snapshot()::text").fetchone()[0]
+            result = Snapshot(table_name, snap)
+            for name, query in queries.items():
+                result.rows[name] = conn.execute(query).fetchall()
+    finally:
+        conn.isolation_level = None
+    return result
+
+
+# numeric object features, the side information of every relation table
+FEATURES = (
+    "SELECT object, feature, avg(value) FROM roar.object_feature "
+    "WHERE value IS NOT NULL AND source <> 'predicted' GROUP BY 1, 2"
+)
+
+ACTION_OBJECT = {
+    "observed": "SELECT object, action, role, relation FROM roar.affordance WHERE provenance = 'observed'",
+    "requested": "SELECT DISTINCT object, action, role FROM roar.affordance WHERE provenance <> 'observed'",
+    "features": FEATURES,
+}
+
+INTERACTION = {
+    # one effect per cell: the observation with the largest total confidence
+    "observed": (
+        "SELECT DISTINCT ON (action, object, other_object) action, object, other_object, effect "
+        "FROM (SELECT action, object, other_object, effect, sum(coalesce(confidence, 1)) AS weight "
+        "      FROM roar.interaction WHERE source <> 'predicted' AND effect IS NOT NULL "
+        "      GROUP BY 1, 2, 3, 4) v "
+        "ORDER BY action, object, other_object, weight DESC, effect"
+    ),
+    "requested": (
+        "SELECT DISTINCT i.action, i.object, i.other_object FROM roar.interaction i "
+        "WHERE i.effect IS NULL AND NOT EXISTS (SELECT 1 FROM roar.interaction o WHERE o.action = i.action "
+        "AND o.object = i.object AND o.other_object IS NOT DISTINCT FROM i.other_object "
+        "AND o.source <> 'predicted' AND o.effect IS NOT NULL)"
+    ),
+    "actions": "SELECT name, arity FROM roar.action WHERE cardinality(effects) > 0",
+    "features": FEATURES,
+}
+
+OBJECT_FEATURE = {
+    "cells": (
+        "SELECT object, feature, bool_or(relation) FILTER (WHERE source <> 'predicted'), "
+        "avg(value) FILTER (WHERE source <> 'predicted') FROM roar.object_feature GROUP BY 1, 2"
+    ),
+    "kinds": "SELECT name, kind FROM roar.feature",
+}
+
+
+@dataclass(frozen=True)
+class WatchedTable:
+    """A user table ROAR keeps filled (``roar.watch``): its key columns, value columns and their SQL types."""
+
+    name: str
+    keys: tuple[str, ...]
+    values: tuple[str, ...]
+    types: dict[str, str]
+
+    def queries(self, conn: psycopg.Connection) -> dict[str, str]:
+        """The snapshot of the table's rows and of the cells ROAR wrote into it."""
+        columns = sql.SQL(", ").join(sql.Identifier(c) for c in [*self.keys, *self.values]).as_string(conn)
+        return {
+            "rows": f"SELECT {columns} FROM {self.name}",
+            "predicted": (
+                "SELECT row_key, column_name, value FROM roar.cell_prediction "
+                f"WHERE table_name = {sql.Literal(self.name).as_string(conn)}"
+            ),
+        }
+
+
+def watched_table(conn: psycopg.Connection, table_name: str) -> WatchedTable:
+    """The description of a watched table (its keys, value columns and their types). Commits."""
+    row = conn.execute(
+        "SELECT relation::oid, key_columns, value_columns FROM roar.watched_table WHERE table_name = %s",
+        (table_name,),
+    ).fetchone()
+    if row is None:
+        conn.commit()
+        raise LookupError(f"{table_name} is not watched")
+    oid, keys, values = row
+    types = dict(
+        conn.execute(
+            "SELECT attname, format_type(atttypid, atttypmod) FROM pg_attribute WHERE attrelid = %s AND attnum > 0",
+            (oid,),
+        ).fetchall()
+    )
+    conn.commit()
+    return WatchedTable(table_name, tuple(keys), tuple(values), types)

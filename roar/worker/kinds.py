@@ -1,0 +1,131 @@
+"""The kinds of table the worker keeps filled: how each is read, fitted and written, in one place.
+
+``roar.refit_job.kind`` names one of :data:`KINDS`. A kind knows the
+snapshot queries of its table, how to turn a snapshot into a refit (the pure
+functions of :mod:`roar.worker.refit`, which choose the learner) and how to
+write the result with the guarded writers of :mod:`roar.db.predictions`. The
+loop only asks the registry; a new kind of learned table is one class here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+import psycopg
+
+from roar.db import predictions, snapshots
+from roar.db.snapshots import Snapshot, WatchedTable
+from roar.worker import refit
+
+INTEGER_TYPES = ("smallint", "integer", "bigint")
+
+
+@dataclass
+class Fitted:
+    """A refit's result and what writing it needs besides (cells of a watched table a client overwrote)."""
+
+    table: str
+    result: refit.RefitResult
+    model: Any = None  # handed back as ``previous`` on the next refit of the same table (warm starts)
+    overwritten: list[tuple[dict, str]] = field(default_factory=list)
+
+
+class TableKind(Protocol):
+    name: ClassVar[str]
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]: ...
+
+    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted: ...
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int: ...
+
+
+class ActionObject:
+    """``roar.action_object``: objects × (action, role), with numeric object features as side information."""
+
+    name = "action_object"
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        return dict(snapshots.ACTION_OBJECT)
+
+    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
+        rows = snapshot.rows
+        result, model = refit.refit_action_object(rows, refit.object_features(rows["features"]), limits, previous)
+        return Fitted(snapshot.table_name, result, model)
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        return predictions.write(conn, predictions.ACTION_OBJECT, run, fitted.result.predictions)
+
+
+class Interaction:
+    """``roar.interaction``: one object × object matrix per pair action, one object × action for the rest."""
+
+    name = "interaction"
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        return dict(snapshots.INTERACTION)
+
+    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
+        rows = snapshot.rows
+        result, models = refit.refit_interaction(rows, refit.object_features(rows["features"]), limits, previous)
+        return Fitted(snapshot.table_name, result, models)
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        return predictions.write(conn, predictions.INTERACTION, run, fitted.result.predictions)
+
+
+class ObjectFeature:
+    """``roar.object_feature``: a wide table of objects × features, boolean and numeric."""
+
+    name = "object_feature"
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        return dict(snapshots.OBJECT_FEATURE)
+
+    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
+        wide = refit.object_feature_table(snapshot.rows["cells"], dict(snapshot.rows["kinds"]))
+        return Fitted(snapshot.table_name, refit.refit_wide(wide, limits))
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        rows = [
+            (obj, feature, value, None, confidence) if isinstance(value, bool)
+            else (obj, feature, None, float(value), confidence)
+            for obj, feature, value, confidence in fitted.result.predictions
+        ]  # fmt: skip
+        return predictions.write(conn, predictions.OBJECT_FEATURE, run, rows)
+
+
+class Watched:
+    """A user's table made intelligent with ``roar.watch``; its description is read with each snapshot."""
+
+    name = "watched"
+
+    def __init__(self) -> None:
+        self.tables: dict[str, WatchedTable] = {}
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        self.tables[table] = snapshots.watched_table(conn, table)
+        return self.tables[table].queries(conn)
+
+    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
+        table = self.tables[snapshot.table_name]
+        description = {"keys": list(table.keys), "values": list(table.values), "types": table.types}
+        wide, overwritten = refit.watched_table(snapshot.rows["rows"], snapshot.rows["predicted"], description)
+        return Fitted(snapshot.table_name, refit.refit_wide(wide, limits), overwritten=overwritten)
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        table = self.tables[fitted.table]
+        predictions.forget_overwritten(conn, table, fitted.overwritten)
+        cells = [
+            (key, column, round(value) if table.types[column] in INTEGER_TYPES and isinstance(value, float) else value,
+             confidence)
+            for key, column, value, confidence in fitted.result.predictions
+        ]  # fmt: skip
+        return predictions.write_watched(conn, table, run, cells)
+
+
+def registry() -> dict[str, TableKind]:
+    """One instance of every kind, by the name ``roar.refit_job.kind`` uses (a worker's own registry)."""
+    kinds: list[TableKind] = [ActionObject(), Interaction(), ObjectFeature(), Watched()]
+    return {kind.name: kind for kind in kinds}
