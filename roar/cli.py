@@ -324,7 +324,7 @@ def seed_command() -> None:
 
     Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
     """
-    from roar.cli_plan import load_shipped_knowledge
+    from roar.seeding import load_shipped_knowledge
 
     settings = load_settings()
     _ensure_migrated(settings)

@@ -12,6 +12,7 @@ ROAR, over HTTP, proposes the banana; 6. write figures; 7. say how to go on.
 
 from __future__ import annotations
 
+import csv
 import os
 import threading
 import time
@@ -23,12 +24,12 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from roar.cli_plan import SCENARIOS, load_shipped_knowledge, show_report
+from roar.cli_plan import show_report
 from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
-from roar.db import migrate
-from roar.db.importer import import_records
-from roar.db.predicates import predicate_map
+from roar.db import demo, migrate
+from roar.db.importer import import_file, import_records
+from roar.seeding import SCENARIOS, load_shipped_knowledge
 
 DEMO_OBJECTS = (
     "box-small", "box-large", "ball-large", "cup-large", "tube-large", "inverted-cup-large",
@@ -37,27 +38,7 @@ DEMO_OBJECTS = (
 PLANNING_THRESHOLD = 0.9  # a predicted affordance the planner acts on must be this sure
 TRIED_FRACTION = 0.4  # of the stack matrix the demo stores; the learner predicts the rest
 SCENE = ("banana", "carrot", "hand", "table", "board", "knife", "jar", "sand", "bowl", "spoon")
-WIDE_TABLE = (
-    "CREATE TABLE IF NOT EXISTS public.object_object_feature "
-    "(object text PRIMARY KEY, cutable boolean, rollable boolean, main_color text, edible boolean)"
-)
-WIDE_ROWS = (
-    "INSERT INTO public.object_object_feature VALUES ('ball', false, true, 'red', false), "
-    "('cucumber', true, true, 'green', true), ('box', false, false, 'brown', false), "
-    "('apple', true, true, 'red', true), ('knife', false, false, 'grey', false), "
-    "('banana', true, false, 'yellow', true) ON CONFLICT DO NOTHING"
-)
-SEED_INSERT = (  # the seed report's example, as written (typos fixed)
-    "INSERT INTO object_object_feature (object, cutable, rollable, main_color, edible) "
-    "VALUES ('carrot', true, NULL, 'orange', true) ON CONFLICT DO NOTHING"
-)
-NULL_REQUESTS = [  # cells a user asks ROAR to fill; chosen before any run, shown whatever ROAR answers
-    {"action": "cut", "role": None, "object": "carrot", "relation": None},
-    {"action": "drop", "role": None, "object": "carrot", "relation": None},
-    {"action": "pick place", "role": None, "object": "carrot", "relation": None},
-    {"action": "pick place", "role": None, "object": "knife", "relation": None},
-    {"action": "drop", "role": None, "object": "spoon", "relation": None},
-]
+DEMO_DATA = Path(__file__).resolve().parent / "data" / "demo"  # the cells to fill, the wide table's rows
 
 
 def demo_command(
@@ -89,22 +70,15 @@ def demo_command(
 def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
     from sim import dataset, objects
 
-    with dbconnect.connect(settings, "client") as conn:
+    with dbconnect.connect(settings, "client") as conn, dbconnect.connect(settings, "owner") as owner:
         table_3_1, mined, recipe, negatives = load_shipped_knowledge(conn)
         out.print(f"[bold]2.[/] loaded the seed: Table 3.1 ({table_3_1.rows} rows), the web-mined sample "
                   f"({mined.rows}), the salad recipe's {recipe.rows} affordance facts (source planner) and")
         out.print(f"   {negatives.rows} common-sense negatives (roar/data/salad_negatives.tsv: not from the seed)")
-        import_records(conn, NULL_REQUESTS, "action_object", label="request")
-        with conn.transaction():
-            conn.execute(WIDE_TABLE)
-            conn.execute(WIDE_ROWS)
-            watched = conn.execute(
-                "SELECT 1 FROM roar.watched_table WHERE table_name = 'public.object_object_feature'"
-            ).fetchone()
-            if not watched:
-                conn.execute("SELECT roar.watch('public.object_object_feature')")
-            conn.execute(SEED_INSERT)
-        out.print(f"   {len(NULL_REQUESTS)} NULL cells to fill, and the seed's wide table with carrot.rollable NULL")
+        requests = import_file(conn, DEMO_DATA / "requests.tsv", "action_object")
+        demo.create_wide_table(owner, conn, DEMO_DATA / "object_object_feature.tsv")
+        out.print(f"   {requests.rows} NULL cells to fill (roar/data/demo/requests.tsv), and the seed report's wide "
+                  f"table ({demo.WIDE_TABLE}) with carrot.rollable NULL")  # fmt: skip
         chosen = [objects.BY_NAME[n] for n in DEMO_OBJECTS]
         tasks = dataset.plan_tasks(chosen, ["front-poke", "side-poke", "top-poke", "push", "stack"])
         with _bar("simulating", len(tasks)) as (bar, job):
@@ -144,21 +118,25 @@ class _bar:
         self.progress.stop()
 
 
+def _requests() -> list[dict[str, str]]:
+    with (DEMO_DATA / "requests.tsv").open(encoding="utf-8", newline="") as handle:
+        return list(csv.DictReader(handle, delimiter="\t"))
+
+
 def _learn(settings) -> None:
     """Run the learning loop in this process until no table has pending changes."""
     from roar.worker.loop import Worker
 
     with dbconnect.connect(settings, "client", autocommit=True) as conn:
-        pending = [r[0] for r in conn.execute("SELECT table_name FROM roar.freshness WHERE pending_changes > 0")]
+        pending = demo.pending_tables(conn)
     started = time.perf_counter()
-    with _bar("learning", len(pending)) as (bar, job):
+    with _bar("learning", pending) as (bar, job):
         stop = threading.Event()
 
         def watch() -> None:
             with dbconnect.connect(settings, "client", autocommit=True) as conn:
                 while not stop.wait(0.2):
-                    left = conn.execute("SELECT count(*) FROM roar.freshness WHERE pending_changes > 0").fetchone()[0]
-                    bar.update(job, completed=len(pending) - min(left, len(pending)))
+                    bar.update(job, completed=pending - min(demo.pending_tables(conn), pending))
 
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
@@ -166,12 +144,8 @@ def _learn(settings) -> None:
         stop.set()
         watcher.join()
     with dbconnect.connect(settings, "client") as conn:
-        runs = conn.execute(
-            "SELECT table_name, learner, cells_predicted FROM roar.model_run WHERE status = 'finished' "
-            "AND finished_at >= now() - make_interval(secs => %s) ORDER BY id",
-            (time.perf_counter() - started + 1,),
-        ).fetchall()
-        left = conn.execute("SELECT count(*) FROM roar.freshness WHERE pending_changes > 0").fetchone()[0]
+        runs = demo.runs_since(conn, time.perf_counter() - started + 1)
+        left = demo.pending_tables(conn)
     if left:
         raise fail(f"the learning loop left {left} table(s) with pending changes; see `roar status`")
     out.print(f"[bold]3.[/] learning loop: {len(runs)} refit(s), every table fresh")
@@ -182,44 +156,21 @@ def _learn(settings) -> None:
 def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
     """Every requested cell as ROAR filled it, and stack effects checked against the simulator and a baseline.
 
-    No cherry-picking: the requested cells are fixed in NULL_REQUESTS, the
+    No cherry-picking: the requested cells are fixed in roar/data/demo/requests.tsv, the
     stack rows are the three most and the three least confident predictions,
     and each table's held-out accuracy is printed beside the accuracy of
     always answering the most common observed value.
     """
+    requested = [(r["action"], r["role"] or None, r["object"]) for r in _requests()]
     with dbconnect.connect(settings, "client") as conn:
-        filled = conn.execute(
-            "SELECT object, action || coalesce('/' || role, ''), relation, confidence, provenance FROM roar.affordance "
-            "WHERE (object, action, coalesce(role, '')) IN "
-            "(SELECT * FROM unnest(%s::text[], %s::text[], %s::text[])) ORDER BY object, 2",
-            ([r["object"] for r in NULL_REQUESTS], [r["action"] for r in NULL_REQUESTS],
-             [r["role"] or "" for r in NULL_REQUESTS]),
-        ).fetchall()  # fmt: skip
-        wide = conn.execute(
-            "SELECT 'carrot', 'rollable (wide table)', value::boolean, confidence, 'predicted' "
-            "FROM roar.predicted_cell "
-            "WHERE table_name = 'public.object_object_feature' AND row_key->>'object' = 'carrot'"
-        ).fetchall()
-        stack = conn.execute(
-            "SELECT object, other_object, effect, confidence FROM roar.interaction "
-            "WHERE action = 'stack' AND source = 'predicted' AND object = ANY(%s) AND other_object = ANY(%s)",
-            (list(DEMO_OBJECTS), list(DEMO_OBJECTS)),
-        ).fetchall()
-        held_out = conn.execute(
-            "SELECT DISTINCT ON (table_name) table_name, coalesce(metrics->>'cv_accuracy', "
-            "metrics->'stack'->>'cv_accuracy') FROM roar.model_run WHERE status = 'finished' "
-            "AND table_name IN ('roar.action_object', 'roar.interaction') ORDER BY table_name, id DESC"
-        ).fetchall()
-        majority = dict(conn.execute(
-            "SELECT 'roar.action_object', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.affordance "
-            "WHERE provenance = 'observed' GROUP BY relation) v UNION ALL "
-            "SELECT 'roar.interaction', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.interaction "
-            "WHERE action = 'stack' AND source <> 'predicted' AND effect IS NOT NULL GROUP BY effect) w"
-        ).fetchall())  # fmt: skip
-        common = conn.execute(
-            "SELECT effect FROM roar.interaction WHERE action = 'stack' AND source <> 'predicted' "
-            "AND effect IS NOT NULL GROUP BY effect ORDER BY count(*) DESC, effect LIMIT 1"
-        ).fetchone()
+        filled = demo.filled_cells(conn, requested)
+        wide = [(obj, f"{column} (wide table)", value, confidence, "predicted")
+                for obj, column, value, confidence in demo.predicted_wide_cells(conn)]  # fmt: skip
+        stack = [(b, a, e, c) for b, a, e, source, c in demo.stack_cells(conn, DEMO_OBJECTS) if source == "predicted"]
+        metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
+        held_out = [(t, m.get("cv_accuracy", m.get("stack", {}).get("cv_accuracy"))) for t, m in metrics.items()]
+        majority = demo.majority_shares(conn)
+        common = demo.most_common_stack_effect(conn)
     view = Table("object", "cell", "ROAR says", "confidence", "provenance", title="cells that were NULL, filled")
     for obj, cell, value, confidence, provenance in [*filled, *wide]:
         view.add_row(obj, cell, str(value), f"{confidence:.2f}", provenance)
@@ -234,15 +185,16 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
                       f"always the most common observed value: {majority.get(table, 0.0):.2f}")  # fmt: skip
     if stack:
         right = np.mean([truth.get((b, a)) == e for b, a, e, _ in stack])
-        plain = np.mean([truth.get((b, a)) == common[0] for b, a, _, _ in stack]) if common else 0.0
-        baseline = f"always '{common[0]}', the most common tried effect: {100 * plain:.0f} %" if common else ""
+        plain = np.mean([truth.get((b, a)) == common for b, a, _, _ in stack]) if common else 0.0
+        baseline = f"always '{common}', the most common tried effect: {100 * plain:.0f} %" if common else ""
         out.print(f"   {len(stack)} untried stack pairs predicted: {100 * right:.0f} % agree with the simulator "
                   f"({baseline})")  # fmt: skip
 
 
 def _plan_with_replacement(settings) -> None:
     from roar.api.serve import serving
-    from roar.planning import affordances
+    from roar.planning.adapters.database import DatabaseKnowledge
+    from roar.planning.adapters.http import HttpReplacements
     from roar.planning.language import load_domain, load_problem
     from roar.planning.monitor import ReplacementError, monitor
 
@@ -250,11 +202,9 @@ def _plan_with_replacement(settings) -> None:
     problem = load_problem(SCENARIOS / "salad.problem")
     out.print(f"[bold]5.[/] the salad plan; the scene has no cucumber: {', '.join(SCENE)}")
     with dbconnect.connect(settings, "client") as conn, serving(settings) as api:
-        mapping = predicate_map(conn)
-
-        facts_for = affordances.roar_facts(conn, domain, mapping, PLANNING_THRESHOLD)
         try:
-            report = monitor(domain, problem, list(SCENE), api, mapping, facts_for)
+            report = monitor(domain, problem, list(SCENE), DatabaseKnowledge(conn), HttpReplacements(api),
+                             PLANNING_THRESHOLD)  # fmt: skip
         except ReplacementError as exc:
             raise fail(str(exc)) from exc
     out.print(f"   (replacements asked over HTTP from {api}/v1/replacements)")
@@ -272,11 +222,7 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
     names = list(DEMO_OBJECTS)
     effects = sorted(set(truth.values()))
     with dbconnect.connect(settings, "client") as conn:
-        rows = conn.execute(
-            "SELECT object, other_object, effect, source, confidence FROM roar.interaction WHERE action = 'stack' "
-            "AND object = ANY(%s) AND other_object = ANY(%s) AND effect IS NOT NULL",
-            (names, names),
-        ).fetchall()
+        rows = demo.stack_cells(conn, names)
     observed = np.full((len(names), len(names)), np.nan)
     predicted = np.full_like(observed, np.nan)
     actual = np.full_like(observed, np.nan)

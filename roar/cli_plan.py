@@ -12,19 +12,7 @@ import typer
 from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
-
-SCENARIOS = Path(__file__).resolve().parent / "planning" / "data"
-
-
-def load_shipped_knowledge(conn) -> list:
-    """Everything `roar seed` loads: the seed's tables and predicates, the salad recipe's affordance facts
-    (source planner) and the common-sense negatives; idempotent. Enough for `roar plan salad` to plan."""
-    from roar.db import seed
-    from roar.planning.language import load_problem
-
-    recipe = load_problem(SCENARIOS / "salad.problem")
-    return [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
-            seed.load_negatives(conn)]  # fmt: skip
+from roar.seeding import SCENARIOS
 
 
 def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Domain, Problem]:
@@ -89,24 +77,29 @@ def plan_command(
     given) by an API this command serves itself for its duration.
     """
     from roar.planning import affordances, monitor, pddl, search
+    from roar.planning.adapters.database import DatabaseKnowledge
+    from roar.planning.adapters.http import HttpReplacements
 
     domain, problem = _scenario(scenario, domain_file, problem_file)
+    if offline and scene:
+        raise fail("--offline plans with the problem file's own facts; replacing objects (--scene) asks ROAR", 2)
     settings = load_settings()
     conn = None if offline else dbconnect.connect(settings, "client")
     try:
-        mapping = {} if conn is None else _mapping(conn)
-
-        facts_for = (lambda task: task) if conn is None else affordances.roar_facts(conn, domain, mapping, threshold)
-
+        knowledge = None if conn is None else DatabaseKnowledge(conn)
+        if knowledge is not None and not knowledge.cells():
+            err.print("ROAR maps no planning predicate yet (roar.predicate is empty): run `roar seed`")
+        facts_for = (lambda task: task) if knowledge is None else affordances.roar_facts(knowledge, domain, threshold)
         try:
-            if not scene:
+            if knowledge is None or not scene:
                 task = facts_for(problem)
                 steps = search.plan(domain, task)
                 show_plan(f"plan for {problem.name} ({len(steps)} steps)", steps)
             else:
                 present = [s.strip().lower() for s in scene.split(",") if s.strip()]
                 with _replacement_api(settings, api) as url:
-                    report = monitor.monitor(domain, problem, present, url, mapping, facts_for, min_confidence)
+                    report = monitor.monitor(domain, problem, present, knowledge, HttpReplacements(url), threshold,
+                                             min_confidence)  # fmt: skip
                 show_report(report)
                 task = facts_for(_replaced(problem, report))
                 steps = report.updated
@@ -157,15 +150,6 @@ def _answers(url: str) -> bool:
         return httpx.get(f"{url}/v1/health", timeout=2.0).status_code < 500
     except httpx.HTTPError:
         return False
-
-
-def _mapping(conn):
-    from roar.db.predicates import predicate_map
-
-    mapping = predicate_map(conn)
-    if not mapping:
-        err.print("ROAR maps no planning predicate yet (roar.predicate is empty): run `roar seed`")
-    return mapping
 
 
 def _replaced(problem: Problem, report) -> Problem:

@@ -8,6 +8,8 @@ rows and never mock PostgreSQL.
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -34,14 +36,17 @@ class Server:
 
 
 @pytest.fixture(scope="session")
-def pg_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    data_dir = tmp_path_factory.mktemp("roar")
+def pg_server() -> Iterator[Server]:
+    # Not under pytest's basetemp: as root, the server runs as user pgserver and needs the folders above its data
+    # readable, and every other pytest session of the same user resets /tmp/pytest-of-<user> to 0700.
+    data_dir = Path(tempfile.mkdtemp(prefix="roar-tests-"))
     settings = Settings(data_dir=data_dir, database_url=None, database_name=TEMPLATE)
     template_url = embedded.start(settings)
     migrate.upgrade(template_url)
     server = Server(settings, template_url.replace(f"/{TEMPLATE}?", "/postgres?"))
     yield server
     embedded.stop(settings)
+    shutil.rmtree(data_dir, ignore_errors=True)
 
 
 def create_database(server: Server, template: str | None = TEMPLATE) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
+from roar import clitools
 from roar.cli import app
 
 runner = CliRunner()
@@ -11,7 +12,7 @@ runner = CliRunner()
 
 def test_demo_runs_and_shows_the_banana_replacing_the_cucumber(db, env_for, tmp_path, monkeypatch):
     env_for(db)
-    monkeypatch.setenv("COLUMNS", "200")  # a terminal wide enough that table cells do not wrap
+    monkeypatch.setattr(clitools.out, "width", 200)  # a terminal wide enough that table cells do not wrap
     result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--workers", "1"])
     assert result.exit_code == 0, result.output
     text = " ".join(result.output.split())

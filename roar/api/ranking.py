@@ -49,7 +49,7 @@ class ObjectKnowledge:
     evidence: Mapping[Cell, dict[str, Any]]  # the evidence item a response shows for each known cell
     p_true: Mapping[Cell, float]  # every known cell
     observed: Mapping[Cell, float]  # the observed cells: the profile a stand-in should agree with
-    affords: tuple[Cell, ...]  # the cells whose answer is "yes": what a stand-in must afford by default
+    affords: tuple[Cell, ...]  # the observed cells whose answer is "yes": what a stand-in must afford by default
 
     @classmethod
     def from_rows(cls, rows: Iterable[Mapping[str, Any]]) -> ObjectKnowledge:
@@ -57,7 +57,9 @@ class ObjectKnowledge:
         evidence = {(row["action"], row["role"]): evidence_for(row) for row in rows}
         p_true = {cell: item["p_true"] for cell, item in evidence.items()}
         observed = {cell: item["p_true"] for cell, item in evidence.items() if item["provenance"] == "observed"}
-        affords = tuple(cell for cell, item in evidence.items() if item["relation"])
+        # what is known of the object, not what the learner guesses: a guess required of every stand-in would
+        # let one doubtful prediction rule out the candidate the plan needs
+        affords = tuple(cell for cell, item in evidence.items() if item["relation"] and cell in observed)
         return cls(evidence=evidence, p_true=p_true, observed=observed, affords=affords)
 
 

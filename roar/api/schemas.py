@@ -194,7 +194,7 @@ class Requirement(Strict):
 class ReplacementQuery(Strict):
     missing: Name = Field(..., description="The object the plan needs but the scene lacks.")
     required: list[Requirement] | None = Field(
-        None, description="Affordances the stand-in must have; omitted: the missing object's own known affordances."
+        None, description="Affordances the stand-in must have; omitted: the missing object's own observed affordances."
     )
     candidates: list[Name] | None = Field(
         None, max_length=1000, description="Objects present in the scene; omitted: every known object."

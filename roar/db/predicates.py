@@ -4,23 +4,26 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import psycopg
 
 
-@dataclass(frozen=True)
-class PredicateCell:
-    predicate: str
+class Predicate(NamedTuple):
+    name: str
     action: str
     role: str | None
 
 
-def predicate_map(conn: psycopg.Connection) -> dict[str, PredicateCell]:
-    """Planning predicates ROAR knows, keyed by lower-case name (the seed spells PPObj and PPobj)."""
-    rows = conn.execute("SELECT name, action, role FROM roar.predicate").fetchall()
-    return {name.lower(): PredicateCell(name, action, role) for name, action, role in rows}
+def predicate_rows(conn: psycopg.Connection) -> list[Predicate]:
+    """The planning predicates ROAR maps to (action, role) cells (``roar.predicate``)."""
+    return [Predicate(*row) for row in conn.execute("SELECT name, action, role FROM roar.predicate")]
+
+
+def predicate_map(conn: psycopg.Connection) -> dict[str, Predicate]:
+    """The same, keyed by lower-case name (the seed spells PPObj and PPobj)."""
+    return {row.name.lower(): row for row in predicate_rows(conn)}
 
 
 def load_predicates(conn: psycopg.Connection, path: Path) -> int:

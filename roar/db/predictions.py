@@ -174,7 +174,7 @@ def finish_write(
 
     Returns how many outbox entries were marked. The caller commits.
     """
-    marked = mark_processed(conn, snapshot, run)
+    marked = mark_processed(conn, snapshot.table_name, snapshot.pg_snapshot, run)
     if suggestions:
         with conn.cursor().copy(
             "COPY roar.suggestion_entry (table_name, model_run, rank, cell, predicted, confidence) FROM STDIN"
@@ -186,10 +186,11 @@ def finish_write(
     return marked
 
 
-def mark_processed(conn: psycopg.Connection, snapshot: Snapshot, run: int) -> int:
-    """Mark exactly the outbox entries the snapshot could see: a late commit stays pending."""
+def mark_processed(conn: psycopg.Connection, table_name: str, pg_snapshot: str | None, run: int) -> int:
+    """Mark exactly the outbox entries the snapshot could see (a late commit stays pending); every committed
+    one when there is no snapshot."""
     return conn.execute(
         "UPDATE roar.change SET processed_run = %s WHERE table_name = %s AND processed_run IS NULL "
-        "AND pg_visible_in_snapshot(txid, %s::pg_snapshot)",
-        (run, snapshot.table_name, snapshot.pg_snapshot),
+        "AND (%s::pg_snapshot IS NULL OR pg_visible_in_snapshot(txid, %s::pg_snapshot))",
+        (run, table_name, pg_snapshot, pg_snapshot),
     ).rowcount

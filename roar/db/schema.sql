@@ -966,6 +966,7 @@ DECLARE
     args text;
     name text;
     op text;
+    schema text;
 BEGIN
     IF keys IS NULL THEN  -- the primary key, else the NOT NULL text columns
         SELECT array_agg(a.attname ORDER BY a.attnum) INTO keys
@@ -1004,6 +1005,19 @@ BEGIN
             'FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change(%s)',
             'roar_change_' || lower(op), op, target, CASE op WHEN 'DELETE' THEN 'OLD' ELSE 'NEW' END, args);
     END LOOP;
+    SELECT n.nspname INTO schema FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace WHERE c.oid = target;
+    IF NOT has_schema_privilege('roar_learner', schema, 'USAGE') THEN
+        BEGIN
+            EXECUTE format('GRANT USAGE ON SCHEMA %I TO roar_learner', schema);  -- only a warning without the right
+        EXCEPTION WHEN insufficient_privilege THEN
+            NULL;
+        END;
+        IF NOT has_schema_privilege('roar_learner', schema, 'USAGE') THEN
+            RAISE EXCEPTION 'the learner cannot reach schema % of %, and you may not grant it', schema, target
+                USING ERRCODE = 'insufficient_privilege',
+                      HINT = format('the schema''s owner can: GRANT USAGE ON SCHEMA %I TO roar_learner', schema);
+        END IF;
+    END IF;
     EXECUTE format('GRANT SELECT, UPDATE ON %s TO roar_learner', target);
     PERFORM roar.register_watch(target, keys, vals);
     SELECT table_name INTO name FROM roar.watched_table WHERE relation = target;

@@ -59,7 +59,7 @@ def import_planner_facts(conn: psycopg.Connection, name: str, facts: Iterable[Fa
         if len(fact.args) != 1:
             raise ValueError(f"affordance predicate {fact.predicate} must have one argument, got {fact.args}")
         records.append({"action": cell.action, "role": cell.role, "object": fact.args[0], "relation": fact.positive,
-                        "predicate": cell.predicate})  # fmt: skip
+                        "predicate": cell.name})  # fmt: skip
     if not records:
         raise ValueError(f"problem {name} has no fact whose predicate ROAR maps (see roar.predicate)")
     return import_records(conn, records, "action_object", "planner", label=name)

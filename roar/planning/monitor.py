@@ -2,27 +2,25 @@
 
 Before executing, every object the plan uses is looked up in the scene. For
 each missing one, the affordance predicates the plan needs of it (cucumber:
-PPobj, cutObj, dropObj) are translated to ROAR cells and sent to
-``POST /v1/replacements`` with the scene's objects as candidates; the best
-candidate for which the task can be re-planned replaces it; the updated plan
-is executed step by step by the symbolic executor.
+PPobj, cutObj, dropObj) are translated to ROAR cells and asked of ROAR's
+replacement service (the :class:`~roar.planning.ports.Replacements` port:
+``POST /v1/replacements`` in the product) with the scene's objects as
+candidates; the best candidate for which the task can be re-planned replaces
+it; the updated plan is executed step by step by the symbolic executor.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-import httpx
-
-from roar.planning.affordances import PredicateMap, affordance_predicates
+from roar.planning.affordances import affordance_predicates, roar_facts
 from roar.planning.execute import Execution, execute
 from roar.planning.model import Domain, Problem, Step
+from roar.planning.ports import Cell, Knowledge, ReplacementError, Replacements
 from roar.planning.search import PlanningError, ground, plan
 
-
-class ReplacementError(RuntimeError):
-    """A missing object that nothing in the scene can replace (the message says why)."""
+__all__ = ["MonitorReport", "Replacement", "ReplacementError", "monitor"]
 
 
 @dataclass
@@ -47,9 +45,11 @@ def plan_objects(steps: Sequence[Step]) -> list[str]:
     return list(dict.fromkeys(arg for step in steps for arg in step.args))
 
 
-def needed_predicates(domain: Domain, problem: Problem, steps: Sequence[Step], obj: str, mapping: PredicateMap):
+def needed_predicates(
+    domain: Domain, problem: Problem, steps: Sequence[Step], obj: str, cells: Mapping[str, Cell]
+) -> dict[str, Cell]:
     """The affordance literals the plan's steps require of ``obj``, e.g. PPobj, cutObj, dropObj for the cucumber."""
-    predicates = affordance_predicates(domain, mapping)
+    predicates = affordance_predicates(domain, cells)
     by_step = {g.step: g for g in ground(domain, problem)}
     needed = {}
     for step in steps:
@@ -59,44 +59,30 @@ def needed_predicates(domain: Domain, problem: Problem, steps: Sequence[Step], o
     return needed
 
 
-def ask_roar(api: str, missing: str, cells, candidates: Sequence[str], min_confidence: float) -> dict:
-    body = {
-        "missing": missing,
-        "required": [{"action": c.action, "role": c.role} for c in cells],
-        "candidates": list(candidates),
-        "min_confidence": min_confidence,
-    }
-    try:
-        answer = httpx.post(f"{api.rstrip('/')}/v1/replacements", json=body, timeout=30)
-    except httpx.HTTPError as exc:
-        raise ReplacementError(f"cannot reach the ROAR API at {api} ({exc}); start it with `roar api`") from exc
-    if answer.status_code != 200:
-        raise ReplacementError(f"ROAR answered {answer.status_code}: {answer.text}")
-    return answer.json()
-
-
 def monitor(
     domain: Domain,
     problem: Problem,
     scene: Sequence[str],
-    api: str,
-    mapping: PredicateMap,
-    facts_for: Callable[[Problem], Problem],
+    knowledge: Knowledge,
+    replacements: Replacements,
+    threshold: float = 0.9,
     min_confidence: float = 0.5,
 ) -> MonitorReport:
     """Plan, check the plan's objects against ``scene``, replace the missing ones through ROAR, re-plan, execute.
 
-    ``facts_for`` gives a problem its affordance facts (from ROAR) for its objects.
+    Affordance facts come from ``knowledge`` (observed, or predicted beyond ``threshold``).
     """
+    cells = knowledge.cells()
+    facts_for = roar_facts(knowledge, domain, threshold)
     task = facts_for(problem)
     report = MonitorReport(original=plan(domain, task))
     present = set(scene)
     report.missing = [o for o in plan_objects(report.original) if o not in present]
     for missing in report.missing:
-        needed = needed_predicates(domain, task, report.original, missing, mapping)
+        needed = needed_predicates(domain, task, report.original, missing, cells)
         used = set(plan_objects(report.original))
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
-        answer = ask_roar(api, missing, list(needed.values()), candidates, min_confidence)
+        answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)
         if not answer["replacements"]:
             raise ReplacementError(f"nothing in the scene can replace {missing}: {answer.get('reason')}")
         for candidate in answer["replacements"]:

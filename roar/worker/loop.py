@@ -221,5 +221,6 @@ class Worker:
             log.exception("refit failed", extra={"fields": {"table": table, "run": run}})
             with conn.transaction():
                 jobs.end_run(conn, run, jobs.RunOutcome("failed", {"error": f"{type(exc).__name__}: {exc}"}))
-                if snapshot is not None:  # the changes were seen: a table the learner cannot handle must not spin
-                    predictions.mark_processed(conn, snapshot, run)
+                # a table the learner cannot handle must not spin: the changes it has seen -- all that are
+                # committed, when it could not even read its snapshot -- are covered by the failed run
+                predictions.mark_processed(conn, table, snapshot.pg_snapshot if snapshot else None, run)

@@ -28,14 +28,14 @@ class Api:
 
 @contextmanager
 def seeded_api(server) -> Iterator[Api]:
-    """A database of its own holding the seed knowledge, an API key, and the API in front of it."""
-    from roar.db.seed import load_seed_knowledge
+    """A database of its own holding what `roar seed` loads, an API key, and the API in front of it."""
+    from roar.seeding import load_shipped_knowledge
     from tests.conftest import create_database, drop_database
 
     name = create_database(server)
     db = Settings(database_url=server.url(name), data_dir=server.settings.data_dir)
     with connect(db, "client") as conn:
-        load_seed_knowledge(conn)
+        load_shipped_knowledge(conn)
     with connect(db, "owner") as conn:
         key = apikeys.create(conn, "seeded")
     try:

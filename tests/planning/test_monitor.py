@@ -8,9 +8,10 @@ from roar.api.serve import serving
 from roar.cli import app
 from roar.db.connect import connect
 from roar.db.importer import import_file
-from roar.db.predicates import load_predicates, predicate_map
+from roar.db.predicates import load_predicates
 from roar.db.seed import DATA_DIR, PREDICATES_FILE, import_planner_facts
-from roar.planning import affordances
+from roar.planning.adapters.database import DatabaseKnowledge
+from roar.planning.adapters.http import HttpReplacements
 from roar.planning.language import load_domain, load_problem
 from roar.planning.monitor import monitor
 from tests.api.conftest import insert_predictions
@@ -34,9 +35,7 @@ def prepare(settings, table_3_1: bool = True) -> None:
 def run_monitor(settings, url):
     domain, problem = load_domain(DATA / "salad.pks"), load_problem(DATA / "salad.problem")
     with connect(settings, "client") as conn:
-        mapping = predicate_map(conn)
-
-        return monitor(domain, problem, SCENE, url, mapping, affordances.roar_facts(conn, domain, mapping, 0.9))
+        return monitor(domain, problem, SCENE, DatabaseKnowledge(conn), HttpReplacements(url), 0.9)
 
 
 def test_import_domain_writes_the_problems_affordance_facts(db, env_for):

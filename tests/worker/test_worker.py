@@ -439,3 +439,35 @@ def test_roar_db_stop_holds_while_a_worker_runs(tmp_path_factory):
         worker.send_signal(signal.SIGTERM)
         assert worker.wait(timeout=30) == 0
         embedded.stop(own)
+
+
+WIDE_ROWS = ("('ball', false, true), ('box', false, false), ('apple', true, true), ('knife', false, false), "
+             "('cucumber', true, true), ('carrot', true, NULL)")  # fmt: skip
+
+
+def test_a_table_the_learner_cannot_read_fails_once_and_does_not_spin(db):
+    with connect(db, "client", autocommit=True) as conn:
+        conn.execute("CREATE TABLE wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
+        conn.execute("SELECT roar.watch('wide')")
+        conn.execute("REVOKE SELECT ON wide FROM roar_learner")  # the owner takes the learner's rights away
+        conn.execute(f"INSERT INTO wide VALUES {WIDE_ROWS}")
+        assert run_once(db).returncode == 0
+        runs = conn.execute("SELECT status, metrics->>'error' FROM roar.model_run WHERE table_name = 'public.wide'")
+        [(status, error)] = runs.fetchall()
+        assert status == "failed" and "permission denied" in error
+        pending = "SELECT count(*) FROM roar.change WHERE table_name = 'public.wide' AND processed_run IS NULL"
+        assert conn.execute(pending).fetchone() == (0,)
+
+
+def test_a_watched_table_in_another_schema_is_reachable_or_refused_clearly(db):
+    with connect(db, "owner", autocommit=True) as owner, connect(db, "client", autocommit=True) as conn:
+        owner.execute("CREATE SCHEMA lab; GRANT USAGE, CREATE ON SCHEMA lab TO roar_client")
+        conn.execute("CREATE TABLE lab.wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
+        with pytest.raises(psycopg.errors.InsufficientPrivilege, match="the learner cannot reach schema lab") as info:
+            conn.execute("SELECT roar.watch('lab.wide')")
+        assert "GRANT USAGE ON SCHEMA lab TO roar_learner" in info.value.diag.message_hint
+        owner.execute("GRANT USAGE ON SCHEMA lab TO roar_learner")
+        conn.execute("SELECT roar.watch('lab.wide')")
+        conn.execute(f"INSERT INTO lab.wide VALUES {WIDE_ROWS}")
+        assert run_once(db).returncode == 0
+        assert conn.execute("SELECT rollable IS NOT NULL FROM lab.wide WHERE object = 'carrot'").fetchone() == (True,)

@@ -17,7 +17,7 @@ router = APIRouter(tags=["replacement"])
 async def replacements(query: ReplacementQuery, request: Request) -> JSONResponse:
     """Rank candidates by the probability that they afford every required (action, role).
 
-    ``required`` omitted: the missing object's own known affordances. For a
+    ``required`` omitted: the missing object's own observed affordances. For a
     missing tool, ask for its role: ``{"missing": "knife", "required":
     [{"action": "cut", "role": "with"}]}``. Observations beat predictions;
     ties go to the candidate most similar to the missing object.

@@ -1,0 +1,27 @@
+"""What `roar seed` loads: the knowledge shipped in roar/data, and the salad recipe's own affordance facts.
+
+Wiring, not rules: the tables and the importer are :mod:`roar.db.seed`'s, the
+recipe is parsed by the planner's language (the problem file is the one
+`roar plan salad` plans), and the facts go in as observations with source
+``planner`` (module B of the seed's Figure 2.1). Enough for `roar plan salad`
+to plan Figure 3.7 on a fresh database.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import psycopg
+
+from roar.db import seed
+from roar.db.importer import ImportResult
+from roar.planning.language import load_problem
+
+SCENARIOS = Path(__file__).resolve().parent / "planning" / "data"
+
+
+def load_shipped_knowledge(conn: psycopg.Connection) -> list[ImportResult]:
+    """Table 3.1, the web-mined sample, the salad's predicates, its recipe's facts, the negatives; idempotent."""
+    recipe = load_problem(SCENARIOS / "salad.problem")
+    return [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
+            seed.load_negatives(conn)]  # fmt: skip
