@@ -21,13 +21,13 @@ from roar import shutdown
 from roar.cli_demo import demo_command
 from roar.cli_plan import plan_command
 from roar.cli_sim import sim_app
-from roar.clitools import err, fail, load_settings, out
+from roar.clitools import ensure_migrated, err, fail, load_settings, out
 from roar.db import catalog, embedded, migrate
 from roar.db import connect as dbconnect
 from roar.db.importer import TARGETS, ImportRejected, import_file
 from roar.settings import Settings
 
-app = typer.Typer(
+app = typer.Typer(rich_markup_mode=None,
     help=(
         "ROAR: a PostgreSQL database of objects, actions and roles that learns.\n\n"
         "With no ROAR_DATABASE_URL, ROAR runs its own embedded PostgreSQL in "
@@ -36,7 +36,9 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-db_app = typer.Typer(help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True)
+db_app = typer.Typer(
+    rich_markup_mode=None, help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True
+)
 app.add_typer(db_app, name="db")
 app.add_typer(sim_app, name="sim")
 app.command("plan")(plan_command)
@@ -63,12 +65,6 @@ def _role(role: str) -> dbconnect.Role:
     if role not in ("client", "learner", "owner"):
         raise fail(f"unknown role '{role}' (choose client, learner or owner)", 2)
     return role  # type: ignore[return-value]
-
-
-def _ensure_migrated(settings: Settings) -> None:
-    url = dbconnect.owner_url(settings)
-    if not migrate.is_current(url):
-        raise fail("the database schema is behind; run `roar migrate` first")
 
 
 # ------------------------------------------------------------------ roar db
@@ -133,7 +129,7 @@ def db_url(role: RoleOption = "client") -> None:
 
 @db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
-    """Open an interactive psql session (extra arguments are passed to psql)."""
+    """Open an interactive psql session; further arguments go to psql (e.g. `roar db psql -c 'SELECT 1'`)."""
     url = dbconnect.role_url(load_settings(), _role(role))
     psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
     if psql is None:
@@ -191,7 +187,7 @@ def import_command(
         raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
     if not file.is_file():
         raise fail(f"no such file: {file}", 2)
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     size = file.stat().st_size
     with (
         dbconnect.connect(settings, "client") as conn,
@@ -227,7 +223,7 @@ def _import_domain(settings: Settings, problem: Path | None) -> None:
         task = load_problem(problem)
     except PlanningSyntaxError as exc:
         raise fail(str(exc), 2) from exc
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         try:
             result = import_planner_facts(conn, task.name, task.init)
@@ -254,7 +250,7 @@ def export_command(
 def status_command() -> None:
     """Counts of observed, predicted and missing (NULL) cells per knowledge table."""
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         counts = catalog.table_counts(conn)
         fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
@@ -291,7 +287,7 @@ def worker_command(
 
     setup_logging(logging.DEBUG if verbose else logging.INFO)
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     raise typer.Exit(Worker(settings, once=once, stopping=shutdown.requested).run())
 
 
@@ -302,7 +298,7 @@ def suggest_command(
 ) -> None:
     """The untried cells the latest run is least sure about: what to try next."""
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     name = table if "." in table else f"roar.{table}"
     with dbconnect.connect(settings, "client") as conn:
         if not catalog.is_learned(conn, name):
@@ -327,14 +323,16 @@ def seed_command() -> None:
     from roar.seeding import load_shipped_knowledge
 
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         for result in load_shipped_knowledge(conn):
             out.print(f"imported {result.rows} rows into {result.table}")
 
 
 # ------------------------------------------------------------------ HTTP
-apikey_app = typer.Typer(help="Create, list and revoke API keys (writes through the REST API need one).")
+apikey_app = typer.Typer(
+    rich_markup_mode=None, help="Create, list and revoke API keys (writes through the REST API need one)."
+)
 app.add_typer(apikey_app, name="apikey")
 
 
@@ -352,7 +350,7 @@ def api_command(
     from roar.api import workers as api_workers
 
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     host, port = host or settings.api_host, port or settings.api_port
     if shutdown.requested.is_set():
         return  # stopped while starting
@@ -371,7 +369,7 @@ def apikey_create(name: Annotated[str, typer.Option("--name", help="Who or what 
     from roar.db import apikeys
 
     settings = load_settings()
-    _ensure_migrated(settings)
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "owner") as conn:
         try:
             key = apikeys.create(conn, name)

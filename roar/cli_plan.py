@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from roar.clitools import err, fail, load_settings, out
+from roar.clitools import ensure_migrated, err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
 from roar.seeding import SCENARIOS
@@ -37,7 +37,9 @@ def show_plan(title: str, steps: list[Step]) -> None:
 
 
 def plan_command(
-    scenario: Annotated[str, typer.Argument(help="A shipped scenario (salad), or a name with --domain/--problem.")],
+    scenario: Annotated[
+        str, typer.Argument(help="A shipped scenario (salad), or any name with --domain and --problem.")
+    ],
     scene: Annotated[
         str | None, typer.Option("--scene", help="Comma-separated objects present; missing ones are replaced.")
     ] = None,
@@ -67,7 +69,7 @@ def plan_command(
         Path | None, typer.Option("--pddl-out", help="Also write domain.pddl/problem.pddl here.")
     ] = None,
 ) -> None:
-    """Plan a task (default: the salad of the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
+    """Plan a task (`roar plan salad`: the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
 
     Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
     observed, or predicted with probability > --threshold. The mapping of
@@ -84,6 +86,8 @@ def plan_command(
     if offline and scene:
         raise fail("--offline plans with the problem file's own facts; replacing objects (--scene) asks ROAR", 2)
     settings = load_settings()
+    if not offline:
+        ensure_migrated(settings)
     conn = None if offline else dbconnect.connect(settings, "client")
     try:
         knowledge = None if conn is None else DatabaseKnowledge(conn)

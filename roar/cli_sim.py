@@ -13,14 +13,13 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from roar.clitools import err, fail, load_settings, out
+from roar.clitools import ensure_migrated, err, fail, load_settings, out
 from roar.db import connect as dbconnect
-from roar.db import migrate
 from roar.db.importer import ImportRejected, import_records
 from sim import objects
 from sim.effects import ACTIONS
 
-sim_app = typer.Typer(
+sim_app = typer.Typer(rich_markup_mode=None,
     help="Simulate poke, push and stack interactions with pybullet (headless) and store them in ROAR.",
     no_args_is_help=True,
 )
@@ -57,8 +56,7 @@ def _progress() -> Progress:
 
 def _connect_client():
     settings = load_settings()
-    if not migrate.is_current(dbconnect.owner_url(settings)):
-        raise fail("the database schema is behind; run `roar migrate` first")
+    ensure_migrated(settings)
     return dbconnect.connect(settings, "client")
 
 

@@ -19,3 +19,25 @@ def fail(message: str, code: int = 1) -> typer.Exit:
     """Print ``message`` as an error and return the Exit to raise (1: failed, 2: bad usage, 3: no database)."""
     err.print(f"[bold red]error:[/] {message}", highlight=False)
     return typer.Exit(code)
+
+
+def ensure_migrated(settings: Settings) -> None:
+    """Make sure the schema is current before a command uses the database.
+
+    The embedded server is ROAR's own: it is migrated on demand, as it is
+    started on demand, so `roar seed` works on a fresh machine. A server
+    given by ROAR_DATABASE_URL is the user's: ROAR says what to run instead.
+    """
+    from roar.db import connect, migrate
+
+    url = connect.owner_url(settings)
+    current, head = migrate.current_revision(url), migrate.head_revision()
+    if current == head:
+        return
+    if settings.embedded:
+        migrate.upgrade(url)
+        err.print(f"migrated the embedded database to revision {head}")
+        return
+    if current is None:
+        raise fail("the database at ROAR_DATABASE_URL has no ROAR schema yet: run `roar migrate`")
+    raise fail(f"the database schema is behind (revision {current}, ROAR needs {head}): run `roar migrate` first")

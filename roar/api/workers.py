@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import signal
 import socket
 import sys
 import time
@@ -82,8 +83,15 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
     shutdown.on_force(kill_all)
 
     def start(index: int) -> multiprocessing.Process:
+        """A worker process that ignores SIGINT: a terminal's Ctrl-C reaches the whole group, and the parent
+        alone decides (it terminates the workers, which finish their requests); a worker would otherwise die
+        with a KeyboardInterrupt traceback, even while still importing."""
         process = spawn.Process(target=_worker, args=(host, port, options), name=f"roar-api-{index}")
-        process.start()
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the child, which keeps it
+        try:
+            process.start()
+        finally:
+            signal.signal(signal.SIGINT, handler)
         return process
 
     processes += [start(i) for i in range(workers)]

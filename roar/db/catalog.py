@@ -158,9 +158,17 @@ def suggestions_of(conn: psycopg.Connection, table: str, n: int) -> list[tuple]:
     return [(r[2], r[3], r[4], r[5]) for r in conn.execute(SUGGESTIONS, {"table": table, "n": n})]
 
 
+LEARNED = "SELECT 1 FROM roar.refit_job WHERE table_name = %s"  # the tables ROAR keeps filled
+
+
 def is_learned(conn: psycopg.Connection, table: str) -> bool:
-    """Whether ROAR keeps ``table`` filled (it has a row in roar.refit_job)."""
-    return conn.execute("SELECT 1 FROM roar.refit_job WHERE table_name = %s", (table,)).fetchone() is not None
+    """Whether ROAR keeps ``table`` filled (the CLI's question)."""
+    return conn.execute(LEARNED, (table,)).fetchone() is not None
+
+
+async def learns(conn: AsyncConnection, table: str) -> bool:
+    """Whether ROAR keeps ``table`` filled (the API's question)."""
+    return await _one(conn, LEARNED, (table,)) is not None
 
 
 async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> list[Row]:

@@ -54,3 +54,24 @@ def test_correcting_and_confirming_predictions_as_documented(db, env_for, tmp_pa
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout == block(page, "corrections-output") + "\n"
+
+
+def test_the_watch_example_fills_the_carrots_cell(db, tmp_path):
+    """docs/worker.md, "Making any table intelligent": the block through psql, one refit, the cell is filled."""
+    import psycopg
+
+    from roar.worker.loop import Worker
+
+    page = (REPO / "docs" / "worker.md").read_text()
+    example = tmp_path / "watch.sql"
+    example.write_text(block(page, "watch") + "\n")
+    psql = shutil.which("psql", path=str(embedded.bin_dir()))
+    done = subprocess.run([psql, "-X", "-q", "-v", "ON_ERROR_STOP=1", role_url(db, "client"), "-f", str(example)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    Worker(db, once=True).run()
+    with psycopg.connect(role_url(db, "client")) as conn:
+        filled = conn.execute("SELECT rollable IS NOT NULL FROM object_object_feature WHERE object = 'carrot'")
+        assert filled.fetchone() == (True,)
+        cells = conn.execute("SELECT row_key->>'object', column_name FROM roar.predicted_cell").fetchall()
+    assert cells == [("carrot", "rollable")]
