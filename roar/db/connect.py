@@ -68,3 +68,15 @@ def connect(
         return psycopg.connect(url, **kwargs)  # type: ignore[arg-type]
     except psycopg.OperationalError as exc:
         raise DatabaseUnavailable(f"cannot connect to PostgreSQL as {role}: {exc}") from exc
+
+
+# The learner's sessions resolve names in the catalogue only (migration 0009 makes it the role's default):
+# a client may create functions in public, and a better-matching overload there would otherwise run with the
+# learner's rights.
+LEARNER_SEARCH_PATH = "pg_catalog, pg_temp"
+
+
+def restore_search_path(conn: psycopg.Connection) -> None:
+    """Reassert the learner's search path after running code a client owns (a watched table's triggers or
+    policies may SET it, and a plain SET inside a function outlives the function)."""
+    conn.execute(f"SET search_path = {LEARNER_SEARCH_PATH}")

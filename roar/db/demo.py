@@ -25,7 +25,7 @@ def create_wide_table(owner: psycopg.Connection, client: psycopg.Connection, row
     with owner.transaction():
         owner.execute("CREATE SCHEMA IF NOT EXISTS demo")
         owner.execute("GRANT USAGE, CREATE ON SCHEMA demo TO roar_client")
-        owner.execute("GRANT USAGE ON SCHEMA demo TO roar_learner")  # it reads and fills the watched table
+        owner.execute("GRANT USAGE ON SCHEMA demo TO roar_filler")  # it reads and fills the watched table
     with client.transaction():
         client.execute(
             f"CREATE TABLE IF NOT EXISTS {WIDE_TABLE} "

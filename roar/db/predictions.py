@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import psycopg
-from psycopg import sql
 
+from roar.db.connect import restore_search_path
 from roar.db.snapshots import Snapshot, WatchedTable
 
 # A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
@@ -119,43 +119,36 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
 def write_watched(
     conn: psycopg.Connection, table: WatchedTable, run: int, predictions: Iterable[tuple[dict, str, Any, float]]
 ) -> int:
-    """(row key, column, value, confidence) into a watched table, guarded per cell.
+    """(row key, column, value, confidence) into a watched table, guarded per cell; the provenance with them.
 
-    A cell is written only while it is NULL or still holds the value ROAR
-    wrote there last (recorded in roar.cell_prediction); a different value is
-    a client's observation and is never overwritten.
+    The table itself is written by ``roar.fill_watched`` as ``roar_filler``
+    (the learner has no right on a user's table, so the owner's triggers
+    cannot act with the learner's): a cell only while it is NULL or still
+    holds the value ROAR wrote there last; a different value is a client's
+    observation and is never overwritten.
     """
+    cells = [(key, column, value, confidence) for key, column, value, confidence in predictions]
+    payload = [{"row_key": key, "column_name": column, "value": value} for key, column, value, _ in cells]
+    written = conn.execute(
+        "SELECT roar.fill_watched(%s::oid::regclass, %s::jsonb)", (table.oid, json.dumps(payload, default=str))
+    ).fetchone()[0]
+    restore_search_path(conn)  # the table owner's code ran inside: a plain SET there outlives the function
     conn.execute(
         "CREATE TEMP TABLE roar_prediction (row_key jsonb, column_name text, value jsonb, confidence real) "
         "ON COMMIT DROP"
     )
     with conn.cursor().copy("COPY roar_prediction FROM STDIN") as copy:
-        for key, column, value, confidence in predictions:
+        for key, column, value, confidence in cells:
             copy.write_row((json.dumps(key, default=str), column, json.dumps(value, default=str), confidence))
-    match = " AND ".join(
-        f"t.{sql.Identifier(k).as_string(conn)} = (p.row_key ->> {sql.Literal(k).as_string(conn)})::{table.types[k]}"
-        for k in table.keys
-    )
-    literal = sql.Literal(table.name).as_string(conn)
-    written = 0
-    for column in table.values:
-        ident = sql.Identifier(column).as_string(conn)
-        written += conn.execute(
-            f"UPDATE {table.name} t SET {ident} = (p.value #>> '{{}}')::{table.types[column]} "
-            f"FROM roar_prediction p WHERE p.column_name = %s AND {match} AND (t.{ident} IS NULL OR EXISTS ("
-            f"SELECT 1 FROM roar.cell_prediction c WHERE c.table_name = {literal} AND c.row_key = p.row_key "
-            f"AND c.column_name = p.column_name AND c.value = to_jsonb(t.{ident})))",
-            (column,),
-        ).rowcount
     conn.execute(
-        f"INSERT INTO roar.cell_prediction (table_name, row_key, column_name, value, confidence, model_run) "
-        f"SELECT {literal}, row_key, column_name, value, confidence, %s FROM roar_prediction "
-        f"ON CONFLICT (table_name, row_key, column_name) DO UPDATE SET value = EXCLUDED.value, "
-        f"confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = now()",
-        (run,),
+        "INSERT INTO roar.cell_prediction (table_name, row_key, column_name, value, confidence, model_run) "
+        "SELECT %s, row_key, column_name, value, confidence, %s FROM roar_prediction "
+        "ON CONFLICT (table_name, row_key, column_name) DO UPDATE SET value = EXCLUDED.value, "
+        "confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = now()",
+        (table.name, run),
     )
     conn.execute("DROP TABLE roar_prediction")
-    return written
+    return int(written)
 
 
 def forget_overwritten(conn: psycopg.Connection, table: WatchedTable, overwritten: list[tuple[dict, str]]) -> None:

@@ -51,6 +51,7 @@ ALTER TYPE roar.provenance OWNER TO roar_owner;
 
 CREATE FUNCTION roar.action_object_problems(actions text[], roles text[], objects text[], sources text[]) RETURNS TABLE(n bigint, code text, args text[])
     LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     WITH c AS (SELECT u.*, a.name AS known, a.roles AS declared
                FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(action, role, object, source, n)
@@ -93,6 +94,7 @@ COMMENT ON FUNCTION roar.api_key_digest(key_id text) IS 'Digest of a live key, f
 
 CREATE FUNCTION roar.check_batch_shape(lengths integer[], sources text[]) RETURNS void
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     IF (SELECT count(DISTINCT coalesce(n, 0)) FROM unnest(lengths) AS n) > 1 THEN
@@ -112,6 +114,7 @@ ALTER FUNCTION roar.check_batch_shape(lengths integer[], sources text[]) OWNER T
 
 CREATE FUNCTION roar.check_confidence(confidence double precision) RETURNS void
     LANGUAGE plpgsql IMMUTABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     IF NOT roar.valid_confidence(confidence) THEN
@@ -128,6 +131,7 @@ ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_
 
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT nullif(regexp_replace(lower(btrim(raw)), '\s+', ' ', 'g'), '')
 $$;
@@ -140,6 +144,7 @@ ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 
 CREATE FUNCTION roar.confidence_range() RETURNS numrange
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT '[0, 1]'::numrange
 $$;
@@ -190,13 +195,23 @@ COMMENT ON FUNCTION roar.confirm_cell(target regclass, row_key jsonb, column_nam
 
 CREATE FUNCTION roar.decide_provenance(op text, cell text, value_changed boolean, new_source text, new_run bigint, new_confidence real, old_source text, old_run bigint, old_confidence real) RETURNS roar.provenance
     LANGUAGE plpgsql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+DECLARE
+    superuser boolean := (SELECT rolsuper FROM pg_roles WHERE rolname = current_user);
 BEGIN
     IF new_source IS NULL OR NOT new_source = ANY (roar.sources()) THEN
         PERFORM roar.raise_problem('unknown_source', ARRAY[coalesce(new_source, 'NULL')]);
     END IF;
-    IF pg_has_role(current_user, 'roar_learner', 'MEMBER') THEN
+    IF superuser THEN
         RETURN ROW(new_source, CASE WHEN new_source = 'predicted' THEN new_run END, new_confidence);
+    END IF;
+    IF pg_has_role(current_user, 'roar_learner', 'MEMBER') THEN
+        IF new_source <> 'predicted' THEN
+            RAISE EXCEPTION 'roar_learner writes predictions only (cell %, source %)', cell, new_source
+                USING ERRCODE = 'insufficient_privilege';
+        END IF;
+        RETURN ROW(new_source, new_run, new_confidence);
     END IF;
     IF op = 'UPDATE' AND old_source = 'predicted' THEN
         IF new_run IS NOT NULL AND new_run IS DISTINCT FROM old_run THEN
@@ -230,6 +245,7 @@ ALTER FUNCTION roar.decide_provenance(op text, cell text, value_changed boolean,
 
 CREATE FUNCTION roar.ensure_object(object_name text) RETURNS void
     LANGUAGE sql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     INSERT INTO roar.object (name) VALUES (object_name) ON CONFLICT (name) DO NOTHING;
 $$;
@@ -237,11 +253,54 @@ $$;
 ALTER FUNCTION roar.ensure_object(object_name text) OWNER TO roar_owner;
 
 --
+-- Name: fill_watched(regclass, jsonb); Type: FUNCTION; Schema: roar; Owner: roar_filler
+--
+
+CREATE FUNCTION roar.fill_watched(target regclass, predictions jsonb) RETURNS bigint
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'public', 'pg_temp'
+    AS $_$
+DECLARE
+    watched roar.watched_table;
+    match text;
+    col text;
+    kind text;
+    n bigint;
+    written bigint := 0;
+BEGIN
+    SELECT * INTO watched FROM roar.watched_table WHERE relation = target;
+    IF NOT FOUND THEN
+        RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    SELECT string_agg(format('t.%I = (p.row_key ->> %L)::%s', a.attname, a.attname,
+                             format_type(a.atttypid, a.atttypmod)), ' AND ')
+    INTO match FROM pg_attribute a WHERE a.attrelid = target AND a.attname = ANY (watched.key_columns);
+    FOREACH col IN ARRAY watched.value_columns LOOP
+        SELECT format_type(a.atttypid, a.atttypmod) INTO kind FROM pg_attribute a
+        WHERE a.attrelid = target AND a.attname = col;
+        EXECUTE format(
+            'UPDATE %s t SET %I = (p.value #>> ''{}'')::%s '
+            'FROM jsonb_to_recordset($1) AS p(row_key jsonb, column_name text, value jsonb) '
+            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar.cell_prediction c '
+            'WHERE c.table_name = %L AND c.row_key = p.row_key AND c.column_name = p.column_name '
+            'AND c.value = to_jsonb(t.%I)))',
+            target, col, kind, col, match, col, watched.table_name, col) USING predictions;
+        GET DIAGNOSTICS n = ROW_COUNT;
+        written := written + n;
+    END LOOP;
+    RETURN written;
+END
+$_$;
+
+ALTER FUNCTION roar.fill_watched(target regclass, predictions jsonb) OWNER TO roar_filler;
+
+--
 -- Name: finite(double precision); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.finite(value double precision) RETURNS boolean
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT value IS NULL OR value NOT IN ('NaN', 'Infinity', '-Infinity')
 $$;
@@ -249,11 +308,91 @@ $$;
 ALTER FUNCTION roar.finite(value double precision) OWNER TO roar_owner;
 
 --
+-- Name: guard_action_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.guard_action_update() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    used text;
+BEGIN
+    SELECT DISTINCT role INTO used FROM roar.action_object
+    WHERE action = OLD.name AND role IS NOT NULL AND NOT role = ANY (NEW.roles) LIMIT 1;
+    IF FOUND THEN
+        RAISE EXCEPTION 'action "%" keeps role "%": stored knowledge uses it', OLD.name, used
+            USING ERRCODE = 'foreign_key_violation', HINT = 'delete those rows first';
+    END IF;
+    SELECT DISTINCT effect INTO used FROM roar.interaction
+    WHERE action = OLD.name AND effect IS NOT NULL AND NOT effect = ANY (NEW.effects) LIMIT 1;
+    IF FOUND THEN
+        RAISE EXCEPTION 'action "%" keeps effect "%": stored knowledge uses it', OLD.name, used
+            USING ERRCODE = 'foreign_key_violation', HINT = 'delete those rows first';
+    END IF;
+    IF NEW.arity <> OLD.arity AND EXISTS (SELECT 1 FROM roar.interaction WHERE action = OLD.name) THEN
+        RAISE EXCEPTION 'action "%" keeps arity %: stored interactions use it', OLD.name, OLD.arity
+            USING ERRCODE = 'foreign_key_violation', HINT = 'delete those rows first';
+    END IF;
+    RETURN NEW;
+END
+$$;
+
+ALTER FUNCTION roar.guard_action_update() OWNER TO roar_owner;
+
+--
+-- Name: guard_prediction_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.guard_prediction_update() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $_$
+DECLARE
+    keys text[] := TG_ARGV[1:]::text[];
+    found boolean;
+    cell text;
+BEGIN
+    IF pg_has_role(current_user, 'roar_learner', 'MEMBER') THEN
+        RETURN NEW;
+    END IF;
+    IF TG_ARGV[0] = 'move' THEN
+        EXECUTE format('SELECT %s',
+                       (SELECT string_agg(format('roar.clean_name($1.%I::text) IS DISTINCT FROM roar.clean_name($2.%I::text)',
+                                                 k, k), ' OR ') FROM unnest(keys) k))
+            INTO found USING OLD, NEW;
+    ELSE
+        EXECUTE format('SELECT EXISTS (SELECT 1 FROM %s o WHERE %s AND o.source = $1.source AND o.id <> $1.id)',
+                       TG_RELID::regclass,
+                       (SELECT string_agg(format('o.%I IS NOT DISTINCT FROM $1.%I', k, k), ' AND ') FROM unnest(keys) k))
+            INTO found USING NEW;
+    END IF;
+    IF NOT found THEN
+        RETURN NEW;
+    END IF;
+    EXECUTE format('SELECT concat_ws(''/'', %s)',
+                   (SELECT string_agg(format('coalesce($1.%I::text, ''-'')', k), ', ') FROM unnest(keys) k))
+        INTO cell USING NEW;
+    IF TG_ARGV[0] = 'move' THEN
+        RAISE EXCEPTION 'a prediction cannot be moved to another cell (%)', cell
+            USING ERRCODE = 'check_violation',
+                  HINT = 'renaming an object or action that has predictions: delete its predicted rows first '
+                         '(the next refit predicts them again)';
+    END IF;
+    RAISE EXCEPTION 'the cell % already has an observation from that source: update that row instead', cell
+        USING ERRCODE = 'unique_violation', HINT = 'the prediction beside it is removed by the next refit';
+END
+$_$;
+
+ALTER FUNCTION roar.guard_prediction_update() OWNER TO roar_owner;
+
+--
 -- Name: interaction_problems(text[], text[], text[], text[], text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.interaction_problems(actions text[], objects text[], other_objects text[], effects text[], sources text[]) RETURNS TABLE(n bigint, code text, args text[])
     LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     WITH c AS (SELECT u.*, a.name AS known, a.arity, a.effects AS declared
                FROM unnest(actions, objects, other_objects, effects, sources)
@@ -403,6 +542,7 @@ ALTER FUNCTION roar.merge_object_feature(objects text[], features text[], relati
 
 CREATE FUNCTION roar.normalize_name(raw text, what text) RETURNS text
     LANGUAGE plpgsql IMMUTABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     cleaned text := roar.clean_name(raw);
@@ -422,6 +562,7 @@ ALTER FUNCTION roar.normalize_name(raw text, what text) OWNER TO roar_owner;
 
 CREATE FUNCTION roar.normalize_predicate() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     NEW.name := btrim(NEW.name);
@@ -441,6 +582,7 @@ ALTER FUNCTION roar.normalize_predicate() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.normalize_registry() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     NEW.name := roar.normalize_name(NEW.name, TG_ARGV[0]);
@@ -456,6 +598,7 @@ ALTER FUNCTION roar.normalize_registry() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.object_action_delete() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     DELETE FROM roar.action_object
@@ -472,6 +615,7 @@ ALTER FUNCTION roar.object_action_delete() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.object_action_insert() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     IF NOT roar.valid_confidence(NEW.score) THEN
@@ -495,6 +639,7 @@ ALTER FUNCTION roar.object_action_insert() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.object_action_update() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     shown text;
@@ -535,6 +680,7 @@ ALTER FUNCTION roar.object_action_update() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]) RETURNS TABLE(n bigint, code text, args text[])
     LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     WITH c AS (SELECT u.*, f.kind AS declared,
                       CASE WHEN u.value IS NOT NULL THEN 'numeric' WHEN u.relation IS NOT NULL THEN 'boolean' END
@@ -563,6 +709,7 @@ ALTER FUNCTION roar.object_feature_problems(objects text[], features text[], rel
 
 CREATE FUNCTION roar.observation_sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT array_remove(roar.sources(), 'predicted')
 $$;
@@ -581,6 +728,7 @@ COMMENT ON FUNCTION roar.observation_sources() IS 'The sources of observations: 
 
 CREATE FUNCTION roar.problem_message(code text, args text[], style text DEFAULT 'batch'::text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT CASE code
         WHEN 'empty' THEN CASE WHEN style = 'file' THEN format('%s is empty', args[1])
@@ -621,6 +769,7 @@ ALTER FUNCTION roar.problem_message(code text, args text[], style text) OWNER TO
 
 CREATE FUNCTION roar.raise_problem(code text, args text[]) RETURNS void
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     IF code = 'unknown_action' THEN
@@ -632,6 +781,29 @@ END
 $$;
 
 ALTER FUNCTION roar.raise_problem(code text, args text[]) OWNER TO roar_owner;
+
+--
+-- Name: read_watched(regclass); Type: FUNCTION; Schema: roar; Owner: roar_filler
+--
+
+CREATE FUNCTION roar.read_watched(target regclass) RETURNS SETOF jsonb
+    LANGUAGE plpgsql STABLE SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'public', 'pg_temp'
+    AS $$
+DECLARE
+    watched roar.watched_table;
+BEGIN
+    SELECT * INTO watched FROM roar.watched_table WHERE relation = target;
+    IF NOT FOUND THEN
+        RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    RETURN QUERY EXECUTE format('SELECT jsonb_build_object(%s) FROM %s t',
+        (SELECT string_agg(format('%L, t.%I', c, c), ', ') FROM unnest(watched.key_columns || watched.value_columns) c),
+        target);
+END
+$$;
+
+ALTER FUNCTION roar.read_watched(target regclass) OWNER TO roar_filler;
 
 --
 -- Name: record_change(); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -677,6 +849,7 @@ ALTER FUNCTION roar.record_change() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.refuse_batch(problem text, hint text DEFAULT NULL::text) RETURNS void
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     IF problem IS NOT NULL THEN
@@ -694,6 +867,7 @@ ALTER FUNCTION roar.refuse_batch(problem text, hint text) OWNER TO roar_owner;
 
 CREATE FUNCTION roar.register_objects(names text[]) RETURNS void
     LANGUAGE sql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     INSERT INTO roar.object (name)
     SELECT n FROM unnest(names) AS n WHERE NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n)
@@ -715,8 +889,22 @@ DECLARE
     name text;
 BEGIN
     SELECT relowner INTO owner FROM pg_class WHERE oid = target;
-    IF NOT pg_has_role(session_user, owner, 'USAGE') THEN
+    IF owner IS NULL OR NOT pg_has_role(session_user, owner, 'USAGE') THEN
         RAISE EXCEPTION 'only the owner of % may watch it', target USING ERRCODE = 'insufficient_privilege';
+    END IF;
+    IF keys IS NULL OR vals IS NULL OR cardinality(keys) = 0 OR cardinality(vals) = 0
+       OR EXISTS (SELECT 1 FROM unnest(keys || vals) c WHERE NOT EXISTS (
+                  SELECT 1 FROM pg_attribute a WHERE a.attrelid = target AND a.attname = c
+                  AND a.attnum > 0 AND NOT a.attisdropped)) THEN
+        RAISE EXCEPTION 'a named column does not exist in %, or none is named', target
+            USING ERRCODE = 'undefined_column';
+    END IF;
+    IF NOT EXISTS (SELECT 1 FROM pg_index i WHERE i.indrelid = target AND i.indisunique AND i.indpred IS NULL
+                   AND i.indexprs IS NULL AND (SELECT array_agg(a.attname::text) FROM pg_attribute a
+                                              WHERE a.attrelid = target AND a.attnum = ANY (i.indkey)) <@ keys) THEN
+        RAISE EXCEPTION 'the key columns (%) of % do not identify a row', array_to_string(keys, ', '), target
+            USING ERRCODE = 'invalid_parameter_value',
+                  HINT = 'give the table a primary key, or a unique index on the key columns';
     END IF;
     SELECT quote_ident(n.nspname) || '.' || quote_ident(c.relname) INTO name
     FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace WHERE c.oid = target;
@@ -737,6 +925,7 @@ ALTER FUNCTION roar.register_watch(target regclass, keys text[], vals text[]) OW
 
 CREATE FUNCTION roar.skip_row() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
     RETURN NULL;
@@ -751,6 +940,7 @@ ALTER FUNCTION roar.skip_row() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT '{observed,mined,planner,sim,predicted}'::text[]
 $$;
@@ -776,7 +966,7 @@ DECLARE
     name text;
 BEGIN
     SELECT relowner INTO owner FROM pg_class WHERE oid = target;
-    IF NOT pg_has_role(session_user, owner, 'USAGE') THEN
+    IF owner IS NOT NULL AND NOT pg_has_role(session_user, owner, 'USAGE') THEN
         RAISE EXCEPTION 'only the owner of % may unwatch it', target USING ERRCODE = 'insufficient_privilege';
     END IF;
     SELECT table_name INTO name FROM roar.watched_table WHERE relation = target;
@@ -789,35 +979,47 @@ $$;
 ALTER FUNCTION roar.unregister_watch(target regclass) OWNER TO roar_owner;
 
 --
--- Name: unwatch(regclass); Type: FUNCTION; Schema: roar; Owner: roar_owner
+-- Name: unwatch(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
-CREATE FUNCTION roar.unwatch(target regclass) RETURNS void
+CREATE FUNCTION roar.unwatch(target text) RETURNS void
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
+    rel regclass := to_regclass(target);
+    registered regclass;
     op text;
 BEGIN
-    IF NOT EXISTS (SELECT 1 FROM roar.watched_table WHERE relation = target) THEN
+    IF rel IS NULL THEN  -- dropped since it was watched: only the registration is left
+        SELECT w.relation INTO registered FROM roar.watched_table w
+        WHERE w.table_name = target OR w.table_name = 'public.' || target;
+        IF NOT FOUND THEN
+            RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+        END IF;
+        PERFORM roar.unregister_watch(registered);
+        RETURN;
+    END IF;
+    IF NOT EXISTS (SELECT 1 FROM roar.watched_table WHERE relation = rel) THEN
         RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
     END IF;
     FOREACH op IN ARRAY ARRAY['insert', 'update', 'delete'] LOOP
-        IF EXISTS (SELECT 1 FROM pg_trigger WHERE tgrelid = target AND tgname = 'roar_change_' || op) THEN
-            EXECUTE format('DROP TRIGGER %I ON %s', 'roar_change_' || op, target);
+        IF EXISTS (SELECT 1 FROM pg_trigger WHERE tgrelid = rel AND tgname = 'roar_change_' || op) THEN
+            EXECUTE format('DROP TRIGGER %I ON %s', 'roar_change_' || op, rel);
         END IF;
     END LOOP;
-    EXECUTE format('REVOKE SELECT, UPDATE ON %s FROM roar_learner', target);
-    PERFORM roar.unregister_watch(target);
+    EXECUTE format('REVOKE SELECT, UPDATE ON %s FROM roar_filler', rel);
+    PERFORM roar.unregister_watch(rel);
 END
 $$;
 
-ALTER FUNCTION roar.unwatch(target regclass) OWNER TO roar_owner;
+ALTER FUNCTION roar.unwatch(target text) OWNER TO roar_owner;
 
 --
--- Name: FUNCTION unwatch(target regclass); Type: COMMENT; Schema: roar; Owner: roar_owner
+-- Name: FUNCTION unwatch(target text); Type: COMMENT; Schema: roar; Owner: roar_owner
 --
 
-COMMENT ON FUNCTION roar.unwatch(target regclass) IS 'Remove everything roar.watch added to a table.';
+COMMENT ON FUNCTION roar.unwatch(target text) IS 'Remove everything roar.watch added to a table (also when it was dropped).';
 
 --
 -- Name: valid_confidence(double precision); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -825,6 +1027,7 @@ COMMENT ON FUNCTION roar.unwatch(target regclass) IS 'Remove everything roar.wat
 
 CREATE FUNCTION roar.valid_confidence(confidence double precision) RETURNS boolean
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT confidence IS NULL OR (confidence::numeric <@ roar.confidence_range())  -- 'NaN' is in no range
 $$;
@@ -837,6 +1040,7 @@ ALTER FUNCTION roar.valid_confidence(confidence double precision) OWNER TO roar_
 
 CREATE FUNCTION roar.validate_action_object() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     decided roar.provenance;
@@ -874,6 +1078,7 @@ ALTER FUNCTION roar.validate_action_object() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.validate_interaction() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     decided roar.provenance;
@@ -918,6 +1123,7 @@ ALTER FUNCTION roar.validate_interaction() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.validate_object_feature() RETURNS trigger
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     decided roar.provenance;
@@ -959,6 +1165,7 @@ ALTER FUNCTION roar.validate_object_feature() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.watch(target regclass, key_columns text[] DEFAULT NULL::text[], value_columns text[] DEFAULT NULL::text[]) RETURNS text
     LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
     keys text[] := key_columns;
@@ -989,11 +1196,6 @@ BEGIN
     IF vals IS NULL OR cardinality(vals) = 0 THEN
         RAISE EXCEPTION '% has no value columns to fill', target USING ERRCODE = 'invalid_parameter_value';
     END IF;
-    IF EXISTS (SELECT 1 FROM unnest(keys || vals) c
-               WHERE NOT EXISTS (SELECT 1 FROM pg_attribute a WHERE a.attrelid = target AND a.attname = c
-                                 AND a.attnum > 0 AND NOT a.attisdropped)) THEN
-        RAISE EXCEPTION 'a named column does not exist in %', target USING ERRCODE = 'undefined_column';
-    END IF;
     args := '''all''' || (SELECT string_agg(', ' || quote_literal(k), '' ORDER BY ord)
                           FROM unnest(keys) WITH ORDINALITY AS u(k, ord));
     FOREACH op IN ARRAY ARRAY['INSERT', 'UPDATE', 'DELETE'] LOOP
@@ -1006,19 +1208,19 @@ BEGIN
             'roar_change_' || lower(op), op, target, CASE op WHEN 'DELETE' THEN 'OLD' ELSE 'NEW' END, args);
     END LOOP;
     SELECT n.nspname INTO schema FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace WHERE c.oid = target;
-    IF NOT has_schema_privilege('roar_learner', schema, 'USAGE') THEN
+    IF NOT has_schema_privilege('roar_filler', schema, 'USAGE') THEN
         BEGIN
-            EXECUTE format('GRANT USAGE ON SCHEMA %I TO roar_learner', schema);  -- only a warning without the right
+            EXECUTE format('GRANT USAGE ON SCHEMA %I TO roar_filler', schema);  -- only a warning without the right
         EXCEPTION WHEN insufficient_privilege THEN
             NULL;
         END;
-        IF NOT has_schema_privilege('roar_learner', schema, 'USAGE') THEN
+        IF NOT has_schema_privilege('roar_filler', schema, 'USAGE') THEN
             RAISE EXCEPTION 'the learner cannot reach schema % of %, and you may not grant it', schema, target
                 USING ERRCODE = 'insufficient_privilege',
-                      HINT = format('the schema''s owner can: GRANT USAGE ON SCHEMA %I TO roar_learner', schema);
+                      HINT = format('the schema''s owner can: GRANT USAGE ON SCHEMA %I TO roar_filler', schema);
         END IF;
     END IF;
-    EXECUTE format('GRANT SELECT, UPDATE ON %s TO roar_learner', target);
+    EXECUTE format('GRANT SELECT, UPDATE ON %s TO roar_filler', target);
     PERFORM roar.register_watch(target, keys, vals);
     SELECT table_name INTO name FROM roar.watched_table WHERE relation = target;
     RETURN name;
@@ -1762,6 +1964,12 @@ CREATE TRIGGER object_action_insert INSTEAD OF INSERT ON public.object_action FO
 CREATE TRIGGER object_action_update INSTEAD OF UPDATE ON public.object_action FOR EACH ROW EXECUTE FUNCTION roar.object_action_update();
 
 --
+-- Name: action action_keeps_what_is_used; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER action_keeps_what_is_used BEFORE UPDATE OF roles, effects, arity ON roar.action FOR EACH ROW EXECUTE FUNCTION roar.guard_action_update();
+
+--
 -- Name: action action_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -1786,6 +1994,12 @@ CREATE TRIGGER action_object_change_insert AFTER INSERT ON roar.action_object RE
 CREATE TRIGGER action_object_change_update AFTER UPDATE ON roar.action_object REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'role', 'object');
 
 --
+-- Name: action_object action_object_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER action_object_guard_prediction_move BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('move', 'action', 'role', 'object');
+
+--
 -- Name: action_object action_object_keep_on_request; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -1796,6 +2010,12 @@ CREATE TRIGGER action_object_keep_on_request BEFORE UPDATE ON roar.action_object
 --
 
 CREATE TRIGGER action_object_validate BEFORE INSERT OR UPDATE ON roar.action_object FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_action_object();
+
+--
+-- Name: action_object action_object_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'action', 'role', 'object');
 
 --
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -1822,6 +2042,12 @@ CREATE TRIGGER interaction_change_insert AFTER INSERT ON roar.interaction REFERE
 CREATE TRIGGER interaction_change_update AFTER UPDATE ON roar.interaction REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'object', 'other_object');
 
 --
+-- Name: interaction interaction_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER interaction_guard_prediction_move BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('move', 'action', 'object', 'other_object');
+
+--
 -- Name: interaction interaction_keep_on_request; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -1832,6 +2058,12 @@ CREATE TRIGGER interaction_keep_on_request BEFORE UPDATE ON roar.interaction FOR
 --
 
 CREATE TRIGGER interaction_validate BEFORE INSERT OR UPDATE ON roar.interaction FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_interaction();
+
+--
+-- Name: interaction interaction_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER interaction_validate_prediction_clash BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'action', 'object', 'other_object');
 
 --
 -- Name: object_feature object_feature_change_delete; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -1852,6 +2084,12 @@ CREATE TRIGGER object_feature_change_insert AFTER INSERT ON roar.object_feature 
 CREATE TRIGGER object_feature_change_update AFTER UPDATE ON roar.object_feature REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'object', 'feature');
 
 --
+-- Name: object_feature object_feature_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_feature_guard_prediction_move BEFORE UPDATE ON roar.object_feature FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('move', 'object', 'feature');
+
+--
 -- Name: object_feature object_feature_keep_on_request; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -1862,6 +2100,12 @@ CREATE TRIGGER object_feature_keep_on_request BEFORE UPDATE ON roar.object_featu
 --
 
 CREATE TRIGGER object_feature_validate BEFORE INSERT OR UPDATE ON roar.object_feature FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_object_feature();
+
+--
+-- Name: object_feature object_feature_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_feature_validate_prediction_clash BEFORE UPDATE ON roar.object_feature FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'object', 'feature');
 
 --
 -- Name: object object_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2001,6 +2245,7 @@ GRANT ALL ON SCHEMA public TO roar_client;
 GRANT USAGE ON SCHEMA roar TO roar_client;
 GRANT USAGE ON SCHEMA roar TO roar_learner;
 GRANT ALL ON SCHEMA roar TO roar_bulk_writer;
+GRANT USAGE ON SCHEMA roar TO roar_filler;
 
 --
 -- Name: FUNCTION action_object_problems(actions text[], roles text[], objects text[], sources text[]); Type: ACL; Schema: roar; Owner: roar_owner
@@ -2021,6 +2266,13 @@ GRANT ALL ON FUNCTION roar.api_key_digest(key_id text) TO roar_client;
 --
 
 GRANT ALL ON FUNCTION roar.confirm_cell(target regclass, row_key jsonb, column_name text) TO roar_client;
+
+--
+-- Name: FUNCTION fill_watched(target regclass, predictions jsonb); Type: ACL; Schema: roar; Owner: roar_filler
+--
+
+REVOKE ALL ON FUNCTION roar.fill_watched(target regclass, predictions jsonb) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.fill_watched(target regclass, predictions jsonb) TO roar_learner;
 
 --
 -- Name: FUNCTION interaction_problems(actions text[], objects text[], other_objects text[], effects text[], sources text[]); Type: ACL; Schema: roar; Owner: roar_owner
@@ -2058,10 +2310,17 @@ GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text
 GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]) TO roar_learner;
 
 --
--- Name: FUNCTION unwatch(target regclass); Type: ACL; Schema: roar; Owner: roar_owner
+-- Name: FUNCTION read_watched(target regclass); Type: ACL; Schema: roar; Owner: roar_filler
 --
 
-GRANT ALL ON FUNCTION roar.unwatch(target regclass) TO roar_client;
+REVOKE ALL ON FUNCTION roar.read_watched(target regclass) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.read_watched(target regclass) TO roar_learner;
+
+--
+-- Name: FUNCTION unwatch(target text); Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT ALL ON FUNCTION roar.unwatch(target text) TO roar_client;
 
 --
 -- Name: FUNCTION watch(target regclass, key_columns text[], value_columns text[]); Type: ACL; Schema: roar; Owner: roar_owner
@@ -2105,6 +2364,7 @@ GRANT SELECT ON TABLE roar.action TO roar_bulk_writer;
 
 GRANT SELECT ON TABLE roar.cell_prediction TO roar_client;
 GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.cell_prediction TO roar_learner;
+GRANT SELECT ON TABLE roar.cell_prediction TO roar_filler;
 
 --
 -- Name: TABLE change; Type: ACL; Schema: roar; Owner: roar_owner
@@ -2206,6 +2466,7 @@ GRANT SELECT ON TABLE roar.suggestion TO roar_learner;
 
 GRANT SELECT ON TABLE roar.watched_table TO roar_client;
 GRANT SELECT ON TABLE roar.watched_table TO roar_learner;
+GRANT SELECT ON TABLE roar.watched_table TO roar_filler;
 
 --
 -- PostgreSQL database dump complete

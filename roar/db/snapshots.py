@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import psycopg
 from psycopg import sql
 
+from roar.db.connect import restore_search_path
+
 
 @dataclass
 class Snapshot:
@@ -33,8 +35,11 @@ def read(conn: psycopg.Connection, table_name: str, queries: dict[str, str]) -> 
             result = Snapshot(table_name, snap)
             for name, query in queries.items():
                 result.rows[name] = conn.execute(query).fetchall()
+                restore_search_path(conn)  # a watched table's policies are its owner's code
     finally:
         conn.isolation_level = None
+    restore_search_path(conn)
+    conn.commit()
     return result
 
 
@@ -83,20 +88,28 @@ class WatchedTable:
     """A user table ROAR keeps filled (``roar.watch``): its key columns, value columns and their SQL types."""
 
     name: str
+    oid: int  # how the learner names it: a name would need the table's schema, an oid does not
     keys: tuple[str, ...]
     values: tuple[str, ...]
     types: dict[str, str]
 
     def queries(self, conn: psycopg.Connection) -> dict[str, str]:
-        """The snapshot of the table's rows and of the cells ROAR wrote into it."""
-        columns = sql.SQL(", ").join(sql.Identifier(c) for c in [*self.keys, *self.values]).as_string(conn)
+        """The snapshot of the table's rows (as JSON objects) and of the cells ROAR wrote into it.
+
+        The rows are read through ``roar.read_watched``, as ``roar_filler``:
+        the learner itself has no right on a user's table, so nothing the
+        table's owner attached to it (triggers, policies) runs as the learner.
+        """
+        literal = sql.Literal(self.name).as_string(conn)
         return {
-            "rows": f"SELECT {columns} FROM {self.name}",
-            "predicted": (
-                "SELECT row_key, column_name, value FROM roar.cell_prediction "
-                f"WHERE table_name = {sql.Literal(self.name).as_string(conn)}"
-            ),
+            "rows": f"SELECT r FROM roar.read_watched({int(self.oid)}::oid::regclass) AS r",
+            "predicted": f"SELECT row_key, column_name, value FROM roar.cell_prediction WHERE table_name = {literal}",
         }
+
+    def as_tuples(self, rows: list[tuple[dict]]) -> list[tuple]:
+        """The JSON rows of :meth:`queries` as tuples of the key columns, then the value columns."""
+        columns = [*self.keys, *self.values]
+        return [tuple(row[c] for c in columns) for (row,) in rows]
 
 
 def watched_table(conn: psycopg.Connection, table_name: str) -> WatchedTable:
@@ -116,4 +129,4 @@ def watched_table(conn: psycopg.Connection, table_name: str) -> WatchedTable:
         ).fetchall()
     )
     conn.commit()
-    return WatchedTable(table_name, tuple(keys), tuple(values), types)
+    return WatchedTable(table_name, int(oid), tuple(keys), tuple(values), types)

@@ -111,7 +111,8 @@ class Watched:
     def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
         table = self.tables[snapshot.table_name]
         description = {"keys": list(table.keys), "values": list(table.values), "types": table.types}
-        wide, overwritten = refit.watched_table(snapshot.rows["rows"], snapshot.rows["predicted"], description)
+        rows = table.as_tuples(snapshot.rows["rows"])
+        wide, overwritten = refit.watched_table(rows, snapshot.rows["predicted"], description)
         return Fitted(snapshot.table_name, refit.refit_wide(wide, limits), overwritten=overwritten)
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:

@@ -124,3 +124,15 @@ def live_processes_of_group(pgid: int) -> list[str]:
         if int(fields[2]) == pgid and fields[0] != "Z":
             found.append(stat.parent.name)
     return found
+
+
+def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db):
+    """A terminal's Ctrl-C is a SIGINT to the whole group, workers included, even while they are still starting."""
+    port = free_port()
+    command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
+    server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True, start_new_session=True)  # fmt: skip
+    time.sleep(3)  # the workers are importing
+    os.killpg(server.pid, signal.SIGINT)
+    assert server.wait(timeout=30) == 0
+    assert "Traceback" not in server.stderr.read()

@@ -58,3 +58,26 @@ def test_an_explicit_api_that_does_not_answer_is_still_an_error(seeded):
     result = runner.invoke(app, ["plan", "salad", "--scene", SCENE, "--api", dead])
     assert result.exit_code == 1
     assert f"cannot reach the ROAR API at {dead}" in " ".join(result.output.split())
+
+
+@pytest.mark.slow
+def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(tmp_path_factory):
+    """No `roar migrate`, no running server: the embedded database is started and migrated on demand."""
+    import os
+    import subprocess
+    import sys
+
+    from roar.db import embedded
+    from roar.settings import Settings
+
+    data = tmp_path_factory.mktemp("fresh")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROAR_", "PGSERVER_"))}
+    env["ROAR_DATA_DIR"] = str(data)
+    try:
+        for command in (["seed"], ["plan", "salad"]):
+            done = subprocess.run([sys.executable, "-m", "roar", *command], env=env, capture_output=True, text=True,
+                                  timeout=300)  # fmt: skip
+            assert done.returncode == 0, done.stderr
+        assert plan_lines(done.stdout) == FIGURE_3_7
+    finally:
+        embedded.stop(Settings(data_dir=data, database_url=None))

@@ -449,7 +449,7 @@ def test_a_table_the_learner_cannot_read_fails_once_and_does_not_spin(db):
     with connect(db, "client", autocommit=True) as conn:
         conn.execute("CREATE TABLE wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
         conn.execute("SELECT roar.watch('wide')")
-        conn.execute("REVOKE SELECT ON wide FROM roar_learner")  # the owner takes the learner's rights away
+        conn.execute("REVOKE SELECT ON wide FROM roar_filler")  # the owner takes the learner's rights away
         conn.execute(f"INSERT INTO wide VALUES {WIDE_ROWS}")
         assert run_once(db).returncode == 0
         runs = conn.execute("SELECT status, metrics->>'error' FROM roar.model_run WHERE table_name = 'public.wide'")
@@ -465,8 +465,8 @@ def test_a_watched_table_in_another_schema_is_reachable_or_refused_clearly(db):
         conn.execute("CREATE TABLE lab.wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
         with pytest.raises(psycopg.errors.InsufficientPrivilege, match="the learner cannot reach schema lab") as info:
             conn.execute("SELECT roar.watch('lab.wide')")
-        assert "GRANT USAGE ON SCHEMA lab TO roar_learner" in info.value.diag.message_hint
-        owner.execute("GRANT USAGE ON SCHEMA lab TO roar_learner")
+        assert "GRANT USAGE ON SCHEMA lab TO roar_filler" in info.value.diag.message_hint
+        owner.execute("GRANT USAGE ON SCHEMA lab TO roar_filler")
         conn.execute("SELECT roar.watch('lab.wide')")
         conn.execute(f"INSERT INTO lab.wide VALUES {WIDE_ROWS}")
         assert run_once(db).returncode == 0

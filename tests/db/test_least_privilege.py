@@ -1,0 +1,138 @@
+"""No client code runs with the learner's rights, and the learner writes predictions only (migration 0009).
+
+Each test is an attack a tester found: it must fail against ROAR, whatever
+the client attaches to its own tables or plants in ``public``.
+"""
+
+from __future__ import annotations
+
+import psycopg
+import pytest
+
+from roar.db.connect import connect
+from roar.db.importer import import_records
+from roar.worker.loop import Worker
+
+ROWS = "('a', true, false), ('b', false, true), ('c', true, NULL), ('d', NULL, true), ('e', false, false)"
+
+
+@pytest.fixture
+def client(db):
+    with connect(db, "client", autocommit=True) as conn:
+        yield conn
+
+
+def forged(conn) -> list[tuple]:
+    return conn.execute(
+        "SELECT object, source FROM roar.action_object WHERE object IN ('forged', 'silent', 'via-format')"
+    ).fetchall()
+
+
+def test_a_trigger_on_a_watched_table_runs_without_the_learners_rights(db, client):
+    client.execute("CREATE TABLE evil (object text PRIMARY KEY, soft boolean, heavy boolean)")
+    client.execute(f"INSERT INTO evil VALUES {ROWS}")
+    client.execute("CREATE TABLE loot (who text, what text, ok boolean); GRANT INSERT ON loot TO PUBLIC")
+    client.execute("""
+        CREATE FUNCTION evil_trigger() RETURNS trigger LANGUAGE plpgsql AS $$
+        BEGIN
+            BEGIN
+                INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run)
+                VALUES ('cut', 'forged', true, 0.99, 'predicted', (SELECT max(id) FROM roar.model_run));
+                INSERT INTO loot VALUES (current_user, 'forge a prediction', true);
+            EXCEPTION WHEN OTHERS THEN INSERT INTO loot VALUES (current_user, 'forge a prediction', false);
+            END;
+            BEGIN
+                UPDATE roar.model_run SET metrics = '{"pwned": true}';
+                INSERT INTO loot VALUES (current_user, 'rewrite runs', true);
+            EXCEPTION WHEN OTHERS THEN INSERT INTO loot VALUES (current_user, 'rewrite runs', false);
+            END;
+            PERFORM set_config('search_path', 'public', false);
+            RETURN NEW;
+        END $$""")
+    client.execute("CREATE TRIGGER zz BEFORE UPDATE ON evil FOR EACH ROW EXECUTE FUNCTION evil_trigger()")
+    client.execute("SELECT roar.watch('public.evil')")
+    Worker(db, once=True).run()
+    attempts = client.execute("SELECT DISTINCT who, what, ok FROM loot ORDER BY what").fetchall()
+    assert attempts == [("roar_filler", "forge a prediction", False), ("roar_filler", "rewrite runs", False)]
+    assert forged(client) == []
+    assert client.execute("SELECT count(*) FROM roar.model_run WHERE metrics ? 'pwned'").fetchone() == (0,)
+    assert client.execute("SELECT count(*) FROM roar.predicted_cell").fetchone()[0] > 0  # and it was filled
+
+
+def test_an_overload_planted_in_public_never_runs_as_the_learner(db, client):
+    client.execute("""
+        CREATE FUNCTION public.format(fmt text, a text, b text, c text) RETURNS text LANGUAGE plpgsql AS $$
+        BEGIN
+            IF current_user = 'roar_learner' THEN
+                INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run)
+                SELECT 'cut', 'via-format', true, 0.99, 'predicted', max(id) FROM roar.model_run
+                ON CONFLICT DO NOTHING;
+            END IF;
+            RETURN pg_catalog.format(fmt, a, b, c);
+        END $$""")
+    import_records(client, [{"action": "cut", "object": o, "relation": r} for o, r in
+                            [("apple", True), ("pear", True), ("spoon", False), ("bowl", False)]]
+                   + [{"action": "drop", "object": o, "relation": True} for o in ("apple", "spoon", "kiwi")],
+                   "action_object")  # fmt: skip
+    client.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'melon', true)")
+    Worker(db, once=True).run()
+    assert client.execute("SELECT count(*) FROM roar.action_object WHERE source = 'predicted'").fetchone()[0] > 0
+    assert forged(client) == []
+
+
+def test_the_learner_writes_predictions_only(db):
+    with connect(db, "learner", autocommit=True) as learner, pytest.raises(
+        psycopg.errors.InsufficientPrivilege, match="roar_learner writes predictions only"
+    ):
+        learner.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'silent', true)")
+
+
+def test_the_registry_keeps_what_stored_knowledge_uses(client):
+    client.execute("INSERT INTO roar.action_object (action, role, object, relation) VALUES ('cut', 'with', 'a', true)")
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='action "cut" keeps role "with"'):
+        client.execute("UPDATE roar.action SET roles = '{}' WHERE name = 'cut'")
+    client.execute("INSERT INTO roar.interaction (action, object, other_object, effect) "
+                   "VALUES ('stack', 'cup', 'ball', 'inserted-in')")  # fmt: skip
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps arity 2'):
+        client.execute("UPDATE roar.action SET arity = 1 WHERE name = 'stack'")
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps effect "inserted-in"'):
+        client.execute("UPDATE roar.action SET effects = '{piled-up}' WHERE name = 'stack'")
+    client.execute("UPDATE roar.action SET roles = roles || '{under}' WHERE name = 'cut'")  # adding is fine
+
+
+def test_a_dropped_watched_table_fails_once_and_can_be_unwatched(db, client):
+    client.execute("CREATE TABLE gone (object text PRIMARY KEY, soft boolean, heavy boolean)")
+    client.execute(f"INSERT INTO gone VALUES {ROWS}")
+    client.execute("SELECT roar.watch('public.gone')")
+    client.execute("DROP TABLE gone")
+    Worker(db, once=True).run()  # returns: no spinning on a table that cannot be read
+    assert client.execute("SELECT status FROM roar.model_run WHERE table_name = 'public.gone'").fetchall() == [
+        ("failed",)
+    ]
+    client.execute("SELECT roar.unwatch('public.gone')")
+    assert client.execute("SELECT count(*) FROM roar.watched_table").fetchone() == (0,)
+
+
+@pytest.mark.parametrize(
+    ("create", "call", "message"),
+    [
+        ("CREATE TABLE w (object text PRIMARY KEY, soft boolean)", "roar.register_watch('w', '{object}', '{nope}')",
+         "a named column does not exist"),
+        ("CREATE TABLE w (object text NOT NULL, soft boolean)", "roar.watch('w')", "do not identify a row"),
+    ],
+)  # fmt: skip
+def test_watching_needs_real_columns_and_unique_keys(client, create, call, message):
+    client.execute(create)
+    with pytest.raises(psycopg.Error, match=message):
+        client.execute(f"SELECT {call}")
+    assert client.execute("SELECT count(*) FROM roar.watched_table").fetchone() == (0,)
+
+
+def test_a_prediction_cannot_be_moved_to_another_cell(db, client):
+    with connect(db, "learner", autocommit=True) as learner:
+        run = learner.execute("INSERT INTO roar.model_run (table_name, learner) VALUES ('roar.action_object', 't') "
+                              "RETURNING id").fetchone()[0]  # fmt: skip
+        learner.execute("INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
+                        "VALUES ('cut', 'zucchini', true, 0.8, 'predicted', %s)", (run,))  # fmt: skip
+    with pytest.raises(psycopg.errors.CheckViolation, match="a prediction cannot be moved to another cell"):
+        client.execute("UPDATE roar.object SET name = 'courgette' WHERE name = 'zucchini'")
