@@ -1,32 +1,48 @@
-"""Joint SVM: all labels of a multi-label problem in one max-margin optimisation.
+"""Joint SVM: all labels of a multi-label problem learned as one linear operator, at the cost of one problem.
 
-The primal (the papers' eq. 10–11, typos fixed) learns one linear operator W
-from the input feature space to the output feature space,
+Both losses learn one operator W from the input feature space to the output
+space, with the joint SVM's single regulariser ½‖W‖² (the papers' eq. 10–11,
+typos fixed), labels coded ±1:
 
-    min ½‖W‖² + C Σ_i ξ_i   s.t.  ⟨ψ(y_i), W φ(x_i)⟩ ≥ 1 − ξ_i,  ξ_i ≥ 0,
+* ``loss="hinge"`` — the paper's joint SVM / max-margin regression,
 
-one constraint per *sample* rather than per (sample, label). Its dual is the
-shared max-margin core with Q = K_x ∘ K_ψ (eq. 12, with the ½ the print
-drops): n variables however many labels there are, which is why training
-costs about one binary SVM. Labels are coded ±1, an unknown label (NaN) as 0,
-so it drops out of every inner product: it constrains nothing, exactly as if
-the entry were removed.
+      min ½‖W‖² + C Σ_i ξ_i   s.t.  ⟨ψ(y_i), W φ(x_i)⟩ ≥ 1 − ξ_i,  ξ_i ≥ 0,
 
-Output kernels:
+  one constraint per *sample*. Its dual is the shared max-margin core with
+  Q = K_x ∘ K_ψ (eq. 12, with the ½ the print drops): n variables however
+  many labels. The price is one multiplier α_i per sample shared by every
+  label, W = Σ_i α_i ψ(y_i) φ(x_i)ᵀ: the constraint is met as soon as the
+  *average* margin over the labels is 1, so a label a sample gets wrong costs
+  nothing while the others are right. On the MULAN sets this loses to one
+  SVM per label (see docs/learners.md).
+* ``loss="squared"`` (default) — the same operator fitted by least squares in
+  the output space (the LS-SVM loss on the whole output vector),
 
-* ``linear`` — K_ψ(y, y') = yᵀy' / T: the plain joint SVM, which implicitly
-  learns a linear output kernel (section 3 of the paper);
-* ``odds_ratio`` — yᵀ Q y' / T with Q the label log-odds-ratio matrix (eq.
-  20–23), smoothed and projected onto the PSD cone so that it is a kernel;
-* ``polynomial`` — (yᵀy'/T + 1)^d.
+      min ½‖W‖² + (C/2) Σ_i ‖ψ(y_i) − W φ(x_i) − b‖²,
 
-Decoding: for the linear kernels the operator's output is separable per label,
-f(x) = Q Σ_i α_i y_i K(x_i, x) (Q = I for ``linear``), and label t is on when
-f_t exceeds a per-label threshold chosen on internal cross-validation folds;
-with ``decoding="transfer"`` (and always for ``polynomial``) the neighbour
-label transfer of eq. (15) averages the label vectors of the K training samples
-with the largest weights w_j = Σ_i α_i K(x_i, x) K_ψ(y_i, y_j).
-``predict_proba`` is Platt-scaled per label on the same folds.
+  whose solution W = Yᵀ(K + I/C)⁻¹Φ still comes from one n × n (or d × d)
+  system shared by all labels, but gives every label its own coefficients.
+  One eigendecomposition of the centred Gram matrix serves every C and gives
+  exact leave-one-out predictions in closed form, so the input kernel, its
+  width and C are chosen by leave-one-out on the training data for little
+  more than the cost of one fit. An unknown label (NaN) is left out of the
+  loss by EM: filled with the current prediction and refitted until the fill
+  stops moving, whose fixed point is the least-squares solution on the known
+  entries alone.
+
+Decoding (``loss="squared"``): the regression output estimates 2 P(y=1|x) − 1.
+Micro-F1 is maximised by one threshold shared by all labels on calibrated
+scores (Lipton, Elkan & Narayanaswamy 2014: the optimal threshold is the same
+for every label, half the optimal F1), so one threshold is chosen on the
+leave-one-out predictions, together with whether each sample gets at least
+its best label. Per-label thresholds (``decoding="per_label"``) suit macro-F1
+but overfit labels with few positives. ``predict_proba`` is Platt-scaled per
+label on the leave-one-out predictions.
+
+Decoding (``loss="hinge"``): the decision values f(x) = Q Σ_i α_i y_i K(x_i, x)
+with per-label thresholds on leave-one-out values, or the neighbour label
+transfer of eq. (15), which averages the label vectors of the K training
+samples with the largest weights w_j = Σ_i α_i K(x_i, x) K_ψ(y_i, y_j).
 """
 
 from __future__ import annotations
@@ -34,29 +50,41 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.special import expit
 from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_array, check_is_fitted
 
-from roar.learners.kernels import kernel_matrix
 from roar.learners.mmr import HadamardKernel, solve_dual
 
 ODDS_WEIGHTS = (0.0, 0.5, 1.0)
 # samples the odds-ratio weight is chosen on: three probe fits must cost a fraction of the real one;
 # 500 chose a worse weight on the 150-label benchmark (micro-F1 0.014 vs 0.061) for little time saved
 PROBE_SIZE = 1000
+# C of the squared loss, on a kernel scaled to unit mean (centred) diagonal: half-decades, from a ridge
+# far stronger than the data (every label at its mean) to one that interpolates the training set
+C_GRID = tuple(10.0 ** np.arange(-2.5, 2.01, 0.5))
+# RBF widths as multiples of 1 / (d · var X), scikit-learn's "scale": a factor 4 either side of it
+GAMMA_FACTORS = (0.25, 1.0, 4.0)
+# above this many samples an RBF kernel is approximated by Nyström features on that many landmarks:
+# an exact eigendecomposition costs O(n³), the approximation O(n m²)
+MAX_EXACT = 2000
+# leave-one-out predictions that choose C, the kernel and the threshold are scored on at most this
+# many rows (a random subset, an unbiased estimate of the full criterion), which keeps the choice
+# cheap when there are many labels; the model itself is always fitted on every row
+MAX_SCORED_ROWS = 3000
+EM_TOL = 1e-4
+EM_MAX_ITER = 100
 
 
-def _check_X(X: Any, what: str = "X") -> np.ndarray:
-    A = np.asarray(X, dtype=np.float64)
-    if A.ndim != 2:
-        raise ValueError(f"{what} must be a 2-D array, got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
-        raise ValueError(f"{what} contains NaN or infinity")
-    return A
+def _check_X(X: Any) -> np.ndarray | sp.csr_matrix:
+    """Finite real floats, 2-D, dense or CSR (scikit-learn's own checks and messages)."""
+    return check_array(X, accept_sparse="csr", dtype=np.float64, ensure_min_samples=1)
 
 
 def _check_Y(Y: Any, n: int) -> np.ndarray:
+    if Y is None:
+        raise ValueError("JointSVM requires y to be passed, but the target y is None")
     B = np.asarray(Y, dtype=np.float64)
     if B.ndim == 1:
         B = B[:, None]
@@ -68,50 +96,96 @@ def _check_Y(Y: Any, n: int) -> np.ndarray:
     return B
 
 
+def _gram(A, B) -> np.ndarray:
+    """A Bᵀ as a dense array, for dense or sparse inputs."""
+    G = A @ B.T
+    return G.toarray() if sp.issparse(G) else np.asarray(G)
+
+
+def _row_norms2(A) -> np.ndarray:
+    return np.asarray(A.multiply(A).sum(axis=1)).ravel() if sp.issparse(A) else (A * A).sum(axis=1)
+
+
+def _scale_gamma(X) -> float:
+    """scikit-learn's ``gamma="scale"``, 1 / (d · var X), also for sparse X."""
+    n, d = X.shape
+    if sp.issparse(X):
+        mean = X.sum() / (n * d)
+        var = X.multiply(X).sum() / (n * d) - mean**2
+    else:
+        var = X.var()
+    return 1.0 / (d * var) if var > 0 else 1.0
+
+
 class JointSVM(BaseEstimator):
-    """Multi-label classification with one max-margin dual for all labels.
+    """Multi-label classification with one optimisation for all labels.
 
     Parameters
     ----------
-    C : box bound of the dual.
-    kernel : input kernel: "rbf", "linear", "polynomial" or "precomputed" (X is then K(X, X_train)).
-    gamma, degree, coef0 : input kernel parameters (gamma=None: 1 / (d · var(X)), scikit-learn's "scale").
-    output_kernel : "linear", "odds_ratio" or "polynomial".
+    loss : "squared" (default: the least-squares joint SVM, every label its own coefficients
+        from one shared system) or "hinge" (the paper's joint SVM, one multiplier per sample).
+    kernel : input kernel: "auto", "rbf", "linear", "polynomial" or "precomputed" (X is then
+        K(X, X_train)). "auto" with the squared loss: linear for sparse X (bag-of-words and
+        indicator data, where the linear kernel is the standard choice and an RBF would densify
+        them), linear or RBF chosen by leave-one-out for dense X; with the hinge loss: RBF.
+    C : regularisation (larger fits the training data more closely), or "auto": chosen by
+        leave-one-out from ``C_GRID`` with the squared loss; the paper's C = 1 with the hinge.
+    gamma : RBF width, or "auto" (squared loss: chosen by leave-one-out among ``GAMMA_FACTORS``
+        times "scale"; hinge: "scale") or "scale" (1 / (d · var X)).
+    degree, coef0 : polynomial kernel parameters.
+    output_kernel : hinge only: "linear", "odds_ratio" or "polynomial". The squared loss uses
+        the linear output kernel, which its operator learns implicitly (section 4.1 of the paper).
     output_degree : degree of the polynomial output kernel.
-    odds_weight : weight of the (max-normalised) log odds ratios next to the identity
-        in the odds-ratio kernel's Q (0 is the plain joint SVM), or "auto": chosen
-        from 0, 0.5 and 1 by leave-one-out label transfer.
-    center_outputs : centre each label's ±1 code by its training mean, so rare and frequent
-        labels weigh alike in the output kernel.
-    bias : constant added to the input kernel (a regularised bias).
-    decoding : "threshold" (per-label thresholds) or "transfer" (eq. 15 neighbour label transfer).
+    odds_weight : hinge, odds-ratio output kernel: weight of the (max-normalised) log odds
+        ratios next to the identity (0 is the plain joint SVM), or "auto": chosen from 0, 0.5
+        and 1 by leave-one-out label transfer.
+    center_outputs : hinge: centre each label's ±1 code by its training mean, so rare and
+        frequent labels weigh alike in the output kernel.
+    bias : hinge: constant added to the input kernel (a regularised bias).
+    decoding : "auto" (squared: "shared"; hinge: "transfer"), "shared" (squared: one threshold
+        for all labels, and at least one label per sample when that helps, both chosen on
+        leave-one-out predictions), "per_label" (each label's F1-optimal threshold on held-out
+        values) or "transfer" (hinge: eq. 15 neighbour label transfer).
     n_neighbors : K of eq. (15).
-    cv : None (default): choose thresholds and calibrate ``predict_proba`` on
-        leave-one-out decision values (the standard SVM approximation, free);
-        an integer: on that many refitted folds.
+    cv : hinge: None (default): thresholds and calibration on leave-one-out decision values
+        (the standard SVM approximation, free); an integer: on that many refitted folds.
+    tol, max_sweeps : hinge: stopping rule of the dual solver.
+    random_state : seeds the solver's coordinate order and the subsets used for model choice.
+
+    Attributes
+    ----------
+    n_features_in_ : number of input columns seen in ``fit``.
+    n_labels_ : number of labels T.
+    kernel_, gamma_, C_ : the input kernel, RBF width and C in use (chosen or given).
+    cv_scores_ : squared loss: leave-one-out micro-F1 of every (kernel, gamma, C) tried.
+    thresholds_ : per-label decision thresholds on ``decision_function``.
+    at_least_one_ : whether every sample is given at least its highest-scoring label.
+    alpha_ : hinge: the dual solution.
     """
 
     def __init__(
         self,
-        C: float = 1.0,
-        kernel: str = "rbf",
-        gamma: float | None = None,
+        loss: str = "squared",
+        kernel: str = "auto",
+        C: float | str = "auto",
+        gamma: float | str = "auto",
         degree: int = 2,
         coef0: float = 1.0,
-        output_kernel: str = "odds_ratio",
+        output_kernel: str = "linear",
         output_degree: int = 2,
         odds_weight: float | str = "auto",
         center_outputs: bool = True,
         bias: float = 1.0,
-        decoding: str = "transfer",
+        decoding: str = "auto",
         n_neighbors: int = 10,
         cv: int | None = None,
         tol: float = 1e-2,
         max_sweeps: int = 500,
         random_state: int | None = None,
     ) -> None:
-        self.C = C
+        self.loss = loss
         self.kernel = kernel
+        self.C = C
         self.gamma = gamma
         self.degree = degree
         self.coef0 = coef0
@@ -127,21 +201,182 @@ class JointSVM(BaseEstimator):
         self.max_sweeps = max_sweeps
         self.random_state = random_state
 
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.sparse = True
+        tags.target_tags.required = True
+        tags.target_tags.multi_output = True
+        return tags
+
     # ------------------------------------------------------------------ fit
     def fit(self, X: Any, Y: Any) -> JointSVM:
-        """Learn from inputs X (n, d) — or a precomputed (n, n) kernel — and labels Y (n, T) of 0/1/NaN."""
+        """Learn from X (n, d), dense or sparse, or a precomputed (n, n) kernel, and labels Y (n, T) of 0/1/NaN."""
         self._check_params()
         X = _check_X(X)
-        if len(X) == 0:
-            raise ValueError("cannot fit on zero samples")
-        Y = _check_Y(Y, len(X))
+        Y = _check_Y(Y, X.shape[0])
         if self.kernel == "precomputed" and X.shape[0] != X.shape[1]:
             raise ValueError("a precomputed kernel must be square (n, n) at fit time")
         self.n_features_in_ = X.shape[1]
         self.n_labels_ = Y.shape[1]
         self.X_fit_ = X
-        self.gamma_ = self._gamma(X)
-        K = self._input_kernel(X, X)
+        counts = (~np.isnan(Y)).sum(axis=0)
+        # a label never observed gets 0.5; one never seen positive, 0
+        self._prior = np.divide(np.nansum(Y, axis=0), counts, out=np.full(Y.shape[1], 0.5), where=counts > 0)
+        if self.loss == "squared":
+            self._fit_squared(X, Y)
+        else:
+            self._fit_hinge(X, Y)
+        return self
+
+    def _check_params(self) -> None:
+        if self.loss not in ("squared", "hinge"):
+            raise ValueError("loss must be 'squared' or 'hinge'")
+        if not (self.C == "auto" or (isinstance(self.C, int | float) and self.C > 0)):
+            raise ValueError("C must be positive or 'auto'")
+        if self.kernel not in ("auto", "rbf", "linear", "polynomial", "precomputed"):
+            raise ValueError("kernel must be 'auto', 'rbf', 'linear', 'polynomial' or 'precomputed'")
+        if not (self.gamma in ("auto", "scale") or (isinstance(self.gamma, int | float) and self.gamma > 0)):
+            raise ValueError("gamma must be positive, 'auto' or 'scale'")
+        if self.output_kernel not in ("linear", "odds_ratio", "polynomial"):
+            raise ValueError("output_kernel must be 'linear', 'odds_ratio' or 'polynomial'")
+        if self.loss == "squared" and self.output_kernel != "linear":
+            raise ValueError("the squared loss uses the linear output kernel")
+        allowed = ("auto", "shared", "per_label") if self.loss == "squared" else ("auto", "per_label", "transfer")
+        if self.decoding not in allowed:
+            raise ValueError(f"decoding must be one of {allowed} with loss='{self.loss}'")
+        if self.bias < 0:
+            raise ValueError("bias must be non-negative")
+
+    # ------------------------------------------------------------ squared loss
+    def _fit_squared(self, X, Y: np.ndarray) -> None:
+        """Choose (kernel, gamma, C) by exact leave-one-out, then the threshold and calibration on it."""
+        rng = np.random.default_rng(self.random_state)
+        n = X.shape[0]
+        scored = np.sort(rng.permutation(n)[:MAX_SCORED_ROWS])
+        shared = self.decoding in ("auto", "shared")
+        grid = C_GRID if self.C == "auto" else (float(self.C),)
+        Ys = Y[scored]
+        truth, known = Ys == 1, None if not np.isnan(Ys).any() else ~np.isnan(Ys)
+        best, self.cv_scores_ = None, {}
+        for kernel, gamma in self._candidate_kernels(X):
+            self.kernel_, self.gamma_ = kernel, gamma
+            basis, landmarks = self._basis(X, rng)
+            for C, fit in zip(grid, _ridge_path(basis, Y, [1.0 / C for C in grid], scored), strict=True):
+                if shared:
+                    f1 = _best_shared_threshold(fit.loo, truth, known)[1]
+                else:
+                    f1 = _micro_f1(fit.loo, Ys, _per_label_thresholds(fit.loo, Ys))
+                self.cv_scores_[(kernel, gamma, C)] = f1
+                if best is None or f1 > best[0] + 1e-9:  # ties: the smaller C, the simpler kernel (tried first)
+                    best = (f1, kernel, gamma, C, basis, landmarks, fit)
+        _, self.kernel_, self.gamma_, self.C_, basis, (self.landmarks_, self.nystrom_), fit = best
+        self._store_coefficients(basis, fit)
+        self._fit_squared_decoding(fit.loo, Ys, shared)
+
+    def _candidate_kernels(self, X) -> list[tuple[str, float | None]]:
+        if self.kernel != "auto":
+            kernel = self.kernel
+        elif sp.issparse(X):
+            kernel = "linear"
+        else:
+            kernel = "both"
+        gammas: list[float | None] = [None]
+        if kernel in ("rbf", "both"):
+            scale = _scale_gamma(X)
+            if isinstance(self.gamma, int | float):
+                gammas = [float(self.gamma)]
+            elif self.gamma == "scale":
+                gammas = [scale]
+            else:
+                gammas = [scale * f for f in GAMMA_FACTORS]
+        if kernel == "both":
+            return [("linear", None)] + [("rbf", g) for g in gammas]
+        return [(kernel, g) for g in (gammas if kernel == "rbf" else [None])]
+
+    def _features(self, X):
+        """Explicit features for the linear kernel and for Nyström-approximated RBF; None when kernel-only."""
+        if self.kernel_ == "linear":
+            return X
+        if self.kernel_ == "rbf" and self.landmarks_ is not None:
+            return self._kernel(X, self.landmarks_) @ self.nystrom_
+        return None
+
+    def _kernel(self, A, B) -> np.ndarray:
+        if self.kernel_ == "precomputed":
+            return np.asarray(A.toarray() if sp.issparse(A) else A)
+        if self.kernel_ == "linear":
+            return _gram(A, B)
+        if self.kernel_ == "polynomial":
+            return (_gram(A, B) / A.shape[1] + self.coef0) ** self.degree
+        K = _gram(A, B)
+        K *= 2.0
+        K -= _row_norms2(A)[:, None]
+        K -= _row_norms2(B)[None, :]
+        np.minimum(K, 0.0, out=K)
+        K *= self.gamma_
+        return np.exp(K, out=K)
+
+    def _basis(self, X, rng: np.random.Generator) -> tuple[_Basis, tuple[Any, np.ndarray | None]]:
+        """The centred training inputs in the eigenbasis of their Gram matrix, and the Nyström landmarks if any.
+
+        The primal form (features × features) is used when there are fewer
+        features than samples, the dual (samples × samples) otherwise, so the
+        eigendecomposition is of the smaller matrix.
+        """
+        n = X.shape[0]
+        self.landmarks_ = self.nystrom_ = None
+        if self.kernel_ == "rbf" and n > MAX_EXACT:
+            self.landmarks_ = X[np.sort(rng.permutation(n)[:MAX_EXACT])]
+            values, vectors = np.linalg.eigh(self._kernel(self.landmarks_, self.landmarks_))
+            keep = values > 1e-10 * values.max()
+            self.nystrom_ = vectors[:, keep] / np.sqrt(values[keep])
+        features = self._features(X)
+        if features is not None and features.shape[1] < n:
+            basis = _primal_basis(features)
+        else:
+            basis = _dual_basis(self._kernel(X, X))
+        return basis, (self.landmarks_, self.nystrom_)
+
+    def _store_coefficients(self, basis: _Basis, fit: _RidgeFit) -> None:
+        """Keep what prediction needs: f(x) = m + (φ(x) − μ) W in the primal, m + k_c(x) A in the dual."""
+        self.label_offsets_ = fit.offsets
+        self.primal_ = basis.primal
+        self.coef_ = basis.projection @ fit.coefficients
+        self.center_ = basis.center
+        self.kernel_col_mean_, self.kernel_mean_ = basis.col_mean, basis.total_mean
+        self.scale_ = basis.scale
+
+    def _fit_squared_decoding(self, loo: np.ndarray, Y: np.ndarray, shared: bool) -> None:
+        T = Y.shape[1]
+        if shared:
+            truth, known = Y == 1, ~np.isnan(Y)
+            plain, f1_plain = _best_shared_threshold(loo, truth, known)
+            forced, f1_forced = _best_shared_threshold(loo, truth, known, at_least_one=True)
+            self.at_least_one_ = f1_forced > f1_plain + 1e-9
+            self.thresholds_ = np.full(T, forced if self.at_least_one_ else plain)
+        else:
+            self.at_least_one_ = False
+            self.thresholds_ = _per_label_thresholds(loo, Y)
+        usable = np.array([len(np.unique(Y[~np.isnan(Y[:, t]), t])) == 2 for t in range(T)], dtype=bool)
+        self.platt_ = _fit_platt(loo, Y, usable)
+
+    def _squared_scores(self, X) -> np.ndarray:
+        features = self._features(X)
+        if self.primal_:
+            Z = features @ self.coef_ if sp.issparse(features) else np.asarray(features) @ self.coef_
+            return Z - self.center_ @ self.coef_ + self.label_offsets_
+        K = self._kernel(X, self.X_fit_)
+        K = K - K.mean(axis=1, keepdims=True) - self.kernel_col_mean_[None, :] + self.kernel_mean_
+        return (K / self.scale_) @ self.coef_ + self.label_offsets_
+
+    # ------------------------------------------------------------ hinge loss
+    def _fit_hinge(self, X, Y: np.ndarray) -> None:
+        self.kernel_ = "rbf" if self.kernel == "auto" else self.kernel
+        self.C_ = 1.0 if self.C == "auto" else float(self.C)
+        self.gamma_ = _scale_gamma(X) if self.gamma in ("auto", "scale") else float(self.gamma)
+        self.at_least_one_ = False
+        self._transfer_decoding = self.decoding in ("auto", "transfer") or self.output_kernel == "polynomial"
+        K = self._kernel(X, X)
         self.Y_fit_ = Y
         codes, self.label_means_ = self._codes(Y)
         self.odds_weight_ = self._choose_odds_weight(K, codes, Y)
@@ -150,33 +385,7 @@ class JointSVM(BaseEstimator):
         solution = self._solve(K, Kpsi)
         self.alpha_, self.solution_, self.codes_ = solution.alpha, solution, codes
         self.n_sweeps_ = solution.sweeps
-        self._fit_decoding(K, Kpsi, codes, Y)
-        return self
-
-    def _check_params(self) -> None:
-        if not self.C > 0:
-            raise ValueError("C must be positive")
-        if self.kernel not in ("rbf", "linear", "polynomial", "precomputed"):
-            raise ValueError("kernel must be 'rbf', 'linear', 'polynomial' or 'precomputed'")
-        if self.output_kernel not in ("linear", "odds_ratio", "polynomial"):
-            raise ValueError("output_kernel must be 'linear', 'odds_ratio' or 'polynomial'")
-        if self.decoding not in ("threshold", "transfer"):
-            raise ValueError("decoding must be 'threshold' or 'transfer'")
-        if self.bias < 0:
-            raise ValueError("bias must be non-negative")
-
-    def _gamma(self, X: np.ndarray) -> float | None:
-        if self.kernel != "rbf":
-            return self.gamma
-        if self.gamma is not None:
-            return float(self.gamma)
-        var = X.var()
-        return 1.0 / (X.shape[1] * var) if var > 0 else 1.0
-
-    def _input_kernel(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        if self.kernel == "precomputed":
-            return A
-        return kernel_matrix(A, B, kind=self.kernel, gamma=self.gamma_, degree=self.degree, coef0=self.coef0)  # type: ignore[arg-type]
+        self._fit_hinge_decoding(K, Kpsi, codes, Y)
 
     def _codes(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """±1 codes, 0 where unknown, optionally centred per label over the known entries."""
@@ -267,7 +476,7 @@ class JointSVM(BaseEstimator):
         return solve_dual(
             kernel,
             q=1.0,
-            C=self.C,
+            C=self.C_,
             alpha0=alpha0,
             tol=self.tol,
             max_sweeps=self.max_sweeps,
@@ -276,7 +485,7 @@ class JointSVM(BaseEstimator):
 
     def _raw_scores(self, Kx: np.ndarray, alpha: np.ndarray, codes: np.ndarray, Kpsi_train: np.ndarray, Y: np.ndarray):
         """Per-label decision values for inputs with kernel rows Kx (m, n_train)."""
-        if self.decoding == "transfer" or self.output_kernel == "polynomial":
+        if self._transfer_decoding:
             return self._transfer(Kx, alpha, codes, Kpsi_train, Y)
         weighted = alpha[:, None] * codes
         f = Kx @ weighted + self.bias * weighted.sum(axis=0)  # Σ_i α_i y_i (K(x_i, x) + bias)
@@ -322,7 +531,7 @@ class JointSVM(BaseEstimator):
             oof[test] = self._raw_scores(K[np.ix_(test, train)], sol.alpha, codes[train], sub_psi, Y[train])
         return oof
 
-    def _fit_decoding(self, K: np.ndarray, Kpsi: np.ndarray, codes: np.ndarray, Y: np.ndarray) -> None:
+    def _fit_hinge_decoding(self, K: np.ndarray, Kpsi: np.ndarray, codes: np.ndarray, Y: np.ndarray) -> None:
         """Choose per-label thresholds and the probability calibration.
 
         Label transfer outputs a weighted label frequency of the nearest
@@ -332,9 +541,8 @@ class JointSVM(BaseEstimator):
         label's F1-optimal threshold and Platt scaling on held-out scores.
         """
         T = Y.shape[1]
-        transfer = self.decoding == "transfer" or self.output_kernel == "polynomial"
+        transfer = self._transfer_decoding
         self.thresholds_ = np.full(T, 0.5 if transfer else 0.0)
-        self._prior = np.nan_to_num(np.nanmean(Y, axis=0), nan=0.5)  # labels never seen both ways
         if transfer and self.cv is None:
             self.platt_ = None
             return
@@ -348,22 +556,33 @@ class JointSVM(BaseEstimator):
                     self.thresholds_[t] = _best_f1_threshold(oof[known, t], Y[known, t])
         self.platt_ = _fit_platt(oof, Y, usable)
 
-    # ------------------------------------------------------------------ predict
-    def decision_function(self, X: Any) -> np.ndarray:
-        check_is_fitted(self, "alpha_")
-        X = _check_X(X)
-        expected = self.X_fit_.shape[0] if self.kernel == "precomputed" else self.n_features_in_
-        if X.shape[1] != expected:
-            raise ValueError(f"X has {X.shape[1]} columns, expected {expected}")
-        Kx = self._input_kernel(X, self.X_fit_)
+    def _hinge_scores(self, X) -> np.ndarray:
+        Kx = self._kernel(X, self.X_fit_)
         # only the polynomial output kernel needs K_ψ itself; the linear ones use its factors
         Kpsi = self._output_kernel(self.codes_, self.codes_) if self.output_kernel == "polynomial" else None
         return self._raw_scores(Kx, self.alpha_, self.codes_, Kpsi, self.Y_fit_)
 
+    # ------------------------------------------------------------------ predict
+    def decision_function(self, X: Any) -> np.ndarray:
+        """Per-label scores (n, T): label t is predicted where the score exceeds ``thresholds_[t]``."""
+        check_is_fitted(self, "thresholds_")
+        X = _check_X(X)
+        expected = self.X_fit_.shape[0] if self.kernel_ == "precomputed" else self.n_features_in_
+        if X.shape[1] != expected:
+            raise ValueError(f"X has {X.shape[1]} columns, expected {expected}")
+        return self._squared_scores(X) if self.loss == "squared" else self._hinge_scores(X)
+
     def predict(self, X: Any) -> np.ndarray:
-        return (self.decision_function(X) > self.thresholds_).astype(int)
+        """0/1 labels (n, T)."""
+        scores = self.decision_function(X)
+        predicted = scores > self.thresholds_
+        if self.at_least_one_:
+            empty = np.flatnonzero(~predicted.any(axis=1))
+            predicted[empty, np.argmax(scores[empty] - self.thresholds_, axis=1)] = True
+        return predicted.astype(int)
 
     def predict_proba(self, X: Any) -> np.ndarray:
+        """P(label t = 1 | x), (n, T): Platt-scaled held-out scores, or the label-transfer frequency."""
         scores = self.decision_function(X)
         if self.platt_ is None:  # label transfer: a weighted label frequency already
             return np.clip(scores, 0.0, 1.0)
@@ -372,33 +591,214 @@ class JointSVM(BaseEstimator):
         return np.where(usable, proba, self._prior)
 
 
+# ---------------------------------------------------------------- least squares in an eigenbasis
+class _Basis:
+    """Centred training inputs Z = Φ_c V in the eigenbasis of their Gram matrix (ZᵀZ = diag(s)).
+
+    ``primal``: Φ has fewer columns than rows, V are the eigenvectors of Φ_cᵀΦ_c
+    and a new input maps to (φ(x) − μ) V / scale; ``projection`` = V / scale.
+    Dual: the centred kernel K_c = U S Uᵀ, Z = U S^½, a new input maps to
+    k_c(x) U S^-½ / scale; ``projection`` = U S^-½ (applied to k_c / scale).
+    """
+
+    def __init__(self, Z, s, primal, projection, scale, center=None, col_mean=None, total_mean=0.0):
+        self.Z, self.s, self.primal, self.projection, self.scale = Z, s, primal, projection, scale
+        self.center, self.col_mean, self.total_mean = center, col_mean, total_mean
+
+
+def _primal_basis(features) -> _Basis:
+    n = features.shape[0]
+    mu = np.asarray(features.mean(axis=0)).ravel()
+    G = _gram(features.T, features.T) - n * np.outer(mu, mu)  # centred Φᵀ Φ without densifying Φ
+    scale = max(np.trace(G) / n, 1e-12)  # mean squared distance to the centroid → unit mean diagonal
+    s, V = np.linalg.eigh(G / scale)
+    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
+    V = V[:, keep] / np.sqrt(scale)
+    Z = (features @ V if sp.issparse(features) else np.asarray(features) @ V) - mu @ V
+    return _Basis(Z, s[keep], True, V, 1.0, center=mu)
+
+
+def _dual_basis(K: np.ndarray) -> _Basis:
+    col_mean = K.mean(axis=0)
+    total = K.mean()
+    Kc = K - col_mean[None, :] - col_mean[:, None] + total
+    scale = max(np.trace(Kc) / len(K), 1e-12)
+    s, U = np.linalg.eigh(Kc / scale)
+    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
+    s, U = s[keep], U[:, keep]
+    return _Basis(U * np.sqrt(s), s, False, U / np.sqrt(s), scale, col_mean=col_mean, total_mean=total)
+
+
+class _RidgeFit:
+    """Coefficients in the eigenbasis, label offsets, and leave-one-out predictions on the scored rows."""
+
+    def __init__(self, coefficients: np.ndarray, offsets: np.ndarray, loo: np.ndarray) -> None:
+        self.coefficients, self.offsets, self.loo = coefficients, offsets, loo
+
+
+def _ridge_path(basis: _Basis, Y: np.ndarray, lams: list[float], scored: np.ndarray):
+    """Multi-output ridge on ±1 codes with an unpenalised offset per label, for each ridge λ in turn.
+
+    With Z centred, the fitted values are m + Z D Zᵀ (y − m) with D = (S + λ)⁻¹
+    and the hat matrix H = 11ᵀ/n + Z D Zᵀ, so the exact leave-one-out
+    prediction is y_i − (y_i − ŷ_i) / (1 − H_ii). Zᵀ(y − m) does not depend
+    on λ and is computed once; with unknown labels it changes with the EM fill.
+    """
+    known = ~np.isnan(Y)
+    codes = np.where(known, 2.0 * np.nan_to_num(Y) - 1.0, 0.0)
+    Z, n = basis.Z, len(basis.Z)
+    Zs = Z[scored]
+    Zs2 = Zs * Zs
+    Zs32 = Zs.astype(np.float32)  # only ranks and thresholds depend on these predictions
+    complete = bool(known.all())
+    if complete:
+        offsets = codes.mean(axis=0)
+        projected = Z.T @ (codes - offsets)
+    for lam in lams:
+        D = 1.0 / (basis.s + lam)
+        if complete:
+            coefficients, filled = D[:, None] * projected, codes
+        else:
+            coefficients, offsets, filled = _em_fit(Z, D, codes, known)
+        inflation = (1.0 / (1.0 - np.minimum(1.0 / n + Zs2 @ D, 1.0 - 1e-9))).astype(np.float32)
+        target = filled[scored].astype(np.float32)
+        residual = target - offsets.astype(np.float32) - Zs32 @ coefficients.astype(np.float32)
+        loo = target - residual * inflation[:, None]
+        if not complete:
+            loo[~known[scored]] = np.nan
+        yield _RidgeFit(coefficients, offsets, loo)
+
+
+def _em_fit(Z: np.ndarray, D: np.ndarray, codes: np.ndarray, known: np.ndarray):
+    """Least squares on the known codes only: fill the unknown with the fit and refit until the fill settles.
+
+    Each step minimises a majoriser of the masked loss (EM for a Gaussian
+    model with missing responses), so the iteration converges to the fit on
+    the known entries alone; started from the label means.
+    """
+    counts = np.maximum(known.sum(axis=0), 1)
+    filled = np.where(known, codes, codes.sum(axis=0) / counts)
+    for _ in range(EM_MAX_ITER):
+        offsets = filled.mean(axis=0)
+        coefficients = D[:, None] * (Z.T @ (filled - offsets))
+        fitted = offsets + Z @ coefficients
+        change = np.abs(fitted - filled)[~known].max(initial=0.0)
+        filled = np.where(known, codes, fitted)
+        if change < EM_TOL:
+            break
+    offsets = filled.mean(axis=0)
+    return D[:, None] * (Z.T @ (filled - offsets)), offsets, filled
+
+
+# ---------------------------------------------------------------- thresholds and calibration
+def _best_shared_threshold(
+    scores: np.ndarray, truth: np.ndarray, known: np.ndarray | None = None, at_least_one: bool = False
+) -> tuple[float, float]:
+    """The one threshold for every label that maximises micro-F1 of ``scores > threshold``, and that F1.
+
+    With ``at_least_one`` a sample left without a label gets its best one
+    (entries not ``known`` count neither way; None: all are). Every candidate
+    threshold is scored at once from the sorted scores. Only the highest
+    scores need sorting: a threshold that predicts m entries has
+    F1 = 2 tp / (m + P) ≤ 2P / (m + P), so once the best F1 among the top m
+    beats that bound, no lower threshold can win (all are sorted otherwise).
+    """
+    if known is None:
+        s_all, y_all = scores.ravel(), truth.ravel()
+    else:
+        known = known & np.isfinite(scores)
+        s_all, y_all = scores[known], truth[known]
+    N, P = len(s_all), int(y_all.sum())
+    if N == 0:
+        return 0.0, 0.0
+    forced = _row_best(scores, truth, np.ones(truth.shape, bool) if known is None else known) if at_least_one else None
+    top = 8 * P + 20 if 8 * P + 20 < N else N
+    while True:
+        take = np.argpartition(-s_all, top)[: top + 1] if top < N else np.arange(N)
+        order = take[np.argsort(-s_all[take])]
+        s, y = s_all[order].astype(np.float64), y_all[order]  # a float32 midpoint can round onto a score
+        cuts = np.append((s[:-1] + s[1:]) / 2, s[-1] - 1.0)[:top]
+        tp = np.cumsum(y)[:top]
+        predicted = np.arange(1, top + 1)
+        if forced is not None:
+            sorted_best, forced_known, forced_true = forced
+            # a cut c leaves the rows whose best score is ≤ c empty: each gets its best label
+            empty = np.searchsorted(sorted_best, cuts, side="right")
+            tp = tp + forced_true[empty]
+            predicted = predicted + forced_known[empty]
+        f1 = 2 * tp / (predicted + P)
+        f1[:-1][s[1 : len(f1)] == s[: len(f1) - 1]] = -1.0  # a cut between tied scores splits nothing
+        best = int(np.argmax(f1))
+        if top == N or f1[best] >= 2 * P / (top + P):
+            return float(cuts[best]), float(f1[best])
+        top = N
+
+
+def _row_best(scores: np.ndarray, truth: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each row's best score, sorted, and running counts of rows whose best label is known and true.
+
+    A row is empty when even its best score is under the threshold; its
+    forced label counts as a prediction only where that label is known.
+    """
+    masked = np.where(np.isfinite(scores), scores, -np.inf)
+    best = masked.argmax(axis=1)
+    rows = np.arange(len(scores))
+    row_best = masked[rows, best].astype(np.float64)
+    usable = np.isfinite(row_best)
+    order = np.argsort(row_best[usable])
+    counted = known[rows, best][usable][order]
+    correct = truth[rows, best][usable][order]
+    return row_best[usable][order], np.concatenate([[0], np.cumsum(counted)]), np.concatenate([[0], np.cumsum(correct)])
+
+
+def _per_label_thresholds(scores: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Each label's F1-optimal threshold; +inf for a label never seen positive."""
+    thresholds = np.full(Y.shape[1], np.inf)
+    for t in range(Y.shape[1]):
+        known = ~np.isnan(Y[:, t]) & np.isfinite(scores[:, t])
+        if Y[known, t].sum() > 0:
+            thresholds[t] = _best_f1_threshold(scores[known, t], Y[known, t])
+    return thresholds
+
+
+def _micro_f1(scores: np.ndarray, Y: np.ndarray, thresholds: np.ndarray) -> float:
+    known = ~np.isnan(Y) & np.isfinite(scores)
+    predicted = (scores > thresholds) & known
+    truth = (np.nan_to_num(Y) > 0.5) & known
+    return float(2 * (predicted & truth).sum() / max(predicted.sum() + truth.sum(), 1))
+
+
 def _fit_platt(scores: np.ndarray, Y: np.ndarray, usable: np.ndarray, iterations: int = 25):
-    """Per-label Platt scaling P(y=1 | s) = σ(a s + b), all labels at once by Newton's method.
+    """Per-label Platt scaling P(y=1 | s) = σ(a s + b), all usable labels at once by Newton's method.
 
     A light L2 penalty on a keeps separable labels finite. Entries with an
-    unknown label or no held-out score are ignored.
+    unknown label or no held-out score are ignored; labels not ``usable``
+    (never seen both ways) keep a = 1, b = 0 and are answered by the prior.
     """
-    mask = ~np.isnan(Y) & np.isfinite(scores) & usable[None, :]
-    s = np.where(mask, scores, 0.0)
-    y = np.where(mask, np.nan_to_num(Y), 0.0)
-    w = mask.astype(np.float64)
     a = np.ones(Y.shape[1])
     b = np.zeros(Y.shape[1])
+    cols = np.flatnonzero(usable)
+    mask = ~np.isnan(Y[:, cols]) & np.isfinite(scores[:, cols])
+    s = np.where(mask, scores[:, cols], 0.0)
+    y = np.where(mask, Y[:, cols] == 1, 0.0)
+    w = mask.astype(np.float64)
+    ac, bc = a[cols], b[cols]
     ridge = 1e-3
     for _ in range(iterations):
-        p = expit(a * s + b)
+        p = expit(ac * s + bc)
         r = w * (p - y)
         h = w * p * (1 - p)
-        ga, gb = (r * s).sum(0) + ridge * a, r.sum(0)
+        ga, gb = (r * s).sum(0) + ridge * ac, r.sum(0)
         haa, hab, hbb = (h * s * s).sum(0) + ridge, (h * s).sum(0), h.sum(0) + 1e-12
         det = haa * hbb - hab * hab
         det = np.where(np.abs(det) > 1e-12, det, 1e-12)
         step_a = (hbb * ga - hab * gb) / det
         step_b = (haa * gb - hab * ga) / det
-        a -= step_a
-        b -= step_b
+        ac -= step_a
+        bc -= step_b
         if max(np.abs(step_a).max(initial=0.0), np.abs(step_b).max(initial=0.0)) < 1e-6:
             break
+    a[cols], b[cols] = ac, bc
     return a, b, usable
 
 
