@@ -242,12 +242,12 @@ def test_large_rbf_problems_use_landmarks(monkeypatch):
 
     monkeypatch.setattr(joint_svm, "MAX_EXACT", 80)
     X, Y = make_multilabel_classification(n_samples=200, n_features=5, n_classes=3, random_state=6)
-    model = JointSVM(kernel="rbf", gamma=0.1, C=1.0).fit(X[:150], Y[:150])
+    model = JointSVM(kernel="rbf", gamma=0.01, C=1.0, random_state=0).fit(X[:150], Y[:150])
     assert model.landmarks_.shape == (80, 5)
-    exact = JointSVM(kernel="rbf", gamma=0.1, C=1.0)
+    exact = JointSVM(kernel="rbf", gamma=0.01, C=1.0)
     monkeypatch.setattr(joint_svm, "MAX_EXACT", 2000)
     exact.fit(X[:150], Y[:150])
-    assert np.corrcoef(model.decision_function(X[150:]).ravel(), exact.decision_function(X[150:]).ravel())[0, 1] > 0.95
+    assert np.corrcoef(model.decision_function(X[150:]).ravel(), exact.decision_function(X[150:]).ravel())[0, 1] > 0.99
 
 
 # ---------------------------------------------------------------- estimator contract
