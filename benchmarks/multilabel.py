@@ -1,106 +1,230 @@
-"""Joint SVM against one-vs-rest SVMs, and KGHA against standard imputers.
+"""Joint SVM against one-vs-rest SVMs on the MULAN benchmarks, and KGHA against standard imputers.
 
     python -m benchmarks.multilabel [--record] [--quick]
 
-Prints training/prediction time, micro-F1, macro-F1 and Hamming loss on the
-MULAN emotions train/test split (read from ../shared/data, never copied) and
-on a synthetic 150-label problem, training time against the number of labels,
-and KGHA's filled-cell accuracy / RMSE on planted latent-class tables with 10,
-20 and 40 % of the cells missing. ``--record`` writes docs/benchmarks.md.
+Every method runs in the same process on the MULAN train/test splits (read
+from ../shared/data/multilabel, never copied), on the same features:
+standardised on the training split (``StandardScaler``; ``with_mean=False``
+for the sparse sets, which centring would densify). Prints, per data set,
+training and prediction time, micro-, macro- and example-based F1 and Hamming
+loss; the Corel5k speed-up beside the paper's Table 4; training time against
+the number of labels; KGHA's filled-cell accuracy / RMSE on planted
+latent-class tables; and the worker's wide-table model choice.
+``--record`` writes docs/benchmarks.md; ``--quick`` skips the slowest
+baselines (OvR SVC on tmc2007 and in the label scaling) and uses fewer seeds.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 from sklearn.datasets import make_multilabel_classification
 from sklearn.experimental import enable_iterative_imputer  # noqa: F401  (registers IterativeImputer)
 from sklearn.impute import IterativeImputer, KNNImputer, SimpleImputer
-from sklearn.metrics import f1_score, hamming_loss
+from sklearn.metrics import f1_score, hamming_loss, precision_score, recall_score
 from sklearn.multiclass import OneVsRestClassifier
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC, LinearSVC
 
 from benchmarks.common import REPO, mean_std, record, stamp, table
 from roar.learners import KGHA, JointSVM
-from roar.learners.datasets import load_mulan, make_latent_class_table
+from roar.learners.arff import load_mulan
+from roar.learners.datasets import make_latent_class_table
 
-EMOTIONS = REPO.parent / "shared" / "data" / "multilabel" / "emotions"
+DATA = REPO.parent / "shared" / "data" / "multilabel"
+# name: (ARFF pattern for the split, XML label file, attributes that are not features)
+DATASETS = {
+    "emotions": ("emotions/emotions-{}.arff", "emotions/emotions.xml", ()),
+    "birds": ("birds/birds-{}.arff", "birds/birds.xml", ()),
+    # the protein accession number identifies the row; the data's README counts 1,185 features without it
+    "genbase": ("genbase/genbase-{}.arff", "genbase/genbase.xml", ("protein",)),
+    "medical": ("medical/medical-{}.arff", "medical/medical.xml", ()),
+    "enron": ("enron/enron-{}.arff", "enron/enron.xml", ()),
+    "tmc2007": ("tmc2007/tmc2007-500-{}.arff", "tmc2007/tmc2007-500.xml", ()),
+    "corel5k": ("corel5k/Corel5k-{}-sparse.arff", "corel5k/Corel5k.xml", ()),
+}
+JOINT, HINGE, SVC_RBF, LINEAR = "JointSVM", "JointSVM (hinge, issue 4 default)", "OvR SVC(RBF)", "OvR LinearSVC"
+# the hinge dual keeps the dense n × n kernel: 3.7 GB (plus a float32 copy) at tmc2007's 21,519 samples
+HINGE_MAX_SAMPLES = 10_000
+# Table 4 of the Joint SVM paper (seed document): Corel5k with 260 tags and its own image features
+PAPER_COREL5K = [
+    ("independent SVMs (Gaussian)", 6285.11, 117.20, 15.3, 22.1, 18.1),
+    ("independent SVMs (polynomial, degree 2)", 4612.23, 147.9, 15.1, 29.7, 20.0),
+    ("Joint SVM (Gaussian)", 80.68, 6.92, 40.8, 37.1, 38.9),
+    ("Joint SVM (polynomial, degree 2)", 76.48, 9.11, 48.5, 38.0, 42.6),
+]
 
 
 def models(seed: int = 0):
     return {
-        "JointSVM": lambda: JointSVM(random_state=seed),
-        "JointSVM (linear output kernel)": lambda: JointSVM(output_kernel="linear", random_state=seed),
-        "OvR SVC(RBF)": lambda: OneVsRestClassifier(SVC(kernel="rbf")),
-        "OvR LinearSVC": lambda: OneVsRestClassifier(LinearSVC()),
+        JOINT: lambda: JointSVM(random_state=seed),
+        HINGE: lambda: JointSVM(loss="hinge", output_kernel="odds_ratio", decoding="transfer", random_state=seed),
+        SVC_RBF: lambda: OneVsRestClassifier(SVC(kernel="rbf")),
+        LINEAR: lambda: OneVsRestClassifier(LinearSVC()),
     }
 
 
-def evaluate(X_train, Y_train, X_test, Y_test, names=None):
-    rows, raw = [], {}
-    for name, make in models().items():
-        if names is not None and name not in names:
+def load(name: str):
+    """Train and test split of a MULAN set, standardised on the training split."""
+    arff, xml, ignore = DATASETS[name]
+    train = load_mulan(DATA / arff.format("train"), DATA / xml, ignore=ignore)
+    test = load_mulan(DATA / arff.format("test"), DATA / xml, ignore=ignore)
+    scaler = StandardScaler(with_mean=not sp.issparse(train.X)).fit(train.X)
+    return scaler.transform(train.X), train.Y.astype(int), scaler.transform(test.X), test.Y.astype(int)
+
+
+def scores(Y, predicted) -> dict[str, float]:
+    return dict(
+        micro=f1_score(Y, predicted, average="micro", zero_division=0),
+        macro=f1_score(Y, predicted, average="macro", zero_division=0),
+        example=f1_score(Y, predicted, average="samples", zero_division=0),
+        hamming=hamming_loss(Y, predicted),
+        precision=precision_score(Y, predicted, average="micro", zero_division=0),
+        recall=recall_score(Y, predicted, average="micro", zero_division=0),
+    )
+
+
+def run(make, X_train, Y_train, X_test, Y_test) -> dict:
+    model = make()
+    started = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # OvR warns about labels always 0 in training, LinearSVC about iterations
+        model.fit(X_train, Y_train)
+    fitted = time.perf_counter()
+    predicted = model.predict(X_test)
+    result = dict(train=fitted - started, predict=time.perf_counter() - fitted, **scores(Y_test, predicted))
+    if isinstance(model, JointSVM) and model.loss == "squared":
+        width = f", γ = {model.gamma_:.2g}" if model.gamma_ else ""
+        result["chosen"] = f"{model.kernel_}{width}, C = {model.C_:.2g}, at least one label: {model.at_least_one_}"
+    return result
+
+
+def evaluate(name: str, skip: set[str]) -> dict[str, dict]:
+    X_train, Y_train, X_test, Y_test = load(name)
+    raw = {}
+    for method, make in models().items():
+        if method in skip or (method == HINGE and X_train.shape[0] > HINGE_MAX_SAMPLES):
             continue
-        model = make()
-        started = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # OvR warns about labels that are always 0 in training
-            model.fit(X_train, Y_train)
-        fitted = time.perf_counter()
-        predicted = model.predict(X_test)
-        done = time.perf_counter()
-        raw[name] = dict(
-            train=fitted - started,
-            predict=done - fitted,
-            micro=f1_score(Y_test, predicted, average="micro", zero_division=0),
-            macro=f1_score(Y_test, predicted, average="macro", zero_division=0),
-            hamming=hamming_loss(Y_test, predicted),
+        raw[method] = run(make, X_train, Y_train, X_test, Y_test)
+        r = raw[method]
+        print(f"  {name:9s} {method:34s} train {r['train']:8.2f} s  micro-F1 {r['micro']:.3f}", flush=True)
+    return raw
+
+
+def results_table(all_raw: dict[str, dict[str, dict]]) -> str:
+    rows = []
+    for name, raw in all_raw.items():
+        for method, r in raw.items():
+            rows.append(
+                [
+                    name,
+                    method,
+                    f"{r['micro']:.3f}",
+                    f"{r['macro']:.3f}",
+                    f"{r['example']:.3f}",
+                    f"{r['hamming']:.4f}",
+                    f"{r['train']:.2f} s",
+                    f"{r['predict']:.2f} s",
+                ]
+            )
+    header = ["data set", "method", "micro-F1", "macro-F1", "example-F1", "Hamming loss", "train", "predict"]
+    return table(header, rows)
+
+
+def chosen_table(all_raw: dict[str, dict[str, dict]]) -> str:
+    rows = [[name, raw[JOINT]["chosen"]] for name, raw in all_raw.items() if JOINT in raw]
+    return table(["data set", "JointSVM: input kernel, RBF width, C and decoding chosen by leave-one-out"], rows)
+
+
+def micro_targets(all_raw: dict[str, dict[str, dict]]) -> list[str]:
+    lines = []
+    for name, raw in all_raw.items():
+        baselines = {m: raw[m]["micro"] for m in (SVC_RBF, LINEAR) if m in raw}
+        if JOINT not in raw or not baselines:
+            continue
+        best = max(baselines, key=baselines.get)
+        ok = raw[JOINT]["micro"] >= baselines[best]
+        lines.append(
+            f"{name}: JointSVM micro-F1 {raw[JOINT]['micro']:.3f} vs the better baseline ({best}) "
+            f"{baselines[best]:.3f}: " + ("met" if ok else "NOT met")
         )
-        r = raw[name]
+    return lines
+
+
+def corel5k_section(raw: dict[str, dict]) -> tuple[str, list[str]]:
+    rows = [
+        [f"paper: {m}", f"{train:.2f} s", f"{test:.2f} s", f"{p:.1f}", f"{r:.1f}", f"{f:.1f}", "", ""]
+        for m, train, test, p, r, f in PAPER_COREL5K
+    ]
+    for method, r in raw.items():
         rows.append(
             [
-                name,
+                f"ours: {method}",
                 f"{r['train']:.2f} s",
                 f"{r['predict']:.2f} s",
-                f"{r['micro']:.3f}",
-                f"{r['macro']:.3f}",
-                f"{r['hamming']:.4f}",
+                f"{100 * r['precision']:.1f}",
+                f"{100 * r['recall']:.1f}",
+                f"{100 * r['micro']:.1f}",
+                f"{100 * r['macro']:.1f}",
+                f"{100 * r['example']:.1f}",
             ]
         )
-    return table(["method", "train", "predict", "micro-F1", "macro-F1", "Hamming loss"], rows), raw
+    header = ["method", "train", "test", "P (%)", "R (%)", "F1 (%)", "macro-F1 (%)", "example-F1 (%)"]
+    targets = []
+    if SVC_RBF in raw:
+        speedup = raw[SVC_RBF]["train"] / raw[JOINT]["train"]
+        targets.append(
+            f"corel5k: JointSVM trains {speedup:.0f}× faster than OvR SVC (target ≥ 50×; the paper: "
+            f"{PAPER_COREL5K[0][1] / PAPER_COREL5K[2][1]:.0f}×): " + ("met" if speedup >= 50 else "NOT met")
+        )
+        ok = raw[JOINT]["micro"] >= raw[SVC_RBF]["micro"]
+        targets.append(
+            f"corel5k: micro-F1 {raw[JOINT]['micro']:.3f} vs OvR SVC {raw[SVC_RBF]['micro']:.3f}: "
+            + ("met" if ok else "NOT met")
+        )
+    return table(header, rows), targets
 
 
-def emotions():
-    X_train, Y_train, _ = load_mulan(EMOTIONS / "emotions-train.arff", EMOTIONS / "emotions.xml")
-    X_test, Y_test, _ = load_mulan(EMOTIONS / "emotions-test.arff", EMOTIONS / "emotions.xml")
-    scaler = StandardScaler().fit(X_train)
-    return evaluate(scaler.transform(X_train), Y_train, scaler.transform(X_test), Y_test)
-
-
-def synthetic(n_labels: int, names=None):
+def synthetic(n_labels: int):
     X, Y = make_multilabel_classification(
         n_samples=5000, n_features=200, n_classes=n_labels, n_labels=3, random_state=0
     )
     scaler = StandardScaler().fit(X[:4000])
-    return evaluate(scaler.transform(X[:4000]), Y[:4000], scaler.transform(X[4000:]), Y[4000:], names)
+    return scaler.transform(X[:4000]), Y[:4000], scaler.transform(X[4000:]), Y[4000:]
 
 
-def label_scaling(counts, with_svc: bool):
-    rows = []
-    names = {"JointSVM", "OvR SVC(RBF)"} if with_svc else {"JointSVM"}
+def label_scaling(counts, with_svc: bool) -> tuple[str, str]:
+    rows, times = [], []
     for n_labels in counts:
-        _, raw = synthetic(n_labels, names)
-        joint = raw["JointSVM"]["train"]
-        svc = raw.get("OvR SVC(RBF)", {}).get("train")
+        data = synthetic(n_labels)
+        joint = run(models()[JOINT], *data)
+        svc = run(models()[SVC_RBF], *data) if with_svc else None
         rows.append(
-            [str(n_labels), f"{joint:.2f} s", f"{svc:.1f} s" if svc else "—", f"{svc / joint:.0f}×" if svc else "—"]
+            [
+                str(n_labels),
+                f"{joint['train']:.2f} s",
+                f"{joint['micro']:.3f}",
+                f"{svc['train']:.1f} s" if svc else "—",
+                f"{svc['micro']:.3f}" if svc else "—",
+                f"{svc['train'] / joint['train']:.0f}×" if svc else "—",
+            ]
         )
-        print(f"  {n_labels} labels: JointSVM {joint:.2f} s" + (f", OvR SVC {svc:.1f} s" if svc else ""), flush=True)
-    return table(["labels", "JointSVM train", "OvR SVC(RBF) train", "speed-up"], rows)
+        times.append(joint["train"])
+        ovr = f", OvR SVC {svc['train']:.1f} s" if svc else ""
+        print(f"  {n_labels} labels: JointSVM {joint['train']:.2f} s{ovr}", flush=True)
+    header = ["labels", "JointSVM train", "JointSVM micro-F1", "OvR SVC(RBF) train", "OvR SVC micro-F1", "speed-up"]
+    growth = times[-1] / times[0]
+    labels = counts[-1] / counts[0]
+    target = (
+        f"label scaling: {labels:.0f}× the labels cost JointSVM {growth:.1f}× the training time "
+        "(target: far slower than linear): " + ("met" if growth <= labels / 5 else "NOT met")
+    )
+    return table(header, rows), target
 
 
 # ---------------------------------------------------------------- KGHA
@@ -208,46 +332,98 @@ def kgha(seeds: int):
     return table(["missing", "method", "categorical accuracy", "continuous RMSE"], rows), wins
 
 
+# ---------------------------------------------------------------- the worker's wide tables
+def wide_table(seed: int = 0, missing: float = 0.2) -> tuple[str, str]:
+    """The worker's attribute-table model choice (issue 10) on a planted table of numeric and boolean columns.
+
+    300 objects from 5 latent classes: 8 numeric columns (class mean plus
+    noise) and 10 boolean ones (on for a random subset of the classes, 5 % of
+    the cells flipped); 20 % of all cells are hidden. Reports the worker's
+    held-out scores and choice, and each candidate's accuracy on the hidden
+    boolean cells.
+    """
+    from roar.worker.refit import Limits, WideTable, _wide_candidates, refit_wide
+
+    n, n_numeric, n_boolean, n_classes = 300, 8, 10, 5
+    data = make_latent_class_table(n, 0, n_numeric, n_classes, missing=0.0, random_state=seed)
+    rng = np.random.default_rng(seed)
+    rule = rng.random((n_classes, n_boolean)) < 0.5
+    booleans = rule[data.classes] ^ (rng.random((n, n_boolean)) < 0.05)
+    complete = np.hstack([data.complete, booleans.astype(object)])
+    values = complete.copy()
+    hidden = rng.random(values.shape) < missing
+    values[hidden] = None
+    categorical = np.array([False] * n_numeric + [True] * n_boolean)
+    columns = [f"x{j}" for j in range(n_numeric)] + [f"b{j}" for j in range(n_boolean)]
+    wide = WideTable(list(range(n)), columns, values, categorical, np.zeros(values.shape, dtype=bool))
+    started = time.perf_counter()
+    result = refit_wide(wide, Limits(), seed=seed)
+    seconds = time.perf_counter() - started
+    cells = np.argwhere(hidden & categorical[None, :])
+    rows = []
+    for name, fill in _wide_candidates(wide).items():
+        filled, _ = fill(values, categorical)
+        accuracy = np.mean([filled[i, j] == complete[i, j] for i, j in cells])
+        held_out = result.metrics["held_out_score"].get(name)
+        held = f"{held_out:.3f}" if isinstance(held_out, float) else str(held_out)
+        rows.append([name, held, f"{accuracy:.3f}", "chosen" if name == result.learner else ""])
+    summary = f"refit_wide chose {result.learner} in {seconds:.2f} s ({len(cells)} hidden boolean cells)"
+    return table(["candidate", "worker's held-out score", "hidden boolean cells right", ""], rows), summary
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
-    parser.add_argument("--quick", action="store_true", help="fewer seeds, no OvR-SVC in the label scaling")
+    parser.add_argument("--quick", action="store_true", help="skip the slowest baselines, fewer seeds")
     args = parser.parse_args()
-    started = time.time()
-    emo, emo_raw = emotions()
-    print("MULAN emotions (train/test split)\n" + emo + "\n", flush=True)
-    syn, syn_raw = synthetic(150)
-    print("make_multilabel_classification, 150 labels, 4000/1000\n" + syn + "\n", flush=True)
-    scaling = label_scaling((10, 50, 150, 300), with_svc=not args.quick)
+    started, load_before = time.time(), os.getloadavg()
+    all_raw = {}
+    for name in DATASETS:
+        skip = {SVC_RBF} if args.quick and name == "tmc2007" else set()
+        all_raw[name] = evaluate(name, skip)
+    results, chosen = results_table(all_raw), chosen_table(all_raw)
+    print("MULAN train/test splits\n" + results + "\n\n" + chosen + "\n", flush=True)
+    corel, corel_targets = corel5k_section(all_raw["corel5k"])
+    print("Corel5k beside the paper's Table 4\n" + corel + "\n", flush=True)
+    counts = (10, 50, 150, 300)
+    scaling, scaling_target = label_scaling(counts, with_svc=not args.quick)
     print("Training time against the number of labels\n" + scaling + "\n", flush=True)
     imputation, wins = kgha(2 if args.quick else 5)
     print("KGHA on planted latent-class tables (300 × 18)\n" + imputation + "\n", flush=True)
-    speedup = syn_raw["OvR SVC(RBF)"]["train"] / syn_raw["JointSVM"]["train"]
-    targets = [
-        f"emotions: JointSVM micro-F1 {emo_raw['JointSVM']['micro']:.3f} "
-        f"vs OvR SVC {emo_raw['OvR SVC(RBF)']['micro']:.3f}: "
-        + ("met" if emo_raw["JointSVM"]["micro"] >= emo_raw["OvR SVC(RBF)"]["micro"] else "NOT met"),
-        f"150 labels: training {speedup:.0f}× faster than OvR SVC (target ≥ 50×): "
-        + ("met" if speedup >= 50 else "NOT met"),
-        f"150 labels: micro-F1 {syn_raw['JointSVM']['micro']:.3f} vs OvR SVC {syn_raw['OvR SVC(RBF)']['micro']:.3f}: "
-        + ("met" if syn_raw["JointSVM"]["micro"] >= syn_raw["OvR SVC(RBF)"]["micro"] else "NOT met"),
-    ]
+    wide, wide_summary = wide_table()
+    print("Worker wide-table model choice\n" + wide + "\n" + wide_summary + "\n", flush=True)
+    targets = [*micro_targets(all_raw), *corel_targets, scaling_target]
     for rate, acc_ok, rmse_ok, acc_gap, rmse_gap in wins:
         targets.append(
             f"KGHA best at {rate:.0%} missing: accuracy {'met' if acc_ok else 'NOT met'} ({acc_gap:+.3f} vs the best "
             f"baseline), RMSE {'met' if rmse_ok else 'NOT met'} ({rmse_gap:+.3f} lower than the best baseline)"
         )
     print("\n".join(targets))
+    load_after = os.getloadavg()
     if args.record:
         record(
             "multilabel",
-            f"## Joint SVM and KGHA (issue 4)\n\n{stamp('python -m benchmarks.multilabel --record')}\n"
-            f"Run time {time.time() - started:.0f} s. Features standardised on the training split for every method; "
-            f"OvR baselines are scikit-learn's defaults.\n\n### MULAN emotions\n\n{emo}\n\n"
-            f"### 150 labels (`make_multilabel_classification(n_samples=5000, n_features=200, n_classes=150, "
-            f"n_labels=3, random_state=0)`, 80/20)\n\n{syn}\n\n### Training time against the number of labels\n\n"
-            f"{scaling}\n\n### KGHA: filling a planted latent-class table (300 objects, 12 categorical + 6 continuous, "
-            f"5 seeds)\n\n{imputation}\n\n### Targets\n\n" + "\n".join(f"- {t}" for t in targets),
+            f"## Joint SVM and KGHA (issues 4 and 14)\n\n{stamp('python -m benchmarks.multilabel --record')}\n"
+            f"Run time {time.time() - started:.0f} s; load average {load_before[0]:.1f} at the start, "
+            f"{load_after[0]:.1f} at the end (2 cores shared with other work: timings are wall clock). "
+            "Features standardised on the training split for every method (`with_mean=False` for the sparse "
+            "sets: medical, enron, tmc2007, corel5k); OvR baselines are scikit-learn's defaults (SVC: RBF, C = 1, "
+            "gamma 'scale'); JointSVM is the default `JointSVM(random_state=0)`, the same settings on every set. "
+            f"The hinge row (issue 4's default) is skipped above {HINGE_MAX_SAMPLES:,} training samples, where its "
+            "dense kernel does not fit in memory.\n\n"
+            f"### MULAN train/test splits\n\n{results}\n\n{chosen}\n\n"
+            "### Corel5k beside the paper's Table 4\n\nThe paper's Corel5k has 260 tags and its own image features "
+            "(DenseSiftV3H1 + RgbV3H1, chosen on the data); MULAN's has 374 labels and 499 binary region-cluster "
+            "features, so the numbers are not comparable one to one. Our P / R / F1 are micro-averaged; the paper "
+            "does not say how it averages.\n\n"
+            f"{corel}\n\n"
+            "### Training time against the number of labels\n\n`make_multilabel_classification(n_samples=5000, "
+            f"n_features=200, n_classes=T, n_labels=3, random_state=0)`, 4000 / 1000.\n\n{scaling}\n\n"
+            "### KGHA: filling a planted latent-class table (300 objects, 12 categorical + 6 continuous, "
+            f"{2 if args.quick else 5} seeds)\n\n{imputation}\n\n"
+            "### The worker's wide-table model choice (issue 10)\n\n300 objects, 8 numeric and 10 boolean "
+            f"columns, 20 % of the cells hidden (`wide_table` in the benchmark).\n\n{wide}\n\n{wide_summary}.\n\n"
+            "### Targets\n\n" + "\n".join(f"- {t}" for t in targets),
         )
 
 

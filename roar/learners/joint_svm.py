@@ -66,13 +66,17 @@ PROBE_SIZE = 1000
 C_GRID = tuple(10.0 ** np.arange(-2.5, 2.01, 0.5))
 # RBF widths as multiples of 1 / (d · var X), scikit-learn's "scale": a factor 4 either side of it
 GAMMA_FACTORS = (0.25, 1.0, 4.0)
-# above this many samples an RBF kernel is approximated by Nyström features on that many landmarks:
-# an exact eigendecomposition costs O(n³), the approximation O(n m²)
+# above MAX_EXACT samples an RBF kernel is approximated by Nyström features on LANDMARKS random samples:
+# an exact eigendecomposition costs O(n³), the approximation O(n m²) per kernel width tried
 MAX_EXACT = 2000
-# leave-one-out predictions that choose C, the kernel and the threshold are scored on at most this
-# many rows (a random subset, an unbiased estimate of the full criterion), which keeps the choice
-# cheap when there are many labels; the model itself is always fitted on every row
+LANDMARKS = 1000
+# the leave-one-out predictions that choose C, the kernel and the threshold are scored on a random
+# subset of the rows (an unbiased estimate of the full criterion): at most MAX_SCORED_ROWS, and fewer
+# with many labels, since the criterion pools every (row, label) entry and its noise depends on their
+# number; this keeps the choice cheap with many labels. The model itself is fitted on every row.
 MAX_SCORED_ROWS = 3000
+MAX_SCORED_ENTRIES = 500_000
+MIN_SCORED_ROWS = 1000
 EM_TOL = 1e-4
 EM_MAX_ITER = 100
 
@@ -252,7 +256,8 @@ class JointSVM(BaseEstimator):
         """Choose (kernel, gamma, C) by exact leave-one-out, then the threshold and calibration on it."""
         rng = np.random.default_rng(self.random_state)
         n = X.shape[0]
-        scored = np.sort(rng.permutation(n)[:MAX_SCORED_ROWS])
+        rows = min(MAX_SCORED_ROWS, max(MIN_SCORED_ROWS, MAX_SCORED_ENTRIES // Y.shape[1]))
+        scored = np.sort(rng.permutation(n)[:rows])
         shared = self.decoding in ("auto", "shared")
         grid = C_GRID if self.C == "auto" else (float(self.C),)
         Ys = Y[scored]
@@ -326,7 +331,7 @@ class JointSVM(BaseEstimator):
         n = X.shape[0]
         self.landmarks_ = self.nystrom_ = None
         if self.kernel_ == "rbf" and n > MAX_EXACT:
-            self.landmarks_ = X[np.sort(rng.permutation(n)[:MAX_EXACT])]
+            self.landmarks_ = X[np.sort(rng.permutation(n)[:LANDMARKS])]
             values, vectors = np.linalg.eigh(self._kernel(self.landmarks_, self.landmarks_))
             keep = values > 1e-10 * values.max()
             self.nystrom_ = vectors[:, keep] / np.sqrt(values[keep])

@@ -240,7 +240,8 @@ def test_sparse_input_is_the_same_model_with_a_linear_kernel():
 def test_large_rbf_problems_use_landmarks(monkeypatch):
     import roar.learners.joint_svm as joint_svm
 
-    monkeypatch.setattr(joint_svm, "MAX_EXACT", 80)
+    monkeypatch.setattr(joint_svm, "MAX_EXACT", 100)
+    monkeypatch.setattr(joint_svm, "LANDMARKS", 80)
     X, Y = make_multilabel_classification(n_samples=200, n_features=5, n_classes=3, random_state=6)
     model = JointSVM(kernel="rbf", gamma=0.01, C=1.0, random_state=0).fit(X[:150], Y[:150])
     assert model.landmarks_.shape == (80, 5)
