@@ -362,14 +362,13 @@ class JointSVM(BaseEstimator):
         else:
             self.at_least_one_ = False
             self.thresholds_ = _per_label_thresholds(loo, Y)
-        usable = np.array([len(np.unique(Y[~np.isnan(Y[:, t]), t])) == 2 for t in range(T)], dtype=bool)
+        usable = (Y == 1).any(axis=0) & (Y == 0).any(axis=0)  # seen both ways among the scored rows
         self.platt_ = _fit_platt(loo, Y, usable)
 
     def _squared_scores(self, X) -> np.ndarray:
         features = self._features(X)
         if self.primal_:
-            Z = features @ self.coef_ if sp.issparse(features) else np.asarray(features) @ self.coef_
-            return Z - self.center_ @ self.coef_ + self.label_offsets_
+            return features @ self.coef_ - self.center_ @ self.coef_ + self.label_offsets_
         K = self._kernel(X, self.X_fit_)
         K = K - K.mean(axis=1, keepdims=True) - self.kernel_col_mean_[None, :] + self.kernel_mean_
         return (K / self.scale_) @ self.coef_ + self.label_offsets_
@@ -619,7 +618,7 @@ def _primal_basis(features) -> _Basis:
     s, V = np.linalg.eigh(G / scale)
     keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
     V = V[:, keep] / np.sqrt(scale)
-    Z = (features @ V if sp.issparse(features) else np.asarray(features) @ V) - mu @ V
+    Z = features @ V - mu @ V
     return _Basis(Z, s[keep], True, V, 1.0, center=mu)
 
 
