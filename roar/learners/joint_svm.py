@@ -20,12 +20,12 @@ typos fixed), labels coded ±1:
 
       min ½‖W‖² + (C/2) Σ_i ‖ψ(y_i) − W φ(x_i) − b‖²,
 
-  whose solution W = Yᵀ(K + I/C)⁻¹Φ still comes from one n × n (or d × d)
-  system shared by all labels, but gives every label its own coefficients.
-  One eigendecomposition of the centred Gram matrix serves every C and gives
-  exact leave-one-out predictions in closed form, so the input kernel, its
-  width and C are chosen by leave-one-out on the training data for little
-  more than the cost of one fit. An unknown label (NaN) is left out of the
+  whose solution W = (Y − 1bᵀ)ᵀ(K_c + I/C)⁻¹Φ_c (centred) still comes from
+  one n × n (or d × d) system shared by all labels, but gives every label its
+  own coefficients. One eigendecomposition of the centred Gram matrix serves
+  every C and gives exact leave-one-out predictions in closed form, so the
+  input kernel, its width and C are chosen by leave-one-out on the training
+  data for one eigendecomposition per candidate kernel. An unknown label (NaN) is left out of the
   loss by EM: filled with the current prediction and refitted until the fill
   stops moving, whose fixed point is the least-squares solution on the known
   entries alone.
