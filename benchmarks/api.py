@@ -355,7 +355,7 @@ def main() -> None:
         url = embedded.start(settings)
         try:
             migrate.upgrade(url)
-            populate(with_user(url, "roar_learner"), np.random.default_rng(0))
+            populate(url, np.random.default_rng(0))  # as the owner: observations and one run's predictions
             with psycopg.connect(url) as conn:
                 key = apikeys.create(conn, "benchmark")
             port = free_port()

@@ -20,7 +20,6 @@ from benchmarks.api import _latency_row, populate, replacement_latency, start_ap
 from benchmarks.common import record, stamp, table
 from roar.api.serve import free_port
 from roar.db import embedded, migrate
-from roar.db.connect import with_user
 from roar.settings import Settings
 
 HEALTH = [b"GET /v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"]
@@ -38,7 +37,7 @@ def main() -> None:
         url = embedded.start(settings)
         try:
             migrate.upgrade(url)
-            populate(with_user(url, "roar_learner"), np.random.default_rng(0))
+            populate(url, np.random.default_rng(0))  # as the owner: observations and one run's predictions
             port = free_port()
             api = start_api(url, port, args.workers)
             try:

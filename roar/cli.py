@@ -94,7 +94,8 @@ def db_upgrade() -> None:
     settings = load_settings()
     if not settings.embedded:
         raise fail("ROAR_DATABASE_URL is set: upgrade that server with its own tools", 2)
-    err.print(f"upgrading {settings.pgdata} with pg_upgrade (this takes a while) ...")
+    if embedded.major_of(settings) not in (None, embedded.POSTGRES_MAJOR):
+        err.print(f"upgrading {settings.pgdata} with pg_upgrade (this takes a while) ...")
     old = embedded.upgrade(settings)
     if old is None:
         out.print(f"nothing to upgrade: {settings.pgdata} is PostgreSQL {embedded.POSTGRES_MAJOR} or does not exist")

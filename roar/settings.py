@@ -54,6 +54,9 @@ class Settings(BaseSettings):
         default=30.0, description="A claim whose heartbeat is older than this is taken over by another worker."
     )
     worker_heartbeat: float = Field(default=2.0, description="Seconds between heartbeats of a held claim.")
+    worker_lock_timeout: float = Field(
+        default=5.0, description="Seconds a refit waits for a lock on a table before it leaves it for later."
+    )
     prediction_cap: int = Field(
         default=1_000_000, description="Most absent cells predicted per relation table before top-k per entity."
     )
@@ -72,6 +75,9 @@ class Settings(BaseSettings):
     )
     api_max_rows: int = Field(default=100_000, description="Most observations in one POST /v1/observations.")
     api_max_body_bytes: int = Field(default=16 * 2**20, description="Largest request body accepted (413 beyond).")
+    api_body_timeout: float = Field(
+        default=30.0, description="Seconds a request body may take to arrive (408 beyond: slow clients hold workers)."
+    )
     api_page_limit: int = Field(default=1000, description="Largest page a list endpoint returns.")
     api_pool_size: int = Field(default=8, description="Database connections held by each API process.")
 

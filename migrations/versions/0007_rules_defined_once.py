@@ -399,16 +399,39 @@ DROP FUNCTION roar.known_action(text);
 """
 
 BATCH_SHAPE = """
+CREATE OR REPLACE FUNCTION roar.refuse_batch(problem text, hint text DEFAULT NULL) RETURNS void
+LANGUAGE plpgsql AS $$
+BEGIN
+    IF problem IS NOT NULL AND hint IS NOT NULL THEN
+        RAISE EXCEPTION 'batch refused, nothing written: %', problem USING ERRCODE = 'check_violation', HINT = hint;
+    ELSIF problem IS NOT NULL THEN
+        RAISE EXCEPTION 'batch refused, nothing written: %', problem USING ERRCODE = 'check_violation';
+    END IF;
+END
+$$;
+
 CREATE OR REPLACE FUNCTION roar.check_batch_shape(lengths integer[], sources text[]) RETURNS void
 LANGUAGE plpgsql AS $$
 BEGIN
-    IF (SELECT count(DISTINCT coalesce(n, 0)) FROM unnest(lengths) AS n) > 1 THEN
+    IF EXISTS (SELECT 1 FROM unnest(lengths) AS n WHERE n IS NULL) THEN
+        PERFORM roar.refuse_batch('a column array is NULL (pass an array of NULLs for a column without values)');
+    END IF;
+    IF (SELECT count(DISTINCT n) FROM unnest(lengths) AS n) > 1 THEN
         PERFORM roar.refuse_batch(format('the column arrays differ in length (%s)', array_to_string(lengths, ', ')));
     END IF;
     PERFORM roar.refuse_batch((
         SELECT roar.problem_message('not_observation', ARRAY[s])
         FROM unnest(sources) AS s WHERE NOT coalesce(s, 'observed') = ANY (roar.observation_sources()) LIMIT 1));
 END
+$$;
+
+-- an optional name given blank: a statement on the table refuses "role = '  '", so a batch does too (the
+-- merge cleans names, and a blank one would otherwise become NULL: another cell). Confidences and values stay
+-- the tables' CHECK constraints, which hold for every write.
+CREATE FUNCTION roar.blank_names(names text[], what text)
+RETURNS TABLE (n bigint, code text, args text[]) LANGUAGE sql IMMUTABLE AS $$
+    SELECT u.n, 'empty', ARRAY[what] FROM unnest(names) WITH ORDINALITY AS u(x, n)
+    WHERE u.x IS NOT NULL AND roar.clean_name(u.x) IS NULL
 $$;
 """
 
@@ -431,11 +454,13 @@ BEGIN
     FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(a, r, o, s, n);
     PERFORM roar.refuse_batch((
         SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
-        FROM roar.action_object_problems(a, r, o, s) p ORDER BY p.n LIMIT 1));
+        FROM (SELECT * FROM roar.action_object_problems(a, r, o, s)
+              UNION ALL SELECT * FROM roar.blank_names(roles, 'role')) p ORDER BY p.n LIMIT 1));
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
     SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
-    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n) ORDER BY u.n
+    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
+    ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = now()
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
@@ -470,7 +495,8 @@ BEGIN
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
     INSERT INTO roar.object_feature AS t (object, feature, relation, value, confidence, source)
     SELECT u.o, u.f, u.rel, u.v, u.conf, u.s
-    FROM unnest(o, f, relations, vals, confidences, s) WITH ORDINALITY AS u(o, f, rel, v, conf, s, n) ORDER BY u.n
+    FROM unnest(o, f, relations, vals, confidences, s) WITH ORDINALITY AS u(o, f, rel, v, conf, s, n)
+    ORDER BY u.o, u.f, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT object_feature_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, value = EXCLUDED.value, confidence = EXCLUDED.confidence,
                   updated_at = now()
@@ -501,13 +527,15 @@ BEGIN
     FROM unnest(actions, objects, other_objects, effects, sources) WITH ORDINALITY AS u(a, o, oo, e, s, n);
     PERFORM roar.refuse_batch((
         SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
-        FROM roar.interaction_problems(a, o, oo, e, s) p ORDER BY p.n LIMIT 1));
+        FROM (SELECT * FROM roar.interaction_problems(a, o, oo, e, s)
+              UNION ALL SELECT * FROM roar.blank_names(other_objects, 'other_object')
+              UNION ALL SELECT * FROM roar.blank_names(effects, 'effect')) p ORDER BY p.n LIMIT 1));
     PERFORM roar.register_objects(ARRAY(SELECT x FROM unnest(o) AS x UNION SELECT x FROM unnest(oo) AS x
                                         WHERE x IS NOT NULL));
     INSERT INTO roar.interaction AS t (action, object, other_object, effect, confidence, source, details)
     SELECT u.a, u.o, u.oo, u.e, u.conf, u.s, u.d
     FROM unnest(a, o, oo, e, confidences, s, measurements) WITH ORDINALITY AS u(a, o, oo, e, conf, s, d, n)
-    ORDER BY u.n
+    ORDER BY u.a, u.o, u.oo, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT interaction_one_per_source
     DO UPDATE SET effect = EXCLUDED.effect, confidence = EXCLUDED.confidence, details = EXCLUDED.details,
                   updated_at = now()
@@ -530,6 +558,16 @@ SOURCES = "'observed', 'mined', 'planner', 'sim', 'predicted'"
 OBSERVATION_SOURCES = "'observed', 'mined', 'planner', 'sim'"
 
 DOWNGRADE_OWNER = f"""
+CREATE OR REPLACE FUNCTION roar.refuse_batch(problem text, hint text DEFAULT NULL) RETURNS void
+LANGUAGE plpgsql AS $$
+BEGIN
+    IF problem IS NOT NULL THEN
+        RAISE EXCEPTION 'batch refused, nothing written: %', problem
+            USING ERRCODE = 'check_violation', HINT = coalesce(hint, '');
+    END IF;
+END
+$$;
+
 CREATE OR REPLACE FUNCTION roar.normalize_name(raw text, what text) RETURNS text
 LANGUAGE plpgsql IMMUTABLE AS $$
 DECLARE
@@ -812,6 +850,7 @@ ALTER TABLE roar.object_feature DROP CONSTRAINT object_feature_value_finite,
 ALTER TABLE roar.cell_prediction DROP CONSTRAINT cell_prediction_confidence_in_unit_interval,
     ADD CONSTRAINT cell_prediction_confidence_in_unit_interval CHECK (confidence >= 0 AND confidence <= 1);
 
+DROP FUNCTION roar.blank_names(text[], text);
 DROP FUNCTION roar.action_object_problems(text[], text[], text[], text[]);
 DROP FUNCTION roar.object_feature_problems(text[], text[], boolean[], double precision[], text[]);
 DROP FUNCTION roar.interaction_problems(text[], text[], text[], text[], text[]);

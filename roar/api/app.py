@@ -9,6 +9,7 @@ they are parsed.
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import logging
 import math
@@ -44,8 +45,8 @@ class BodyLimit:
     body" (400) from an exception raised while it was reading.
     """
 
-    def __init__(self, app, limit: int) -> None:
-        self.app, self.limit = app, limit
+    def __init__(self, app, limit: int, timeout: float) -> None:
+        self.app, self.limit, self.timeout = app, limit, timeout
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
@@ -54,8 +55,12 @@ class BodyLimit:
         if declared is not None and declared.isdigit() and int(declared) > self.limit:
             return await self._refuse(send)
         chunks, size = [], 0
+        deadline = asyncio.get_running_loop().time() + self.timeout
         while True:
-            message = await receive()
+            try:
+                message = await asyncio.wait_for(receive(), deadline - asyncio.get_running_loop().time())
+            except TimeoutError:
+                return await self._refuse(send, 408, f"the request body did not arrive within {self.timeout:g} s")
             if message["type"] != "http.request":  # the client went away
                 return None
             chunks.append(message.get("body", b""))
@@ -76,22 +81,28 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _refuse(self, send) -> None:
-        response = JSONResponse({"detail": f"request body larger than {self.limit} bytes"}, status_code=413)
-        await send({"type": "http.response.start", "status": 413, "headers": response.raw_headers})
+    async def _refuse(self, send, status: int = 413, detail: str | None = None) -> None:
+        detail = detail or f"request body larger than {self.limit} bytes"
+        response = JSONResponse({"detail": detail}, status_code=status)
+        await send({"type": "http.response.start", "status": status, "headers": response.raw_headers})
         await send({"type": "http.response.body", "body": response.body})
+
+
+ECHO_LIMIT = 200  # characters of an offending input an error message repeats
 
 
 def json_safe(value: Any) -> Any:
     """``value`` with what JSON cannot carry spelled out: NaN and infinities as text, lone surrogates escaped.
 
     Validation errors echo the offending input; without this, echoing a NaN
-    or a lone surrogate back to the client would itself fail (a 500).
+    or a lone surrogate back to the client would itself fail (a 500). A long
+    string is cut: a 10 MB name is not worth sending back.
     """
     if isinstance(value, float) and not math.isfinite(value):
         return repr(value)
     if isinstance(value, str):
-        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+        text = value.encode("utf-8", "backslashreplace").decode("utf-8")
+        return text if len(text) <= ECHO_LIMIT else f"{text[:ECHO_LIMIT]}... ({len(text)} characters)"
     if isinstance(value, dict):
         return {json_safe(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -105,6 +116,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         url = role_url(settings, "client")
+        # check: a connection is tested as it leaves the pool, so after a database restart each stale one is
+        # replaced instead of failing a request with a 503 (measured: one round trip, ~0.1 ms)
         pool = AsyncConnectionPool(
             url,
             min_size=1,
@@ -112,9 +125,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             kwargs={"autocommit": True, "row_factory": dict_row, "prepare_threshold": 1},
             timeout=5.0,
             open=False,
+            check=AsyncConnectionPool.check_connection,
         )
         # bulk writes reuse the (synchronous) importer, in a worker thread, on a small pool of their own
-        write_pool = ConnectionPool(url, min_size=0, max_size=2, timeout=5.0, open=False)
+        write_pool = ConnectionPool(url, min_size=0, max_size=2, timeout=5.0, open=False,
+                                    check=ConnectionPool.check_connection)  # fmt: skip
         await pool.open(wait=False)  # a database that is down now gives 503s, not a dead server
         write_pool.open(wait=False)
         app.state.pool, app.state.write_pool = pool, write_pool
@@ -173,5 +188,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         message = exc.diag.message_primary if exc.diag.message_primary else str(exc).splitlines()[0]
         return JSONResponse({"detail": f"invalid value: {message}"}, status_code=422)
 
-    app.add_middleware(BodyLimit, limit=settings.api_max_body_bytes)
+    app.add_middleware(BodyLimit, limit=settings.api_max_body_bytes, timeout=settings.api_body_timeout)
     return app

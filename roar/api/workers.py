@@ -15,8 +15,10 @@ one worker, uvicorn serves as usual.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
+import os
 import signal
 import socket
 import sys
@@ -51,9 +53,19 @@ def listener(host: str, port: int, reuse_port: bool) -> socket.socket:
     return sock
 
 
-def _worker(host: str, port: int, options: dict) -> None:
+def _worker(host: str, port: int, options: dict, parent: int) -> None:
+    _die_with(parent)
     sock = listener(host, port, reuse_port=True)
     uvicorn.Server(uvicorn.Config(**options)).run(sockets=[sock])
+
+
+def _die_with(parent: int) -> None:
+    """Ask the kernel for a SIGTERM when the parent dies (Linux's PR_SET_PDEATHSIG): a parent killed with
+    SIGKILL cannot stop its workers, which would otherwise serve on as orphans."""
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent:  # it died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = True, log_level: str = "info",
@@ -86,7 +98,7 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
         """A worker process that ignores SIGINT: a terminal's Ctrl-C reaches the whole group, and the parent
         alone decides (it terminates the workers, which finish their requests); a worker would otherwise die
         with a KeyboardInterrupt traceback, even while still importing."""
-        process = spawn.Process(target=_worker, args=(host, port, options), name=f"roar-api-{index}")
+        process = spawn.Process(target=_worker, args=(host, port, options, os.getpid()), name=f"roar-api-{index}")
         handler = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the child, which keeps it
         try:
             process.start()

@@ -62,8 +62,16 @@ def role_url(settings: Settings, role: Role, start_server: bool = True) -> str:
 def connect(
     settings: Settings, role: Role = "client", start_server: bool = True, **kwargs: object
 ) -> psycopg.Connection:
-    """Open a psycopg connection as ``role``, with a clear error when the server is down."""
+    """Open a psycopg connection as ``role``, with a clear error when the server is down.
+
+    A learner session starts with the catalogue-only search path and the
+    worker's lock timeout, whatever the role's defaults in this database say
+    (a database cloned from a template does not inherit them).
+    """
     url = role_url(settings, role, start_server)
+    if role == "learner":
+        lock = f"{max(int(settings.worker_lock_timeout * 1000), 1)}ms"
+        kwargs["options"] = f"-c search_path={LEARNER_SEARCH_PATH.replace(' ', '')} -c lock_timeout={lock}"
     try:
         return psycopg.connect(url, **kwargs)  # type: ignore[arg-type]
     except psycopg.OperationalError as exc:

@@ -63,6 +63,11 @@ def bin_dir() -> Path:
     return POSTGRES_VERSIONS[POSTGRES_MAJOR]
 
 
+def major_of(settings: Settings) -> int | None:
+    """The PostgreSQL major that made the data directory (None: there is none yet)."""
+    return pgdata_version(settings.pgdata) if settings.pgdata.exists() else None
+
+
 def _check_major(pgdata: Path) -> None:
     """Refuse, with what to do, a data directory that another PostgreSQL major made.
 

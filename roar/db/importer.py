@@ -120,8 +120,21 @@ def _header(path: Path, raw: list[str], target: Target) -> tuple[list[str], list
     return names, extras
 
 
+def _records(reader: Iterator[list[str]], path: Path) -> Iterator[list[str]]:
+    """The csv module's records, its errors (an over-long field, a stray quote) refused with their line."""
+    number = 1
+    while True:
+        number += 1
+        try:
+            yield next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            raise ImportRejected(path, [(number, f"not readable as CSV/TSV: {exc}")]) from None
+
+
 def _rows(reader: Iterator[list[str]], width: int, path: Path) -> Iterator[list[str | None]]:
-    for number, record in enumerate(reader, start=2):
+    for number, record in enumerate(_records(reader, path), start=2):
         if not record or all(not cell.strip() for cell in record):
             continue
         if len(record) != width:
@@ -147,7 +160,7 @@ def import_file(
     target = _target(into, source)
     path = Path(path)
     if not path.is_file():
-        raise ImportRejected(path, [(0, "no such file")])
+        raise ImportRejected(path, [(0, "is a directory" if path.is_dir() else "no such file (or not a regular file)")])
 
     with path.open("rb") as handle:
         lines = _TextLines(handle, path, progress)

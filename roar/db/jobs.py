@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,8 +54,11 @@ def _dead_local_workers(conn: psycopg.Connection) -> list[str]:
     return dead
 
 
-def claim(conn: psycopg.Connection, me: str, claim_timeout: float) -> Claim | None:
-    """Claim one table with pending outbox entries, or return None. Commits."""
+def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequence[str] = ()) -> Claim | None:
+    """Claim one table with pending outbox entries, or return None. Commits.
+
+    Tables in ``resting`` (this worker's back-off list) are passed over.
+    """
     with conn.transaction():
         dead = _dead_local_workers(conn)
         row = conn.execute(
@@ -65,6 +69,7 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float) -> Claim | No
             FROM roar.refit_job j
             WHERE (j.worker IS NULL OR j.worker = %(me)s OR j.worker = ANY(%(dead)s)
                    OR j.heartbeat_at < now() - make_interval(secs => %(timeout)s))
+              AND NOT j.table_name = ANY(%(resting)s)
               AND EXISTS (SELECT 1 FROM roar.change c
                           WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
             ORDER BY (SELECT min(c.id) FROM roar.change c
@@ -72,7 +77,7 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float) -> Claim | No
             LIMIT 1
             FOR UPDATE OF j SKIP LOCKED
             """,
-            {"me": me, "dead": dead, "timeout": claim_timeout},
+            {"me": me, "dead": dead, "timeout": claim_timeout, "resting": list(resting)},
         ).fetchone()
         if row is None:
             return None

@@ -38,6 +38,7 @@ from roar.settings import Settings
 from roar.worker import kinds, refit
 
 log = logging.getLogger("roar.worker")
+LOCKED_TABLE_REST = 30.0  # seconds a table someone holds a lock on is left alone before it is tried again
 
 
 class JsonFormatter(logging.Formatter):
@@ -96,6 +97,7 @@ class Worker:
         self.refits = 0
         self.limits = refit.Limits(settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count)
         self.kinds = kinds.registry()
+        self.resting: dict[str, float] = {}  # table → monotonic time until which it is not claimed
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self, *_: Any) -> None:
@@ -154,7 +156,9 @@ class Worker:
     def process_pending(self) -> None:
         assert self.conn is not None
         while not self.stopping.is_set():
-            claimed = jobs.claim(self.conn, self.me, self.settings.worker_claim_timeout)
+            now = time.monotonic()
+            self.resting = {t: until for t, until in self.resting.items() if until > now}
+            claimed = jobs.claim(self.conn, self.me, self.settings.worker_claim_timeout, list(self.resting))
             if claimed is None:
                 return
             if claimed.abandoned:
@@ -214,6 +218,14 @@ class Worker:
                 changes=marked,
                 seconds=round(done - started, 3),
             )
+        except psycopg.errors.LockNotAvailable as exc:
+            # someone holds a lock on the table (lock_timeout, migration 0009): try it again later, leave the
+            # changes pending, and go on with the other tables meanwhile
+            conn.rollback()
+            self.resting[table] = time.monotonic() + LOCKED_TABLE_REST
+            with conn.transaction():
+                jobs.end_run(conn, run, jobs.RunOutcome("abandoned", {"reason": f"table locked: {exc}"}))
+            event("refit postponed: table locked", table=table, run=run, retry_in=LOCKED_TABLE_REST)
         except (psycopg.OperationalError, psycopg.InterfaceError):
             raise  # the loop reconnects; the next claim of this table marks the run abandoned
         except Exception as exc:

@@ -105,3 +105,43 @@ def test_a_chunked_body_over_the_limit_is_a_413(live):
                           headers={"X-API-Key": key, "Content-Type": "application/json"})  # fmt: skip
     assert response.status_code == 413, response.text
     assert "larger than" in response.json()["detail"]
+
+
+def test_a_long_input_is_not_echoed_whole(live):
+    url, _ = live
+    response = httpx.post(f"{url}/v1/replacements", json={"missing": "x" * 5000}, timeout=30)
+    assert response.status_code == 422
+    echoed = response.json()["detail"][0]["input"]
+    assert len(echoed) < 300 and echoed.endswith("(5000 characters)")
+
+
+def test_a_body_that_does_not_arrive_in_time_is_a_408(db):
+    import socket
+
+    from roar.api.serve import serving
+
+    with serving(db.model_copy(update={"api_body_timeout": 1.0})) as url:
+        host, port = url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=10) as slow:
+            slow.sendall(b"POST /v1/replacements HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                         b"Content-Length: 100\r\n\r\n{\"missing\"")  # fmt: skip
+            answer = slow.recv(4096).decode()
+    assert answer.startswith("HTTP/1.1 408") and "did not arrive within 1 s" in answer
+
+
+def test_concurrent_writes_of_the_same_cells_all_succeed(live):
+    """Batches over the same cells in opposite orders: the merge locks rows in key order, so no deadlock."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    url, key = live
+    cells = [{"kind": "action_object", "action": "cut", "object": f"thing-{i}", "relation": i % 2 == 0}
+             for i in range(60)]  # fmt: skip
+
+    def post(turn: int) -> int:
+        rows = cells if turn % 2 else cells[::-1]
+        body = {"observations": [{**row, "relation": not row["relation"]} if turn % 3 else row for row in rows]}
+        return httpx.post(f"{url}/v1/observations", json=body, headers={"X-API-Key": key}, timeout=60).status_code
+
+    with ThreadPoolExecutor(6) as pool:
+        codes = list(pool.map(post, range(36)))
+    assert codes == [201] * 36

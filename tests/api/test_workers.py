@@ -136,3 +136,25 @@ def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db):
     os.killpg(server.pid, signal.SIGINT)
     assert server.wait(timeout=30) == 0
     assert "Traceback" not in server.stderr.read()
+
+
+def test_the_workers_die_with_their_parent(db):
+    """kill -9 of `roar api --workers 2` cannot stop its workers; the kernel does (PR_SET_PDEATHSIG)."""
+    port = free_port()
+    command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
+    server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    def workers_of(pid: int) -> list[int]:
+        return [c for c in children(pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+
+    while len(workers := workers_of(server.pid)) < 2:
+        assert time.monotonic() < deadline, "the workers did not start"
+        time.sleep(0.2)
+    server.kill()
+    server.wait()
+    deadline = time.monotonic() + 15
+    while any(Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().split()[2]
+              for w in workers):
+        assert time.monotonic() < deadline, "a worker outlived its parent"
+        time.sleep(0.2)

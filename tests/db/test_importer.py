@@ -176,3 +176,13 @@ def test_a_utf8_file_with_a_bom_and_without_optional_columns_imports(db, tmp_pat
         assert conn.execute("SELECT action, role, object FROM roar.action_object").fetchall() == [
             ("cut", None, "crème brûlée")
         ]
+
+
+def test_an_unreadable_field_and_a_directory_are_clear_errors(db, tmp_path):
+    huge = write(tmp_path, "huge.csv", "action,object,relation\ncut,apple,true\ncut," + "x" * 200_000 + ",true\n")
+    with connect(db, "client") as conn:
+        with pytest.raises(ImportRejected, match=r"huge\.csv:3: not readable as CSV/TSV: field larger than"):
+            import_file(conn, huge, "action_object")
+        with pytest.raises(ImportRejected, match="is a directory"):
+            import_file(conn, tmp_path, "action_object")
+        assert conn.execute("SELECT count(*) FROM roar.action_object").fetchone() == (0,)

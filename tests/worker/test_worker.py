@@ -471,3 +471,24 @@ def test_a_watched_table_in_another_schema_is_reachable_or_refused_clearly(db):
         conn.execute(f"INSERT INTO lab.wide VALUES {WIDE_ROWS}")
         assert run_once(db).returncode == 0
         assert conn.execute("SELECT rollable IS NOT NULL FROM lab.wide WHERE object = 'carrot'").fetchone() == (True,)
+
+
+def test_a_locked_table_is_left_for_later_not_waited_on(db):
+    """A client holding a lock on its watched table: the refit gives up after lock_timeout, the changes stay."""
+    with connect(db, "client", autocommit=True) as conn, connect(db, "client") as holder:
+        conn.execute("CREATE TABLE wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
+        conn.execute(f"INSERT INTO wide VALUES {WIDE_ROWS}")
+        conn.execute("SELECT roar.watch('wide')")
+        holder.execute("LOCK TABLE wide IN ACCESS EXCLUSIVE MODE")
+        started = time.monotonic()
+        assert run_once(db).returncode == 0
+        assert time.monotonic() - started < 60
+        [(status, reason)] = conn.execute(
+            "SELECT status, metrics->>'reason' FROM roar.model_run WHERE table_name = 'public.wide'"
+        ).fetchall()
+        assert status == "abandoned" and reason.startswith("table locked")
+        pending = "SELECT count(*) FROM roar.change WHERE table_name = 'public.wide' AND processed_run IS NULL"
+        assert conn.execute(pending).fetchone()[0] > 0
+        holder.rollback()
+        assert run_once(db).returncode == 0
+        assert conn.execute(pending).fetchone() == (0,)

@@ -23,6 +23,7 @@ router = APIRouter(tags=["observations"])
     dependencies=[WriteKey],
     responses={
         401: {"description": "No API key"},
+        409: {"description": "Concurrent writes to the same cells kept conflicting; nothing was written"},
         403: {"description": "Invalid API key"},
         413: {"description": "Too many rows or too large a body"},
         422: {"model": Rejected, "description": "Invalid rows; nothing was written"},
@@ -47,20 +48,33 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
 
     def write() -> dict[str, int]:
         with pool.connection() as conn:
-            try:
-                with conn.transaction():
-                    written = {}
-                    for kind, items in groups.items():
-                        result = merge_records(conn, [record for _, record in items], kind)
-                        written[result.table] = result.rows
-                    return written
-            except REFUSALS as refused:
-                raise _diagnose(conn, groups, refused) from refused
+            for attempt in range(1, CONFLICT_ATTEMPTS + 1):
+                try:
+                    with conn.transaction():
+                        written = {}
+                        for kind, items in groups.items():
+                            result = merge_records(conn, [record for _, record in items], kind)
+                            written[result.table] = result.rows
+                        return written
+                except REFUSALS as refused:
+                    raise _diagnose(conn, groups, refused) from refused
+                except psycopg.errors.TransactionRollback:
+                    # another request wrote the same cells at the same moment (a deadlock PostgreSQL broke):
+                    # nothing of this one was written, so it is simply tried again
+                    if attempt == CONFLICT_ATTEMPTS:
+                        raise
+        raise AssertionError("unreachable")
 
     try:
         return Written(written=await run_in_threadpool(write))
     except _Rejected as rejected:
         return JSONResponse(rejected.body(), status_code=422)
+    except psycopg.errors.TransactionRollback:
+        return JSONResponse({"detail": "concurrent writes to the same cells kept conflicting; nothing was written, "
+                                       "try again"}, status_code=409)  # fmt: skip
+
+
+CONFLICT_ATTEMPTS = 3
 
 
 class _Rejected(Exception):
