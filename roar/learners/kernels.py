@@ -80,3 +80,26 @@ def center(K: np.ndarray) -> np.ndarray:
     row = K.mean(axis=0, keepdims=True)
     col = K.mean(axis=1, keepdims=True)
     return K - row - col + K.mean()
+
+
+def nystroem_features(F: np.ndarray, n_landmarks: int = 300, random_state: int = 0) -> np.ndarray:
+    """Explicit features Φ with Φ Φᵀ ≈ the RBF kernel of the standardised rows of ``F``.
+
+    Φ = K(F, L) K(L, L)^{-1/2} for landmarks L (all rows when there are at
+    most ``n_landmarks``, then Φ Φᵀ is the kernel exactly). A regression on Φ
+    is kernel ridge regression, so priors built from it can be non-linear in
+    the features, at a cost linear in the number of entities.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    std = F.std(axis=0)
+    F = (F - F.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    gamma = median_gamma(F)
+    if len(F) > n_landmarks:
+        landmarks = F[np.random.default_rng(random_state).choice(len(F), n_landmarks, replace=False)]
+    else:
+        landmarks = F
+    K_ll = kernel_matrix(landmarks, kind="rbf", gamma=gamma)
+    values, vectors = np.linalg.eigh(K_ll)
+    keep = values > 1e-8 * values.max()
+    inv_sqrt = vectors[:, keep] / np.sqrt(values[keep])
+    return kernel_matrix(F, landmarks, kind="rbf", gamma=gamma) @ inv_sqrt

@@ -35,7 +35,7 @@ the transposed problem (one learner per column) and averages the two.
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Iterable, Mapping
+from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,18 +47,10 @@ from sklearn.utils.validation import check_is_fitted
 from roar.learners.calibration import fit_temperature, softmax_rows
 from roar.learners.kernels import kernel_matrix, normalize
 from roar.learners.mmr import DualSolution, HadamardKernel, solve_dual
-
-FeatureMap = Mapping[Hashable, Iterable[float]]
-
-
-@dataclass
-class _Space:
-    """An entity set (rows, columns, or both) and its kernel."""
-
-    names: list[Hashable]
-    index: dict[Hashable, int]
-    kernel: np.ndarray | None = None
-
+from roar.learners.pairs import FeatureMap, Space
+from roar.learners.pairs import check_features as _check_features
+from roar.learners.pairs import check_pairs as _check_pairs
+from roar.learners.pairs import ordered as _ordered
 
 OVR_OUTPUT = np.array([[1.0, -1.0], [-1.0, 1.0]])  # ±1 labels: "is category t" or not
 
@@ -107,42 +99,6 @@ class _Fitted:
             contribution = S[where, cols] + self.offset * self.alpha[mask].sum()
             out += contribution[:, None] * self.output_kernel[:, c][None, :]
         return out
-
-
-def _check_pairs(X: Any) -> np.ndarray:
-    pairs = np.empty((0, 2), dtype=object) if X is None else np.asarray(X, dtype=object)
-    if pairs.ndim != 2 or pairs.shape[1] != 2:
-        raise ValueError("X must be an (n, 2) array-like of (row entity, column entity) pairs")
-    for value in pairs.ravel():
-        if value is None or (isinstance(value, float) and np.isnan(value)):
-            raise ValueError("entity identifiers must not be None or NaN")
-    return pairs
-
-
-def _check_features(mapping: FeatureMap | None, side: str) -> dict[Hashable, np.ndarray]:
-    if mapping is None:
-        return {}
-    checked: dict[Hashable, np.ndarray] = {}
-    width = None
-    for entity, vector in mapping.items():
-        v = np.asarray(list(vector) if not isinstance(vector, np.ndarray) else vector, dtype=np.float64)
-        if v.ndim != 1:
-            raise ValueError(f"{side} features of {entity!r} must be a 1-D vector")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{side} features of {entity!r} contain NaN or infinity")
-        if width is not None and len(v) != width:
-            raise ValueError(f"{side} feature vectors differ in length ({width} and {len(v)})")
-        width = len(v)
-        checked[entity] = v
-    return checked
-
-
-def _ordered(entities: Iterable[Hashable]) -> list[Hashable]:
-    unique = list(dict.fromkeys(entities))
-    try:
-        return sorted(unique)  # type: ignore[type-var]
-    except TypeError:
-        return unique
 
 
 class KnowledgePropagation(ClassifierMixin, BaseEstimator):
@@ -257,6 +213,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         except TypeError as exc:
             raise ValueError("y mixes incomparable category types") from exc
         z = np.searchsorted(self.classes_, values)
+        self.class_prior_ = np.bincount(z, minlength=len(self.classes_)) / len(z)
         rows_f = _check_features(row_features, "row")
         cols_f = _check_features(col_features, "column")
 
@@ -266,15 +223,15 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         self.same_entities_ = bool(same)
         if self.same_entities_:
             names = _ordered([*pairs[:, 0], *pairs[:, 1], *rows_f, *cols_f])
-            space = _Space(names, {n: i for i, n in enumerate(names)})
+            space = Space(names, {n: i for i, n in enumerate(names)})
             self.row_space_ = self.col_space_ = space
             side = {**cols_f, **rows_f}
             self._row_side, self._col_side = side, side
         else:
             rnames = _ordered([*pairs[:, 0], *rows_f])
             cnames = _ordered([*pairs[:, 1], *cols_f])
-            self.row_space_ = _Space(rnames, {n: i for i, n in enumerate(rnames)})
-            self.col_space_ = _Space(cnames, {n: i for i, n in enumerate(cnames)})
+            self.row_space_ = Space(rnames, {n: i for i, n in enumerate(rnames)})
+            self.col_space_ = Space(cnames, {n: i for i, n in enumerate(cnames)})
             self._row_side, self._col_side = rows_f, cols_f
         r = np.array([self.row_space_.index[e] for e in pairs[:, 0]], dtype=np.int64)
         c = np.array([self.col_space_.index[e] for e in pairs[:, 1]], dtype=np.int64)
@@ -340,7 +297,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         matrix = np.array(rows, dtype=np.float64).reshape(len(rows), n_duals)
         return [matrix[:, j] for j in range(n_duals)]
 
-    def _entity_kernel(self, space: _Space, profiles: sp.csr_matrix, side: dict[Hashable, np.ndarray]) -> np.ndarray:
+    def _entity_kernel(self, space: Space, profiles: sp.csr_matrix, side: dict[Hashable, np.ndarray]) -> np.ndarray:
         n = len(space.names)
         parts, weights = [], []
         if self.identity_weight > 0:
@@ -510,22 +467,24 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
 
     # ------------------------------------------------------------------ predict
     def _indices(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Entity indices of the pairs, −1 for an entity never seen in fit (no observation, no features)."""
         check_is_fitted(self, "classes_")
         pairs = _check_pairs(X)
-        try:
-            r = np.array([self.row_space_.index[e] for e in pairs[:, 0]], dtype=np.int64)
-        except KeyError as exc:
-            raise ValueError(f"unknown row entity {exc.args[0]!r}: not seen in fit (give it features)") from None
-        try:
-            c = np.array([self.col_space_.index[e] for e in pairs[:, 1]], dtype=np.int64)
-        except KeyError as exc:
-            raise ValueError(f"unknown column entity {exc.args[0]!r}: not seen in fit (give it features)") from None
-        return r, c
+        return self.row_space_.lookup(pairs[:, 0]), self.col_space_.lookup(pairs[:, 1])
 
     def decision_function(self, X: Any) -> np.ndarray:
-        """Eq. (8) scores, one column per category in ``classes_`` order."""
+        """Eq. (8) scores, one column per category in ``classes_`` order.
+
+        A pair with an entity never seen in fit has no path to any observation;
+        it scores T·log π (π the category frequencies), so its probability is
+        exactly the prior: an answer, with the confidence the data allow.
+        """
         r, c = self._indices(X)
-        return self._score(self._models, r, c)
+        known = (r >= 0) & (c >= 0)
+        scores = np.empty((len(r), len(self.classes_)))
+        scores[known] = self._score(self._models, r[known], c[known])
+        scores[~known] = self.temperature_ * np.log(self.class_prior_)
+        return scores
 
     def predict_proba(self, X: Any) -> np.ndarray:
         """Calibrated probabilities softmax(scores / temperature_), columns in ``classes_`` order."""
@@ -536,9 +495,12 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         return self.classes_[np.argmax(scores, axis=1)]
 
     def confidence(self, X: Any) -> np.ndarray:
-        """Section II-D: probability of the predicted category minus the uniform probability 1/k."""
-        proba = self.predict_proba(X)
-        return proba.max(axis=1) - 1.0 / proba.shape[1]
+        """The probability that the predicted category is right (the calibrated maximum).
+
+        Section II-D ranks by p_max − 1/k; subtracting a constant does not
+        change that ranking, and ROAR's confidence means "probability right".
+        """
+        return self.predict_proba(X).max(axis=1)
 
     # ------------------------------------------------------------------ active learning
     def untried_pairs(self) -> list[tuple[Hashable, Hashable]]:

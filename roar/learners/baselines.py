@@ -1,0 +1,140 @@
+"""The plain learners every relation learner must beat, with the same fit(pairs, y, features) interface.
+
+* ``PairFeatureSVC``: what a user would write with scikit-learn — an RBF SVC on
+  the concatenated side features of the two entities, standardised.
+* ``MarginalFrequency``: the per-row / per-column majority, smoothed: a cell's
+  category distribution is its row's and its column's observed counts plus a
+  prior pseudo-count, so an entity never seen falls back on the other side,
+  and both unseen on the category frequencies.
+
+Both answer every pair (an entity without features sits at the feature mean)
+and return log-probability-like scores from ``decision_function`` for the
+model selection's calibration.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVC
+from sklearn.utils.validation import check_is_fitted
+
+from roar.learners.calibration import softmax_rows
+from roar.learners.pairs import FeatureMap, Space, check_features, check_labels, check_pairs
+
+
+class PairFeatureSVC(ClassifierMixin, BaseEstimator):
+    """RBF SVC on [features(row entity), features(column entity)].
+
+    Parameters
+    ----------
+    C : float, default=10.0
+        The SVC's box bound (the benchmark's baseline setting).
+    gamma : str or float, default="scale"
+
+    Attributes
+    ----------
+    classes_ : ndarray of shape (k,)
+    svc_ : SVC or None
+        None when the training cells hold one category only.
+    """
+
+    def __init__(self, *, C: float = 10.0, gamma: str | float = "scale") -> None:
+        self.C = C
+        self.gamma = gamma
+
+    def fit(
+        self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
+    ) -> PairFeatureSVC:
+        pairs = check_pairs(X)
+        self.classes_, z, _ = check_labels(y, len(pairs))
+        self._rows = check_features(row_features, "row")
+        self._cols = check_features(col_features, "column") if col_features is not None else self._rows
+        if not self._rows and not self._cols:
+            raise ValueError("PairFeatureSVC needs side features")
+        design = self._design(pairs)
+        self.scaler_ = StandardScaler().fit(design)
+        self.svc_ = None
+        if len(self.classes_) > 1:
+            self.svc_ = SVC(C=self.C, gamma=self.gamma).fit(self.scaler_.transform(design), z)
+        self.n_features_in_ = 2
+        return self
+
+    def _design(self, pairs: np.ndarray) -> np.ndarray:
+        parts = []
+        for side, column in ((self._rows, 0), (self._cols, 1)):
+            if side:
+                mean = np.mean(list(side.values()), axis=0)
+                parts.append(np.array([side.get(e, mean) for e in pairs[:, column]]))
+        return np.hstack(parts)
+
+    def decision_function(self, X: Any) -> np.ndarray:
+        """One-vs-rest scores (n, k); a two-category problem gives (−s/2, s/2)."""
+        check_is_fitted(self, "classes_")
+        pairs = check_pairs(X)
+        if self.svc_ is None:
+            return np.zeros((len(pairs), 1))
+        scores = self.svc_.decision_function(self.scaler_.transform(self._design(pairs)))
+        if scores.ndim == 1:
+            scores = np.column_stack([-scores / 2, scores / 2])
+        return scores
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """Softmax of the scores (uncalibrated: the model selection calibrates them)."""
+        return softmax_rows(self.decision_function(X), 1.0)
+
+    def predict(self, X: Any) -> np.ndarray:
+        return self.classes_[np.argmax(self.decision_function(X), axis=1)]
+
+
+class MarginalFrequency(ClassifierMixin, BaseEstimator):
+    """p(t | i, j) ∝ n_i(t) + n_j(t) + m·π_t: the row's and the column's category counts, smoothed.
+
+    Parameters
+    ----------
+    smoothing : float, default=1.0
+        m, the prior's weight in pseudo-observations (one: a single observation
+        of a row is worth as much as the whole table's frequencies).
+
+    Attributes
+    ----------
+    classes_ : ndarray of shape (k,)
+    class_prior_ : ndarray of shape (k,)
+    row_counts_, col_counts_ : ndarray
+        Category counts per row / column entity.
+    """
+
+    def __init__(self, *, smoothing: float = 1.0) -> None:
+        self.smoothing = smoothing
+
+    def fit(self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None):
+        pairs = check_pairs(X)
+        self.classes_, z, _ = check_labels(y, len(pairs))
+        k = len(self.classes_)
+        self.row_space_, self.col_space_ = Space.of(pairs[:, 0]), Space.of(pairs[:, 1])
+        r, c = self.row_space_.lookup(pairs[:, 0]), self.col_space_.lookup(pairs[:, 1])
+        self.class_prior_ = np.bincount(z, minlength=k) / len(z)
+        self.row_counts_ = np.zeros((len(self.row_space_.names), k))
+        self.col_counts_ = np.zeros((len(self.col_space_.names), k))
+        np.add.at(self.row_counts_, (r, z), 1.0)
+        np.add.at(self.col_counts_, (c, z), 1.0)
+        self.n_features_in_ = 2
+        return self
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        check_is_fitted(self, "classes_")
+        pairs = check_pairs(X)
+        r, c = self.row_space_.lookup(pairs[:, 0]), self.col_space_.lookup(pairs[:, 1])
+        counts = np.tile(self.smoothing * self.class_prior_, (len(pairs), 1))
+        counts[r >= 0] += self.row_counts_[r[r >= 0]]
+        counts[c >= 0] += self.col_counts_[c[c >= 0]]
+        return counts / counts.sum(axis=1, keepdims=True)
+
+    def decision_function(self, X: Any) -> np.ndarray:
+        return np.log(self.predict_proba(X))
+
+    def predict(self, X: Any) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]

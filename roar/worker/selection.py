@@ -1,0 +1,297 @@
+"""Model selection for a relation table: K-fold cross-validation of candidate learners, pure data in/out.
+
+For the observed cells of one relation matrix every candidate is fitted K
+times, each time predicting the fold it did not see (the folds are fixed by a
+seed that is recorded with the run). From those out-of-fold predictions:
+
+* a calibration map (roar.learners.calibration.ConfidenceMap) is fitted for
+  each fold on the *other* folds' predictions and applied to it (cross-fitting),
+  so the reported accuracy, log loss and expected calibration error are those
+  of calibrated predictions on cells neither the learner nor its calibration saw;
+* the candidate with the best accuracy wins (ties: lower log loss) — accuracy
+  because the cells ROAR fills are judged right or wrong;
+* a stacked candidate, the log-linear pool p ∝ p₁^w₁ p₂^w₂ of the two best
+  learners with weights fitted on the out-of-fold predictions (cross-fitted
+  as well), competes like the others.
+
+The winner is refitted on all cells and wrapped with the calibration map
+fitted on all its out-of-fold predictions (``SelectedModel``). Selection costs
+K + 1 fits of every candidate, so it is not repeated on every refit: the
+learning loop refits the chosen learner (warm-started, hyper-parameters
+fixed) and selects again when the observed cells have grown by a quarter
+since the last selection or the set of categories changed
+(``needs_selection``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.special import log_softmax, softmax
+
+from roar.learners.baselines import MarginalFrequency, PairFeatureSVC
+from roar.learners.calibration import ConfidenceMap, expected_calibration_error, reliability_bins
+from roar.learners.factorization import RelationalFactorization
+from roar.learners.knowledge_propagation import KnowledgePropagation
+
+FOLDS = 5
+SMALL_TABLE = 40  # fewer observed cells: cheap candidates, 3 folds (5 folds of tens of cells are noise)
+TINY_TABLE = 12  # fewer: no cross-validation at all, the smoothed marginals
+RESELECT_GROWTH = 1.25  # select again once the observed cells have grown by a quarter
+LOG_FLOOR = 1e-9
+
+
+@dataclass(frozen=True)
+class Candidate:
+    name: str
+    make: Callable[[], Any]
+    uses_features: bool
+
+
+def relation_candidates(n_cells: int, has_features: bool, seed: int = 0) -> tuple[list[Candidate], str]:
+    """The candidates for a relation matrix of ``n_cells`` observed cells, and why these."""
+
+    def rf(**kw):
+        return lambda: RelationalFactorization(calibrate=False, random_state=seed, **kw)
+
+    def kp():
+        return KnowledgePropagation(calibrate=False, random_state=seed)
+
+    if n_cells < SMALL_TABLE:
+        cheap = [Candidate("marginal", MarginalFrequency, False), Candidate("factorization", rf(ridge=1.0), False)]
+        if has_features:
+            cheap.append(Candidate("feature SVC", PairFeatureSVC, True))
+        return cheap, f"fewer than {SMALL_TABLE} observed cells: cheap candidates only, 3 folds"
+    candidates = [
+        Candidate("marginal", MarginalFrequency, False),
+        Candidate("factorization", rf(), False),
+        Candidate("KP", kp, False),
+    ]
+    if has_features:
+        candidates += [
+            Candidate("factorization+features", rf(), True),
+            Candidate("KP+features", kp, True),
+            Candidate("feature SVC", PairFeatureSVC, True),
+        ]
+    return candidates, f"{len(candidates)} candidates, {FOLDS} folds"
+
+
+def fold_ids(n: int, folds: int, seed: int) -> np.ndarray:
+    """A balanced random fold per cell, reproducible from the seed."""
+    return np.random.default_rng(seed).permutation(n) % folds
+
+
+def log_proba(model: Any, X: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """log p per category of ``classes`` (a category the model never saw gets the floor)."""
+    out = np.full((len(X), len(classes)), np.log(LOG_FLOOR))
+    proba = model.predict_proba(X)
+    where = np.searchsorted(classes, model.classes_)
+    out[:, where] = np.log(np.clip(proba, LOG_FLOOR, 1.0))
+    return out
+
+
+def _fit(candidate: Candidate, X, y, features) -> Any:
+    model = candidate.make()
+    if candidate.uses_features:
+        return model.fit(X, y, row_features=features, col_features=features)
+    return model.fit(X, y)
+
+
+def metrics_of(proba: np.ndarray, z: np.ndarray) -> dict[str, Any]:
+    top = proba.max(axis=1)
+    right = proba.argmax(axis=1) == z
+    return {
+        "accuracy": round(float(right.mean()), 4),
+        "log_loss": round(float(-np.log(np.clip(proba[np.arange(len(z)), z], LOG_FLOOR, 1.0)).mean()), 4),
+        "ece": round(expected_calibration_error(top, right), 4),
+        "mean_confidence": round(float(top.mean()), 4),
+    }
+
+
+def cross_fitted(scores: np.ndarray, z: np.ndarray, folds: np.ndarray) -> np.ndarray:
+    """Calibrated out-of-fold probabilities: each fold mapped by a ConfidenceMap fitted on the others."""
+    proba = np.empty_like(scores)
+    for f in np.unique(folds):
+        test = folds == f
+        proba[test] = ConfidenceMap.fit(scores[~test], z[~test])(scores[test])
+    return proba
+
+
+def pool_weights(members: list[np.ndarray], z: np.ndarray) -> np.ndarray:
+    """Non-negative w minimising the NLL of softmax(Σ w_m log p_m) (the weights' scale is the temperature)."""
+
+    def nll(w: np.ndarray) -> float:
+        mix = sum(wm * m for wm, m in zip(w, members, strict=True))
+        return float(-log_softmax(mix, axis=1)[np.arange(len(z)), z].mean())
+
+    result = minimize(nll, np.full(len(members), 1.0 / len(members)), bounds=[(0.0, 20.0)] * len(members))
+    return result.x
+
+
+class PooledModel:
+    """softmax(Σ w_m log p_m) of fitted members: the stacked candidate."""
+
+    def __init__(self, members: list[Any], weights: np.ndarray, classes: np.ndarray) -> None:
+        self.members, self.weights, self.classes_ = members, weights, classes
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        mix = sum(w * log_proba(m, X, self.classes_) for w, m in zip(self.weights, self.members, strict=True))
+        return softmax(mix, axis=1)
+
+
+@dataclass
+class SelectedModel:
+    """The chosen learner refitted on all cells, with its calibration: what the worker keeps between refits."""
+
+    name: str
+    estimator: Any
+    calibration: ConfidenceMap
+    classes_: np.ndarray
+    selected_at: int  # observed cells at the last selection
+    candidate: Candidate | None  # None for the pool (refitted through its members)
+    members: list[tuple[Candidate, Any]] = field(default_factory=list)
+    report: dict[str, Any] = field(default_factory=dict)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Calibrated probabilities, columns in ``classes_`` order; every pair gets an answer."""
+        X = np.asarray(X, dtype=object).reshape(-1, 2)
+        if len(X) == 0:
+            return np.zeros((0, len(self.classes_)))
+        return self.calibration(log_proba(self.estimator, X, self.classes_))
+
+    def refit(self, X: np.ndarray, y: np.ndarray, features) -> SelectedModel:
+        """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept."""
+        if self.candidate is None:
+            for position, (candidate, member) in enumerate(self.members):
+                self.members[position] = (candidate, _refit(candidate, member, X, y, features))
+            self.estimator.members = [m for _, m in self.members]
+        else:
+            self.estimator = _refit(self.candidate, self.estimator, X, y, features)
+        return self
+
+
+def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
+    if isinstance(model, RelationalFactorization):
+        model.set_params(ridge=model.ridge_, feature_ridge=model.feature_ridge_, warm_start=True)
+    elif isinstance(model, KnowledgePropagation):
+        model.set_params(warm_start=True)
+    else:
+        model = candidate.make()
+    if candidate.uses_features:
+        return model.fit(X, y, row_features=features, col_features=features)
+    return model.fit(X, y)
+
+
+def needs_selection(previous: Any, n_cells: int, classes: np.ndarray) -> str | None:
+    """Why the candidates must be evaluated again, or None when refitting the chosen one suffices."""
+    if not isinstance(previous, SelectedModel):
+        return "first fit"
+    if not np.array_equal(previous.classes_, classes):
+        return "the categories changed"
+    if n_cells >= RESELECT_GROWTH * previous.selected_at:
+        return f"observed cells grew from {previous.selected_at} to {n_cells} (≥ {RESELECT_GROWTH:g}×)"
+    if n_cells < previous.selected_at / RESELECT_GROWTH:
+        return f"observed cells shrank from {previous.selected_at} to {n_cells}"
+    return None
+
+
+def select(
+    X: np.ndarray, y: np.ndarray, features: dict | None, seed: int = 0, candidates: list[Candidate] | None = None
+) -> SelectedModel:
+    """Cross-validate the candidates on the observed cells (X pairs, y categories); refit and calibrate the winner."""
+    X = np.asarray(X, dtype=object)
+    classes = np.unique(np.asarray(y))
+    z = np.searchsorted(classes, y)
+    n = len(y)
+    has_features = bool(features)
+    reason = None
+    if candidates is None:
+        candidates, reason = relation_candidates(n, has_features, seed)
+    if n < TINY_TABLE:
+        candidate = Candidate("marginal", MarginalFrequency, False)
+        model = _fit(candidate, X, y, features)
+        report = {
+            "chosen": "marginal",
+            "reason": f"fewer than {TINY_TABLE} observed cells: no cross-validation, smoothed marginal frequencies",
+            "candidates": {},
+            "folds": None,
+        }
+        return SelectedModel("marginal", model, ConfidenceMap(), classes, n, candidate, report=report)
+    k_folds = 3 if n < SMALL_TABLE else FOLDS
+    folds = fold_ids(n, k_folds, seed)
+    scores: dict[str, np.ndarray] = {}
+    report_rows: dict[str, dict[str, Any]] = {}
+    for candidate in candidates:
+        started = time.perf_counter()
+        oof = np.empty((n, len(classes)))
+        try:
+            for f in range(k_folds):
+                test = folds == f
+                model = _fit(candidate, X[~test], y[~test], features)
+                oof[test] = log_proba(model, X[test], classes)
+        except ValueError as exc:
+            report_rows[candidate.name] = {"error": str(exc)}
+            continue
+        scores[candidate.name] = oof
+        report_rows[candidate.name] = {
+            **metrics_of(cross_fitted(oof, z, folds), z),
+            "cv_seconds": round(time.perf_counter() - started, 3),
+        }
+    pooled = _pool_candidate(scores, report_rows, z, folds)
+    ranked = sorted(scores, key=lambda name: (-report_rows[name]["accuracy"], report_rows[name]["log_loss"]))
+    chosen = ranked[0]
+    why = (
+        f"best cross-validated accuracy ({report_rows[chosen]['accuracy']:.3f}"
+        + (f"; next {ranked[1]} {report_rows[ranked[1]]['accuracy']:.3f}" if len(ranked) > 1 else "")
+        + ")"
+    )
+    started = time.perf_counter()
+    by_name = {c.name: c for c in candidates}
+    if chosen == "stacked":
+        members = [(by_name[m], _fit(by_name[m], X, y, features)) for m in pooled]
+        weights = pool_weights([scores[m] for m in pooled], z)
+        estimator = PooledModel([m for _, m in members], weights, classes)
+        calibration = ConfidenceMap.fit(scores["stacked"], z)
+        selected = SelectedModel(chosen, estimator, calibration, classes, n, None, members)
+    else:
+        estimator = _fit(by_name[chosen], X, y, features)
+        calibration = ConfidenceMap.fit(scores[chosen], z)
+        selected = SelectedModel(chosen, estimator, calibration, classes, n, by_name[chosen])
+    selected.report = {
+        "chosen": chosen,
+        "reason": why if reason is None else f"{why}; {reason}",
+        "candidates": report_rows,
+        "folds": {"scheme": f"{k_folds}-fold, random over observed cells", "k": k_folds, "seed": seed, "cells": n},
+        "calibration": calibration.as_dict(),
+        "reliability": reliability_bins(*_top_and_right(cross_fitted(scores[chosen], z, folds), z)),
+        "refit_seconds": round(time.perf_counter() - started, 3),
+    }
+    if chosen == "stacked":
+        selected.report["stacked"] = {"members": list(pooled), "weights": [round(float(w), 4) for w in weights]}
+    return selected
+
+
+def _pool_candidate(scores, report_rows, z, folds) -> list[str]:
+    """Add the log-linear pool of the two most accurate learners (not the marginal) to ``scores``."""
+    learners = [m for m in scores if m != "marginal"]
+    if len(learners) < 2:
+        return []
+    best = sorted(learners, key=lambda m: (-report_rows[m]["accuracy"], report_rows[m]["log_loss"]))[:2]
+    members = [scores[m] for m in best]
+    pooled = np.empty_like(members[0])
+    for f in np.unique(folds):
+        test = folds == f
+        w = pool_weights([m[~test] for m in members], z[~test])
+        pooled[test] = sum(wm * m[test] for wm, m in zip(w, members, strict=True))
+    scores["stacked"] = log_softmax(pooled, axis=1)
+    report_rows["stacked"] = {**metrics_of(softmax(pooled, axis=1), z), "members": best}
+    return best
+
+
+def _top_and_right(proba: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return proba.max(axis=1), proba.argmax(axis=1) == z
