@@ -1,10 +1,12 @@
 """The seed's active-learning experiment with real physics: which pair should the robot try next?
 
-Start from a few random interactions; at every step fit Knowledge
-Propagation on what has been tried, measure its accuracy on every untried
-cell of the full simulated matrix, then try the ``batch`` untried pairs the
-learner is least sure about (``active``) or random ones (``random``),
-simulating each of them. The learner runs in this process: the learning
+Start from a few random interactions; at every step fit the relational
+factorisation (with the objects' shape features as its prior) on what has
+been tried, measure its accuracy on every untried cell of the full simulated
+matrix, then try the ``batch`` untried pairs chosen by
+roar.learners.active.select — uncertainty weighted by how little the pair's
+objects have been tried, spread over rows and columns — (``active``) or
+random ones (``random``), simulating each of them. The learner runs in this process: the learning
 loop's ``roar.suggestion`` lags one refit behind every batch, which would
 make the curve measure the worker's latency rather than the strategy.
 """
@@ -21,7 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from roar.learners import KnowledgePropagation
+from roar.learners.active import select
+from roar.learners.factorization import RelationalFactorization
 
 Pair = tuple[str, str]  # (object below, object released above), as in roar.interaction
 STRATEGIES = ("random", "active")
@@ -69,14 +72,15 @@ def explore(
     while True:
         untried = [p for p in pairs if p not in tried]
         model = _fit(tried, features, seed)
-        predicted = model.predict(np.array(untried, dtype=object)) if model else [None] * len(untried)
+        proba = model.predict_proba(np.array(untried, dtype=object)) if model else None
+        predicted = model.classes_[proba.argmax(axis=1)] if model else [None] * len(untried)
         curve.tried.append(len(tried))
         curve.accuracy.append(float(np.mean([p == truth[c] for p, c in zip(predicted, untried, strict=True)])))
         if spent >= budget:
             return curve
         size = min(batch, budget - spent)
         if strategy == "active" and model is not None:
-            chosen = [tuple(p) for p in model.suggest(size, candidates=untried)]
+            chosen = [untried[i] for i in select(proba, untried, size, list(tried), seed)]
         else:
             chosen = [untried[i] for i in rng.choice(len(untried), size=size, replace=False)]
         results = list(zip(chosen, simulate(chosen), strict=True))
@@ -86,10 +90,10 @@ def explore(
             on_step(curve, results)
 
 
-def _fit(tried: Mapping[Pair, str], features, seed: int) -> KnowledgePropagation | None:
+def _fit(tried: Mapping[Pair, str], features, seed: int) -> RelationalFactorization | None:
     if len(set(tried.values())) < 2:
         return None  # one category seen so far: nothing to discriminate yet
-    model = KnowledgePropagation(random_state=seed)
+    model = RelationalFactorization(random_state=seed)
     return model.fit(
         np.array(list(tried), dtype=object), list(tried.values()), row_features=features, col_features=features
     )

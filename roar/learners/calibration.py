@@ -33,7 +33,7 @@ def fit_temperature(scores: np.ndarray, labels: np.ndarray) -> float:
     return float(np.exp(result.x))
 
 
-ISOTONIC_MIN_CELLS = 1000  # below this many held-out cells isotonic regression overfits (Niculescu-Mizil & Caruana 2005)
+ISOTONIC_MIN_CELLS = 1000  # fewer held-out cells: isotonic regression overfits (Niculescu-Mizil & Caruana 2005)
 
 
 def reliability_bins(confidence: np.ndarray, correct: np.ndarray, bins: int = 10) -> list[list[float]]:
@@ -58,7 +58,8 @@ def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, bins
     n = len(confidence)
     if n == 0:
         return 0.0
-    return float(sum(cells / n * abs(acc - conf) for _, cells, conf, acc in reliability_bins(confidence, correct, bins)))
+    bins_ = reliability_bins(confidence, correct, bins)
+    return float(sum(cells / n * abs(acc - conf) for _, cells, conf, acc in bins_))
 
 
 class ConfidenceMap:

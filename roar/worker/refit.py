@@ -8,8 +8,11 @@ Learner choice, by the table's shape:
 
 * relation tables (``roar.action_object`` as objects × (action, role);
   ``roar.interaction`` per pair action as object × other object, and all
-  single-object actions together as object × action) → KnowledgePropagation,
-  with numeric object features as side information;
+  single-object actions together as object × action) → the best of the
+  factorisation and Knowledge Propagation (each with and without the numeric
+  object features), an RBF SVC on the features, the smoothed marginals and
+  a stacked pool, by K-fold cross-validation (roar.worker.selection); between
+  selections the chosen learner is refitted warm with its calibration kept;
 * attribute tables (``roar.object_feature`` as objects × features, watched
   wide tables) → the best of KGHA, KnowledgePropagation (all-categorical
   tables) and JointSVM (boolean columns predicted from numeric ones, the rest
@@ -19,7 +22,6 @@ Learner choice, by the table's shape:
 from __future__ import annotations
 
 import time
-from collections import Counter
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,8 +29,11 @@ from typing import Any
 import numpy as np
 
 from roar.learners import KGHA, JointSVM, KnowledgePropagation
+from roar.learners.active import select as select_batch
+from roar.worker import selection
 
 SEP = "\x1f"  # joins action and role into one column entity
+SELECTION_SEED = 0  # fixes the cross-validation folds; recorded in every run's metrics
 
 
 @dataclass
@@ -54,7 +59,11 @@ class MatrixFit:
     predictions: list[tuple[Hashable, Hashable, Any, float]]
     suggestions: list[tuple[Hashable, Hashable, Any, float]]
     metrics: dict[str, Any]
-    model: KnowledgePropagation | None
+    model: selection.SelectedModel | None
+
+    @property
+    def learner(self) -> str:
+        return "prior" if self.model is None else self.model.name
 
 
 def fit_relation_matrix(
@@ -63,9 +72,13 @@ def fit_relation_matrix(
     features: dict[Hashable, np.ndarray] | None,
     same_entities: bool,
     limits: Limits,
-    previous: KnowledgePropagation | None = None,
+    previous: selection.SelectedModel | None = None,
 ) -> MatrixFit:
-    """Fit KnowledgePropagation on observed cells; predict requested cells and the untried cross product."""
+    """Choose (or refit) the learner on observed cells; predict requested cells and the untried cross product.
+
+    Confidence is the calibrated probability that the predicted category is
+    right; an entity the model never saw gets the prior (never an error).
+    """
     if not observed:
         return MatrixFit([], [], {"observed": 0}, None)
     started = time.perf_counter()
@@ -78,43 +91,40 @@ def fit_relation_matrix(
         entities = {*X[:, 0], *([*X[:, 1]] if same_entities else [])}
         rows_f = {e: v for e, v in features.items() if e in entities or same_entities}
         cols_f = rows_f if same_entities else None
-    model = previous if previous is not None else KnowledgePropagation(random_state=0, warm_start=True)
-    model.set_params(same_entities=same_entities)
     if len(set(y.tolist())) < 2:
         # one category only (e.g. web mining yields positives alone): nothing tells the cells apart,
         # so every prediction is that category at confidence 0.5, a coin flip, never a certainty
         only = _plain(y[0])
-        cells = _cells_to_predict(observed, requested, same_entities, limits, None)
+        cells = _cells_to_predict(observed, requested, same_entities, limits)
         predictions = [(r, c, only, 0.5) for r, c in cells]
         return MatrixFit(predictions, [], {"observed": len(y), "classes": 1}, None)
-    model.fit(X, y, row_features=rows_f, col_features=cols_f)
+    reason = selection.needs_selection(previous, len(y), np.unique(y))
+    if reason is None:
+        model = previous.refit(X, y, (rows_f, cols_f))
+        chosen = {"chosen": model.name, "selection": f"reused from {model.selected_at} observed cells"}
+    else:
+        model = selection.select(X, y, (rows_f, cols_f), seed=SELECTION_SEED)
+        chosen = {**model.report, "selection": reason}
     fit_seconds = time.perf_counter() - started
-    cells = _cells_to_predict(observed, requested, same_entities, limits, model)
-    predictions = _predict_cells(model, cells, y)
+    cells = _cells_to_predict(observed, requested, same_entities, limits)
+    predictions = _predict_cells(model, cells)
     if len(cells) > limits.cap:
         predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
     asked = set(requested)
     untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in asked]
     suggestions = []
     if untried and limits.suggestions > 0:
-        known = [p for p in untried if p[0] in model.row_space_.index and p[1] in model.col_space_.index]
-        if known:
-            picks = model.suggest(min(limits.suggestions, len(known)), candidates=known)
-            proba = model.predict_proba(np.array(picks, dtype=object))
-            labels = model.classes_[proba.argmax(axis=1)]
-            suggestions = [(r, c, _plain(v), float(p.max())) for (r, c), v, p in zip(picks, labels, proba, strict=True)]
-    metrics = {
-        "observed": len(y),
-        "classes": len(model.classes_),
-        "cv_accuracy": model.cv_accuracy_,
-        "coupling": model.coupling_,
-        "solver_sweeps": model.n_sweeps_,
-        "fit_seconds": round(fit_seconds, 4),
-    }
+        proba = model.predict_proba(np.array(untried, dtype=object))
+        picks = select_batch(proba, untried, min(limits.suggestions, len(untried)), X.tolist(), SELECTION_SEED)
+        labels = model.classes_[proba[picks].argmax(axis=1)]
+        suggestions = [
+            (*untried[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)
+        ]
+    metrics = {"observed": len(y), "classes": len(model.classes_), **chosen, "fit_seconds": round(fit_seconds, 4)}
     return MatrixFit(predictions, suggestions, metrics, model)
 
 
-def _cells_to_predict(observed, requested, same_entities, limits, model) -> list[tuple[Hashable, Hashable]]:
+def _cells_to_predict(observed, requested, same_entities, limits) -> list[tuple[Hashable, Hashable]]:
     seen = {(r, c) for r, c, _ in observed}
     rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested}, key=str)
     cols = sorted({c for _, c, _ in observed} | {c for _, c in requested}, key=str)
@@ -130,22 +140,14 @@ def _cells_to_predict(observed, requested, same_entities, limits, model) -> list
     return cells
 
 
-def _predict_cells(model, cells, y) -> list[tuple[Hashable, Hashable, Any, float]]:
-    known = [i for i, (r, c) in enumerate(cells) if r in model.row_space_.index and c in model.col_space_.index]
-    out: list[tuple[Hashable, Hashable, Any, float] | None] = [None] * len(cells)
-    for start in range(0, len(known), 200_000):
-        chunk = known[start : start + 200_000]
-        proba = model.predict_proba(np.array([cells[i] for i in chunk], dtype=object))
+def _predict_cells(model: selection.SelectedModel, cells) -> list[tuple[Hashable, Hashable, Any, float]]:
+    out: list[tuple[Hashable, Hashable, Any, float]] = []
+    for start in range(0, len(cells), 200_000):
+        chunk = cells[start : start + 200_000]
+        proba = model.predict_proba(np.array(chunk, dtype=object))
         labels = model.classes_[proba.argmax(axis=1)]
-        for i, label, p in zip(chunk, labels, proba.max(axis=1), strict=True):
-            out[i] = (cells[i][0], cells[i][1], _plain(label), float(p))
-    # entities the model has never seen: the category frequencies are all there is
-    counts = Counter(y.tolist())
-    prior, n_prior = counts.most_common(1)[0]
-    for i, cell in enumerate(cells):
-        if out[i] is None:
-            out[i] = (cell[0], cell[1], _plain(prior), n_prior / len(y))
-    return [p for p in out if p is not None]
+        out += [(r, c, _plain(v), float(p)) for (r, c), v, p in zip(chunk, labels, proba.max(axis=1), strict=True)]
+    return out
 
 
 def _top_k_per_row(predictions, k, keep) -> list[tuple]:
@@ -184,7 +186,7 @@ def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits:
     observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in snapshot_rows["observed"]]
     requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in snapshot_rows["requested"]]
     fit = fit_relation_matrix(observed, requested, features, same_entities=False, limits=limits, previous=previous)
-    result = RefitResult("KnowledgePropagation", _params(fit.model), len(observed), fit.metrics)
+    result = RefitResult(fit.learner, _params(fit.model), len(observed), fit.metrics)
     for obj, col, value, confidence in fit.predictions:
         action, role = col.split(SEP)
         result.predictions.append((action, role or None, obj, value, confidence))
@@ -210,14 +212,16 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
             requested_pairs.setdefault(action, []).append((obj, other))
         else:
             requested_single.append((obj, action))
-    result = RefitResult("KnowledgePropagation", {}, len(snapshot_rows["observed"]))
+    result = RefitResult("", {}, len(snapshot_rows["observed"]))
     models = previous if isinstance(previous, dict) else {}
-    fitted = {}
+    fitted: dict[str | None, selection.SelectedModel | None] = {}
+    learners: dict[str, str] = {}
     for action in sorted(set(by_action) | set(requested_pairs)):
         fit = fit_relation_matrix(
             by_action.get(action, []), requested_pairs.get(action, []), features, True, limits, models.get(action)
         )
         fitted[action] = fit.model
+        learners[action] = fit.learner
         result.metrics[action] = fit.metrics
         result.params.setdefault("per_matrix", {})[action] = _params(fit.model)
         result.predictions += [(action, obj, other, value, conf) for obj, other, value, conf in fit.predictions]
@@ -228,6 +232,7 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
     if single or requested_single:
         fit = fit_relation_matrix(single, requested_single, features, False, limits, models.get(None))
         fitted[None] = fit.model
+        learners["single-object actions"] = fit.learner
         result.metrics["single-object actions"] = fit.metrics
         result.params.setdefault("per_matrix", {})["single-object actions"] = _params(fit.model)
         result.predictions += [(action, obj, None, value, conf) for obj, action, value, conf in fit.predictions]
@@ -235,15 +240,27 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
             ({"action": action, "object": obj, "other_object": None}, value, conf)
             for obj, action, value, conf in fit.suggestions
         ]
-    result.suggestions.sort(key=lambda s: s[2])
+    result.suggestions.sort(key=lambda s: s[2])  # across matrices: least sure first
     result.suggestions = result.suggestions[: limits.suggestions]
+    distinct = set(learners.values())
+    result.learner = distinct.pop() if len(distinct) == 1 else "; ".join(f"{m}: {n}" for m, n in learners.items())
     return result, fitted
 
 
-def _params(model) -> dict[str, Any]:
+def _params(model: selection.SelectedModel | None) -> dict[str, Any]:
+    """The chosen learner's hyper-parameters, with the values cross-validation picked (``*_`` attributes)."""
     if model is None:
         return {}
-    return {k: v for k, v in model.get_params().items() if isinstance(v, int | float | str | bool | type(None))}
+    estimators = [m for _, m in model.members] if model.members else [model.estimator]
+    params: dict[str, Any] = {}
+    for estimator in estimators:
+        prefix = f"{type(estimator).__name__}." if len(estimators) > 1 else ""
+        plain = {k: v for k, v in estimator.get_params().items() if isinstance(v, int | float | str | bool | None)}
+        for fitted in ("ridge_", "feature_ridge_", "temperature_"):
+            if hasattr(estimator, fitted):
+                plain[fitted] = float(getattr(estimator, fitted))
+        params.update({prefix + k: v for k, v in plain.items()})
+    return params
 
 
 # ------------------------------------------------------------------ wide tables

@@ -95,10 +95,13 @@ def log_proba(model: Any, X: np.ndarray, classes: np.ndarray) -> np.ndarray:
     return out
 
 
-def _fit(candidate: Candidate, X, y, features) -> Any:
+Features = tuple[dict | None, dict | None]  # (row entity features, column entity features)
+
+
+def _fit(candidate: Candidate, X, y, features: Features) -> Any:
     model = candidate.make()
     if candidate.uses_features:
-        return model.fit(X, y, row_features=features, col_features=features)
+        return model.fit(X, y, row_features=features[0], col_features=features[1])
     return model.fit(X, y)
 
 
@@ -164,7 +167,7 @@ class SelectedModel:
             return np.zeros((0, len(self.classes_)))
         return self.calibration(log_proba(self.estimator, X, self.classes_))
 
-    def refit(self, X: np.ndarray, y: np.ndarray, features) -> SelectedModel:
+    def refit(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
         """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept."""
         if self.candidate is None:
             for position, (candidate, member) in enumerate(self.members):
@@ -183,7 +186,7 @@ def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
     else:
         model = candidate.make()
     if candidate.uses_features:
-        return model.fit(X, y, row_features=features, col_features=features)
+        return model.fit(X, y, row_features=features[0], col_features=features[1])
     return model.fit(X, y)
 
 
@@ -201,14 +204,21 @@ def needs_selection(previous: Any, n_cells: int, classes: np.ndarray) -> str | N
 
 
 def select(
-    X: np.ndarray, y: np.ndarray, features: dict | None, seed: int = 0, candidates: list[Candidate] | None = None
+    X: np.ndarray,
+    y: np.ndarray,
+    features: Features = (None, None),
+    seed: int = 0,
+    candidates: list[Candidate] | None = None,
 ) -> SelectedModel:
-    """Cross-validate the candidates on the observed cells (X pairs, y categories); refit and calibrate the winner."""
+    """Cross-validate the candidates on the observed cells (X pairs, y categories); refit and calibrate the winner.
+
+    ``features`` = (row features, column features), each a map entity → vector or None.
+    """
     X = np.asarray(X, dtype=object)
     classes = np.unique(np.asarray(y))
     z = np.searchsorted(classes, y)
     n = len(y)
-    has_features = bool(features)
+    has_features = bool(features[0]) or bool(features[1])
     reason = None
     if candidates is None:
         candidates, reason = relation_candidates(n, has_features, seed)

@@ -106,7 +106,7 @@ def test_estimator_contract():
     np.testing.assert_allclose(proba.sum(axis=1), 1.0)
     np.testing.assert_array_equal(model.classes_[proba.argmax(axis=1)], model.predict(cells[test]))
     confidence = model.confidence(cells[test])
-    np.testing.assert_allclose(confidence, proba.max(axis=1) - 1 / len(model.classes_))
+    np.testing.assert_allclose(confidence, proba.max(axis=1))  # the probability of being right
     again = clone(model).fit(cells[train], labels[train])
     np.testing.assert_array_equal(again.predict_proba(cells[test]), proba)  # deterministic
     assert not hasattr(clone(model), "classes_")
@@ -177,7 +177,5 @@ def test_bad_features_params_and_unknown_entities():
     with pytest.raises(ValueError, match="coupling"):
         KnowledgePropagation(coupling="magic").fit(X, y)
     model = KnowledgePropagation().fit(X, y)
-    with pytest.raises(ValueError, match="unknown row entity 'zebra'"):
-        model.predict([("zebra", "x")])
-    with pytest.raises(ValueError, match="unknown column entity 'q'"):
-        model.predict([("a", "q")])
+    # an entity never seen is answered with the category frequencies, not an error
+    np.testing.assert_allclose(model.predict_proba([("zebra", "x"), ("a", "q")]), [model.class_prior_] * 2)

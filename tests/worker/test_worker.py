@@ -16,6 +16,7 @@ import pytest
 from roar.db import embedded, migrate
 from roar.db.connect import connect, with_user
 from roar.settings import Settings
+from roar.worker.selection import relation_candidates
 
 STACK = [
     # below, above, effect: a tiny stacking world with structure to learn
@@ -132,7 +133,8 @@ def test_a_null_inserted_with_psycopg_is_filled(db):
         run = conn.execute(
             "SELECT learner, status, rows_trained, metrics ? 'timings' FROM roar.model_run ORDER BY id DESC LIMIT 1"
         ).fetchone()
-        assert run == ("KnowledgePropagation", "finished", len(STACK), True)
+        assert run[1:] == ("finished", len(STACK), True)
+        assert run[0] in {c.name for c in relation_candidates(len(STACK), True)[0]}  # chosen by cross-validation
         assert worker.poll() is None
 
 
