@@ -102,7 +102,7 @@ class ConfidenceMap:
         rest = 1.0 - top
         # the predicted category must stay the most likely: p_top' ≥ p_second (1 − p_top') / (1 − p_top)
         floor = np.divide(second, rest + second, out=np.full_like(top, 0.5), where=rest + second > 0)
-        new_top = np.maximum(np.interp(top, *self.knots), floor)
+        new_top = np.maximum(np.interp(top, *self.knots), floor + 1e-9)  # strictly: ties would flip argmax
         scale = np.divide(1.0 - new_top, rest, out=np.zeros_like(rest), where=rest > 0)
         out = proba * scale[:, None]
         out[rows, top_index] = new_top
