@@ -71,7 +71,7 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         Use side features as the factors' prior mean (else they are ignored).
     max_sweeps : int, default=50
         Maximum ALS sweeps (one column step and one row step each).
-    tol : float, default=1e-4
+    tol : float, default=1e-3
         Stop when a sweep lowers the objective by less than this fraction.
     same_entities : "auto" or bool, default="auto"
         Rows and columns are the same objects (one index; features shared).
@@ -124,7 +124,7 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         feature_ridge_grid: tuple[float, ...] = (0.1, 1.0),
         use_features: bool = True,
         max_sweeps: int = 50,
-        tol: float = 1e-4,
+        tol: float = 1e-3,
         same_entities: str | bool = "auto",
         calibrate: bool = True,
         validation_fraction: float = 0.2,

@@ -22,6 +22,7 @@ Learner choice, by the table's shape:
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +31,7 @@ import numpy as np
 
 from roar.learners import KGHA, JointSVM, KnowledgePropagation
 from roar.learners.active import select as select_batch
+from roar.learners.calibration import expected_calibration_error
 from roar.worker import selection
 
 SEP = "\x1f"  # joins action and role into one column entity
@@ -275,32 +277,54 @@ class WideTable:
     missing: np.ndarray  # cells to predict
 
 
-def refit_wide(table: WideTable, limits: Limits, seed: int = 0) -> RefitResult:
-    """Choose the learner by held-out accuracy on observed cells, refit it on all, fill the missing cells."""
+def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> RefitResult:
+    """Choose the learner by K-fold cross-validation on observed cells, refit it on all, fill the missing cells.
+
+    Each fold's observed cells are hidden from every candidate, filled, and
+    compared with what was observed (seeded folds, recorded). Categorical
+    cells give accuracy, the log loss and the calibration error of the
+    candidate's confidence in them; numeric cells a clipped R². The best mean
+    score wins. Wide tables are small, so this runs on every refit.
+    """
     observed = ~table.missing & np.array([[v is not None for v in row] for row in table.values])
     n_observed = int(observed.sum())
     result = RefitResult("prior", {}, n_observed)
     if n_observed == 0 or len(table.row_keys) < 2:
         return result
     candidates = _wide_candidates(table)
-    scores = {}
-    rng = np.random.default_rng(seed)
     cells = np.argwhere(observed)
-    held = cells[rng.random(len(cells)) < 0.15] if len(cells) >= 10 else cells[:0]
-    if len(held) and len(candidates) > 1:
-        masked = table.values.copy()
-        masked[held[:, 0], held[:, 1]] = None
+    k_folds = selection.FOLDS if len(cells) >= 50 else 3
+    rows: dict[str, dict[str, Any]] = {}
+    if len(cells) >= selection.TINY_TABLE and len(candidates) > 1:
+        folds = selection.fold_ids(len(cells), k_folds, seed)
         for name, fill in candidates.items():
+            held_values, held_conf = [], []
             try:
-                filled, _ = fill(masked, table.categorical)
-                scores[name] = _held_out_score(filled, table.values, held, table.categorical)
+                for f in range(k_folds):
+                    held = cells[folds == f]
+                    masked = table.values.copy()
+                    masked[held[:, 0], held[:, 1]] = None
+                    filled, confidence = fill(masked, table.categorical)
+                    held_values.append(filled[held[:, 0], held[:, 1]])
+                    held_conf.append(confidence[held[:, 0], held[:, 1]])
             except ValueError as exc:
-                scores[name] = f"failed: {exc}"
-    usable = {k: v for k, v in scores.items() if isinstance(v, float)}
+                rows[name] = {"error": str(exc)}
+                continue
+            order = np.concatenate([np.flatnonzero(folds == f) for f in range(k_folds)])
+            rows[name] = _wide_metrics(
+                np.concatenate(held_values), np.concatenate(held_conf).astype(float), table, cells[order]
+            )
+        scheme = {"scheme": f"{k_folds}-fold, random over observed cells", "k": k_folds, "seed": seed,
+                  "cells": len(cells)}  # fmt: skip
+        reason = "best cross-validated score (categorical accuracy, numeric clipped R²)"
+    else:
+        scheme = None
+        reason = f"{len(cells)} observed cells or one candidate: no cross-validation"
+    usable = {k: v["score"] for k, v in rows.items() if "score" in v}
     chosen = max(usable, key=usable.get) if usable else next(iter(candidates))
     filled, confidence = candidates[chosen](table.values, table.categorical)
     result.learner = chosen
-    result.metrics = {"held_out_score": scores, "held_out_cells": len(held), "chosen": chosen}
+    result.metrics = {"chosen": chosen, "reason": reason, "candidates": rows, "folds": scheme}
     targets = np.argwhere(table.missing | (~observed & np.array([[v is None for v in r] for r in table.values])))
     for i, j in targets:
         value = filled[i, j]
@@ -314,11 +338,29 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = 0) -> RefitResult:
     return result
 
 
+def _wide_metrics(values: np.ndarray, confidence: np.ndarray, table: WideTable, cells: np.ndarray) -> dict:
+    """Score, and for categorical cells accuracy / log loss / ECE of the confidence that the value is right."""
+    categorical = table.categorical[cells[:, 1]]
+    truth = table.values[cells[:, 0], cells[:, 1]]
+    scores = _held_out_scores(values, truth, cells, table)
+    out: dict[str, Any] = {"score": round(float(np.mean(scores)), 4)}
+    if categorical.any():
+        right = np.array([v == t for v, t in zip(values[categorical], truth[categorical], strict=True)])
+        conf = np.clip(np.nan_to_num(confidence[categorical], nan=0.0), 1e-6, 1 - 1e-6)
+        out.update(
+            accuracy=round(float(right.mean()), 4),
+            log_loss=round(float(-np.where(right, np.log(conf), np.log(1 - conf)).mean()), 4),
+            ece=round(expected_calibration_error(conf, right), 4),
+            categorical_cells=int(categorical.sum()),
+        )
+    return out
+
+
 def _wide_candidates(table: WideTable):
     def kgha(values, categorical):
         return KGHA(categorical=list(np.flatnonzero(categorical)), random_state=0).fit(values).complete()
 
-    candidates = {"KGHA": kgha}
+    candidates = {"KGHA": kgha, "KNN imputation": _knn_fill}
     if table.categorical.all():
         candidates["KnowledgePropagation"] = _kp_fill
     if table.categorical.any() and (~table.categorical).any():
@@ -326,6 +368,50 @@ def _wide_candidates(table: WideTable):
         if booleans:
             candidates["JointSVM+KGHA"] = lambda values, categorical: _joint_svm_fill(values, categorical, booleans)
     return candidates
+
+
+KNN_NEIGHBOURS = 5  # scikit-learn's KNNImputer default
+
+
+def _knn_fill(values, categorical):
+    """The k nearest rows (NaN-aware Euclidean on standardised numbers and one-hot categories) that observed
+    the column: their majority (confidence: its share of the votes) or mean (confidence: 1 − their variance
+    relative to the column's)."""
+    from sklearn.metrics.pairwise import nan_euclidean_distances
+
+    blocks, observed = [], np.array([[v is not None for v in row] for row in values])
+    for j in range(values.shape[1]):
+        present = observed[:, j]
+        if categorical[j]:
+            levels = sorted({str(v) for v in values[present, j]})
+            block = np.full((len(values), len(levels)), np.nan)
+            for i in np.flatnonzero(present):
+                block[i] = [float(str(values[i, j]) == level) for level in levels]
+        else:
+            column = np.array([float(v) if v is not None else np.nan for v in values[:, j]])
+            std = np.nanstd(column) or 1.0
+            block = ((column - np.nanmean(column)) / std)[:, None]
+        blocks.append(block)
+    distance = nan_euclidean_distances(np.hstack(blocks))
+    np.fill_diagonal(distance, np.inf)
+    distance = np.nan_to_num(distance, nan=np.inf)
+    filled, confidence = values.copy(), np.full(values.shape, np.nan)
+    for i, j in np.argwhere(~observed):
+        donors = np.flatnonzero(observed[:, j])
+        if not len(donors):
+            continue
+        nearest = donors[np.argsort(distance[i, donors], kind="stable")[:KNN_NEIGHBOURS]]
+        if categorical[j]:
+            votes = Counter(str(values[d, j]) for d in nearest)
+            label, count = votes.most_common(1)[0]
+            filled[i, j] = next(values[d, j] for d in nearest if str(values[d, j]) == label)
+            confidence[i, j] = count / len(nearest)
+        else:
+            neighbours = np.array([float(values[d, j]) for d in nearest])
+            column = np.array([float(values[d, j]) for d in donors])
+            filled[i, j] = float(neighbours.mean())
+            confidence[i, j] = float(np.clip(1.0 - neighbours.var() / (column.var() or 1.0), 0.0, 1.0))
+    return filled, confidence
 
 
 def _is_boolean_column(column) -> bool:
@@ -379,17 +465,17 @@ def _joint_svm_fill(values, categorical, booleans):
     return filled, confidence
 
 
-def _held_out_score(filled, truth, held, categorical) -> float:
+def _held_out_scores(filled, truth, cells, table: WideTable) -> list[float]:
     scores = []
-    for i, j in held:
-        if categorical[j]:
-            scores.append(float(filled[i, j] == truth[i, j]))
+    for value, actual, (_, j) in zip(filled, truth, cells, strict=True):
+        if table.categorical[j]:
+            scores.append(float(value == actual))
         else:
-            column = np.array([float(v) for v in truth[:, j] if v is not None])
+            column = np.array([float(v) for v in table.values[:, j] if v is not None])
             std = column.std() or 1.0
-            error = (float(filled[i, j]) - float(truth[i, j])) / std
+            error = (float(value) - float(actual)) / std
             scores.append(1.0 - min(error**2, 1.0))
-    return float(np.mean(scores))
+    return scores
 
 
 def object_feature_table(cells: list[tuple], kinds: dict[str, str]) -> WideTable:

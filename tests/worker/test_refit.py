@@ -1,0 +1,79 @@
+"""The refit functions without a database: selection, reuse, the prior for unseen entities, wide tables."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from roar.learners.datasets import make_latent_class_table
+from roar.worker import refit, selection
+
+
+def planted_cells(n=30, fraction=0.35, seed=0):
+    rng = np.random.default_rng(seed)
+    latent, rule = rng.integers(0, 4, n), rng.integers(0, 3, (4, 4))
+    effects = np.array(["piled-up", "inserted-in", "tumbled-over"])
+    return [
+        (f"o{i}", f"o{j}", str(effects[rule[latent[i], latent[j]]]))
+        for i in range(n)
+        for j in range(n)
+        if i != j and rng.random() < fraction
+    ]
+
+
+def test_first_fit_selects_and_records_every_candidate_then_later_fits_reuse_the_choice():
+    observed = planted_cells()
+    limits = refit.Limits(suggestions=5)
+    first = refit.fit_relation_matrix(observed, [], None, True, limits)
+    metrics = first.metrics
+    assert metrics["selection"] == "first fit" and metrics["folds"]["seed"] == refit.SELECTION_SEED
+    assert set(metrics["candidates"]) >= {"marginal", "factorization", "KP"}
+    assert metrics["chosen"] == first.learner != "marginal"
+    assert all(0.0 <= c <= 1.0 for *_, c in first.predictions)
+    assert len(first.suggestions) == 5
+    # one more observation: the chosen learner is refitted, not re-selected
+    grown = [*observed, ("o0", "o0x", "piled-up")]
+    second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model)
+    assert second.metrics["selection"].startswith("reused") and second.learner == first.learner
+    # a quarter more: selected again
+    more = observed + planted_cells(seed=1)[: len(observed) // 3]
+    third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model)
+    assert "grew" in third.metrics["selection"]
+
+
+def test_a_requested_cell_of_an_unseen_entity_gets_the_prior_with_a_low_confidence():
+    observed = planted_cells()
+    fit = refit.fit_relation_matrix(observed, [("stranger", "nobody")], None, False, refit.Limits())
+    (cell,) = [p for p in fit.predictions if p[:2] == ("stranger", "nobody")]
+    confidences = [c for *_, c in fit.predictions]
+    assert cell[3] < np.median(confidences)
+    counts = {v: sum(o[2] == v for o in observed) for v in {o[2] for o in observed}}
+    assert cell[2] == max(counts, key=counts.get)
+
+
+def test_needs_selection_reasons():
+    classes = np.array(["a", "b"])
+    assert selection.needs_selection(None, 100, classes) == "first fit"
+    model = selection.select(np.array([(i, j) for i in range(5) for j in range(5)], dtype=object),
+                             np.array(["a", "b"] * 12 + ["a"]))  # fmt: skip
+    assert selection.needs_selection(model, 26, classes) is None
+    assert "grew" in selection.needs_selection(model, 40, classes)
+    assert selection.needs_selection(model, 26, np.array(["a", "b", "c"])) == "the categories changed"
+
+
+def test_wide_tables_are_cross_validated_with_knn_among_the_candidates():
+    data = make_latent_class_table(n_objects=60, n_categorical=4, n_continuous=2, missing=0.2, random_state=0)
+    table = refit.WideTable(
+        row_keys=list(range(60)),
+        columns=[f"c{j}" for j in range(6)],
+        values=data.table,
+        categorical=data.categorical,
+        missing=np.zeros(data.table.shape, dtype=bool),
+    )
+    result = refit.refit_wide(table, refit.Limits())
+    assert {"KGHA", "KNN imputation"} <= set(result.metrics["candidates"])
+    assert result.metrics["folds"]["k"] == 5
+    for row in result.metrics["candidates"].values():
+        assert {"score", "accuracy", "log_loss", "ece"} <= set(row)
+    assert result.learner == max(result.metrics["candidates"], key=lambda n: result.metrics["candidates"][n]["score"])
+    holes = sum(v is None for v in data.table.ravel())
+    assert len(result.predictions) == holes
