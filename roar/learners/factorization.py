@@ -39,6 +39,7 @@ from collections.abc import Hashable, Iterable
 from typing import Any
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
@@ -379,11 +380,11 @@ class _Prior:
 
 
 def _ridge_solver(phi: np.ndarray, rho: float):
-    gram = phi.T @ phi + rho * np.eye(phi.shape[1])
-    factor = np.linalg.cholesky(gram)
+    """W ↦ (ΦᵀΦ + ρI)⁻¹ Φᵀ target, factorised once per fit."""
+    factor = cho_factor(phi.T @ phi + rho * np.eye(phi.shape[1]))
 
     def solve(target: np.ndarray) -> np.ndarray:
-        return np.linalg.solve(factor.T, np.linalg.solve(factor, phi.T @ target))
+        return cho_solve(factor, phi.T @ target)
 
     return solve
 

@@ -100,13 +100,7 @@ def fit_relation_matrix(
         cells = _cells_to_predict(observed, requested, same_entities, limits)
         predictions = [(r, c, only, 0.5) for r, c in cells]
         return MatrixFit(predictions, [], {"observed": len(y), "classes": 1}, None)
-    reason = selection.needs_selection(previous, len(y), np.unique(y))
-    if reason is None:
-        model = previous.refit(X, y, (rows_f, cols_f))
-        chosen = {"chosen": model.name, "selection": f"reused from {model.selected_at} observed cells"}
-    else:
-        model = selection.select(X, y, (rows_f, cols_f), seed=SELECTION_SEED)
-        chosen = {**model.report, "selection": reason}
+    model, chosen = _chosen_model(X, y, (rows_f, cols_f), previous)
     fit_seconds = time.perf_counter() - started
     cells = _cells_to_predict(observed, requested, same_entities, limits)
     predictions = _predict_cells(model, cells)
@@ -124,6 +118,33 @@ def fit_relation_matrix(
         ]
     metrics = {"observed": len(y), "classes": len(model.classes_), **chosen, "fit_seconds": round(fit_seconds, 4)}
     return MatrixFit(predictions, suggestions, metrics, model)
+
+
+def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
+    """The model to predict with, and what to record about how it was chosen.
+
+    A first fit (or new categories) selects now; a table grown by a quarter
+    keeps refitting its current choice while the selection runs in the
+    background, and adopts the result on the first refit after it finished.
+    """
+    classes = np.unique(y)
+    if previous is not None:
+        finished = previous.finished_selection()
+        if finished is not None and np.array_equal(finished.classes_, classes):
+            reason = f"adopted the background selection ({previous.pending_reason})"
+            return finished.refit(X, y, features), {**finished.report, "selection": reason}
+    reason = selection.needs_selection(previous, len(y), classes)
+    if previous is None or reason in ("first fit", "the categories changed"):
+        model = selection.select(X, y, features, seed=SELECTION_SEED)
+        return model, {**model.report, "selection": reason}
+    model = previous.refit(X, y, features)
+    record = {"chosen": model.name, "selection": f"reused from {model.selected_at} observed cells"}
+    if reason is not None:
+        model.start_selection(X, y, features, SELECTION_SEED, reason)
+        record["selection"] += f"; selecting again in the background: {reason}"
+    elif model.pending is not None:
+        record["selection"] += "; a selection is running in the background"
+    return model, record
 
 
 def _cells_to_predict(observed, requested, same_entities, limits) -> list[tuple[Hashable, Hashable]]:

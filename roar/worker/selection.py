@@ -8,25 +8,31 @@ seed that is recorded with the run). From those out-of-fold predictions:
   each fold on the *other* folds' predictions and applied to it (cross-fitting),
   so the reported accuracy, log loss and expected calibration error are those
   of calibrated predictions on cells neither the learner nor its calibration saw;
-* the candidate with the best accuracy wins (ties: lower log loss) — accuracy
-  because the cells ROAR fills are judged right or wrong;
-* a stacked candidate, the log-linear pool p ∝ p₁^w₁ p₂^w₂ of the two best
-  learners with weights fitted on the out-of-fold predictions (cross-fitted
-  as well), competes like the others.
+* the candidate with the lowest log loss wins: a proper scoring rule, and a
+  steadier one than accuracy on a few hundred held-out cells (a difference
+  of one accuracy point is within its noise there);
+* a stacked candidate, the log-linear pool p ∝ Π p_m^w_m of every learner
+  but the marginals, with non-negative weights fitted on the out-of-fold
+  predictions (cross-fitted as well; stacking as in Breiman 1996, a weight of
+  zero drops a member), competes like the others.
 
 The winner is refitted on all cells and wrapped with the calibration map
 fitted on all its out-of-fold predictions (``SelectedModel``). Selection costs
 K + 1 fits of every candidate, so it is not repeated on every refit: the
 learning loop refits the chosen learner (warm-started, hyper-parameters
 fixed) and selects again when the observed cells have grown by a quarter
-since the last selection or the set of categories changed
-(``needs_selection``).
+since the last selection (``needs_selection``). That re-selection runs in a
+background thread (``SelectedModel.start_selection``) while refits go on
+with the current choice; the first refit after it finished adopts the new
+choice. Only a table's first fit, or a change of its categories, waits for
+a selection.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,7 +49,10 @@ FOLDS = 5
 SMALL_TABLE = 40  # fewer observed cells: cheap candidates, 3 folds (5 folds of tens of cells are noise)
 TINY_TABLE = 12  # fewer: no cross-validation at all, the smoothed marginals
 RESELECT_GROWTH = 1.25  # select again once the observed cells have grown by a quarter
+WARM_SWEEPS = 5  # ALS sweeps of a refit between selections: it starts next to the optimum, each sweep descends
+KP_LIMIT = 20_000  # more observed cells: Knowledge Propagation is not cross-validated (minutes per fold)
 LOG_FLOOR = 1e-9
+_BACKGROUND = ThreadPoolExecutor(max_workers=1, thread_name_prefix="roar-selection")
 
 
 @dataclass(frozen=True)
@@ -67,18 +76,19 @@ def relation_candidates(n_cells: int, has_features: bool, seed: int = 0) -> tupl
         if has_features:
             cheap.append(Candidate("feature SVC", PairFeatureSVC, True))
         return cheap, f"fewer than {SMALL_TABLE} observed cells: cheap candidates only, 3 folds"
-    candidates = [
-        Candidate("marginal", MarginalFrequency, False),
-        Candidate("factorization", rf(), False),
-        Candidate("KP", kp, False),
-    ]
+    with_kp = n_cells <= KP_LIMIT
+    candidates = [Candidate("marginal", MarginalFrequency, False), Candidate("factorization", rf(), False)]
+    if with_kp:
+        candidates.append(Candidate("KP", kp, False))
     if has_features:
-        candidates += [
-            Candidate("factorization+features", rf(), True),
-            Candidate("KP+features", kp, True),
-            Candidate("feature SVC", PairFeatureSVC, True),
-        ]
-    return candidates, f"{len(candidates)} candidates, {FOLDS} folds"
+        candidates.append(Candidate("factorization+features", rf(), True))
+        if with_kp:
+            candidates.append(Candidate("KP+features", kp, True))
+        candidates.append(Candidate("feature SVC", PairFeatureSVC, True))
+    why = f"{len(candidates)} candidates, {FOLDS} folds"
+    if not with_kp:
+        why += f"; Knowledge Propagation left out above {KP_LIMIT} observed cells (its folds would take minutes)"
+    return candidates, why
 
 
 def fold_ids(n: int, folds: int, seed: int) -> np.ndarray:
@@ -159,6 +169,21 @@ class SelectedModel:
     candidate: Candidate | None  # None for the pool (refitted through its members)
     members: list[tuple[Candidate, Any]] = field(default_factory=list)
     report: dict[str, Any] = field(default_factory=dict)
+    pending: Future | None = None  # a re-selection running in the background
+    pending_reason: str = ""
+
+    def start_selection(self, X: np.ndarray, y: np.ndarray, features: Features, seed: int, reason: str) -> None:
+        """Run ``select`` on these cells in the background thread (once at a time per table)."""
+        if self.pending is None:
+            self.pending = _BACKGROUND.submit(select, X, y, features, seed)
+            self.pending_reason = reason
+
+    def finished_selection(self) -> SelectedModel | None:
+        """The background selection's result once it is done (None while it runs or when none was started)."""
+        if self.pending is None or not self.pending.done():
+            return None
+        future, self.pending = self.pending, None
+        return future.result()
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Calibrated probabilities, columns in ``classes_`` order; every pair gets an answer."""
@@ -180,7 +205,9 @@ class SelectedModel:
 
 def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
     if isinstance(model, RelationalFactorization):
-        model.set_params(ridge=model.ridge_, feature_ridge=model.feature_ridge_, warm_start=True)
+        model.set_params(
+            ridge=model.ridge_, feature_ridge=model.feature_ridge_, warm_start=True, max_sweeps=WARM_SWEEPS
+        )
     elif isinstance(model, KnowledgePropagation):
         model.set_params(warm_start=True)
     else:
@@ -253,18 +280,20 @@ def select(
             "cv_seconds": round(time.perf_counter() - started, 3),
         }
     pooled = _pool_candidate(scores, report_rows, z, folds)
-    ranked = sorted(scores, key=lambda name: (-report_rows[name]["accuracy"], report_rows[name]["log_loss"]))
+    ranked = sorted(scores, key=lambda name: report_rows[name]["log_loss"])
     chosen = ranked[0]
     why = (
-        f"best cross-validated accuracy ({report_rows[chosen]['accuracy']:.3f}"
-        + (f"; next {ranked[1]} {report_rows[ranked[1]]['accuracy']:.3f}" if len(ranked) > 1 else "")
+        f"lowest cross-validated log loss ({report_rows[chosen]['log_loss']:.3f}"
+        + (f"; next {ranked[1]} {report_rows[ranked[1]]['log_loss']:.3f}" if len(ranked) > 1 else "")
         + ")"
     )
     started = time.perf_counter()
     by_name = {c.name: c for c in candidates}
     if chosen == "stacked":
-        members = [(by_name[m], _fit(by_name[m], X, y, features)) for m in pooled]
         weights = pool_weights([scores[m] for m in pooled], z)
+        keep = weights > 1e-3 * weights.sum()  # a member the pool does not use is not refitted every time
+        pooled, weights = [m for m, k in zip(pooled, keep, strict=True) if k], weights[keep]
+        members = [(by_name[m], _fit(by_name[m], X, y, features)) for m in pooled]
         estimator = PooledModel([m for _, m in members], weights, classes)
         calibration = ConfidenceMap.fit(scores["stacked"], z)
         selected = SelectedModel(chosen, estimator, calibration, classes, n, None, members)
@@ -287,11 +316,10 @@ def select(
 
 
 def _pool_candidate(scores, report_rows, z, folds) -> list[str]:
-    """Add the log-linear pool of the two most accurate learners (not the marginal) to ``scores``."""
-    learners = [m for m in scores if m != "marginal"]
-    if len(learners) < 2:
+    """Add the log-linear pool of every learner but the marginals to ``scores``; returns its members."""
+    best = [m for m in scores if m != "marginal"]
+    if len(best) < 2:
         return []
-    best = sorted(learners, key=lambda m: (-report_rows[m]["accuracy"], report_rows[m]["log_loss"]))[:2]
     members = [scores[m] for m in best]
     pooled = np.empty_like(members[0])
     for f in np.unique(folds):

@@ -34,10 +34,14 @@ def test_first_fit_selects_and_records_every_candidate_then_later_fits_reuse_the
     grown = [*observed, ("o0", "o0x", "piled-up")]
     second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model)
     assert second.metrics["selection"].startswith("reused") and second.learner == first.learner
-    # a quarter more: selected again
+    # a quarter more: selected again in the background, adopted by the first refit after it finished
     more = observed + planted_cells(seed=1)[: len(observed) // 3]
     third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model)
-    assert "grew" in third.metrics["selection"]
+    assert "in the background" in third.metrics["selection"] and "grew" in third.metrics["selection"]
+    third.model.pending.result(timeout=60)
+    fourth = refit.fit_relation_matrix(more, [], None, True, limits, previous=third.model)
+    assert fourth.metrics["selection"].startswith("adopted the background selection")
+    assert fourth.model.selected_at == len(more) and "candidates" in fourth.metrics
 
 
 def test_a_requested_cell_of_an_unseen_entity_gets_the_prior_with_a_low_confidence():
