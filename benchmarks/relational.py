@@ -190,7 +190,7 @@ def planted(repeats: int):
                         if name == "selected" and fraction == 0.10:
                             right = model.classes_[proba.argmax(axis=1)] == y[test]
                             reliability.append((proba.max(axis=1), right))
-                print(f"noise {noise} seed {seed} done", flush=True)
+                print(f"noise {noise} seed {seed} {fraction:.0%} done", flush=True)
     return results, chosen, reliability
 
 

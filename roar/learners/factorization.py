@@ -177,7 +177,9 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         self.temperature_ = 1.0
         lam = 1.0 if self.ridge == "auto" else float(self.ridge)
         rho = 1.0 if self.feature_ridge == "auto" else float(self.feature_ridge)
-        if len(z) >= MIN_HELD_OUT and (self.ridge == "auto" or self.feature_ridge == "auto" or self.calibrate):
+        has_features = self._phi_rows is not None or self._phi_cols is not None
+        search = self.ridge == "auto" or (self.feature_ridge == "auto" and has_features)
+        if len(z) >= MIN_HELD_OUT and (search or self.calibrate):
             lam, rho, start = self._hold_out(r, c, z, targets, start)
         self.ridge_, self.feature_ridge_ = lam, rho
         self._params, self.objective_path_ = self._als(r, c, targets, start, lam, rho)

@@ -131,12 +131,17 @@ def test_side_features_predict_an_object_with_no_observation():
 
 def test_warm_start_reuses_the_factors():
     cells, labels, test, truth = block_matrix(n=50, fraction=0.3, seed=5)
-    model = RelationalFactorization(ridge=0.3, calibrate=False, warm_start=True, random_state=0)
-    model.fit(cells[:-20], labels[:-20])
-    cold_sweeps = model.n_sweeps_
-    model.fit(cells, labels)
-    assert model.n_sweeps_ < cold_sweeps
-    assert (model.predict(test) == truth).mean() >= 0.95
+    settings = {"ridge": 0.3, "calibrate": False, "tol": 1e-6, "random_state": 0}
+    warm = RelationalFactorization(warm_start=True, **settings).fit(cells[:-20], labels[:-20])
+    converged = warm.objective_path_[-1]
+    # the same cells again: it goes on from where it stopped, never above it
+    warm.fit(cells[:-20], labels[:-20])
+    assert warm.objective_path_[0] <= converged * (1 + 1e-12)
+    warm.fit(cells, labels)
+    cold = RelationalFactorization(**settings).fit(cells, labels)
+    assert warm.objective_path_[0] <= cold.objective_path_[0]
+    assert warm.n_sweeps_ < cold.n_sweeps_
+    assert (warm.predict(test) == truth).mean() >= 0.95
 
 
 def test_estimator_contract_and_bad_input():
