@@ -171,6 +171,22 @@ class SelectedModel:
     report: dict[str, Any] = field(default_factory=dict)
     pending: Future | None = None  # a re-selection running in the background
     pending_reason: str = ""
+    prior: MarginalFrequency | None = None  # answers cells of entities with neither observations nor features
+    known: tuple[set, set] = (set(), set())  # row / column entities with observations or features
+
+    def support(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
+        """Remember which entities the learner knows, and fit the prior for the others.
+
+        A learner calibrated on cells of observed entities is overconfident on
+        an entity it knows nothing about (its scores there are a prior, sharpened
+        by a temperature fitted elsewhere); such a cell gets the smoothed
+        marginals of the side that is known instead — the prior, at its own,
+        honest confidence.
+        """
+        rows_f, cols_f = (set(f) if f else set() for f in features)
+        self.known = (set(X[:, 0].tolist()) | rows_f, set(X[:, 1].tolist()) | cols_f)
+        self.prior = MarginalFrequency().fit(X, y)
+        return self
 
     def start_selection(self, X: np.ndarray, y: np.ndarray, features: Features, seed: int, reason: str) -> None:
         """Run ``select`` on these cells in the background thread (once at a time per table)."""
@@ -188,9 +204,14 @@ class SelectedModel:
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Calibrated probabilities, columns in ``classes_`` order; every pair gets an answer."""
         X = np.asarray(X, dtype=object).reshape(-1, 2)
-        if len(X) == 0:
-            return np.zeros((0, len(self.classes_)))
-        return self.calibration(log_proba(self.estimator, X, self.classes_))
+        out = np.zeros((len(X), len(self.classes_)))
+        rows, cols = self.known
+        supported = np.array([r in rows and c in cols for r, c in X.tolist()], dtype=bool)
+        if supported.any():
+            out[supported] = self.calibration(log_proba(self.estimator, X[supported], self.classes_))
+        if (~supported).any():
+            out[~supported] = np.exp(log_proba(self.prior, X[~supported], self.classes_))
+        return out
 
     def refit(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
         """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept."""
@@ -200,7 +221,7 @@ class SelectedModel:
             self.estimator.members = [m for _, m in self.members]
         else:
             self.estimator = _refit(self.candidate, self.estimator, X, y, features)
-        return self
+        return self.support(X, y, features)
 
 
 def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
@@ -258,7 +279,9 @@ def select(
             "candidates": {},
             "folds": None,
         }
-        return SelectedModel("marginal", model, ConfidenceMap(), classes, n, candidate, report=report)
+        return SelectedModel("marginal", model, ConfidenceMap(), classes, n, candidate, report=report).support(
+            X, y, features
+        )
     k_folds = 3 if n < SMALL_TABLE else FOLDS
     folds = fold_ids(n, k_folds, seed)
     scores: dict[str, np.ndarray] = {}
@@ -310,6 +333,7 @@ def select(
         "reliability": reliability_bins(*_top_and_right(cross_fitted(scores[chosen], z, folds), z)),
         "refit_seconds": round(time.perf_counter() - started, 3),
     }
+    selected.support(X, y, features)
     if chosen == "stacked":
         selected.report["stacked"] = {"members": list(pooled), "weights": [round(float(w), 4) for w in weights]}
     return selected
