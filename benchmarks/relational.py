@@ -365,7 +365,12 @@ def main() -> None:
     parser.add_argument("--curve-repeats", type=int, default=10)
     parser.add_argument("--skip-block", action="store_true", help="leave out the 1000 × 1000 matrix")
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
+    parser.add_argument(
+        "--only", choices=("unseen", "speed"), help="run one part alone, recorded in a section of its own"
+    )
     args = parser.parse_args()
+    if args.only:
+        return part(args.only, args.repeats, args.record)
     started = time.time()
     load = os.getloadavg()[0]
     block_table, block_raw = ("(not run)", {}) if args.skip_block else block()
@@ -455,6 +460,21 @@ def main() -> None:
             f"### Active vs random selection ({args.curve_repeats} repeats, mean ± std)\n\n"
             f"{planted_curve}\n\n{demo_curve}\n\n![active vs random](img/active_learning.png)\n\n"
             "### Targets\n\n" + "\n".join(f"- {t}" for t in targets),
+        )
+
+
+def part(name: str, repeats: int, save: bool) -> None:
+    """One part re-measured alone (after a change that touches only it), in section ``relational_<name>``."""
+    load = os.getloadavg()[0]
+    result = unseen_objects(repeats) if name == "unseen" else speed()
+    print(result)
+    if save:
+        title = {"unseen": "Objects never observed", "speed": "Speed, 83 × 83 with features (2 cores)"}[name]
+        command = f"python -m benchmarks.relational --only {name} --repeats {repeats} --record"
+        record(
+            f"relational_{name}",
+            f"### {title}, re-measured alone\n\n{stamp(command)} Load average at the start {load:.1f}. "
+            f"Supersedes the table of the same name in the section above.\n\n{result}",
         )
 
 

@@ -138,7 +138,8 @@ def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
         model = selection.select(X, y, features, seed=SELECTION_SEED)
         return model, {**model.report, "selection": reason}
     model = previous.refit(X, y, features)
-    record = {"chosen": model.name, "selection": f"reused from {model.selected_at} observed cells"}
+    # the last selection's table travels with every run, so the latest run always shows it
+    record = {**model.report, "selection": f"reused the choice made on {model.selected_at} observed cells"}
     if reason is not None:
         model.start_selection(X, y, features, SELECTION_SEED, reason)
         record["selection"] += f"; selecting again in the background: {reason}"

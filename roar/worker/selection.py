@@ -30,9 +30,10 @@ a selection.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,7 +53,22 @@ RESELECT_GROWTH = 1.25  # select again once the observed cells have grown by a q
 WARM_SWEEPS = 5  # ALS sweeps of a refit between selections: it starts next to the optimum, each sweep descends
 KP_LIMIT = 20_000  # more observed cells: Knowledge Propagation is not cross-validated (minutes per fold)
 LOG_FLOOR = 1e-9
-_BACKGROUND = ThreadPoolExecutor(max_workers=1, thread_name_prefix="roar-selection")
+_ONE_AT_A_TIME = threading.Lock()  # background selections of several tables queue up: two cores, not ten
+
+
+def _in_background(fn: Callable[..., Any], *args: Any) -> Future:
+    """Run ``fn`` in a daemon thread (a worker that is told to stop does not wait for a selection)."""
+    future: Future = Future()
+
+    def run() -> None:
+        with _ONE_AT_A_TIME:
+            try:
+                future.set_result(fn(*args))
+            except Exception as exc:  # reported through the future, to the refit that collects it
+                future.set_exception(exc)
+
+    threading.Thread(target=run, name="roar-selection", daemon=True).start()
+    return future
 
 
 @dataclass(frozen=True)
@@ -191,14 +207,18 @@ class SelectedModel:
     def start_selection(self, X: np.ndarray, y: np.ndarray, features: Features, seed: int, reason: str) -> None:
         """Run ``select`` on these cells in the background thread (once at a time per table)."""
         if self.pending is None:
-            self.pending = _BACKGROUND.submit(select, X, y, features, seed)
+            self.pending = _in_background(select, X, y, features, seed)
             self.pending_reason = reason
 
     def finished_selection(self) -> SelectedModel | None:
-        """The background selection's result once it is done (None while it runs or when none was started)."""
+        """The background selection's result once it is done (None while it runs, when none was started,
+        or when it failed: then the error is kept in ``report["background_error"]`` and the choice stays)."""
         if self.pending is None or not self.pending.done():
             return None
         future, self.pending = self.pending, None
+        if future.exception() is not None:
+            self.report["background_error"] = f"{type(future.exception()).__name__}: {future.exception()}"
+            return None
         return future.result()
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ def test_first_fit_selects_and_records_every_candidate_then_later_fits_reuse_the
     grown = [*observed, ("o0", "o0x", "piled-up")]
     second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model)
     assert second.metrics["selection"].startswith("reused") and second.learner == first.learner
+    assert second.metrics["candidates"] == first.metrics["candidates"]
     # a quarter more: selected again in the background, adopted by the first refit after it finished
     more = observed + planted_cells(seed=1)[: len(observed) // 3]
     third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model)
