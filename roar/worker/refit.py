@@ -275,7 +275,7 @@ def _params(model: selection.SelectedModel | None) -> dict[str, Any]:
     """The chosen learner's hyper-parameters, with the values cross-validation picked (``*_`` attributes)."""
     if model is None:
         return {}
-    estimators = [m for _, m in model.members] if model.members else [model.estimator]
+    estimators = [getattr(m, "model", m) for _, m in model.members] if model.members else [model.estimator]
     params: dict[str, Any] = {}
     for estimator in estimators:
         prefix = f"{type(estimator).__name__}." if len(estimators) > 1 else ""

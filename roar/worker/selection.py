@@ -173,6 +173,25 @@ class PooledModel:
         return softmax(mix, axis=1)
 
 
+class CachedMember:
+    """A pool member frozen between selections: its probabilities per pair, computed once."""
+
+    CAPACITY = 2_000_000  # pairs remembered (about 100 bytes each); beyond, computed every time
+
+    def __init__(self, model: Any) -> None:
+        self.model, self.classes_ = model, model.classes_
+        self.cache: dict[tuple, np.ndarray] = {}
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        keys = [tuple(p) for p in X.tolist()]
+        missing = [i for i, key in enumerate(keys) if key not in self.cache]
+        if len(self.cache) + len(missing) > self.CAPACITY:
+            return self.model.predict_proba(X)
+        if missing:
+            self.cache.update(zip((keys[i] for i in missing), self.model.predict_proba(X[missing]), strict=True))
+        return np.array([self.cache[key] for key in keys]).reshape(len(keys), len(self.classes_))
+
+
 @dataclass
 class SelectedModel:
     """The chosen learner refitted on all cells, with its calibration: what the worker keeps between refits."""
@@ -234,10 +253,22 @@ class SelectedModel:
         return out
 
     def refit(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
-        """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept."""
+        """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept.
+
+        In a pool only the members that refit cheaply and warm (the factorisations,
+        the marginals) are refitted; the others (Knowledge Propagation, the SVC)
+        stay as the last selection fitted them, at most a quarter of the cells
+        behind, and their predictions are cached: they cannot change until the
+        next selection, and recomputing them made every refit of a table with
+        features cost half a second.
+        """
         if self.candidate is None:
             for position, (candidate, member) in enumerate(self.members):
-                self.members[position] = (candidate, _refit(candidate, member, X, y, features))
+                if isinstance(member, RelationalFactorization | MarginalFrequency):
+                    member = _refit(candidate, member, X, y, features)
+                elif not isinstance(member, CachedMember):
+                    member = CachedMember(member)
+                self.members[position] = (candidate, member)
             self.estimator.members = [m for _, m in self.members]
         else:
             self.estimator = _refit(self.candidate, self.estimator, X, y, features)

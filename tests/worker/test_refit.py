@@ -35,6 +35,7 @@ def test_first_fit_selects_and_records_every_candidate_then_later_fits_reuse_the
     second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model)
     assert second.metrics["selection"].startswith("reused") and second.learner == first.learner
     assert second.metrics["candidates"] == first.metrics["candidates"]
+    assert refit._params(second.model)  # the chosen learners' settings, through any cached pool member
     # a quarter more: selected again in the background, adopted by the first refit after it finished
     more = observed + planted_cells(seed=1)[: len(observed) // 3]
     third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model)
