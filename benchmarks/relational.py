@@ -443,7 +443,8 @@ def main() -> None:
         conf = np.concatenate([c for c, _ in reliability])
         right = np.concatenate([r for _, r in reliability])
         plot_reliability(conf, right, img / "reliability.png")
-        command = "python -m benchmarks.relational --record"
+        command = f"python -m benchmarks.relational --repeats {args.repeats} --curve-repeats {args.curve_repeats}"
+        command += " --skip-block --record" if args.skip_block else " --record"
         record(
             "relational",
             f"## Relational learners, model selection, calibration, active learning (issue 13)\n\n"
@@ -470,7 +471,8 @@ def part(name: str, repeats: int, save: bool) -> None:
     print(result)
     if save:
         title = {"unseen": "Objects never observed", "speed": "Speed, 83 × 83 with features (2 cores)"}[name]
-        command = f"python -m benchmarks.relational --only {name} --repeats {repeats} --record"
+        command = f"python -m benchmarks.relational --only {name}"
+        command += f" --repeats {repeats} --record" if name == "unseen" else " --record"
         record(
             f"relational_{name}",
             f"### {title}, re-measured alone\n\n{stamp(command)} Load average at the start {load:.1f}. "
