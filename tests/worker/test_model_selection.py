@@ -9,6 +9,7 @@ seen too rarely for their relations to tell (a feature learner must win).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from roar.db.connect import connect
 from roar.db.importer import import_records
@@ -46,6 +47,7 @@ def check_recorded(metrics: dict) -> None:
     assert metrics["reliability"] and metrics["calibration"]["temperature"] > 0
 
 
+@pytest.mark.slow  # a worker run with 5-fold selection over 7 candidates: ~10 s
 def test_the_relational_learner_wins_on_a_latent_class_table(db):
     rng = np.random.default_rng(0)
     n, latent = 40, 6
@@ -68,6 +70,7 @@ def test_the_relational_learner_wins_on_a_latent_class_table(db):
     assert candidates[learner]["accuracy"] >= candidates["feature SVC"]["accuracy"] + 0.2
 
 
+@pytest.mark.slow
 def test_the_feature_learner_wins_when_features_decide_and_relations_are_sparse(db):
     rng = np.random.default_rng(1)
     n = 70
