@@ -8,8 +8,11 @@ Learner choice, by the table's shape:
 
 * relation tables (``roar.action_object`` as objects × (action, role);
   ``roar.interaction`` per pair action as object × other object, and all
-  single-object actions together as object × action) → KnowledgePropagation,
-  with numeric object features as side information;
+  single-object actions together as object × action) → the best of the
+  factorisation and Knowledge Propagation (each with and without the numeric
+  object features), an RBF SVC on the features, the smoothed marginals and
+  a stacked pool, by K-fold cross-validation (roar.worker.selection); between
+  selections the chosen learner is refitted warm with its calibration kept;
 * attribute tables (``roar.object_feature`` as objects × features, watched
   wide tables) → the best of KGHA, KnowledgePropagation (all-categorical
   tables) and JointSVM (boolean columns predicted from numeric ones, the rest
@@ -27,8 +30,12 @@ from typing import Any
 import numpy as np
 
 from roar.learners import KGHA, JointSVM, KnowledgePropagation
+from roar.learners.active import select as select_batch
+from roar.learners.calibration import expected_calibration_error
+from roar.worker import selection
 
 SEP = "\x1f"  # joins action and role into one column entity
+SELECTION_SEED = 0  # fixes the cross-validation folds; recorded in every run's metrics
 
 
 @dataclass
@@ -54,7 +61,11 @@ class MatrixFit:
     predictions: list[tuple[Hashable, Hashable, Any, float]]
     suggestions: list[tuple[Hashable, Hashable, Any, float]]
     metrics: dict[str, Any]
-    model: KnowledgePropagation | None
+    model: selection.SelectedModel | None
+
+    @property
+    def learner(self) -> str:
+        return "prior" if self.model is None else self.model.name
 
 
 def fit_relation_matrix(
@@ -63,9 +74,13 @@ def fit_relation_matrix(
     features: dict[Hashable, np.ndarray] | None,
     same_entities: bool,
     limits: Limits,
-    previous: KnowledgePropagation | None = None,
+    previous: selection.SelectedModel | None = None,
 ) -> MatrixFit:
-    """Fit KnowledgePropagation on observed cells; predict requested cells and the untried cross product."""
+    """Choose (or refit) the learner on observed cells; predict requested cells and the untried cross product.
+
+    Confidence is the calibrated probability that the predicted category is
+    right; an entity the model never saw gets the prior (never an error).
+    """
     if not observed:
         return MatrixFit([], [], {"observed": 0}, None)
     started = time.perf_counter()
@@ -78,43 +93,62 @@ def fit_relation_matrix(
         entities = {*X[:, 0], *([*X[:, 1]] if same_entities else [])}
         rows_f = {e: v for e, v in features.items() if e in entities or same_entities}
         cols_f = rows_f if same_entities else None
-    model = previous if previous is not None else KnowledgePropagation(random_state=0, warm_start=True)
-    model.set_params(same_entities=same_entities)
     if len(set(y.tolist())) < 2:
         # one category only (e.g. web mining yields positives alone): nothing tells the cells apart,
         # so every prediction is that category at confidence 0.5, a coin flip, never a certainty
         only = _plain(y[0])
-        cells = _cells_to_predict(observed, requested, same_entities, limits, None)
+        cells = _cells_to_predict(observed, requested, same_entities, limits)
         predictions = [(r, c, only, 0.5) for r, c in cells]
         return MatrixFit(predictions, [], {"observed": len(y), "classes": 1}, None)
-    model.fit(X, y, row_features=rows_f, col_features=cols_f)
+    model, chosen = _chosen_model(X, y, (rows_f, cols_f), previous)
     fit_seconds = time.perf_counter() - started
-    cells = _cells_to_predict(observed, requested, same_entities, limits, model)
-    predictions = _predict_cells(model, cells, y)
+    cells = _cells_to_predict(observed, requested, same_entities, limits)
+    predictions = _predict_cells(model, cells)
     if len(cells) > limits.cap:
         predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
     asked = set(requested)
     untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in asked]
     suggestions = []
     if untried and limits.suggestions > 0:
-        known = [p for p in untried if p[0] in model.row_space_.index and p[1] in model.col_space_.index]
-        if known:
-            picks = model.suggest(min(limits.suggestions, len(known)), candidates=known)
-            proba = model.predict_proba(np.array(picks, dtype=object))
-            labels = model.classes_[proba.argmax(axis=1)]
-            suggestions = [(r, c, _plain(v), float(p.max())) for (r, c), v, p in zip(picks, labels, proba, strict=True)]
-    metrics = {
-        "observed": len(y),
-        "classes": len(model.classes_),
-        "cv_accuracy": model.cv_accuracy_,
-        "coupling": model.coupling_,
-        "solver_sweeps": model.n_sweeps_,
-        "fit_seconds": round(fit_seconds, 4),
-    }
+        proba = model.predict_proba(np.array(untried, dtype=object))
+        picks = select_batch(proba, untried, min(limits.suggestions, len(untried)), X.tolist(), SELECTION_SEED)
+        labels = model.classes_[proba[picks].argmax(axis=1)]
+        suggestions = [
+            (*untried[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)
+        ]
+    metrics = {"observed": len(y), "classes": len(model.classes_), **chosen, "fit_seconds": round(fit_seconds, 4)}
     return MatrixFit(predictions, suggestions, metrics, model)
 
 
-def _cells_to_predict(observed, requested, same_entities, limits, model) -> list[tuple[Hashable, Hashable]]:
+def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
+    """The model to predict with, and what to record about how it was chosen.
+
+    A first fit (or new categories) selects now; a table grown by a quarter
+    keeps refitting its current choice while the selection runs in the
+    background, and adopts the result on the first refit after it finished.
+    """
+    classes = np.unique(y)
+    if previous is not None:
+        finished = previous.finished_selection()
+        if finished is not None and np.array_equal(finished.classes_, classes):
+            reason = f"adopted the background selection ({previous.pending_reason})"
+            return finished.refit(X, y, features), {**finished.report, "selection": reason}
+    reason = selection.needs_selection(previous, len(y), classes)
+    if previous is None or reason in ("first fit", "the categories changed"):
+        model = selection.select(X, y, features, seed=SELECTION_SEED)
+        return model, {**model.report, "selection": reason}
+    model = previous.refit(X, y, features)
+    # the last selection's table travels with every run, so the latest run always shows it
+    record = {**model.report, "selection": f"reused the choice made on {model.selected_at} observed cells"}
+    if reason is not None:
+        model.start_selection(X, y, features, SELECTION_SEED, reason)
+        record["selection"] += f"; selecting again in the background: {reason}"
+    elif model.pending is not None:
+        record["selection"] += "; a selection is running in the background"
+    return model, record
+
+
+def _cells_to_predict(observed, requested, same_entities, limits) -> list[tuple[Hashable, Hashable]]:
     seen = {(r, c) for r, c, _ in observed}
     rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested}, key=str)
     cols = sorted({c for _, c, _ in observed} | {c for _, c in requested}, key=str)
@@ -130,22 +164,14 @@ def _cells_to_predict(observed, requested, same_entities, limits, model) -> list
     return cells
 
 
-def _predict_cells(model, cells, y) -> list[tuple[Hashable, Hashable, Any, float]]:
-    known = [i for i, (r, c) in enumerate(cells) if r in model.row_space_.index and c in model.col_space_.index]
-    out: list[tuple[Hashable, Hashable, Any, float] | None] = [None] * len(cells)
-    for start in range(0, len(known), 200_000):
-        chunk = known[start : start + 200_000]
-        proba = model.predict_proba(np.array([cells[i] for i in chunk], dtype=object))
+def _predict_cells(model: selection.SelectedModel, cells) -> list[tuple[Hashable, Hashable, Any, float]]:
+    out: list[tuple[Hashable, Hashable, Any, float]] = []
+    for start in range(0, len(cells), 200_000):
+        chunk = cells[start : start + 200_000]
+        proba = model.predict_proba(np.array(chunk, dtype=object))
         labels = model.classes_[proba.argmax(axis=1)]
-        for i, label, p in zip(chunk, labels, proba.max(axis=1), strict=True):
-            out[i] = (cells[i][0], cells[i][1], _plain(label), float(p))
-    # entities the model has never seen: the category frequencies are all there is
-    counts = Counter(y.tolist())
-    prior, n_prior = counts.most_common(1)[0]
-    for i, cell in enumerate(cells):
-        if out[i] is None:
-            out[i] = (cell[0], cell[1], _plain(prior), n_prior / len(y))
-    return [p for p in out if p is not None]
+        out += [(r, c, _plain(v), float(p)) for (r, c), v, p in zip(chunk, labels, proba.max(axis=1), strict=True)]
+    return out
 
 
 def _top_k_per_row(predictions, k, keep) -> list[tuple]:
@@ -184,7 +210,7 @@ def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits:
     observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in snapshot_rows["observed"]]
     requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in snapshot_rows["requested"]]
     fit = fit_relation_matrix(observed, requested, features, same_entities=False, limits=limits, previous=previous)
-    result = RefitResult("KnowledgePropagation", _params(fit.model), len(observed), fit.metrics)
+    result = RefitResult(fit.learner, _params(fit.model), len(observed), fit.metrics)
     for obj, col, value, confidence in fit.predictions:
         action, role = col.split(SEP)
         result.predictions.append((action, role or None, obj, value, confidence))
@@ -210,14 +236,16 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
             requested_pairs.setdefault(action, []).append((obj, other))
         else:
             requested_single.append((obj, action))
-    result = RefitResult("KnowledgePropagation", {}, len(snapshot_rows["observed"]))
+    result = RefitResult("", {}, len(snapshot_rows["observed"]))
     models = previous if isinstance(previous, dict) else {}
-    fitted = {}
+    fitted: dict[str | None, selection.SelectedModel | None] = {}
+    learners: dict[str, str] = {}
     for action in sorted(set(by_action) | set(requested_pairs)):
         fit = fit_relation_matrix(
             by_action.get(action, []), requested_pairs.get(action, []), features, True, limits, models.get(action)
         )
         fitted[action] = fit.model
+        learners[action] = fit.learner
         result.metrics[action] = fit.metrics
         result.params.setdefault("per_matrix", {})[action] = _params(fit.model)
         result.predictions += [(action, obj, other, value, conf) for obj, other, value, conf in fit.predictions]
@@ -228,6 +256,7 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
     if single or requested_single:
         fit = fit_relation_matrix(single, requested_single, features, False, limits, models.get(None))
         fitted[None] = fit.model
+        learners["single-object actions"] = fit.learner
         result.metrics["single-object actions"] = fit.metrics
         result.params.setdefault("per_matrix", {})["single-object actions"] = _params(fit.model)
         result.predictions += [(action, obj, None, value, conf) for obj, action, value, conf in fit.predictions]
@@ -235,15 +264,27 @@ def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: L
             ({"action": action, "object": obj, "other_object": None}, value, conf)
             for obj, action, value, conf in fit.suggestions
         ]
-    result.suggestions.sort(key=lambda s: s[2])
+    result.suggestions.sort(key=lambda s: s[2])  # across matrices: least sure first
     result.suggestions = result.suggestions[: limits.suggestions]
+    distinct = set(learners.values())
+    result.learner = distinct.pop() if len(distinct) == 1 else "; ".join(f"{m}: {n}" for m, n in learners.items())
     return result, fitted
 
 
-def _params(model) -> dict[str, Any]:
+def _params(model: selection.SelectedModel | None) -> dict[str, Any]:
+    """The chosen learner's hyper-parameters, with the values cross-validation picked (``*_`` attributes)."""
     if model is None:
         return {}
-    return {k: v for k, v in model.get_params().items() if isinstance(v, int | float | str | bool | type(None))}
+    estimators = [getattr(m, "model", m) for _, m in model.members] if model.members else [model.estimator]
+    params: dict[str, Any] = {}
+    for estimator in estimators:
+        prefix = f"{type(estimator).__name__}." if len(estimators) > 1 else ""
+        plain = {k: v for k, v in estimator.get_params().items() if isinstance(v, int | float | str | bool | None)}
+        for fitted in ("ridge_", "feature_ridge_", "temperature_"):
+            if hasattr(estimator, fitted):
+                plain[fitted] = float(getattr(estimator, fitted))
+        params.update({prefix + k: v for k, v in plain.items()})
+    return params
 
 
 # ------------------------------------------------------------------ wide tables
@@ -258,32 +299,54 @@ class WideTable:
     missing: np.ndarray  # cells to predict
 
 
-def refit_wide(table: WideTable, limits: Limits, seed: int = 0) -> RefitResult:
-    """Choose the learner by held-out accuracy on observed cells, refit it on all, fill the missing cells."""
+def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> RefitResult:
+    """Choose the learner by K-fold cross-validation on observed cells, refit it on all, fill the missing cells.
+
+    Each fold's observed cells are hidden from every candidate, filled, and
+    compared with what was observed (seeded folds, recorded). Categorical
+    cells give accuracy, the log loss and the calibration error of the
+    candidate's confidence in them; numeric cells a clipped R². The best mean
+    score wins. Wide tables are small, so this runs on every refit.
+    """
     observed = ~table.missing & np.array([[v is not None for v in row] for row in table.values])
     n_observed = int(observed.sum())
     result = RefitResult("prior", {}, n_observed)
     if n_observed == 0 or len(table.row_keys) < 2:
         return result
     candidates = _wide_candidates(table)
-    scores = {}
-    rng = np.random.default_rng(seed)
     cells = np.argwhere(observed)
-    held = cells[rng.random(len(cells)) < 0.15] if len(cells) >= 10 else cells[:0]
-    if len(held) and len(candidates) > 1:
-        masked = table.values.copy()
-        masked[held[:, 0], held[:, 1]] = None
+    k_folds = selection.FOLDS if len(cells) >= 50 else 3
+    rows: dict[str, dict[str, Any]] = {}
+    if len(cells) >= selection.TINY_TABLE and len(candidates) > 1:
+        folds = selection.fold_ids(len(cells), k_folds, seed)
         for name, fill in candidates.items():
+            held_values, held_conf = [], []
             try:
-                filled, _ = fill(masked, table.categorical)
-                scores[name] = _held_out_score(filled, table.values, held, table.categorical)
+                for f in range(k_folds):
+                    held = cells[folds == f]
+                    masked = table.values.copy()
+                    masked[held[:, 0], held[:, 1]] = None
+                    filled, confidence = fill(masked, table.categorical)
+                    held_values.append(filled[held[:, 0], held[:, 1]])
+                    held_conf.append(confidence[held[:, 0], held[:, 1]])
             except ValueError as exc:
-                scores[name] = f"failed: {exc}"
-    usable = {k: v for k, v in scores.items() if isinstance(v, float)}
+                rows[name] = {"error": str(exc)}
+                continue
+            order = np.concatenate([np.flatnonzero(folds == f) for f in range(k_folds)])
+            rows[name] = _wide_metrics(
+                np.concatenate(held_values), np.concatenate(held_conf).astype(float), table, cells[order]
+            )
+        scheme = {"scheme": f"{k_folds}-fold, random over observed cells", "k": k_folds, "seed": seed,
+                  "cells": len(cells)}  # fmt: skip
+        reason = "best cross-validated score (categorical accuracy, numeric clipped R²)"
+    else:
+        scheme = None
+        reason = f"{len(cells)} observed cells or one candidate: no cross-validation"
+    usable = {k: v["score"] for k, v in rows.items() if "score" in v}
     chosen = max(usable, key=usable.get) if usable else next(iter(candidates))
     filled, confidence = candidates[chosen](table.values, table.categorical)
     result.learner = chosen
-    result.metrics = {"held_out_score": scores, "held_out_cells": len(held), "chosen": chosen}
+    result.metrics = {"chosen": chosen, "reason": reason, "candidates": rows, "folds": scheme}
     targets = np.argwhere(table.missing | (~observed & np.array([[v is None for v in r] for r in table.values])))
     for i, j in targets:
         value = filled[i, j]
@@ -297,11 +360,29 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = 0) -> RefitResult:
     return result
 
 
+def _wide_metrics(values: np.ndarray, confidence: np.ndarray, table: WideTable, cells: np.ndarray) -> dict:
+    """Score, and for categorical cells accuracy / log loss / ECE of the confidence that the value is right."""
+    categorical = table.categorical[cells[:, 1]]
+    truth = table.values[cells[:, 0], cells[:, 1]]
+    scores = _held_out_scores(values, truth, cells, table)
+    out: dict[str, Any] = {"score": round(float(np.mean(scores)), 4)}
+    if categorical.any():
+        right = np.array([v == t for v, t in zip(values[categorical], truth[categorical], strict=True)])
+        conf = np.clip(np.nan_to_num(confidence[categorical], nan=0.0), 1e-6, 1 - 1e-6)
+        out.update(
+            accuracy=round(float(right.mean()), 4),
+            log_loss=round(float(-np.where(right, np.log(conf), np.log(1 - conf)).mean()), 4),
+            ece=round(expected_calibration_error(conf, right), 4),
+            categorical_cells=int(categorical.sum()),
+        )
+    return out
+
+
 def _wide_candidates(table: WideTable):
     def kgha(values, categorical):
         return KGHA(categorical=list(np.flatnonzero(categorical)), random_state=0).fit(values).complete()
 
-    candidates = {"KGHA": kgha}
+    candidates = {"KGHA": kgha, "KNN imputation": _knn_fill}
     if table.categorical.all():
         candidates["KnowledgePropagation"] = _kp_fill
     if table.categorical.any() and (~table.categorical).any():
@@ -309,6 +390,50 @@ def _wide_candidates(table: WideTable):
         if booleans:
             candidates["JointSVM+KGHA"] = lambda values, categorical: _joint_svm_fill(values, categorical, booleans)
     return candidates
+
+
+KNN_NEIGHBOURS = 5  # scikit-learn's KNNImputer default
+
+
+def _knn_fill(values, categorical):
+    """The k nearest rows (NaN-aware Euclidean on standardised numbers and one-hot categories) that observed
+    the column: their majority (confidence: its share of the votes) or mean (confidence: 1 − their variance
+    relative to the column's)."""
+    from sklearn.metrics.pairwise import nan_euclidean_distances
+
+    blocks, observed = [], np.array([[v is not None for v in row] for row in values])
+    for j in range(values.shape[1]):
+        present = observed[:, j]
+        if categorical[j]:
+            levels = sorted({str(v) for v in values[present, j]})
+            block = np.full((len(values), len(levels)), np.nan)
+            for i in np.flatnonzero(present):
+                block[i] = [float(str(values[i, j]) == level) for level in levels]
+        else:
+            column = np.array([float(v) if v is not None else np.nan for v in values[:, j]])
+            std = np.nanstd(column) or 1.0
+            block = ((column - np.nanmean(column)) / std)[:, None]
+        blocks.append(block)
+    distance = nan_euclidean_distances(np.hstack(blocks))
+    np.fill_diagonal(distance, np.inf)
+    distance = np.nan_to_num(distance, nan=np.inf)
+    filled, confidence = values.copy(), np.full(values.shape, np.nan)
+    for i, j in np.argwhere(~observed):
+        donors = np.flatnonzero(observed[:, j])
+        if not len(donors):
+            continue
+        nearest = donors[np.argsort(distance[i, donors], kind="stable")[:KNN_NEIGHBOURS]]
+        if categorical[j]:
+            votes = Counter(str(values[d, j]) for d in nearest)
+            label, count = votes.most_common(1)[0]
+            filled[i, j] = next(values[d, j] for d in nearest if str(values[d, j]) == label)
+            confidence[i, j] = count / len(nearest)
+        else:
+            neighbours = np.array([float(values[d, j]) for d in nearest])
+            column = np.array([float(values[d, j]) for d in donors])
+            filled[i, j] = float(neighbours.mean())
+            confidence[i, j] = float(np.clip(1.0 - neighbours.var() / (column.var() or 1.0), 0.0, 1.0))
+    return filled, confidence
 
 
 def _is_boolean_column(column) -> bool:
@@ -362,17 +487,17 @@ def _joint_svm_fill(values, categorical, booleans):
     return filled, confidence
 
 
-def _held_out_score(filled, truth, held, categorical) -> float:
+def _held_out_scores(filled, truth, cells, table: WideTable) -> list[float]:
     scores = []
-    for i, j in held:
-        if categorical[j]:
-            scores.append(float(filled[i, j] == truth[i, j]))
+    for value, actual, (_, j) in zip(filled, truth, cells, strict=True):
+        if table.categorical[j]:
+            scores.append(float(value == actual))
         else:
-            column = np.array([float(v) for v in truth[:, j] if v is not None])
+            column = np.array([float(v) for v in table.values[:, j] if v is not None])
             std = column.std() or 1.0
-            error = (float(filled[i, j]) - float(truth[i, j])) / std
+            error = (float(value) - float(actual)) / std
             scores.append(1.0 - min(error**2, 1.0))
-    return float(np.mean(scores))
+    return scores
 
 
 def object_feature_table(cells: list[tuple], kinds: dict[str, str]) -> WideTable:
