@@ -314,6 +314,41 @@ def suggest_command(
     out.print(view)
 
 
+@app.command("models")
+def models_command(
+    table: Annotated[str | None, typer.Option("--table", help="Only this table, e.g. roar.interaction.")] = None,
+    limit: Annotated[int, typer.Option("-n", min=1, help="How many runs, newest first.")] = 3,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Also draw the newest run's reliability diagram into this PNG.")
+    ] = None,
+) -> None:
+    """The learner runs, newest first: every candidate's cross-validated accuracy, log loss and calibration
+    error, and the one chosen (marked). The same records as GET /v1/models."""
+    from roar.reports import model_selection_tables, reliability_diagram
+
+    settings = load_settings()
+    ensure_migrated(settings)
+    name = None if table is None else table if "." in table else f"roar.{table}"
+    with dbconnect.connect(settings, "client") as conn:
+        if name is not None and not catalog.is_learned(conn, name):
+            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+        runs = catalog.recent_runs(conn, name, limit)
+    if not runs:
+        out.print("no learner run yet: run `roar worker --once`")
+        return
+    for run, run_table, learner, status, finished, rows, cells, metrics in runs:
+        when = f"{finished:%Y-%m-%d %H:%M:%S}" if finished else "-"
+        out.print(f"[bold]run {run}[/] {run_table}: {status}, {learner}, {rows or 0} cells trained on, "
+                  f"{cells or 0} predicted, {when}", highlight=False)  # fmt: skip
+        for view in model_selection_tables(metrics):
+            out.print(view)
+    if plot is not None:
+        drawn = next((r for r in runs if reliability_diagram(r[7], plot, f"run {r[0]} ({r[1]})")), None)
+        if drawn is None:
+            raise fail("none of these runs recorded reliability bins (tables too small to cross-validate?)")
+        out.print(f"reliability diagram of run {drawn[0]} written to {plot}")
+
+
 @app.command("seed")
 def seed_command() -> None:
     """Load the knowledge shipped in roar/data: Table 3.1, the web-mined sample, the salad's predicates,

@@ -29,6 +29,7 @@ from roar.clitools import err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import demo, migrate
 from roar.db.importer import import_file, import_records
+from roar.reports import selection_blocks
 from roar.seeding import SCENARIOS, load_shipped_knowledge
 
 DEMO_OBJECTS = (
@@ -168,7 +169,6 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
                 for obj, column, value, confidence in demo.predicted_wide_cells(conn)]  # fmt: skip
         stack = [(b, a, e, c) for b, a, e, source, c in demo.stack_cells(conn, DEMO_OBJECTS) if source == "predicted"]
         metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
-        held_out = [(t, m.get("cv_accuracy", m.get("stack", {}).get("cv_accuracy"))) for t, m in metrics.items()]
         majority = demo.majority_shares(conn)
         common = demo.most_common_stack_effect(conn)
     view = Table("object", "cell", "ROAR says", "confidence", "provenance", title="cells that were NULL, filled")
@@ -179,10 +179,17 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
         right = "right" if truth.get((below, above)) == effect else f"wrong: {truth.get((below, above))}"
         view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}", f"predicted ({right})")
     out.print("[bold]4.[/]", view)
-    for table, accuracy in held_out:
-        if accuracy is not None:
-            out.print(f"   {table}: held-out accuracy {float(accuracy):.2f} (cross-validated on the observed cells); "
-                      f"always the most common observed value: {majority.get(table, 0.0):.2f}")  # fmt: skip
+    for table, run_metrics in metrics.items():
+        for matrix, block in selection_blocks(run_metrics):
+            if matrix not in (None, "stack"):
+                continue
+            scores = block["candidates"]
+            chosen = block["chosen"]
+            others = ", ".join(f"{name} {c['accuracy']:.2f}" for name, c in scores.items()
+                               if name != chosen and "accuracy" in c)  # fmt: skip
+            out.print(f"   {table}{' (stack)' if matrix else ''}: ROAR chose {chosen}, held-out accuracy "
+                      f"{scores[chosen]['accuracy']:.2f} ({block['folds']['scheme']}); the other candidates: "
+                      f"{others}; always the most common observed value: {majority.get(table, 0.0):.2f}")  # fmt: skip
     if stack:
         right = np.mean([truth.get((b, a)) == e for b, a, e, _ in stack])
         plain = np.mean([truth.get((b, a)) == common for b, a, _, _ in stack]) if common else 0.0

@@ -296,3 +296,12 @@ def export_table(conn: psycopg.Connection, name: str, path: Path) -> int:
             for chunk in copy:
                 out.write(chunk)
         return cursor.rowcount
+
+
+def recent_runs(conn: psycopg.Connection, table: str | None, limit: int) -> list[tuple]:
+    """(id, table, learner, status, finished_at, rows_trained, cells_predicted, metrics), newest first (the CLI)."""
+    return conn.execute(
+        "SELECT id, table_name, learner, status, finished_at, rows_trained, cells_predicted, metrics "
+        "FROM roar.model_run WHERE %(table)s::text IS NULL OR table_name = %(table)s ORDER BY id DESC LIMIT %(n)s",
+        {"table": table, "n": limit},
+    ).fetchall()

@@ -304,6 +304,8 @@ class KGHA(BaseEstimator):
             if len(rows) == 0:
                 continue
             block = self._blocks[j]
+            if self.categorical_[j] and block["k"] == 0:
+                continue  # no category of this column was observed (a probe can hide them all): nothing to say
             K = np.exp(-block["gamma"] * _sq(X[rows], X[block["rows"]]))
             if self.categorical_[j]:
                 proba = _category_proba(K, block)
@@ -344,11 +346,14 @@ def _category_proba_from_kernel(K: np.ndarray, codes: np.ndarray, k: int, exclud
     mass = K @ onehot
     if exclude_self:  # leave-one-out: an object does not vote for its own category
         mass -= onehot * np.diag(K)[:, None]
-    mass += 1e-9 + 1e-6 * onehot.mean(0)[None, :]  # far from every object: fall back on the frequencies
+    frequencies = onehot.mean(0) if len(codes) else np.full(k, 1.0 / k)  # a fold may hold none of its cells
+    mass += 1e-9 + 1e-6 * frequencies[None, :]  # far from every object: fall back on the frequencies
     return mass / mass.sum(axis=1, keepdims=True)
 
 
 def _fit_categorical_block(D: np.ndarray, codes: np.ndarray, k: int, base: float) -> dict[str, Any]:
+    if len(codes) == 0:  # no observed cell of this column (a cross-validation fold can leave it empty)
+        return {"gamma": base, "nll": float("nan"), "codes": codes, "k": k}
     best: dict[str, Any] | None = None
     for factor in GAMMA_GRID:
         gamma = factor * base

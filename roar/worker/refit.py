@@ -454,11 +454,19 @@ def _kp_fill(values, categorical):
     known = [(i, j) for i, j in holes if i in model.row_space_.index and j in model.col_space_.index]
     if known:
         proba = model.predict_proba(np.array(known, dtype=object))
+        names = [str(c) for c in model.classes_]
         for (i, j), p in zip(known, proba, strict=True):
-            label = model.classes_[p.argmax()]
+            # one model for every column: only the values seen in this column are its answers, so the
+            # probabilities are renormalised over them (a boolean cell is not 24 % "true" among colours)
             original = {str(v): v for v in values[:, j] if v is not None}
-            filled[i, j] = original.get(str(label), _plain(label))
-            confidence[i, j] = float(p.max())
+            allowed = np.array([name in original for name in names])
+            share = np.where(allowed, p, 0.0)
+            if share.sum() <= 0:
+                continue
+            share /= share.sum()
+            best = int(share.argmax())
+            filled[i, j] = original[names[best]]
+            confidence[i, j] = float(share[best])
     return filled, confidence
 
 

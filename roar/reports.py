@@ -1,0 +1,81 @@
+"""Model selection as people read it: the candidates of a run as tables, and its reliability diagram.
+
+Pure presentation of what the worker records in ``roar.model_run.metrics``
+(:mod:`roar.worker.selection`): ``candidates`` with their cross-validated
+accuracy, log loss, expected calibration error and mean confidence,
+``chosen`` and ``reason``, and ``reliability`` bins (lower edge, cells, mean
+confidence, fraction right). A table of several matrices (``roar.interaction``:
+one per pair action, one for the single-object actions) records one such
+block per matrix.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+
+def selection_blocks(metrics: Mapping[str, Any]) -> Iterator[tuple[str | None, Mapping[str, Any]]]:
+    """(matrix name or None, its selection record) for every block of a run's metrics that has candidates."""
+    if "candidates" in metrics:
+        yield None, metrics
+    for key, value in metrics.items():
+        if isinstance(value, Mapping) and "candidates" in value:
+            yield key, value
+
+
+def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
+    tables = []
+    for matrix, block in selection_blocks(metrics):
+        chosen = block.get("chosen")
+        title = f"{matrix}: {block.get('reason', '')}" if matrix else str(block.get("reason", ""))
+        view = Table("candidate", "accuracy", "log loss", "ECE", "mean confidence", "", title=title,
+                     title_justify="left")
+        for name, scores in block["candidates"].items():
+            if "error" in scores:
+                view.add_row(name, "", "", "", "", f"failed: {scores['error']}")
+                continue
+            view.add_row(name, _number(scores.get("accuracy")), _number(scores.get("log_loss")),
+                         _number(scores.get("ece")), _number(scores.get("mean_confidence")),
+                         "◀ chosen" if name == chosen else "")  # fmt: skip
+        tables.append(view)
+    return tables
+
+
+def _number(value: Any) -> str:
+    return "" if value is None else f"{float(value):.3f}"
+
+
+def reliability_diagram(metrics: Mapping[str, Any], out: Path, title: str) -> bool:
+    """Draw the reliability bins of every block into ``out``; False when the run recorded none."""
+    blocks = [(matrix, block["reliability"]) for matrix, block in [(None, metrics), *metrics.items()]
+              if isinstance(block, Mapping) and block.get("reliability")]  # fmt: skip
+    if not blocks:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(5, 5))
+    axis.plot([0, 1], [0, 1], color="grey", linestyle="--", label="perfect calibration")
+    for matrix, bins in blocks:
+        confidence = [b[2] for b in bins]
+        right = [b[3] for b in bins]
+        sizes = [20 + 4 * b[1] for b in bins]
+        axis.scatter(confidence, right, s=sizes, alpha=0.7, label=matrix or "cells")
+        axis.plot(confidence, right, alpha=0.5)
+    axis.set_xlabel("confidence ROAR gave (held-out cells, per bin)")
+    axis.set_ylabel("fraction that was right")
+    axis.set_xlim(0, 1.02)
+    axis.set_ylim(0, 1.02)
+    axis.set_title(title)
+    axis.legend(loc="lower right")
+    figure.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=110)
+    plt.close(figure)
+    return True
