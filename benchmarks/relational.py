@@ -15,7 +15,7 @@ Every method runs on the same splits. Parts:
 * speed: 83 × 83 at 10 % and 50 % observed;
 * active vs random: the planted matrix from 5 % observed (fixed 20 % test
   set never selected) and the demo's 10-object pybullet stack set through
-  sim.explore exactly as ``roar demo`` draws it.
+  roar.exploration exactly as ``roar demo`` draws it.
 
 ``--record`` writes the tables into docs/benchmarks.md and the figures into
 docs/img/ (reliability diagram, learning curves).
@@ -45,8 +45,16 @@ FRACTIONS = (0.02, 0.05, 0.10, 0.20, 0.50)
 NOISES = (0.05, 0.10)
 DATA_SEEDS = (11, 12, 13)
 DEMO_OBJECTS = (
-    "box-small", "box-large", "ball-large", "cup-large", "tube-large", "inverted-cup-large",
-    "tall-block-large", "lying-cylinder-large", "plate-small", "bowl-medium",
+    "box-small",
+    "box-large",
+    "ball-large",
+    "cup-large",
+    "tube-large",
+    "inverted-cup-large",
+    "tall-block-large",
+    "lying-cylinder-large",
+    "plate-small",
+    "bowl-medium",
 )  # fmt: skip  (roar demo's stack set)
 
 
@@ -212,9 +220,7 @@ def unseen_objects(repeats: int) -> str:
                 rows[name].append(scored(model.predict_proba(pairs[test]), model.classes_, y[test]))
             marginal, proba = fit_predict(MarginalFrequency, pairs, y, train, test)
             rows["prior (smoothed marginals)"].append(scored(proba, marginal.classes_, y[test]))
-    summary = [
-        [name, *(mean_std([s[key] for s in v]) for key in ("acc", "conf", "ece"))] for name, v in rows.items()
-    ]
+    summary = [[name, *(mean_std([s[key] for s in v]) for key in ("acc", "conf", "ece"))] for name, v in rows.items()]
     return table(["cells of 8 never-observed objects", "accuracy", "mean confidence", "ECE"], summary)
 
 
@@ -289,16 +295,17 @@ def planted_curves(repeats: int, start: float = 0.05, batch: float = 0.02, stop:
 
 
 def demo_curves(repeats: int):
-    from sim import dataset, explore, objects
+    from roar import exploration
+    from roar.sim import dataset, objects
 
     chosen = [objects.BY_NAME[n] for n in DEMO_OBJECTS]
     results = list(dataset.simulate(dataset.plan_tasks(chosen, ["stack"]), seed=0, workers=1))
     truth = {(r.object, r.other_object): r.effect for r in results}
     features = {name: list(v.values()) for name, v in dataset.observe_all(chosen, seed=0)}
     curves = {}
-    for strategy in explore.STRATEGIES:
+    for strategy in exploration.STRATEGIES:
         runs = [
-            explore.explore(truth, strategy, 40, lambda ps: [truth[p] for p in ps], 8, 10, seed, features)
+            exploration.explore(truth, strategy, 40, lambda ps: [truth[p] for p in ps], 8, 10, seed, features)
             for seed in range(repeats)
         ]
         curves[strategy] = np.array([r.accuracy for r in runs])
@@ -391,8 +398,15 @@ def main() -> None:
     for (noise, fraction), by in sorted(results.items()):
         for name in ("selected", "selected, no features"):
             s = by[name]
-            calibration_rows.append([f"{noise:.0%}", f"{fraction:.0%}", name, mean_std([v["ece"] for v in s]),
-                                     f"{np.mean([v['conf'] for v in s]) - np.mean([v['acc'] for v in s]):+.3f}"])
+            calibration_rows.append(
+                [
+                    f"{noise:.0%}",
+                    f"{fraction:.0%}",
+                    name,
+                    mean_std([v["ece"] for v in s]),
+                    f"{np.mean([v['conf'] for v in s]) - np.mean([v['acc'] for v in s]):+.3f}",
+                ]
+            )
     calibration = table(["noise", "observed", "learner", "ECE", "mean confidence − accuracy"], calibration_rows)
     print(calibration + "\n", flush=True)
     unseen = unseen_objects(args.repeats)
@@ -419,18 +433,24 @@ def main() -> None:
             rel = max(np.mean([s["acc"] for s in by[m]]) for m in ("factorization", "KP"))
             need = 0.02 if fraction in (0.10, 0.20) else 0.0
             gap = sel - max(svc, rel)
-            targets.append(f"noise {noise:.0%}, {fraction:.0%}: selected {sel:.3f} vs max(SVC {svc:.3f}, relational "
-                           f"{rel:.3f}) {gap:+.3f} (need ≥ {need:+.2f}): {'met' if gap >= need else 'NOT met'}")
+            targets.append(
+                f"noise {noise:.0%}, {fraction:.0%}: selected {sel:.3f} vs max(SVC {svc:.3f}, relational "
+                f"{rel:.3f}) {gap:+.3f} (need ≥ {need:+.2f}): {'met' if gap >= need else 'NOT met'}"
+            )
     for noise in NOISES:
         for fraction, need in ((0.05, 0.70), (0.10, 0.80)):
             by = results[(noise, fraction)]
             rel = max(np.mean([s["acc"] for s in by[m]]) for m in ("factorization", "KP", "selected, no features"))
-            targets.append(f"no features, noise {noise:.0%}, {fraction:.0%}: best relational-only {rel:.3f} "
-                           f"(≥ {need:.2f}): {'met' if rel >= need else 'NOT met'}")
+            targets.append(
+                f"no features, noise {noise:.0%}, {fraction:.0%}: best relational-only {rel:.3f} "
+                f"(≥ {need:.2f}): {'met' if rel >= need else 'NOT met'}"
+            )
     worst = max(float(np.mean([v["ece"] for v in s])) for by in results.values()
                 for s in (by["selected"], by["selected, no features"]))  # fmt: skip
-    targets.append(f"calibration: worst mean ECE of the selected learner {worst:.3f} (≤ 0.05): "
-                   f"{'met' if worst <= 0.05 else 'NOT met'}")
+    targets.append(
+        f"calibration: worst mean ECE of the selected learner {worst:.3f} (≤ 0.05): "
+        f"{'met' if worst <= 0.05 else 'NOT met'}"
+    )
     targets.append(f"active ≥ random, 83 × 83 from 5 %: {p_wins}/{p_points} points after the first")
     targets.append(f"active ≥ random, demo stack set: {d_wins}/{d_points} points after the first")
     print("\n".join(targets))

@@ -20,8 +20,8 @@ from collections import Counter, defaultdict
 import psutil
 
 from benchmarks.common import REPO, record, stamp, table
-from sim import actions, dataset, render
-from sim.objects import BY_NAME, LIBRARY, SHAPES
+from roar.sim import actions, dataset, render
+from roar.sim.objects import BY_NAME, LIBRARY, SHAPES
 
 PICTURES = [
     ("stack", "ball-small,cup-large"),

@@ -32,8 +32,9 @@ def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
     for matrix, block in selection_blocks(metrics):
         chosen = block.get("chosen")
         title = f"{matrix}: {block.get('reason', '')}" if matrix else str(block.get("reason", ""))
-        view = Table("candidate", "accuracy", "log loss", "ECE", "mean confidence", "", title=title,
-                     title_justify="left")
+        view = Table(
+            "candidate", "accuracy", "log loss", "ECE", "mean confidence", "", title=title, title_justify="left"
+        )
         for name, scores in block["candidates"].items():
             if "error" in scores:
                 view.add_row(name, "", "", "", "", f"failed: {scores['error']}")

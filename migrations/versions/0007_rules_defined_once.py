@@ -130,26 +130,30 @@ END
 $$;
 """
 
-CONSTRAINTS = "".join(
-    f"""
+CONSTRAINTS = (
+    "".join(
+        f"""
 ALTER TABLE roar.{table} DROP CONSTRAINT {table}_source_known,
     ADD CONSTRAINT {table}_source_known CHECK (source = ANY (roar.sources())),
     DROP CONSTRAINT {table}_confidence_in_unit_interval,
     ADD CONSTRAINT {table}_confidence_in_unit_interval CHECK (roar.valid_confidence(confidence));
 """
-    for table in ("action_object", "object_feature", "interaction")
-) + "".join(
-    f"""
+        for table in ("action_object", "object_feature", "interaction")
+    )
+    + "".join(
+        f"""
 ALTER TABLE roar.{table} DROP CONSTRAINT {table}_name_normalized,
     ADD CONSTRAINT {table}_name_normalized CHECK (name IS NOT DISTINCT FROM roar.clean_name(name));
 """
-    for table in ("object", "action", "feature")
-) + """
+        for table in ("object", "action", "feature")
+    )
+    + """
 ALTER TABLE roar.object_feature DROP CONSTRAINT object_feature_value_finite,
     ADD CONSTRAINT object_feature_value_finite CHECK (roar.finite(value));
 ALTER TABLE roar.cell_prediction DROP CONSTRAINT cell_prediction_confidence_in_unit_interval,
     ADD CONSTRAINT cell_prediction_confidence_in_unit_interval CHECK (roar.valid_confidence(confidence));
 """
+)
 
 PROBLEMS = """
 -- Each function takes the rows as arrays (names already cleaned with roar.clean_name) and returns every

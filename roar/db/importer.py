@@ -253,9 +253,11 @@ def diagnose_records(
     arrays = []
     for argument in names:
         key = argument.split("::")[0]
-        values = [record.get(key) or "observed" for record in records] if key == "source" else [
-            record.get(key) for record in records
-        ]
+        values = (
+            [record.get(key) or "observed" for record in records]
+            if key == "source"
+            else [record.get(key) for record in records]
+        )
         kind = kinds[key]
         cleaned = "roar.clean_name(x)" if key in NAME_COLUMNS else "x"
         arrays.append((f"ARRAY(SELECT {cleaned} FROM unnest(%s::{kind}[]) WITH ORDINALITY AS u(x, i) ORDER BY i)",

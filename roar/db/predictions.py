@@ -71,8 +71,7 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
     conn.execute(f"DELETE FROM roar_prediction p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
     conn.execute(
-        f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} "
-        f"AND {observed}"
+        f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} AND {observed}"
     )
     # 2. NULL request rows: the first of each cell takes the prediction in place
     conn.execute(

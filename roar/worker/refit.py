@@ -113,9 +113,7 @@ def fit_relation_matrix(
         proba = model.predict_proba(np.array(untried, dtype=object))
         picks = select_batch(proba, untried, min(limits.suggestions, len(untried)), X.tolist(), SELECTION_SEED)
         labels = model.classes_[proba[picks].argmax(axis=1)]
-        suggestions = [
-            (*untried[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)
-        ]
+        suggestions = [(*untried[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)]
     metrics = {"observed": len(y), "classes": len(model.classes_), **chosen, "fit_seconds": round(fit_seconds, 4)}
     return MatrixFit(predictions, suggestions, metrics, model)
 

@@ -145,6 +145,7 @@ def test_the_workers_die_with_their_parent(db):
     server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)  # fmt: skip
     deadline = time.monotonic() + 60
+
     def workers_of(pid: int) -> list[int]:
         return [c for c in children(pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
 
@@ -154,7 +155,8 @@ def test_the_workers_die_with_their_parent(db):
     server.kill()
     server.wait()
     deadline = time.monotonic() + 15
-    while any(Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().split()[2]
-              for w in workers):
+    while any(
+        Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().split()[2] for w in workers
+    ):
         assert time.monotonic() < deadline, "a worker outlived its parent"
         time.sleep(0.2)

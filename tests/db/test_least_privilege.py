@@ -81,8 +81,9 @@ def test_an_overload_planted_in_public_never_runs_as_the_learner(db, client):
 
 
 def test_the_learner_writes_predictions_only(db):
-    with connect(db, "learner", autocommit=True) as learner, pytest.raises(
-        psycopg.errors.InsufficientPrivilege, match="roar_learner writes predictions only"
+    with (
+        connect(db, "learner", autocommit=True) as learner,
+        pytest.raises(psycopg.errors.InsufficientPrivilege, match="roar_learner writes predictions only"),
     ):
         learner.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'silent', true)")
 
@@ -93,7 +94,7 @@ def test_the_registry_keeps_what_stored_knowledge_uses(client):
         client.execute("UPDATE roar.action SET roles = '{}' WHERE name = 'cut'")
     client.execute("INSERT INTO roar.interaction (action, object, other_object, effect) "
                    "VALUES ('stack', 'cup', 'ball', 'inserted-in')")  # fmt: skip
-    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps arity 2'):
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match="keeps arity 2"):
         client.execute("UPDATE roar.action SET arity = 1 WHERE name = 'stack'")
     with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps effect "inserted-in"'):
         client.execute("UPDATE roar.action SET effects = '{piled-up}' WHERE name = 'stack'")

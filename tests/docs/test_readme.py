@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 
-from roar import cli_demo
+from roar.cli import demo as cli_demo
 from tests.conftest import REPO
 
 

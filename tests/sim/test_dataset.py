@@ -8,9 +8,9 @@ from typer.testing import CliRunner
 
 from roar.cli import app
 from roar.db.connect import connect
-from sim import dataset, perception, world
-from sim.actions import ACTIONS, COLUMNS
-from sim.objects import BY_NAME, select
+from roar.sim import dataset, perception, world
+from roar.sim.actions import ACTIONS, COLUMNS
+from roar.sim.objects import BY_NAME, select
 
 SUBSET = "box-small,ball-large,cup-large,tube-large,tall-block-large"
 runner = CliRunner()

@@ -1,6 +1,6 @@
 """The effect categories' thresholds, on hand-made measurements (no physics)."""
 
-from sim.effects import Box2, SingleMotion, StackOutcome, classify_single, classify_stack
+from roar.sim.effects import Box2, SingleMotion, StackOutcome, classify_single, classify_stack
 
 
 def motion(**overrides) -> SingleMotion:

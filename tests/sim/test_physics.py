@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sim import actions, world
-from sim.objects import BY_NAME, LIBRARY
+from roar.sim import actions, world
+from roar.sim.objects import BY_NAME, LIBRARY
 
 
 def effect(action: str, name: str, other: str | None = None, seed: int = 0) -> str:
@@ -90,5 +90,5 @@ def test_the_simulator_prints_no_third_party_banner():
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-c", "import sim.dataset"], capture_output=True, text=True, timeout=60)
+    done = subprocess.run([sys.executable, "-c", "import roar.sim.dataset"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and done.stdout == "" and "pybullet" not in done.stderr

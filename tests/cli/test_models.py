@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from roar import clitools
 from roar.cli import app
+from roar.cli import common as clitools
 
 runner = CliRunner()
 

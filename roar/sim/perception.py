@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import world
-from sim.bullet import pb
-from sim.objects import SimObject
+from roar.sim import world
+from roar.sim.bullet import pb
+from roar.sim.objects import SimObject
 
 WIDTH, HEIGHT = 240, 180
 FOV = 45.0

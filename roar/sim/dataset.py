@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim import actions, perception, world
-from sim.objects import BY_NAME, SimObject
+from roar.sim import actions, perception, world
+from roar.sim.objects import BY_NAME, SimObject
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from roar.clitools import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
 from roar.seeding import SCENARIOS

@@ -14,8 +14,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sim.bullet import pb
-from sim.objects import WALL, SimObject
+from roar.sim.bullet import pb
+from roar.sim.objects import WALL, SimObject
 
 TIME_STEP = 1.0 / 240.0
 TABLE_HALF = (0.6, 0.6, 0.025)  # the table top is z = 0; objects off it have fallen

@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sim import actions, perception, world
-from sim.dataset import Task, task_rng
-from sim.objects import SimObject
+from roar.sim import actions, perception, world
+from roar.sim.dataset import Task, task_rng
+from roar.sim.objects import SimObject
 
 VIEW_EYE = (-0.38, -0.30, 0.30)
 VIEW_SIZE = (480, 360)

@@ -24,8 +24,8 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from roar.cli_plan import show_report
-from roar.clitools import err, fail, load_settings, out
+from roar.cli.common import err, fail, load_settings, out
+from roar.cli.plan import show_report
 from roar.db import connect as dbconnect
 from roar.db import demo, migrate
 from roar.db.importer import import_file, import_records
@@ -39,7 +39,7 @@ DEMO_OBJECTS = (
 PLANNING_THRESHOLD = 0.9  # a predicted affordance the planner acts on must be this sure
 TRIED_FRACTION = 0.4  # of the stack matrix the demo stores; the learner predicts the rest
 SCENE = ("banana", "carrot", "hand", "table", "board", "knife", "jar", "sand", "bowl", "spoon")
-DEMO_DATA = Path(__file__).resolve().parent / "data" / "demo"  # the cells to fill, the wide table's rows
+DEMO_DATA = Path(__file__).resolve().parents[1] / "data" / "demo"  # the cells to fill, the wide table's rows
 
 
 def demo_command(
@@ -69,12 +69,14 @@ def demo_command(
 
 
 def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
-    from sim import dataset, objects
+    from roar.sim import dataset, objects
 
     with dbconnect.connect(settings, "client") as conn, dbconnect.connect(settings, "owner") as owner:
         table_3_1, mined, recipe, negatives = load_shipped_knowledge(conn)
-        out.print(f"[bold]2.[/] loaded the seed: Table 3.1 ({table_3_1.rows} rows), the web-mined sample "
-                  f"({mined.rows}), the salad recipe's {recipe.rows} affordance facts (source planner) and")
+        out.print(
+            f"[bold]2.[/] loaded the seed: Table 3.1 ({table_3_1.rows} rows), the web-mined sample "
+            f"({mined.rows}), the salad recipe's {recipe.rows} affordance facts (source planner) and"
+        )
         out.print(f"   {negatives.rows} common-sense negatives (roar/data/salad_negatives.tsv: not from the seed)")
         requests = import_file(conn, DEMO_DATA / "requests.tsv", "action_object")
         demo.create_wide_table(owner, conn, DEMO_DATA / "object_object_feature.tsv")
@@ -224,7 +226,8 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sim import dataset, explore, objects, render
+    from roar import exploration
+    from roar.sim import dataset, objects, render
 
     names = list(DEMO_OBJECTS)
     effects = sorted(set(truth.values()))
@@ -262,13 +265,13 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
     lookup = {pair: effect for pair, effect in truth.items()}
     # the pairs' effects were simulated in step 2 (same seed), so the curve reads them instead of re-running them
     curves = [
-        explore.explore(lookup, s, 40, lambda pairs: [lookup[p] for p in pairs], 8, 10, 0, features)
-        for s in explore.STRATEGIES
+        exploration.explore(lookup, s, 40, lambda pairs: [lookup[p] for p in pairs], 8, 10, 0, features)
+        for s in exploration.STRATEGIES
     ]
     active, chance = (next(c for c in curves if c.strategy == name) for name in ("active", "random"))
     ahead = sum(a >= r for a, r in zip(active.accuracy, chance.accuracy, strict=True))
     verdict = f"active >= random at {ahead} of {len(chance.accuracy)} points"
-    explore.plot(curves, out_dir / "learning_curve.png", f"stack effects: {verdict}", len(truth))
+    exploration.plot(curves, out_dir / "learning_curve.png", f"stack effects: {verdict}", len(truth))
     render.render("stack", [objects.BY_NAME["ball-large"], objects.BY_NAME["cup-large"]],
                   out_dir / "simulator.png")  # fmt: skip
     out.print(f"[bold]6.[/] figures in {out_dir}/: relation_matrix.png, learning_curve.png, simulator.png")

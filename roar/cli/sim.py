@@ -13,13 +13,14 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from roar.clitools import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db.importer import ImportRejected, import_records
-from sim import objects
-from sim.effects import ACTIONS
+from roar.sim import objects
+from roar.sim.effects import ACTIONS
 
-sim_app = typer.Typer(rich_markup_mode=None,
+sim_app = typer.Typer(
+    rich_markup_mode=None,
     help="Simulate poke, push and stack interactions with pybullet (headless) and store them in ROAR.",
     no_args_is_help=True,
 )
@@ -99,7 +100,7 @@ def run_command(
     the one below and other_object the one released onto it. Re-running with
     the same seed writes the same rows again, without duplicates.
     """
-    from sim import actions, dataset
+    from roar.sim import actions, dataset
 
     chosen = _objects(objects_spec)
     workers = workers or os.cpu_count() or 1
@@ -179,12 +180,13 @@ def explore_command(
     step's accuracy is measured on all untried pairs. Prints the curve and
     saves it as a PNG.
     """
-    from sim import dataset, explore
+    from roar import exploration
+    from roar.sim import dataset
 
     if action != "stack":
         raise fail(f"explore needs a paired action; '{action}' is not one (use stack)", 2)
-    strategies = list(explore.STRATEGIES) if strategy == "both" else [strategy]
-    if strategy != "both" and strategy not in explore.STRATEGIES:
+    strategies = list(exploration.STRATEGIES) if strategy == "both" else [strategy]
+    if strategy != "both" and strategy not in exploration.STRATEGIES:
         raise fail(f"unknown strategy '{strategy}' (choose active, random or both)", 2)
     if budget < 1:
         raise fail("--budget must be at least 1", 2)
@@ -210,7 +212,7 @@ def explore_command(
         for name in strategies:
             with _progress() as bar:
                 job = bar.add_task(f"exploring ({name})", total=budget, rate="")
-                curve = explore.explore(
+                curve = exploration.explore(
                     truth, name, budget, simulate, batch, initial, seed, features,
                     on_step=lambda c, new, job=job: bar.update(
                         job, completed=max(0, (c.tried[-1] if c.tried else 0) + len(new) - initial),
@@ -222,7 +224,7 @@ def explore_command(
     finally:
         if conn is not None:
             conn.close()
-    explore.plot(curves, out_file, f"{action}: {len(chosen)} objects, batch {batch}", len(tasks))
+    exploration.plot(curves, out_file, f"{action}: {len(chosen)} objects, batch {batch}", len(tasks))
     view = Table("pairs tried", *(c.strategy for c in curves), title="accuracy on untried pairs")
     for k, tried in enumerate(curves[0].tried):
         view.add_row(str(tried), *(f"{c.accuracy[k]:.3f}" for c in curves))
@@ -231,7 +233,7 @@ def explore_command(
 
 
 def _truth(path: Path | None, tasks: list, seed: int, workers: int) -> dict[tuple[str, str], str]:
-    from sim import dataset
+    from roar.sim import dataset
 
     wanted = {(t.below, t.above) for t in tasks}
     if path is not None:
@@ -263,7 +265,7 @@ def render_command(
     seed: SeedOption = 0,
 ) -> None:
     """Save before/after pictures of one interaction, and print its effect."""
-    from sim import actions, render
+    from roar.sim import actions, render
 
     chosen = _objects(objects_spec)
     try:

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import world
-from sim.bullet import pb
-from sim.effects import (
+from roar.sim import world
+from roar.sim.bullet import pb
+from roar.sim.effects import (
     ACTIONS,
     ON_TABLE,
     SINGLE_ACTIONS,
@@ -30,7 +30,7 @@ from sim.effects import (
     classify_single,
     classify_stack,
 )
-from sim.objects import SimObject
+from roar.sim.objects import SimObject
 
 FINGER_RADIUS = 0.008
 FINGER_SPEED = 0.2  # m/s

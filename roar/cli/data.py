@@ -1,0 +1,199 @@
+"""Knowledge in and out: `roar import`, `roar export`, `roar seed`, `roar status`, `roar suggest`, `roar models`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.db import catalog
+from roar.db import connect as dbconnect
+from roar.db.importer import TARGETS, ImportRejected, import_file
+from roar.settings import Settings
+
+
+def import_command(
+    file: Annotated[Path, typer.Argument(help="CSV or TSV file; the header names the columns. Or: domain.")],
+    problem: Annotated[
+        Path | None, typer.Argument(help="With `roar import domain`: a problem file in PKS notation.")
+    ] = None,
+    into: Annotated[str | None, typer.Option("--into", help=f"Target table: {', '.join(TARGETS)}.")] = None,
+    source: Annotated[str, typer.Option("--source", help="Provenance: observed, mined, planner or sim.")] = "observed",
+) -> None:
+    """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
+
+    An empty field is NULL (a cell for the learner to fill). Columns for
+    action_object: action, role (or preposition), object, relation, confidence
+    (or score), predicate. object_feature: object, feature, relation or value,
+    confidence. interaction: action, object, other_object, effect, confidence,
+    and any further numeric columns (kept in details).
+
+    `roar import domain PROBLEM` instead stores a planning problem's affordance
+    facts (K(cutWith(knife)), K(!cutObj(spoon)) ...) as observations with
+    source 'planner', through the predicate mapping in roar.predicate.
+    """
+    settings = load_settings()
+    if str(file) == "domain":
+        return _import_domain(settings, problem)
+    if problem is not None:
+        raise fail(f"unexpected argument {problem} (did you mean `roar import domain {problem}`?)", 2)
+    if into is None:
+        raise fail("--into is required: action_object, object_feature or interaction", 2)
+    if into not in TARGETS:
+        raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
+    if not file.is_file():
+        raise fail(f"no such file: {file}", 2)
+    ensure_migrated(settings)
+    size = file.stat().st_size
+    with (
+        dbconnect.connect(settings, "client") as conn,
+        Progress(
+            TextColumn("importing"),
+            BarColumn(),
+            DownloadColumn(),
+            TimeRemainingColumn(),
+            console=err,
+            transient=True,
+            disable=size < 1_000_000,
+        ) as bar,
+    ):
+        task = bar.add_task("import", total=size)
+        try:
+            result = import_file(conn, file, into, source, lambda done: bar.update(task, completed=done))
+        except ImportRejected as exc:
+            raise fail(str(exc)) from exc
+        except ValueError as exc:
+            raise fail(str(exc), 2) from exc
+    out.print(f"imported {result.rows} rows into {result.table}")
+
+
+def _import_domain(settings: Settings, problem: Path | None) -> None:
+    from roar.db.seed import import_planner_facts
+    from roar.planning.language import PlanningSyntaxError, load_problem
+
+    if problem is None:
+        raise fail("usage: roar import domain PROBLEM_FILE", 2)
+    if not problem.is_file():
+        raise fail(f"no such file: {problem}", 2)
+    try:
+        task = load_problem(problem)
+    except PlanningSyntaxError as exc:
+        raise fail(str(exc), 2) from exc
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        try:
+            result = import_planner_facts(conn, task.name, task.init)
+        except (ImportRejected, ValueError) as exc:
+            raise fail(str(exc)) from exc
+    out.print(f"imported {result.rows} affordance facts of {task.name} into {result.table} (source planner)")
+
+
+def export_command(
+    table: Annotated[str, typer.Option("--table", help="Table or view, e.g. affordance or roar.interaction.")],
+    file: Annotated[Path, typer.Argument(help="Output file (.tsv for tab-separated, else CSV).")],
+) -> None:
+    """Write a table or view to a CSV/TSV file with a header row."""
+    with dbconnect.connect(load_settings(), "client") as conn:
+        try:
+            rows = catalog.export_table(conn, table, file)
+        except ValueError as exc:
+            raise fail(str(exc), 2) from exc
+    out.print(f"exported {rows} rows to {file}")
+
+
+def status_command() -> None:
+    """Counts of observed, predicted and missing (NULL) cells per knowledge table."""
+    settings = load_settings()
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        counts = catalog.table_counts(conn)
+        fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
+    table = Table("table", "observed", "predicted", "missing", "pending changes", "last run")
+    for row in counts:
+        pending, last = fresh.get(row.table, (0, None))
+        table.add_row(
+            row.table,
+            str(row.observed),
+            str(row.predicted),
+            str(row.missing),
+            str(pending),
+            str(last) if last else "never",
+        )
+    for name, (pending, last) in fresh.items():
+        if name not in {r.table for r in counts}:
+            table.add_row(name + " (watched)", "", "", "", str(pending), str(last) if last else "never")
+    out.print(table)
+
+
+def suggest_command(
+    table: Annotated[str, typer.Option("--table", help="e.g. roar.interaction or public.object_object_feature")],
+    n: Annotated[int, typer.Option("-n", help="How many suggestions.", min=1)] = 10,
+) -> None:
+    """The untried cells the latest run is least sure about: what to try next."""
+    settings = load_settings()
+    ensure_migrated(settings)
+    name = table if "." in table else f"roar.{table}"
+    with dbconnect.connect(settings, "client") as conn:
+        if not catalog.is_learned(conn, name):
+            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+        rows = catalog.suggestions_of(conn, name, n)
+    if not rows:
+        out.print(f"no suggestions for {name} yet: has the worker run?")
+        return
+    view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
+    for rank, cell, predicted, confidence in rows:
+        view.add_row(str(rank), ", ".join(f"{k}={v}" for k, v in cell.items()), str(predicted), f"{confidence:.2f}")
+    out.print(view)
+
+
+def models_command(
+    table: Annotated[str | None, typer.Option("--table", help="Only this table, e.g. roar.interaction.")] = None,
+    limit: Annotated[int, typer.Option("-n", min=1, help="How many runs, newest first.")] = 3,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Also draw the newest run's reliability diagram into this PNG.")
+    ] = None,
+) -> None:
+    """The learner runs, newest first: every candidate's cross-validated accuracy, log loss and calibration
+    error, and the one chosen (marked). The same records as GET /v1/models."""
+    from roar.reports import model_selection_tables, reliability_diagram
+
+    settings = load_settings()
+    ensure_migrated(settings)
+    name = None if table is None else table if "." in table else f"roar.{table}"
+    with dbconnect.connect(settings, "client") as conn:
+        if name is not None and not catalog.is_learned(conn, name):
+            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+        runs = catalog.recent_runs(conn, name, limit)
+    if not runs:
+        out.print("no learner run yet: run `roar worker --once`")
+        return
+    for run, run_table, learner, status, finished, rows, cells, metrics in runs:
+        when = f"{finished:%Y-%m-%d %H:%M:%S}" if finished else "-"
+        out.print(f"[bold]run {run}[/] {run_table}: {status}, {learner}, {rows or 0} cells trained on, "
+                  f"{cells or 0} predicted, {when}", highlight=False)  # fmt: skip
+        for view in model_selection_tables(metrics):
+            out.print(view)
+    if plot is not None:
+        drawn = next((r for r in runs if reliability_diagram(r[7], plot, f"run {r[0]} ({r[1]})")), None)
+        if drawn is None:
+            raise fail("none of these runs recorded reliability bins (tables too small to cross-validate?)")
+        out.print(f"reliability diagram of run {drawn[0]} written to {plot}")
+
+
+def seed_command() -> None:
+    """Load the knowledge shipped in roar/data: Table 3.1, the web-mined sample, the salad's predicates,
+    the salad recipe's affordance facts and common-sense negatives (idempotent).
+
+    Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
+    """
+    from roar.seeding import load_shipped_knowledge
+
+    settings = load_settings()
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        for result in load_shipped_knowledge(conn):
+            out.print(f"imported {result.rows} rows into {result.table}")

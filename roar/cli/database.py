@@ -1,0 +1,116 @@
+"""`roar db ...` and `roar migrate`: the embedded PostgreSQL, connecting to it, and the schema."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from typing import Annotated
+
+import typer
+
+from roar.cli.common import err, fail, load_settings, out
+from roar.db import connect as dbconnect
+from roar.db import embedded, migrate
+
+db_app = typer.Typer(
+    rich_markup_mode=None, help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True
+)
+
+RoleOption = Annotated[
+    str,
+    typer.Option(
+        "--role",
+        help="Account to use: client (roar_client, default), learner (roar_learner) or owner.",
+    ),
+]
+
+
+def _role(role: str) -> dbconnect.Role:
+    if role not in ("client", "learner", "owner"):
+        raise fail(f"unknown role '{role}' (choose client, learner or owner)", 2)
+    return role  # type: ignore[return-value]
+
+
+@db_app.command("start")
+def db_start() -> None:
+    """Start the embedded PostgreSQL (or reuse the running one) and print its URL."""
+    settings = load_settings()
+    if not settings.embedded:
+        raise fail("ROAR_DATABASE_URL is set: ROAR uses that server and never starts one", 2)
+    url = embedded.start(settings)
+    out.print(f"PostgreSQL running, data in {settings.pgdata}")
+    out.print(url, highlight=False)
+
+
+@db_app.command("stop")
+def db_stop() -> None:
+    """Stop the embedded PostgreSQL."""
+    settings = load_settings()
+    if not settings.embedded:
+        raise fail("ROAR_DATABASE_URL is set: that server is not ROAR's to stop", 2)
+    out.print("stopped" if embedded.stop(settings) else "not running")
+
+
+@db_app.command("upgrade")
+def db_upgrade() -> None:
+    """Upgrade a data directory made by an older PostgreSQL major (an earlier ROAR) to the one ROAR runs."""
+    settings = load_settings()
+    if not settings.embedded:
+        raise fail("ROAR_DATABASE_URL is set: upgrade that server with its own tools", 2)
+    if embedded.major_of(settings) not in (None, embedded.POSTGRES_MAJOR):
+        err.print(f"upgrading {settings.pgdata} with pg_upgrade (this takes a while) ...")
+    old = embedded.upgrade(settings)
+    if old is None:
+        out.print(f"nothing to upgrade: {settings.pgdata} is PostgreSQL {embedded.POSTGRES_MAJOR} or does not exist")
+        return
+    out.print(f"upgraded {settings.pgdata} from PostgreSQL {old} to {embedded.POSTGRES_MAJOR}; "
+              f"the old files are in {settings.pgdata}.old")  # fmt: skip
+
+
+@db_app.command("status")
+def db_status() -> None:
+    """Say whether the database is running and whether its schema is current."""
+    settings = load_settings()
+    if settings.embedded:
+        state = embedded.status(settings)
+        if not state.running:
+            out.print(f"embedded PostgreSQL: not running (data dir {state.pgdata})")
+            raise typer.Exit(3)
+        out.print(f"embedded PostgreSQL: running, pid {state.pid}, data dir {state.pgdata}")
+    url = dbconnect.owner_url(settings)
+    try:
+        current, head = migrate.current_revision(url), migrate.head_revision()
+    except Exception as exc:
+        raise fail(f"cannot reach the database: {exc}", 3) from exc
+    out.print(f"schema revision: {current or 'none'} (latest {head})")
+
+
+@db_app.command("url")
+def db_url(role: RoleOption = "client") -> None:
+    """Print a libpq URL for psql, psycopg or any PostgreSQL client."""
+    print(dbconnect.role_url(load_settings(), _role(role)))
+
+
+@db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
+    """Open an interactive psql session; further arguments go to psql (e.g. `roar db psql -c 'SELECT 1'`)."""
+    url = dbconnect.role_url(load_settings(), _role(role))
+    psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
+    if psql is None:
+        raise fail("psql not found")
+    os.execv(psql, [psql, url, *ctx.args])
+
+
+def migrate_command(
+    check: Annotated[bool, typer.Option("--check", help="Only check: exit 1 when the database is behind.")] = False,
+) -> None:
+    """Apply the database migrations (idempotent); with --check, only report."""
+    url = dbconnect.owner_url(load_settings())
+    current, head = migrate.current_revision(url), migrate.head_revision()
+    if check:
+        if current != head:
+            raise fail(f"database is at revision {current or 'none'}, latest is {head}")
+        out.print(f"database is current (revision {head})")
+        return
+    migrate.upgrade(url)
+    out.print(f"database at revision {head}" + (" (was already)" if current == head else ""))
