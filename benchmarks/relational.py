@@ -300,7 +300,7 @@ def demo_curves(repeats: int):
 
     chosen = [objects.BY_NAME[n] for n in DEMO_OBJECTS]
     results = list(dataset.simulate(dataset.plan_tasks(chosen, ["stack"]), seed=0, workers=1))
-    truth = {(r.object, r.other_object): r.effect for r in results}
+    truth = {r.pair: r.effect for r in results}
     features = {name: list(v.values()) for name, v in dataset.observe_all(chosen, seed=0)}
     curves = {}
     for strategy in exploration.STRATEGIES:

@@ -72,7 +72,7 @@ def explore(
     while True:
         untried = [p for p in pairs if p not in tried]
         model = _fit(tried, features, seed)
-        proba = model.predict_proba(np.array(untried, dtype=object)) if model else None
+        proba = model.predict_proba(np.array(untried, dtype=object)) if model else np.empty((len(untried), 0))
         predicted = model.classes_[proba.argmax(axis=1)] if model else [None] * len(untried)
         curve.tried.append(len(tried))
         curve.accuracy.append(float(np.mean([p == truth[c] for p, c in zip(predicted, untried, strict=True)])))

@@ -93,3 +93,15 @@ def env_for(monkeypatch: pytest.MonkeyPatch):
 
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Everything that needs the embedded PostgreSQL is ``slow``: ``pytest -m "not slow"`` is the fast tier.
+
+    The database tests are each quick, but the tier is about what runs with no
+    server at all (learners, refit, ranking, planner, PDDL). Tests that start
+    processes or physics carry the marker themselves.
+    """
+    for item in items:
+        if "pg_server" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)

@@ -120,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # replaced instead of failing a request with a 503 (measured: one round trip, ~0.1 ms)
         pool = AsyncConnectionPool(
             url,
+            connection_class=catalog.DictConnection,
             min_size=1,
             max_size=settings.api_pool_size,
             kwargs={"autocommit": True, "row_factory": dict_row, "prepare_threshold": 1},

@@ -7,9 +7,9 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import APIKeyHeader
-from psycopg import AsyncConnection
 
 from roar.db import apikeys
+from roar.db.catalog import DictConnection
 from roar.settings import Settings
 
 api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="A key from `roar apikey create`.")
@@ -19,17 +19,17 @@ def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-async def get_connection(request: Request) -> AsyncIterator[AsyncConnection]:
+async def get_connection(request: Request) -> AsyncIterator[DictConnection]:
     """A roar_client connection from the pool (autocommit: every read sees the latest commit)."""
     async with request.app.state.pool.connection() as conn:
         yield conn
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-Conn = Annotated[AsyncConnection, Depends(get_connection)]
+Conn = Annotated[DictConnection, Depends(get_connection)]
 
 
-async def _check(conn: AsyncConnection, key: str | None) -> None:
+async def _check(conn: DictConnection, key: str | None) -> None:
     if key is None:
         raise HTTPException(401, "this endpoint needs an API key in the X-API-Key header (see `roar apikey create`)")
     if not await apikeys.is_valid(conn, key):

@@ -74,7 +74,7 @@ def _consume_exception(future: asyncio.Future) -> None:
 
 
 class KnowledgeCache:
-    def __init__(self, pool: AsyncConnectionPool, max_objects: int = MAX_OBJECTS) -> None:
+    def __init__(self, pool: AsyncConnectionPool[catalog.DictConnection], max_objects: int = MAX_OBJECTS) -> None:
         self.pool = pool
         self.max_objects = max_objects
         self.version: tuple[Any, ...] | None = None

@@ -24,6 +24,8 @@ import socket
 import sys
 import time
 from multiprocessing.connection import wait
+from multiprocessing.process import BaseProcess
+from typing import Any
 
 import uvicorn
 
@@ -74,7 +76,7 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
 
     Raises OSError when the address is taken.
     """
-    options = {"app": app, "factory": factory, "log_level": log_level, "access_log": access_log}
+    options: dict[str, Any] = {"app": app, "factory": factory, "log_level": log_level, "access_log": access_log}
     if workers == 1 or not balanced_workers_supported():
         uvicorn.run(host=host, port=port, workers=workers, **options)
         return
@@ -85,7 +87,7 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
     listener(host, port, reuse_port=False).close()
     spawn = multiprocessing.get_context("spawn")
     shutdown.install()  # already there under the `roar` entry point; not when called from a script
-    processes: list[multiprocessing.Process] = []
+    processes: list[BaseProcess] = []
 
     def kill_all() -> None:
         for process in processes:
@@ -94,7 +96,7 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
 
     shutdown.on_force(kill_all)
 
-    def start(index: int) -> multiprocessing.Process:
+    def start(index: int) -> BaseProcess:
         """A worker process that ignores SIGINT: a terminal's Ctrl-C reaches the whole group, and the parent
         alone decides (it terminates the workers, which finish their requests); a worker would otherwise die
         with a KeyboardInterrupt traceback, even while still importing."""

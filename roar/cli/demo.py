@@ -89,10 +89,10 @@ def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
             for interaction in dataset.simulate(tasks, seed=0, workers=workers):
                 results.append(interaction)
                 bar.advance(job)
-        truth = {(r.object, r.other_object): r.effect for r in results if r.action == "stack"}
+        truth = {r.pair: r.effect for r in results if r.action == "stack"}
         pairs = sorted(truth)
         tried = {pairs[i] for i in np.random.default_rng(0).permutation(len(pairs))[: int(TRIED_FRACTION * len(pairs))]}
-        stored = [r.row() for r in results if r.action != "stack" or (r.object, r.other_object) in tried]
+        stored = [r.row() for r in results if r.action != "stack" or r.pair in tried]
         import_records(conn, stored, "interaction", "sim", label="interaction")
         features = [
             {"object": name, "feature": f, "value": v}
@@ -178,8 +178,8 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
         view.add_row(obj, cell, str(value), f"{confidence:.2f}", provenance)
     ranked = sorted(stack, key=lambda r: -r[3])
     for below, above, effect, confidence in [*ranked[:3], *ranked[-3:]] if len(ranked) > 6 else ranked:
-        right = "right" if truth.get((below, above)) == effect else f"wrong: {truth.get((below, above))}"
-        view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}", f"predicted ({right})")
+        verdict = "right" if truth.get((below, above)) == effect else f"wrong: {truth.get((below, above))}"
+        view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}", f"predicted ({verdict})")
     out.print("[bold]4.[/]", view)
     for table, run_metrics in metrics.items():
         for matrix, block in selection_blocks(run_metrics):

@@ -9,8 +9,17 @@ from collections import Counter
 from pathlib import Path
 from typing import Annotated
 
+import psycopg
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
@@ -55,7 +64,7 @@ def _progress() -> Progress:
     )
 
 
-def _connect_client():
+def _connect_client() -> psycopg.Connection:
     settings = load_settings()
     ensure_migrated(settings)
     return dbconnect.connect(settings, "client")
@@ -116,7 +125,6 @@ def run_command(
     try:
         with _progress() as bar:
             job = bar.add_task("simulating", total=len(tasks), rate="")
-            results = []
 
             def counted():
                 for done, interaction in enumerate(dataset.simulate(tasks, seed, workers), 1):
@@ -125,14 +133,13 @@ def run_command(
                     bar.update(job, completed=done, rate=f"{rate:.0f}/s")
                     yield interaction
 
-            if out_file:
+            if out_file is not None:
                 count = dataset.write_csv(out_file, counted())
-            else:
+            elif conn is not None:
                 count = 0
                 for chunk in dataset.batched(counted(), BATCH_ROWS):
                     import_records(conn, [i.row() for i in chunk], "interaction", "sim", label="interaction")
                     count += len(chunk)
-                    results.append(len(chunk))
             if features and conn is not None:
                 seen = bar.add_task("observing", total=len(chosen), rate="")
                 records = []
@@ -212,12 +219,13 @@ def explore_command(
         for name in strategies:
             with _progress() as bar:
                 job = bar.add_task(f"exploring ({name})", total=budget, rate="")
-                curve = exploration.explore(
-                    truth, name, budget, simulate, batch, initial, seed, features,
-                    on_step=lambda c, new, job=job: bar.update(
-                        job, completed=max(0, (c.tried[-1] if c.tried else 0) + len(new) - initial),
-                        rate=f"acc {c.accuracy[-1]:.3f}" if c.accuracy else ""),
-                )  # fmt: skip
+
+                def show(curve: exploration.Curve, new: list, job: TaskID = job, bar: Progress = bar) -> None:
+                    tried = (curve.tried[-1] if curve.tried else 0) + len(new) - initial
+                    bar.update(job, completed=max(0, tried),
+                               rate=f"acc {curve.accuracy[-1]:.3f}" if curve.accuracy else "")  # fmt: skip
+
+                curve = exploration.explore(truth, name, budget, simulate, batch, initial, seed, features, on_step=show)
             curves.append(curve)
     except ValueError as exc:
         raise fail(str(exc), 2) from exc
@@ -250,7 +258,7 @@ def _truth(path: Path | None, tasks: list, seed: int, workers: int) -> dict[tupl
         job = bar.add_task("simulating the full matrix", total=len(tasks), rate="")
         truth = {}
         for interaction in dataset.simulate(tasks, seed, workers):
-            truth[(interaction.object, interaction.other_object)] = interaction.effect
+            truth[interaction.pair] = interaction.effect
             bar.advance(job)
     return truth
 

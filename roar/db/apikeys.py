@@ -13,6 +13,7 @@ import re
 import secrets
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
 import psycopg
 from psycopg import AsyncConnection
@@ -58,7 +59,7 @@ def revoke(conn: psycopg.Connection, key_id: str) -> bool:
     return bool(done)
 
 
-async def is_valid(conn: AsyncConnection, key: str | None) -> bool:
+async def is_valid(conn: AsyncConnection[Any], key: str | None) -> bool:
     """True for a well-formed, live key (client connection: it may only call roar.api_key_digest)."""
     match = KEY_PATTERN.match(key or "")
     if match is None:

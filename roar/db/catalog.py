@@ -8,7 +8,7 @@ A query both front ends run is written once, as a module constant.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,21 +16,25 @@ from typing import Any
 import psycopg
 from psycopg import AsyncConnection, sql
 
+from roar.db.connect import one
+
 Row = dict[str, Any]
+DictConnection = AsyncConnection[Row]
+"""What the API's pool hands out: autocommit connections whose rows are dicts."""
 EVIDENCE_COLUMNS = "object, action, role, relation, confidence, p_true, provenance, source, model_run"
 
 
-async def _all(conn: AsyncConnection, query: str, params: Sequence[Any] | dict[str, Any] = ()) -> list[Row]:
+async def _all(conn: DictConnection, query: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list[Row]:
     cur = await conn.execute(query, params)
     return await cur.fetchall()
 
 
-async def _one(conn: AsyncConnection, query: str, params: Sequence[Any] = ()) -> Row | None:
+async def _one(conn: DictConnection, query: str, params: Sequence[Any] = ()) -> Row | None:
     cur = await conn.execute(query, params)
     return await cur.fetchone()
 
 
-async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[str]) -> list[str]:
+async def unknown_names(conn: DictConnection, registry: str, names: Sequence[str]) -> list[str]:
     """The names (cleaned) that are not in roar.object / roar.action, in the order given."""
     if registry not in ("object", "action"):
         raise ValueError(registry)
@@ -44,13 +48,13 @@ async def unknown_names(conn: AsyncConnection, registry: str, names: Sequence[st
     return [r["name"] for r in rows]
 
 
-async def clean_names(conn: AsyncConnection, names: Sequence[str]) -> list[tuple[str, str | None]]:
+async def clean_names(conn: DictConnection, names: Sequence[str]) -> list[tuple[str, str | None]]:
     """(name, cleaned) by the database's rule, roar.clean_name."""
     rows = await _all(conn, "SELECT n, roar.clean_name(n) AS cleaned FROM unnest(%s::text[]) AS n", (list(names),))
     return [(r["n"], r["cleaned"]) for r in rows]
 
 
-async def health(conn: AsyncConnection) -> Row:
+async def health(conn: DictConnection) -> Row:
     """The migration revision and per-table freshness, in one round trip (GET /v1/health)."""
     row = await _one(
         conn,
@@ -63,7 +67,7 @@ async def health(conn: AsyncConnection) -> Row:
     return row
 
 
-async def list_objects(conn: AsyncConnection, limit: int, offset: int) -> tuple[int, list[Row]]:
+async def list_objects(conn: DictConnection, limit: int, offset: int) -> tuple[int, list[Row]]:
     total = await _one(conn, "SELECT count(*) AS n FROM roar.object")
     rows = await _all(
         conn,
@@ -76,7 +80,7 @@ async def list_objects(conn: AsyncConnection, limit: int, offset: int) -> tuple[
     return (total or {"n": 0})["n"], rows
 
 
-async def object_detail(conn: AsyncConnection, name: str) -> Row | None:
+async def object_detail(conn: DictConnection, name: str) -> Row | None:
     found = await _one(conn, "SELECT name, description FROM roar.object WHERE name = roar.clean_name(%s)", (name,))
     if found is None:
         return None
@@ -98,7 +102,7 @@ async def object_detail(conn: AsyncConnection, name: str) -> Row | None:
 
 
 async def affordances(
-    conn: AsyncConnection,
+    conn: DictConnection,
     object_name: str | None,
     action: str | None,
     role: str | None,
@@ -118,7 +122,7 @@ async def affordances(
 
 
 async def interactions(
-    conn: AsyncConnection,
+    conn: DictConnection,
     action: str | None,
     object_name: str | None,
     other_object: str | None,
@@ -149,8 +153,8 @@ SUGGESTIONS = (
 )
 
 
-async def suggestions(conn: AsyncConnection, table: str | None, n: int) -> list[Row]:
-    return await _all(conn, SUGGESTIONS, {"table": table, "n": n})  # type: ignore[arg-type]
+async def suggestions(conn: DictConnection, table: str | None, n: int) -> list[Row]:
+    return await _all(conn, SUGGESTIONS, {"table": table, "n": n})
 
 
 def suggestions_of(conn: psycopg.Connection, table: str, n: int) -> list[tuple]:
@@ -166,12 +170,12 @@ def is_learned(conn: psycopg.Connection, table: str) -> bool:
     return conn.execute(LEARNED, (table,)).fetchone() is not None
 
 
-async def learns(conn: AsyncConnection, table: str) -> bool:
+async def learns(conn: DictConnection, table: str) -> bool:
     """Whether ROAR keeps ``table`` filled (the API's question)."""
     return await _one(conn, LEARNED, (table,)) is not None
 
 
-async def model_runs(conn: AsyncConnection, table: str | None, limit: int) -> list[Row]:
+async def model_runs(conn: DictConnection, table: str | None, limit: int) -> list[Row]:
     return await _all(
         conn,
         "SELECT id, table_name, learner, status, started_at, finished_at, rows_trained, cells_predicted, "
@@ -189,7 +193,7 @@ class KnowledgeVersion:
     late: bool  # one of the transactions in progress at the previous check has committed outbox rows since
 
 
-async def knowledge_version(conn: AsyncConnection, running_before: Sequence[str]) -> KnowledgeVersion:
+async def knowledge_version(conn: DictConnection, running_before: Sequence[str]) -> KnowledgeVersion:
     """Read the version, given the transactions that were in progress at the previous check.
 
     A client write adds outbox rows (``roar.change``) and a finished refit moves
@@ -210,7 +214,7 @@ async def knowledge_version(conn: AsyncConnection, running_before: Sequence[str]
     return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"])
 
 
-async def cells_of_objects(conn: AsyncConnection, objects: Sequence[str]) -> list[Row]:
+async def cells_of_objects(conn: DictConnection, objects: Sequence[str]) -> list[Row]:
     """Every consolidated affordance cell (roar.affordance) of the given objects."""
     return await _all(
         conn,
@@ -219,12 +223,12 @@ async def cells_of_objects(conn: AsyncConnection, objects: Sequence[str]) -> lis
     )
 
 
-async def all_action_roles(conn: AsyncConnection) -> dict[str, list[str]]:
+async def all_action_roles(conn: DictConnection) -> dict[str, list[str]]:
     rows = await _all(conn, "SELECT name, roles FROM roar.action")
     return {r["name"]: list(r["roles"]) for r in rows}
 
 
-async def all_objects(conn: AsyncConnection) -> list[str]:
+async def all_objects(conn: DictConnection) -> list[str]:
     rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name")
     return [r["name"] for r in rows]
 
@@ -255,7 +259,7 @@ def table_counts(conn: psycopg.Connection) -> list[TableCounts]:
             "count(*) FILTER (WHERE source = 'predicted'), "
             "count(*) FILTER (WHERE {v} IS NULL) FROM roar.{t}"
         ).format(v=sql.SQL(value), t=sql.Identifier(table))
-        observed, predicted, missing = conn.execute(query).fetchone()
+        observed, predicted, missing = one(conn, query)
         counts.append(TableCounts(f"roar.{table}", observed, predicted, missing))
     return counts
 

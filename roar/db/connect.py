@@ -10,10 +10,11 @@ migration); this module only decides which account a connection uses.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 from urllib.parse import urlsplit, urlunsplit
 
 import psycopg
+from psycopg.abc import Params, QueryNoTemplate
 
 from roar.db import embedded
 from roar.settings import Settings
@@ -88,3 +89,19 @@ def restore_search_path(conn: psycopg.Connection) -> None:
     """Reassert the learner's search path after running code a client owns (a watched table's triggers or
     policies may SET it, and a plain SET inside a function outlives the function)."""
     conn.execute(f"SET search_path = {LEARNER_SEARCH_PATH}")
+
+
+def one(conn: psycopg.Connection, query: QueryNoTemplate, params: Params | None = None) -> tuple[Any, ...]:
+    """The single row a statement always returns (an aggregate, ``RETURNING``, a function call).
+
+    A missing row there is a bug, not an empty answer; this says so instead of a ``TypeError`` on ``None``.
+    """
+    row = conn.execute(query, params).fetchone()
+    if row is None:
+        raise RuntimeError(f"expected one row, got none from: {query!r}")
+    return row
+
+
+def scalar(conn: psycopg.Connection, query: QueryNoTemplate, params: Params | None = None) -> Any:
+    """The first column of :func:`one`."""
+    return one(conn, query, params)[0]

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import psycopg
 
+from roar.db.connect import scalar
+
 WIDE_TABLE = "demo.object_object_feature"
 
 
@@ -44,7 +46,7 @@ def create_wide_table(owner: psycopg.Connection, client: psycopg.Connection, row
 
 
 def pending_tables(conn: psycopg.Connection) -> int:
-    return conn.execute("SELECT count(*) FROM roar.freshness WHERE pending_changes > 0").fetchone()[0]
+    return int(scalar(conn, "SELECT count(*) FROM roar.freshness WHERE pending_changes > 0"))
 
 
 def runs_since(conn: psycopg.Connection, seconds: float) -> list[tuple[str, str, int]]:

@@ -28,6 +28,7 @@ import psycopg
 from psycopg import sql
 from psycopg.types.json import Jsonb
 
+from roar.db.connect import scalar
 from roar.vocabulary import OBSERVATION_SOURCES
 
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
@@ -302,7 +303,7 @@ def _load(
         _stage(conn, names, rows)
         errors = _validate(conn, target, names, extras, source)
         if errors:
-            total = conn.execute("SELECT count(*) FROM roar_import_problem").fetchone()[0]
+            total = scalar(conn, "SELECT count(*) FROM roar_import_problem")
             raise ImportRejected(where, errors, more=total - len(errors))
         try:
             return _insert(conn, target, names, extras, source)
@@ -499,7 +500,7 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     # unchanged rows are left alone by the merge, so re-importing a file records no changes
     aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
     conn.execute(f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s")
-    written = conn.execute("SELECT count(*) FROM roar_import_stage").fetchone()[0]
+    written = scalar(conn, "SELECT count(*) FROM roar_import_stage")
     if "predicate" in names and "predicate" in target.columns:
         conn.execute(
             "INSERT INTO roar.predicate (name, action, role) "

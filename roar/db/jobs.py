@@ -21,6 +21,8 @@ from typing import Any
 
 import psycopg
 
+from roar.db.connect import scalar
+
 
 def worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
@@ -121,10 +123,11 @@ def prune_outbox(conn: psycopg.Connection, keep_seconds: float = 3600.0) -> int:
 
 # ------------------------------------------------------------------ runs
 def start_run(conn: psycopg.Connection, table_name: str, learner: str, me: str) -> int:
-    run = conn.execute(
+    run = scalar(
+        conn,
         "INSERT INTO roar.model_run (table_name, learner, worker) VALUES (%s, %s, %s) RETURNING id",
         (table_name, learner, me),
-    ).fetchone()[0]
+    )
     conn.commit()
     return int(run)
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import psycopg
 
-from roar.db.connect import restore_search_path
+from roar.db.connect import restore_search_path, scalar
 from roar.db.snapshots import Snapshot, WatchedTable
 
 # A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
@@ -128,9 +128,9 @@ def write_watched(
     """
     cells = [(key, column, value, confidence) for key, column, value, confidence in predictions]
     payload = [{"row_key": key, "column_name": column, "value": value} for key, column, value, _ in cells]
-    written = conn.execute(
-        "SELECT roar.fill_watched(%s::oid::regclass, %s::jsonb)", (table.oid, json.dumps(payload, default=str))
-    ).fetchone()[0]
+    written = scalar(
+        conn, "SELECT roar.fill_watched(%s::oid::regclass, %s::jsonb)", (table.oid, json.dumps(payload, default=str))
+    )
     restore_search_path(conn)  # the table owner's code ran inside: a plain SET there outlives the function
     conn.execute(
         "CREATE TEMP TABLE roar_prediction (row_key jsonb, column_name text, value jsonb, confidence real) "

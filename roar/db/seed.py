@@ -39,9 +39,12 @@ def load_negatives(conn: psycopg.Connection) -> ImportResult:
 class Fact(Protocol):
     """A planning literal such as K(cutWith(knife)) or K(!cutObj(spoon)) (roar.planning.model.Literal)."""
 
-    predicate: str
-    args: tuple[str, ...]
-    positive: bool
+    @property
+    def predicate(self) -> str: ...
+    @property
+    def args(self) -> tuple[str, ...]: ...
+    @property
+    def positive(self) -> bool: ...
 
 
 def import_planner_facts(conn: psycopg.Connection, name: str, facts: Iterable[Fact]) -> ImportResult:

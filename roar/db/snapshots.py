@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import psycopg
 from psycopg import sql
 
-from roar.db.connect import restore_search_path
+from roar.db.connect import restore_search_path, scalar
 
 
 @dataclass
@@ -31,7 +31,7 @@ def read(conn: psycopg.Connection, table_name: str, queries: dict[str, str]) -> 
     conn.isolation_level = psycopg.IsolationLevel.REPEATABLE_READ
     try:
         with conn.transaction():
-            snap = conn.execute("SELECT pg_current_snapshot()::text").fetchone()[0]
+            snap = scalar(conn, "SELECT pg_current_snapshot()::text")
             result = Snapshot(table_name, snap)
             for name, query in queries.items():
                 result.rows[name] = conn.execute(query).fetchall()
@@ -122,7 +122,7 @@ def watched_table(conn: psycopg.Connection, table_name: str) -> WatchedTable:
         conn.commit()
         raise LookupError(f"{table_name} is not watched")
     oid, keys, values = row
-    types = dict(
+    types: dict[str, str] = dict(
         conn.execute(
             "SELECT attname, format_type(atttypid, atttypmod) FROM pg_attribute WHERE attrelid = %s AND attnum > 0",
             (oid,),

@@ -25,7 +25,7 @@ degrades to random selection, never below it by construction of its worst case.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Hashable, Iterable
+from collections.abc import Hashable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -35,7 +35,7 @@ DISCOUNT = 0.5
 
 def select(
     proba: np.ndarray,
-    pool: list[tuple[Hashable, Hashable]],
+    pool: Sequence[tuple[Hashable, Hashable]],
     n: int,
     observed: Iterable[tuple[Hashable, Hashable]],
     random_state: int | None = None,

@@ -139,7 +139,8 @@ def read_arff(path: str | Path) -> Arff:
 
 def _read_rows(lines: list[str], convert, width: int, path) -> tuple[list, list, list, list]:
     """Data lines → dense rows (None for a sparse row) and the (row, column, value) triplets of sparse rows."""
-    dense, rows, cols, vals = [], [], [], []
+    dense: list[list | None] = []
+    rows, cols, vals = [], [], []
     for raw in lines:
         line = raw.strip()
         if not line or line.startswith("%"):
@@ -196,7 +197,7 @@ def load_mulan(arff_path: str | Path, xml_path: str | Path, ignore: Sequence[str
     missing = [name for name in labels if name not in position]
     if missing:
         raise ValueError(f"labels {missing[:5]} of {xml_path} are not attributes of {arff_path}")
-    data = arff.data.tocsc() if sp.issparse(arff.data) else arff.data
+    data = arff.data if isinstance(arff.data, np.ndarray) else arff.data.tocsc()
     Y = np.column_stack([_label_column(data, position[name], arff.nominal[position[name]], name) for name in labels])
     skip = set(labels) | set(ignore)
     blocks, names = [], []

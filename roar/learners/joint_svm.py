@@ -274,6 +274,7 @@ class JointSVM(BaseEstimator):
                 self.cv_scores_[(kernel, gamma, C)] = f1
                 if best is None or f1 > best[0] + 1e-9:  # ties: the smaller C, the simpler kernel (tried first)
                     best = (f1, kernel, gamma, C, basis, landmarks, fit)
+        assert best is not None, "the grid is never empty"
         _, self.kernel_, self.gamma_, self.C_, basis, (self.landmarks_, self.nystrom_), fit = best
         self._store_coefficients(basis, fit)
         self._fit_squared_decoding(fit.loo, Ys, shared)
@@ -487,7 +488,9 @@ class JointSVM(BaseEstimator):
             random_state=0 if self.random_state is None else int(self.random_state),
         )
 
-    def _raw_scores(self, Kx: np.ndarray, alpha: np.ndarray, codes: np.ndarray, Kpsi_train: np.ndarray, Y: np.ndarray):
+    def _raw_scores(
+        self, Kx: np.ndarray, alpha: np.ndarray, codes: np.ndarray, Kpsi_train: np.ndarray | None, Y: np.ndarray
+    ):
         """Per-label decision values for inputs with kernel rows Kx (m, n_train)."""
         if self._transfer_decoding:
             return self._transfer(Kx, alpha, codes, Kpsi_train, Y)

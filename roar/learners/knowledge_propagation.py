@@ -249,7 +249,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         self._train_cells = {(a, b): zz for a, b, zz in zip(r.tolist(), c.tolist(), z.tolist(), strict=True)}
         self._train_keys = (pairs, labels)
         self.temperature_ = 1.0
-        self.cv_accuracy_ = None
+        self.cv_accuracy_: float | None = None
         if self.calibrate and k > 1 and len(pairs) >= 10 * self.calibration_folds:
             self.temperature_ = self._calibration_temperature(r, c, z)
         self.n_features_in_ = 2
@@ -320,7 +320,8 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         if not parts:
             raise ValueError("all kernel weights are zero")
         total = float(sum(weights))
-        return sum(w * p for w, p in zip(weights, parts, strict=True)) / total + self.marginal_weight
+        combined = np.sum([w * p for w, p in zip(weights, parts, strict=True)], axis=0) / total
+        return combined + self.marginal_weight
 
     def _shrinkage(self, side: dict) -> float:
         if self.relation_shrinkage != "auto":
@@ -529,7 +530,7 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         """
         if int(n) != n or n < 1:
             raise ValueError("n must be a positive integer")
-        pool = self.untried_pairs() if candidates is None else [tuple(p) for p in candidates]
+        pool = self.untried_pairs() if candidates is None else [(a, b) for a, b in candidates]
         if not pool:
             return []
         conf = self.confidence(np.array(pool, dtype=object))

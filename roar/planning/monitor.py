@@ -51,7 +51,7 @@ def needed_predicates(
     """The affordance literals the plan's steps require of ``obj``, e.g. PPobj, cutObj, dropObj for the cucumber."""
     predicates = affordance_predicates(domain, cells)
     by_step = {g.step: g for g in ground(domain, problem)}
-    needed = {}
+    needed: dict[str, Cell] = {}
     for step in steps:
         for literal in by_step[step].preconds:
             if literal.predicate in predicates and literal.args == (obj,) and literal.positive:

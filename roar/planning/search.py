@@ -141,6 +141,8 @@ def plan(domain: Domain, problem: Problem, max_states: int = 200_000) -> list[St
         raise PlanningError(_unreachable(start, goal, actions))
     risks = [action.risk(problem.certainty) for action in actions]
     counter = itertools.count()
+    # (estimate, risk so far, heuristic, tie-breaker, state, steps): popped cheapest first, then least risky
+    frontier: list[tuple[float, float, float, int, frozenset[Literal], tuple[Step, ...]]]
     frontier = [(h0, 0.0, h0, next(counter), start, ())]
     best = {start: (0, 0.0)}
     expanded = 0

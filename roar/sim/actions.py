@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -78,9 +79,16 @@ class Interaction:
     effect: str
     details: dict[str, float]
 
-    def row(self) -> dict[str, object]:
+    def row(self) -> dict[str, Any]:
         return {"action": self.action, "object": self.object, "other_object": self.other_object,
                 "effect": self.effect, **self.details}  # fmt: skip
+
+    @property
+    def pair(self) -> tuple[str, str]:
+        """(the object below, the one placed on it) of a paired action such as stack."""
+        if self.other_object is None:
+            raise ValueError(f"{self.action} of {self.object} acts on one object: it has no pair")
+        return (self.object, self.other_object)
 
 
 def check_actions(names: list[str]) -> list[str]:
@@ -245,7 +253,7 @@ def stack(
     table = world.reset(cid)
     lower = world.spawn(cid, below)
     aim = rng.normal(0.0, RELEASE_JITTER, size=2)
-    upper = world.spawn(cid, above, xy=aim, bottom=below.height + RELEASE_GAP)
+    upper = world.spawn(cid, above, xy=(float(aim[0]), float(aim[1])), bottom=below.height + RELEASE_GAP)
     start_below, _ = _pose(cid, lower)
     start_above, start_rot = _pose(cid, upper)
     snapshot("before")

@@ -44,7 +44,7 @@ class TableKind(Protocol):
 class ActionObject:
     """``roar.action_object``: objects × (action, role), with numeric object features as side information."""
 
-    name = "action_object"
+    name: ClassVar[str] = "action_object"
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
         return dict(snapshots.ACTION_OBJECT)
@@ -61,7 +61,7 @@ class ActionObject:
 class Interaction:
     """``roar.interaction``: one object × object matrix per pair action, one object × action for the rest."""
 
-    name = "interaction"
+    name: ClassVar[str] = "interaction"
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
         return dict(snapshots.INTERACTION)
@@ -78,7 +78,7 @@ class Interaction:
 class ObjectFeature:
     """``roar.object_feature``: a wide table of objects × features, boolean and numeric."""
 
-    name = "object_feature"
+    name: ClassVar[str] = "object_feature"
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
         return dict(snapshots.OBJECT_FEATURE)
@@ -99,7 +99,7 @@ class ObjectFeature:
 class Watched:
     """A user's table made intelligent with ``roar.watch``; its description is read with each snapshot."""
 
-    name = "watched"
+    name: ClassVar[str] = "watched"
 
     def __init__(self) -> None:
         self.tables: dict[str, WatchedTable] = {}

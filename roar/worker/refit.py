@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Hashable
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,8 +69,8 @@ class MatrixFit:
 
 
 def fit_relation_matrix(
-    observed: list[tuple[Hashable, Hashable, Any]],
-    requested: list[tuple[Hashable, Hashable]],
+    observed: Sequence[tuple[Hashable, Hashable, Any]],
+    requested: Sequence[tuple[Hashable, Hashable]],
     features: dict[Hashable, np.ndarray] | None,
     same_entities: bool,
     limits: Limits,
@@ -129,8 +129,8 @@ def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
     if previous is not None:
         finished = previous.finished_selection()
         if finished is not None and np.array_equal(finished.classes_, classes):
-            reason = f"adopted the background selection ({previous.pending_reason})"
-            return finished.refit(X, y, features), {**finished.report, "selection": reason}
+            adopted = f"adopted the background selection ({previous.pending_reason})"
+            return finished.refit(X, y, features), {**finished.report, "selection": adopted}
     reason = selection.needs_selection(previous, len(y), classes)
     if previous is None or reason in ("first fit", "the categories changed"):
         model = selection.select(X, y, features, seed=SELECTION_SEED)
@@ -210,10 +210,10 @@ def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits:
     fit = fit_relation_matrix(observed, requested, features, same_entities=False, limits=limits, previous=previous)
     result = RefitResult(fit.learner, _params(fit.model), len(observed), fit.metrics)
     for obj, col, value, confidence in fit.predictions:
-        action, role = col.split(SEP)
+        action, role = str(col).split(SEP)
         result.predictions.append((action, role or None, obj, value, confidence))
     for obj, col, value, confidence in fit.suggestions:
-        action, role = col.split(SEP)
+        action, role = str(col).split(SEP)
         result.suggestions.append(({"action": action, "role": role or None, "object": obj}, value, confidence))
     return result, fit.model
 
@@ -341,7 +341,7 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> 
         scheme = None
         reason = f"{len(cells)} observed cells or one candidate: no cross-validation"
     usable = {k: v["score"] for k, v in rows.items() if "score" in v}
-    chosen = max(usable, key=usable.get) if usable else next(iter(candidates))
+    chosen = max(usable, key=lambda name: usable[name]) if usable else next(iter(candidates))
     filled, confidence = candidates[chosen](table.values, table.categorical)
     result.learner = chosen
     result.metrics = {"chosen": chosen, "reason": reason, "candidates": rows, "folds": scheme}

@@ -324,7 +324,7 @@ def select(
     if n < TINY_TABLE:
         candidate = Candidate("marginal", MarginalFrequency, False)
         model = _fit(candidate, X, y, features)
-        report = {
+        report: dict[str, Any] = {
             "chosen": "marginal",
             "reason": f"fewer than {TINY_TABLE} observed cells: no cross-validation, smoothed marginal frequencies",
             "candidates": {},

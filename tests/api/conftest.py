@@ -1,4 +1,11 @@
-"""A real uvicorn server on a free loopback port, per test, in front of the test's own database."""
+"""The API in front of each test's own real database.
+
+Most tests call the ASGI app in-process through Starlette's ``TestClient`` (an
+httpx client: real requests, real routing, real PostgreSQL, no socket), which
+keeps them fast. :func:`seeded_api` serves the same app with uvicorn on a
+loopback port, for the tests about what only a real server does (body limits
+and timeouts, malformed HTTP, the documented curl examples).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +15,9 @@ from dataclasses import dataclass
 
 import httpx
 import pytest
+from starlette.testclient import TestClient
 
+from roar.api.app import create_app
 from roar.api.serve import serving
 from roar.db import apikeys
 from roar.db.connect import connect
@@ -24,6 +33,15 @@ class Api:
     def client(self, key: str | None = None) -> httpx.Client:
         headers = {"X-API-Key": key} if key else {}
         return httpx.Client(base_url=self.url, headers=headers, timeout=30)
+
+
+@dataclass
+class InProcessApi(Api):
+    """The same interface as :class:`Api`; each client gets an app of its own, whose lifespan runs in ``with``."""
+
+    def client(self, key: str | None = None) -> httpx.Client:
+        headers = {"X-API-Key": key} if key else {}
+        return TestClient(create_app(self.settings), base_url=self.url, headers=headers)
 
 
 @contextmanager
@@ -63,8 +81,7 @@ def insert_predictions(settings: Settings, obj: str, probabilities: dict[str, fl
 
 
 @pytest.fixture
-def api(db: Settings) -> Iterator[Api]:
+def api(db: Settings) -> Api:
     with connect(db, "owner") as conn:
         key = apikeys.create(conn, "tests")
-    with serving(db) as url:
-        yield Api(url, db, key)
+    return InProcessApi("http://testserver", db, key)

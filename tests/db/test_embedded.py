@@ -14,6 +14,8 @@ from roar.cli import app
 from roar.db import embedded
 from roar.settings import Settings
 
+pytestmark = pytest.mark.slow  # every test here starts an embedded server of its own
+
 runner = CliRunner()
 
 

@@ -292,6 +292,7 @@ def test_a_client_cannot_forge_predictions_even_through_the_worker_tables(db):
                 conn.execute(statement)
 
 
+@pytest.mark.slow  # own server or processes
 def test_postgres_restarted_under_the_worker(tmp_path):
     settings = Settings(data_dir=tmp_path / "pg", database_url=None, database_name="roar")
     url = embedded.start(settings)
@@ -388,6 +389,7 @@ def test_sigterm_to_the_process_group_at_any_moment_stops_cleanly(db, delay):
     assert log.count('"worker stopped"') <= 1 and "Traceback" not in log
 
 
+@pytest.mark.slow  # own server or processes
 def test_a_second_signal_forces_the_exit():
     script = ("import os, signal, time; from roar import shutdown; shutdown.install(); "
               "os.kill(os.getpid(), signal.SIGTERM); assert shutdown.requested.is_set(); "
@@ -414,6 +416,7 @@ def test_a_run_killed_with_kill_9_is_marked_abandoned_when_its_table_is_claimed_
         assert conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'running'").fetchone() == (0,)
 
 
+@pytest.mark.slow  # own server or processes
 def test_roar_db_stop_holds_while_a_worker_runs(tmp_path_factory):
     """The worker must not restart the embedded server the user stopped; it waits, says why, and comes back."""
     data = tmp_path_factory.mktemp("r", numbered=True)  # short: the server's Unix socket path is limited

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query
 
@@ -14,7 +14,7 @@ router = APIRouter(tags=["learning"])
 Table = Annotated[str | None, Query(max_length=200, description="e.g. roar.interaction; omitted: every table.")]
 
 
-UNKNOWN_TABLE = {404: {"description": "ROAR does not learn that table"}}
+UNKNOWN_TABLE: dict[int | str, dict[str, Any]] = {404: {"description": "ROAR does not learn that table"}}
 
 
 @router.get("/suggestions", response_model=list[Suggestion], responses=UNKNOWN_TABLE)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Query
 from pydantic import BeforeValidator
 
 from roar.api.deps import Conn, SettingsDep
-from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage, valid_text
+from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage, ObjectSummary, valid_text
 from roar.db import catalog
 
 router = APIRouter(tags=["knowledge"])
@@ -35,7 +35,7 @@ async def ensure_known(conn, registry: str, names: list[str | None]) -> None:
 async def list_objects(conn: Conn, settings: SettingsDep, limit: Limit = 100, offset: Offset = 0) -> ObjectPage:
     """Known objects, by name, with how many affordances and features ROAR holds for each."""
     total, rows = await catalog.list_objects(conn, _page(limit, settings), offset)
-    return ObjectPage(total=total, objects=rows)
+    return ObjectPage(total=total, objects=[ObjectSummary(**row) for row in rows])
 
 
 @router.get("/objects/{name}", response_model=ObjectDetail, responses={404: {"description": "Unknown object"}})

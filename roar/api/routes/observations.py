@@ -29,7 +29,7 @@ router = APIRouter(tags=["observations"])
         422: {"model": Rejected, "description": "Invalid rows; nothing was written"},
     },
 )
-async def post_observations(batch: ObservationBatch, request: Request, settings: SettingsDep) -> Written:
+async def post_observations(batch: ObservationBatch, request: Request, settings: SettingsDep) -> Written | JSONResponse:
     """Insert observations of any kind in one transaction: any bad row rejects the whole request.
 
     A null ``relation`` / ``effect`` asks ROAR to fill that cell. Observations

@@ -28,7 +28,14 @@ async def replacements(query: ReplacementQuery, request: Request) -> JSONRespons
     asked = [(r.action, r.role) for r in query.required or ()]
     spelled = [query.missing, *(query.candidates or ()), *(n for cell in asked for n in cell if n)]
     clean = await cache.clean(spelled)
-    missing = clean[query.missing]
+
+    def name(spelling: str) -> str:
+        cleaned = clean[spelling]
+        if cleaned is None:  # the schema checks shapes; what counts as blank is the database's rule alone
+            raise HTTPException(422, f"{spelling!r} is not a name: it is blank once cleaned")
+        return cleaned
+
+    missing = name(query.missing)
     if query.required is None and missing not in known:
         raise HTTPException(404, f"unknown object '{missing}'")
     if query.candidates is None:
@@ -44,7 +51,7 @@ async def replacements(query: ReplacementQuery, request: Request) -> JSONRespons
         if not required:
             return _answer(missing, [], [], f"ROAR knows no affordance of '{missing}'; pass 'required'", unknown)
     else:
-        required = list(dict.fromkeys((clean[r.action], clean[r.role] if r.role else None) for r in query.required))
+        required = list(dict.fromkeys((name(r.action), name(r.role) if r.role else None) for r in query.required))
         _check_roles(await cache.action_roles(), required)
     qualified, rest = ranking.rank(required, knowledge, names, own.observed, query.min_confidence)
     found = [

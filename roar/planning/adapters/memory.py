@@ -32,7 +32,7 @@ class MemoryReplacements:
     def ask(self, missing: str, required: Sequence[Cell], candidates: Sequence[str], min_confidence: float) -> Any:
         cells = [(c.action, c.role) for c in required]
         found = self.knowledge.answers(candidates, cells)
-        ranked = []
+        ranked: list[dict[str, Any]] = []
         for candidate in candidates:
             p = 1.0
             for action, role in cells:
