@@ -106,6 +106,8 @@ class Health(BaseModel):
     status: Literal["ok", "degraded"]
     database: Literal["ok"]
     migrations: Literal["current", "behind"]
+    database_id: str = Field(description="The PostgreSQL cluster's system identifier / the database name: lets a "
+                             "client check that this API serves the database it reads itself.")  # fmt: skip
     freshness: list[TableFreshness]
 
 

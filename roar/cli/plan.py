@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.db import catalog
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
 from roar.seeding import SCENARIOS
@@ -101,7 +102,7 @@ def plan_command(
                 show_plan(f"plan for {problem.name} ({len(steps)} steps)", steps)
             else:
                 present = [s.strip().lower() for s in scene.split(",") if s.strip()]
-                with _replacement_api(settings, api) as url:
+                with _replacement_api(settings, api, catalog.database_identity(knowledge.conn)) as url:
                     report = monitor.monitor(domain, problem, present, knowledge, HttpReplacements(url), threshold,
                                              min_confidence)  # fmt: skip
                 show_report(report)
@@ -127,33 +128,44 @@ def plan_command(
 
 
 @contextmanager
-def _replacement_api(settings, explicit: str | None) -> Iterator[str]:
-    """The API the monitor asks: the one named, else the running `roar api`, else one served here, for now.
+def _replacement_api(settings, explicit: str | None, identity: str) -> Iterator[str]:
+    """The API the monitor asks: the one named, else the running `roar api` of this database, else one served here.
 
-    An explicit --api that does not answer stays an error (the monitor says so):
-    serving another database than the one the user named would be wrong.
+    An explicit --api that does not answer stays an error (the monitor says
+    so), and one serving another database is used with a warning: the user
+    named it. A `roar api` found at the default address that serves another
+    database (another ROAR_DATA_DIR or ROAR_DATABASE_URL) is not used: its
+    answers would be about other knowledge than the facts the plan reads.
     """
     if explicit:
+        served = _served_database(explicit)
+        if served is not None and served != identity:
+            err.print(f"warning: the API at {explicit} serves another database ({served}) than this command reads "
+                      f"({identity}): replacements will come from its knowledge")  # fmt: skip
         yield explicit
         return
     default = f"http://{settings.api_host}:{settings.api_port}"
-    if _answers(default):
+    served = _served_database(default)
+    if served == identity:
         yield default
         return
     from roar.api.serve import serving
 
     with serving(settings) as url:
-        err.print(f"no `roar api` answers at {default}: serving one for this command at {url}")
+        why = "no `roar api` answers" if served is None else f"the `roar api` there serves another database ({served})"
+        err.print(f"{why} at {default}: serving one for this command at {url}")
         yield url
 
 
-def _answers(url: str) -> bool:
+def _served_database(url: str) -> str | None:
+    """The database_id the API at ``url`` reports in /v1/health; None when nothing healthy answers there."""
     import httpx
 
     try:
-        return httpx.get(f"{url}/v1/health", timeout=2.0).status_code < 500
-    except httpx.HTTPError:
-        return False
+        answer = httpx.get(f"{url}/v1/health", timeout=2.0)
+        return str(answer.json().get("database_id", "unknown")) if answer.status_code < 500 else None
+    except (httpx.HTTPError, ValueError, AttributeError):
+        return None
 
 
 def _replaced(problem: Problem, report) -> Problem:

@@ -54,11 +54,20 @@ async def clean_names(conn: DictConnection, names: Sequence[str]) -> list[tuple[
     return [(r["n"], r["cleaned"]) for r in rows]
 
 
+IDENTITY = "SELECT (pg_control_system()).system_identifier::text || '/' || current_database()"
+"""Which database this is: the cluster's system identifier and the database's name (what a client can compare)."""
+
+
+def database_identity(conn: psycopg.Connection) -> str:
+    return str(one(conn, IDENTITY)[0])
+
+
 async def health(conn: DictConnection) -> Row:
     """The migration revision and per-table freshness, in one round trip (GET /v1/health)."""
     row = await _one(
         conn,
-        "SELECT (SELECT version_num FROM alembic_version) AS version, coalesce(jsonb_agg(jsonb_build_object("
+        f"SELECT (SELECT version_num FROM alembic_version) AS version, ({IDENTITY}) AS identity, "
+        "coalesce(jsonb_agg(jsonb_build_object("
         "'table_name', table_name, 'pending_changes', pending_changes, 'oldest_pending', oldest_pending, "
         "'last_run', last_run, 'last_learner', last_learner, 'last_finished_at', last_finished_at) "
         "ORDER BY table_name), '[]') AS freshness FROM roar.freshness",

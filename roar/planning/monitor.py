@@ -84,7 +84,11 @@ def monitor(
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
         answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)
         if not answer["replacements"]:
-            raise ReplacementError(f"nothing in the scene can replace {missing}: {answer.get('reason')}")
+            raise ReplacementError(
+                f"nothing in the scene can replace {missing}: {answer.get('reason')} (asked about "
+                f"{_listed(candidates)} for {', '.join(needed)} with probability ≥ {min_confidence}; "
+                "lower --min-confidence, or add observations)"
+            )
         for candidate in answer["replacements"]:
             trial = facts_for(problem.renamed(missing, candidate["object"]))
             try:
@@ -97,8 +101,21 @@ def monitor(
             )
             break
         else:
-            raise ReplacementError(f"no candidate for {missing} lets the task be planned again")
+            tried = [c["object"] for c in answer["replacements"]]
+            raise ReplacementError(
+                f"no candidate for {missing} lets the task be planned again: {_listed(tried)} afford "
+                f"{', '.join(needed)} but the plan still fails with each (a predicted fact needs p > {threshold} "
+                "to count; see --threshold)"
+            )
     task = facts_for(problem)
     report.updated = plan(domain, task) if report.replacements else report.original
     report.execution = execute(domain, task, report.updated)
     return report
+
+
+def _listed(names: Sequence[str], most: int = 8) -> str:
+    """Names for a message: all of a short list, the first few and a count of a long one."""
+    if not names:
+        return "no candidate (the scene has no object the plan does not already use)"
+    shown = ", ".join(names[:most])
+    return shown if len(names) <= most else f"{shown} and {len(names) - most} more"

@@ -34,6 +34,11 @@ ON_TABLE = 0.004  # m: an object whose bottom is this close to the table top tou
 
 SINGLE_ACTIONS = ("front-poke", "side-poke", "top-poke", "push")
 ACTIONS = (*SINGLE_ACTIONS, "stack")
+SINGLE_EFFECTS = ("pushed", "rolled", "toppled", "resisted", "nothing")
+STACK_EFFECTS = ("piled-up", "inserted-in", "covered", "tumbled-over")
+# What the classifiers below can answer. The database declares each action's categories itself (roar.action);
+# tests/sim/test_effect_categories.py keeps the two equal, since the simulator may not ask the database.
+EFFECTS = {**dict.fromkeys(SINGLE_ACTIONS, SINGLE_EFFECTS), "stack": STACK_EFFECTS}
 
 
 @dataclass(frozen=True)

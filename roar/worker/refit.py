@@ -106,8 +106,9 @@ def fit_relation_matrix(
     predictions = _predict_cells(model, cells)
     if len(cells) > limits.cap:
         predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
-    asked = set(requested)
-    untried = [(r, c) for r, c, _, _ in predictions if (r, c) not in asked]
+    # every predicted cell is untried, the requested ones too: after the first refit every unobserved cell of
+    # roar.action_object is a row (NULL or predicted), so excluding them would leave nothing to suggest
+    untried = [(r, c) for r, c, _, _ in predictions]
     suggestions = []
     if untried and limits.suggestions > 0:
         proba = model.predict_proba(np.array(untried, dtype=object))
@@ -189,19 +190,24 @@ def _plain(value: Any) -> Any:
 
 # ------------------------------------------------------------------ knowledge tables
 def object_features(rows: list[tuple]) -> dict[str, np.ndarray]:
-    """Numeric object features as vectors (a missing feature takes the feature's mean)."""
+    """Numeric object features as vectors, each feature divided by its largest magnitude (a missing one: its mean).
+
+    The learners standardise features themselves; the division only keeps
+    values PostgreSQL accepts (up to 1.8e308) from overflowing in a mean or a
+    variance.
+    """
     if not rows:
         return {}
     features = sorted({f for _, f, _ in rows})
-    index = {f: i for i, f in enumerate(features)}
-    table: dict[str, np.ndarray] = {}
-    sums, counts = np.zeros(len(features)), np.zeros(len(features))
+    objects = sorted({o for o, _, _ in rows})
+    index, at = {f: j for j, f in enumerate(features)}, {o: i for i, o in enumerate(objects)}
+    matrix = np.full((len(objects), len(features)), np.nan)
     for obj, feature, value in rows:
-        table.setdefault(obj, np.full(len(features), np.nan))[index[feature]] = float(value)
-        sums[index[feature]] += float(value)
-        counts[index[feature]] += 1
-    means = sums / np.maximum(counts, 1)
-    return {obj: np.where(np.isnan(v), means, v) for obj, v in table.items()}
+        matrix[at[obj], index[feature]] = float(value)
+    largest = np.nanmax(np.abs(matrix), axis=0)
+    matrix /= np.where(largest > 0, largest, 1.0)
+    matrix = np.where(np.isnan(matrix), np.nanmean(matrix, axis=0), matrix)
+    return {obj: matrix[i] for i, obj in enumerate(objects)}
 
 
 def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits: Limits, previous=None):
@@ -306,11 +312,12 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> 
     candidate's confidence in them; numeric cells a clipped R². The best mean
     score wins. Wide tables are small, so this runs on every refit.
     """
-    observed = ~table.missing & np.array([[v is not None for v in row] for row in table.values])
+    observed = ~table.missing & _present(table.values)
     n_observed = int(observed.sum())
     result = RefitResult("prior", {}, n_observed)
     if n_observed == 0 or len(table.row_keys) < 2:
         return result
+    table, scale = _scaled(table)
     candidates = _wide_candidates(table)
     cells = np.argwhere(observed)
     k_folds = selection.FOLDS if len(cells) >= 50 else 3
@@ -343,9 +350,10 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> 
     usable = {k: v["score"] for k, v in rows.items() if "score" in v}
     chosen = max(usable, key=lambda name: usable[name]) if usable else next(iter(candidates))
     filled, confidence = candidates[chosen](table.values, table.categorical)
+    filled = _unscaled(filled, scale)
     result.learner = chosen
     result.metrics = {"chosen": chosen, "reason": reason, "candidates": rows, "folds": scheme}
-    targets = np.argwhere(table.missing | (~observed & np.array([[v is None for v in r] for r in table.values])))
+    targets = np.argwhere(table.missing | (~observed & ~_present(table.values)))
     for i, j in targets:
         value = filled[i, j]
         if value is None or (isinstance(value, float) and np.isnan(value)):
@@ -356,6 +364,36 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> 
     ranked = sorted(result.predictions, key=lambda p: p[3])[: limits.suggestions]
     result.suggestions = [({"row": key, "column": col}, value, conf) for key, col, value, conf in ranked]
     return result
+
+
+def _present(values: np.ndarray) -> np.ndarray:
+    """Which cells of an object array hold a value (a boolean array of the same shape, also when empty)."""
+    return np.array([[v is not None for v in row] for row in values], dtype=bool).reshape(values.shape)
+
+
+def _scaled(table: WideTable) -> tuple[WideTable, np.ndarray]:
+    """The table with each numeric column divided by its largest magnitude, and those divisors.
+
+    Every candidate standardises, and scores are scale-free, so this changes
+    no answer; it keeps values PostgreSQL accepts (up to 1.8e308) from
+    overflowing to infinity in a variance or a kernel and filling NaN.
+    """
+    scale = np.ones(len(table.columns))
+    values = table.values.copy()
+    for j in np.flatnonzero(~table.categorical):
+        present = [v for v in values[:, j] if v is not None]
+        largest = max((abs(float(v)) for v in present), default=0.0)
+        if largest > 0:
+            scale[j] = largest
+            values[:, j] = [None if v is None else float(v) / largest for v in values[:, j]]
+    return WideTable(table.row_keys, table.columns, values, table.categorical, table.missing), scale
+
+
+def _unscaled(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    restored = values.copy()
+    for j in np.flatnonzero(scale != 1.0):
+        restored[:, j] = [None if v is None else float(v) * scale[j] for v in restored[:, j]]
+    return restored
 
 
 def _wide_metrics(values: np.ndarray, confidence: np.ndarray, table: WideTable, cells: np.ndarray) -> dict:
@@ -399,7 +437,7 @@ def _knn_fill(values, categorical):
     relative to the column's)."""
     from sklearn.metrics.pairwise import nan_euclidean_distances
 
-    blocks, observed = [], np.array([[v is not None for v in row] for row in values])
+    blocks, observed = [], _present(values)
     for j in range(values.shape[1]):
         present = observed[:, j]
         if categorical[j]:
@@ -441,13 +479,13 @@ def _is_boolean_column(column) -> bool:
 
 def _kp_fill(values, categorical):
     pairs, labels = [], []
-    for i, j in np.argwhere(np.array([[v is not None for v in row] for row in values])):
+    for i, j in np.argwhere(_present(values)):
         pairs.append((i, j))
         labels.append(str(values[i, j]) if not isinstance(values[i, j], bool) else values[i, j])
     if len(set(map(type, labels))) > 1:
         labels = [str(v) for v in labels]
     model = KnowledgePropagation(random_state=0, same_entities=False).fit(np.array(pairs, dtype=object), labels)
-    holes = [(i, j) for i, j in np.argwhere(np.array([[v is None for v in row] for row in values]))]
+    holes = [(i, j) for i, j in np.argwhere(~_present(values))]
     filled, confidence = values.copy(), np.full(values.shape, np.nan)
     known = [(i, j) for i, j in holes if i in model.row_space_.index and j in model.col_space_.index]
     if known:

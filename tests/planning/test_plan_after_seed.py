@@ -81,3 +81,22 @@ def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(tm
         assert plan_lines(done.stdout) == FIGURE_3_7
     finally:
         embedded.stop(Settings(data_dir=data, database_url=None))
+
+
+def test_a_roar_api_of_another_database_at_the_default_address_is_not_asked(seeded, pg_server, monkeypatch):
+    from roar.api.serve import serving
+    from roar.settings import Settings
+    from tests.conftest import create_database, drop_database
+
+    other = create_database(pg_server)  # migrated, but knows nothing of the salad
+    try:
+        with serving(Settings(database_url=pg_server.url(other), data_dir=pg_server.settings.data_dir)) as url:
+            monkeypatch.setenv("ROAR_API_PORT", url.rsplit(":", 1)[1])
+            result = runner.invoke(app, ["plan", "salad", "--scene", SCENE])
+            warned = runner.invoke(app, ["plan", "salad", "--scene", SCENE, "--api", url])
+    finally:
+        drop_database(pg_server, other)
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "the `roar api` there serves another database" in text and "ROAR: banana replaces it" in text
+    assert "warning: the API at" in " ".join(warned.output.split())  # named explicitly: used, with a warning

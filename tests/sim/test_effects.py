@@ -1,6 +1,6 @@
 """The effect categories' thresholds, on hand-made measurements (no physics)."""
 
-from roar.sim.effects import Box2, SingleMotion, StackOutcome, classify_single, classify_stack
+from roar.sim.effects import EFFECTS, Box2, SingleMotion, StackOutcome, classify_single, classify_stack
 
 
 def motion(**overrides) -> SingleMotion:
@@ -61,3 +61,14 @@ def test_containment_needs_an_opening():
 
 def test_a_tilted_object_does_not_pile_up():
     assert classify_stack(outcome(SMALL_ON_TOP, BIG, above_tilt=40.0)) == "tumbled-over"
+
+
+def test_the_single_object_classifier_answers_exactly_the_declared_categories():
+    motions = [
+        SingleMotion(travel, 0.0, tilt, turn, progress, True)
+        for travel in (0.0, 0.05)
+        for tilt in (0.0, 60.0)
+        for turn in (0.0, 2.0)
+        for progress in (0.5, 1.0)
+    ]
+    assert {classify_single(m) for m in motions} == set(EFFECTS["push"])

@@ -83,3 +83,47 @@ def test_wide_tables_are_cross_validated_with_knn_among_the_candidates():
     assert result.learner == max(result.metrics["candidates"], key=lambda n: result.metrics["candidates"][n]["score"])
     holes = sum(v is None for v in data.table.ravel())
     assert len(result.predictions) == holes
+
+
+def test_requested_cells_are_suggested_too_since_after_a_refit_every_unobserved_cell_is_requested():
+    observed = planted_cells()
+    seen = {(r, c) for r, c, _ in observed}
+    entities = sorted({r for r, _, _ in observed} | {c for _, c, _ in observed})
+    requested = [(r, c) for r in entities for c in entities if r != c and (r, c) not in seen]
+    fit = refit.fit_relation_matrix(observed, requested, None, True, refit.Limits(suggestions=5))
+    suggested = {(r, c) for r, c, _, _ in fit.suggestions}
+    assert len(suggested) == 5 and suggested <= set(requested)
+
+
+def test_huge_finite_values_are_learned_from_not_crashed_on():
+    """PostgreSQL accepts 1e308 as a double; the learners must neither overflow nor fill NaN."""
+    data = make_latent_class_table(n_objects=40, n_categorical=3, n_continuous=2, missing=0.2, random_state=1)
+    values = data.table.copy()
+    numeric = [j for j in range(values.shape[1]) if not data.categorical[j]]
+    present = [i for i in range(len(values)) if values[i, numeric[0]] is not None]
+    values[present[0], numeric[0]] = 1e308
+    values[present[1], numeric[0]] = -1e308
+    table = refit.WideTable(list(range(40)), [f"c{j}" for j in range(values.shape[1])], values, data.categorical,
+                            np.zeros(values.shape, dtype=bool))  # fmt: skip
+    result = refit.refit_wide(table, refit.Limits())
+    assert len(result.predictions) == sum(v is None for v in values.ravel())
+    assert all(isinstance(v, str) or np.isfinite(v) for _, _, v, _ in result.predictions)
+    features = refit.object_features([("a", "mass", 1e308), ("b", "mass", -1e308), ("c", "mass", 1.0)])
+    assert all(np.isfinite(v).all() for v in features.values())
+    observed = [("a", "cut|with", True), ("b", "cut|with", False), ("c", "cut|with", True), ("a", "roll|", False),
+                ("b", "roll|", True), ("c", "roll|", False)]  # fmt: skip
+    fit = refit.fit_relation_matrix(observed, [("a", "drop|")], features, False, refit.Limits())
+    assert all(0.0 <= c <= 1.0 for *_, c in fit.predictions)
+
+
+def test_no_features_and_no_observations_refit_to_nothing():
+    assert refit.object_features([]) == {}
+    assert (
+        refit.refit_wide(
+            refit.WideTable(
+                [], [], np.empty((0, 0), dtype=object), np.array([], dtype=bool), np.empty((0, 0), dtype=bool)
+            ),
+            refit.Limits(),
+        ).predictions
+        == []
+    )

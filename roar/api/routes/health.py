@@ -28,6 +28,7 @@ async def health(request: Request) -> JSONResponse:
             "status": "ok" if current else "degraded",
             "database": "ok",
             "migrations": "current" if current else "behind",
+            "database_id": state["identity"],
             "freshness": state["freshness"],
         }
     )
