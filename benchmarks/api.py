@@ -34,7 +34,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -80,6 +82,20 @@ def populate(url: str, rng: np.random.Generator) -> None:
         conn.commit()
         conn.execute("ANALYZE roar.action_object")
         conn.commit()
+
+
+@contextmanager
+def populated_server() -> Iterator[tuple[str, Path]]:
+    r"""A fresh embedded PostgreSQL in a temporary folder, migrated and :func:`populate`\ d: (owner URL, folder)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
+        url = embedded.start(settings)
+        try:
+            migrate.upgrade(url)
+            populate(url, np.random.default_rng(0))  # as the owner: observations and one run's predictions
+            yield url, Path(tmp)
+        finally:
+            embedded.stop(settings)
 
 
 def _environment(url: str, **settings: str) -> dict[str, str]:
@@ -350,41 +366,34 @@ def main() -> None:
     if shutil.which("wrk") is None:
         sys.exit("wrk is not installed (apt-get install wrk); it is the load generator of this benchmark")
     stalls = machine_stalls()
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
-        url = embedded.start(settings)
+    with populated_server() as (url, tmp):
+        with psycopg.connect(url) as conn:
+            key = apikeys.create(conn, "benchmark")
+        port = free_port()
+        api = start_api(url, port, args.workers)
         try:
-            migrate.upgrade(url)
-            populate(url, np.random.default_rng(0))  # as the owner: observations and one run's predictions
-            with psycopg.connect(url) as conn:
-                key = apikeys.create(conn, "benchmark")
-            port = free_port()
-            api = start_api(url, port, args.workers)
-            try:
-                runs = [
-                    ("wrk, closed loop", wrk_latency(port, args.seconds, Path(tmp))),
-                    ("asyncio client, closed loop", replacement_latency(port, args.seconds)),
-                ]
-                quarter = round(runs[0][1]["rate"] / 4, -1)  # well below capacity: latency without queueing
-                runs.append(
-                    (f"asyncio client, open loop {quarter:.0f}/s", replacement_latency(port, args.seconds, quarter))
-                )
-                runs.append(("baseline: GET /openapi.json (static, FastAPI), wrk, closed loop",
-                             wrk_latency(port, args.seconds, Path(tmp), get="/openapi.json")))  # fmt: skip
-                loaded = ingest(port, key, url, Path(tmp))
-            finally:
-                api.terminate()
-                api.wait()
-            floor = start_api(url, port, args.workers, app="benchmarks.minimal_asgi:app")
-            try:
-                for connections in (CONCURRENCY, 1):
-                    label = f"floor: minimal ASGI app (no FastAPI, no ROAR), wrk, {connections} connection(s)"
-                    runs.append((label, wrk_latency(port, args.seconds, Path(tmp), get="/", connections=connections)))
-            finally:
-                floor.terminate()
-                floor.wait()
+            runs = [
+                ("wrk, closed loop", wrk_latency(port, args.seconds, tmp)),
+                ("asyncio client, closed loop", replacement_latency(port, args.seconds)),
+            ]
+            quarter = round(runs[0][1]["rate"] / 4, -1)  # well below capacity: latency without queueing
+            runs.append(
+                (f"asyncio client, open loop {quarter:.0f}/s", replacement_latency(port, args.seconds, quarter))
+            )
+            runs.append(("baseline: GET /openapi.json (static, FastAPI), wrk, closed loop",
+                         wrk_latency(port, args.seconds, tmp, get="/openapi.json")))  # fmt: skip
+            loaded = ingest(port, key, url, tmp)
         finally:
-            embedded.stop(settings)
+            api.terminate()
+            api.wait()
+        floor = start_api(url, port, args.workers, app="benchmarks.minimal_asgi:app")
+        try:
+            for connections in (CONCURRENCY, 1):
+                label = f"floor: minimal ASGI app (no FastAPI, no ROAR), wrk, {connections} connection(s)"
+                runs.append((label, wrk_latency(port, args.seconds, tmp, get="/", connections=connections)))
+        finally:
+            floor.terminate()
+            floor.wait()
     stall_table = table(
         ["time lost to stalls > 2 ms", "stalls per second", "of them > 20 ms, per second", "worst stall"],
         [[f"{stalls['lost']:.1%}", f"{stalls['per_second']:.1f}", f"{stalls['over_20ms']:.1f}",

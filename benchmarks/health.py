@@ -11,16 +11,10 @@ health's throughput over the replacement query's, measured in one run.
 from __future__ import annotations
 
 import argparse
-import tempfile
-from pathlib import Path
 
-import numpy as np
-
-from benchmarks.api import _latency_row, populate, replacement_latency, start_api
+from benchmarks.api import _latency_row, populated_server, replacement_latency, start_api
 from benchmarks.common import record, stamp, table
 from roar.api.serve import free_port
-from roar.db import embedded, migrate
-from roar.settings import Settings
 
 HEALTH = [b"GET /v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"]
 
@@ -32,22 +26,15 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
     parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
-        url = embedded.start(settings)
+    with populated_server() as (url, _):
+        port = free_port()
+        api = start_api(url, port, args.workers)
         try:
-            migrate.upgrade(url)
-            populate(url, np.random.default_rng(0))  # as the owner: observations and one run's predictions
-            port = free_port()
-            api = start_api(url, port, args.workers)
-            try:
-                health = replacement_latency(port, args.seconds, requests=HEALTH, connections=args.connections)
-                replacements = replacement_latency(port, args.seconds, connections=args.connections)
-            finally:
-                api.terminate()
-                api.wait()
+            health = replacement_latency(port, args.seconds, requests=HEALTH, connections=args.connections)
+            replacements = replacement_latency(port, args.seconds, connections=args.connections)
         finally:
-            embedded.stop(settings)
+            api.terminate()
+            api.wait()
     rows = [_latency_row("GET /v1/health", health), _latency_row("POST /v1/replacements (baseline)", replacements)]
     ratio = health["rate"] / replacements["rate"]
     text = table(["endpoint", "requests", "throughput", "p50", "p99", "errors", "p99 ≤ 20 ms (issue 7)"], rows)

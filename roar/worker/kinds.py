@@ -9,6 +9,7 @@ loop only asks the registry; a new kind of learned table is one class here.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
@@ -41,38 +42,42 @@ class TableKind(Protocol):
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int: ...
 
 
-class ActionObject:
-    """``roar.action_object``: objects × (action, role), with numeric object features as side information."""
+class RelationKind:
+    """A relation table: snapshot queries, a refit of its matrices with the objects' numeric features, one writer."""
 
-    name: ClassVar[str] = "action_object"
+    name: ClassVar[str]
+    snapshot_queries: ClassVar[dict[str, str]]
+    target: ClassVar[predictions.CellTable]
+    refit_table: ClassVar[Callable[..., tuple[refit.RefitResult, Any]]]
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(snapshots.ACTION_OBJECT)
+        return dict(self.snapshot_queries)
 
     def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
         rows = snapshot.rows
-        result, model = refit.refit_action_object(rows, refit.object_features(rows["features"]), limits, previous)
+        result, model = type(self).refit_table(rows, refit.object_features(rows["features"]), limits, previous)
         return Fitted(snapshot.table_name, result, model)
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
-        return predictions.write(conn, predictions.ACTION_OBJECT, run, fitted.result.predictions)
+        return predictions.write(conn, self.target, run, fitted.result.predictions)
 
 
-class Interaction:
+class ActionObject(RelationKind):
+    """``roar.action_object``: objects × (action, role), with numeric object features as side information."""
+
+    name = "action_object"
+    snapshot_queries = snapshots.ACTION_OBJECT
+    target = predictions.ACTION_OBJECT
+    refit_table = staticmethod(refit.refit_action_object)
+
+
+class Interaction(RelationKind):
     """``roar.interaction``: one object × object matrix per pair action, one object × action for the rest."""
 
-    name: ClassVar[str] = "interaction"
-
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(snapshots.INTERACTION)
-
-    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
-        rows = snapshot.rows
-        result, models = refit.refit_interaction(rows, refit.object_features(rows["features"]), limits, previous)
-        return Fitted(snapshot.table_name, result, models)
-
-    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
-        return predictions.write(conn, predictions.INTERACTION, run, fitted.result.predictions)
+    name = "interaction"
+    snapshot_queries = snapshots.INTERACTION
+    target = predictions.INTERACTION
+    refit_table = staticmethod(refit.refit_interaction)
 
 
 class ObjectFeature:
