@@ -100,7 +100,8 @@ def check_actions(names: list[str]) -> list[str]:
     return names
 
 
-def _pose(cid: int, body: int) -> tuple[np.ndarray, np.ndarray]:
+def pose(cid: int, body: int) -> tuple[np.ndarray, np.ndarray]:
+    """A body's centre and rotation matrix."""
     position, orientation = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
     return np.array(position), np.array(pb.getMatrixFromQuaternion(orientation)).reshape(3, 3)
 
@@ -115,7 +116,8 @@ def _support_axis(obj: SimObject) -> np.ndarray:
     return np.array([0.0, 1.0, 0.0]) if obj.shape == "lying-cylinder" else np.array([0.0, 0.0, 1.0])
 
 
-def _tilt(obj: SimObject, before: np.ndarray, after: np.ndarray) -> float:
+def tilt(obj: SimObject, before: np.ndarray, after: np.ndarray) -> float:
+    """Degrees the object's support axis turned between two rotation matrices (0 for a ball)."""
     if obj.shape == "ball":
         return 0.0
     axis = _support_axis(obj)
@@ -124,17 +126,20 @@ def _tilt(obj: SimObject, before: np.ndarray, after: np.ndarray) -> float:
     return math.degrees(math.acos(cosine))
 
 
-def _box(cid: int, body: int) -> Box2:
+def bounds(cid: int, body: int) -> Box2:
+    """A body's axis-aligned bounding box, as the effect rules read it."""
     (x0, y0, z0), (x1, y1, z1) = pb.getAABB(body, -1, physicsClientId=cid)
     return Box2(x0, y0, x1, y1, z0, z1)
 
 
-def _on_table(cid: int, body: int) -> bool:
+def on_table(cid: int, body: int) -> bool:
+    """Whether the body's bottom is down at the table top."""
     (_, _, z0), (_, _, _) = pb.getAABB(body, -1, physicsClientId=cid)
     return z0 < ON_TABLE
 
 
-def _visible(position: np.ndarray) -> bool:
+def visible(position: np.ndarray) -> bool:
+    """Whether a centre is still above the table (not fallen off it)."""
     return bool(abs(position[0]) < world.TABLE_HALF[0] and abs(position[1]) < world.TABLE_HALF[1] and position[2] > 0)
 
 
@@ -198,7 +203,7 @@ def single(
     """Poke or push one object standing alone on the table."""
     world.reset(cid)
     body = world.spawn(cid, obj)
-    start_pos, start_rot = _pose(cid, body)
+    start_pos, start_rot = pose(cid, body)
     origin, direction = _finger_path(action, obj, rng)
     finger, constraint = _make_actuator(cid, action, origin)
     snapshot("before")
@@ -220,17 +225,17 @@ def single(
         if taken % world.REST_CHECK == 0 and world.at_rest(cid, body):
             break
     snapshot("after")
-    end_pos, end_rot = _pose(cid, body)
-    finger_end, _ = _pose(cid, finger)
+    end_pos, end_rot = pose(cid, body)
+    finger_end, _ = pose(cid, finger)
     progress = float((finger_end - origin) @ direction / length)
     delta = end_pos - start_pos
     motion = SingleMotion(
         travel=float(math.hypot(delta[0], delta[1])),
         dz=float(delta[2]),
-        tilt=_tilt(obj, start_rot, end_rot),
+        tilt=tilt(obj, start_rot, end_rot),
         turn=turn,
         finger_progress=progress,
-        visible=_visible(end_pos),
+        visible=visible(end_pos),
     )
     details = {
         "dx": float(delta[0]),
@@ -254,21 +259,21 @@ def stack(
     lower = world.spawn(cid, below)
     aim = rng.normal(0.0, RELEASE_JITTER, size=2)
     upper = world.spawn(cid, above, xy=(float(aim[0]), float(aim[1])), bottom=below.height + RELEASE_GAP)
-    start_below, _ = _pose(cid, lower)
-    start_above, start_rot = _pose(cid, upper)
+    start_below, _ = pose(cid, lower)
+    start_above, start_rot = pose(cid, upper)
     snapshot("before")
     world.settle(cid, [upper, lower], min_steps=STACK_MIN_STEPS, max_steps=STACK_STEPS)
     snapshot("after")
-    end_above, end_rot = _pose(cid, upper)
-    end_below, _ = _pose(cid, lower)
-    tilt = 0.0 if above.shape == "ball" else _tilt(above, start_rot, end_rot)
+    end_above, end_rot = pose(cid, upper)
+    end_below, _ = pose(cid, lower)
+    above_tilt = 0.0 if above.shape == "ball" else tilt(above, start_rot, end_rot)
     outcome = StackOutcome(
-        above=_box(cid, upper),
-        below=_box(cid, lower),
+        above=bounds(cid, upper),
+        below=bounds(cid, lower),
         below_travel=float(np.linalg.norm((end_below - start_below)[:2])),
         touching=bool(pb.getContactPoints(upper, lower, physicsClientId=cid)),
-        above_on_table=bool(pb.getContactPoints(upper, table, physicsClientId=cid)) or _on_table(cid, upper),
-        above_tilt=tilt,
+        above_on_table=bool(pb.getContactPoints(upper, table, physicsClientId=cid)) or on_table(cid, upper),
+        above_tilt=above_tilt,
         above_opens_down=above.hollow in ("down", "through"),
         below_opens_up=below.hollow in ("up", "through"),
     )
@@ -277,11 +282,11 @@ def stack(
         "dx": float(delta[0]),
         "dy": float(delta[1]),
         "dz": float(delta[2]),
-        "above_tilt": tilt,
+        "above_tilt": above_tilt,
         "below_travel": outcome.below_travel,
         "touching": float(outcome.touching),
         "above_on_table": float(outcome.above_on_table),
-        "visible": float(_visible(end_above) and _visible(end_below)),
+        "visible": float(visible(end_above) and visible(end_below)),
     }
     return Interaction(
         "stack", below.name, above.name, classify_stack(outcome), {k: round(v, 6) for k, v in details.items()}

@@ -131,6 +131,15 @@ def spawn(
     yaw: float = 0.0,
 ) -> int:
     """Create ``obj`` with its bottom at height ``bottom`` above the table top, at ``xy``; return its body id."""
+    return place(cid, obj, (xy[0], xy[1], bottom + obj.height / 2), tuple(pb.getQuaternionFromEuler((0, 0, yaw))))
+
+
+def place(cid: int, obj: SimObject, position: Sequence[float], orientation: Sequence[float]) -> int:
+    """Create ``obj`` with its centre at ``position`` and the given orientation (a quaternion); return its body id.
+
+    What :func:`spawn` builds on, and how a stack at rest is rebuilt in a fresh
+    world: every body back at the pose it came to rest in.
+    """
     pieces = parts(obj)
     if len(pieces) > MAX_COMPOUND_PARTS:  # pybullet would silently drop the rest
         raise ValueError(f"{obj.name}: {len(pieces)} collision parts, pybullet keeps only {MAX_COMPOUND_PARTS}")
@@ -150,8 +159,8 @@ def spawn(
         obj.mass,
         collision,
         visual,
-        basePosition=(xy[0], xy[1], bottom + obj.height / 2),
-        baseOrientation=pb.getQuaternionFromEuler((0, 0, yaw)),
+        basePosition=tuple(position),
+        baseOrientation=tuple(orientation),
         physicsClientId=cid,
     )
     rolling = 0.0 if obj.shape in ("ball", "lying-cylinder") else 0.002  # rollers roll freely
