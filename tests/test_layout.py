@@ -24,6 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     "roar.learners": set(),
     "roar.sim": set(),
     "roar.exploration": {"roar.learners"},
+    "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
     "roar.db": {"roar.settings", "roar.vocabulary"},
     "roar.planning": {"roar.db"},  # only its database adapter, checked below
     "roar.seeding": {"roar.db", "roar.planning"},
@@ -41,6 +42,7 @@ ALLOWED: dict[str, set[str]] = {
         "roar.settings",
         "roar.shutdown",
         "roar.sim",
+        "roar.towers",
         "roar.worker",
     },
     "roar.__main__": {"roar.cli", "roar.shutdown"},

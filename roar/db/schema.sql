@@ -1498,6 +1498,75 @@ ALTER TABLE roar.change ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
 );
 
 --
+-- Name: execution_step; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.execution_step (
+    id bigint NOT NULL,
+    execution uuid NOT NULL,
+    task text NOT NULL,
+    step integer NOT NULL,
+    action text NOT NULL,
+    expected text,
+    observed text NOT NULL,
+    deviated boolean NOT NULL,
+    table_name text,
+    observations integer DEFAULT 0 NOT NULL,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT execution_step_action_named CHECK ((btrim(action) <> ''::text)),
+    CONSTRAINT execution_step_counts_from_one CHECK ((step >= 1)),
+    CONSTRAINT execution_step_knowledge_table CHECK ((table_name = ANY (ARRAY['roar.action_object'::text, 'roar.interaction'::text]))),
+    CONSTRAINT execution_step_observations_counted CHECK ((observations >= 0)),
+    CONSTRAINT execution_step_observations_have_a_table CHECK (((observations = 0) = (table_name IS NULL))),
+    CONSTRAINT execution_step_task_named CHECK ((btrim(task) <> ''::text))
+);
+
+ALTER TABLE roar.execution_step OWNER TO roar_owner;
+
+--
+-- Name: TABLE execution_step; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.execution_step IS 'Executed plan steps: the step, what the plan expected, what was observed, whether it deviated, and how many observations it wrote into which knowledge table (learning from use).';
+
+--
+-- Name: COLUMN execution_step.execution; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.execution_step.execution IS 'One execution of a plan: its steps share this id.';
+
+--
+-- Name: COLUMN execution_step.action; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.execution_step.action IS 'The ground step as the plan names it, e.g. insert(cup-large,ball-small).';
+
+--
+-- Name: COLUMN execution_step.expected; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.execution_step.expected IS 'The effect or fact the plan relied on; NULL when it expected nothing.';
+
+--
+-- Name: COLUMN execution_step.deviated; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.execution_step.deviated IS 'The monitor found the observed outcome not the expected one.';
+
+--
+-- Name: execution_step_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE roar.execution_step ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
+    SEQUENCE NAME roar.execution_step_id_seq
+    START WITH 1
+    INCREMENT BY 1
+    NO MINVALUE
+    NO MAXVALUE
+    CACHE 1
+);
+
+--
 -- Name: feature; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -1842,6 +1911,20 @@ ALTER TABLE ONLY roar.change
     ADD CONSTRAINT change_pkey PRIMARY KEY (id);
 
 --
+-- Name: execution_step execution_step_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.execution_step
+    ADD CONSTRAINT execution_step_once UNIQUE (execution, step);
+
+--
+-- Name: execution_step execution_step_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.execution_step
+    ADD CONSTRAINT execution_step_pkey PRIMARY KEY (id);
+
+--
 -- Name: feature feature_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -1955,6 +2038,12 @@ CREATE INDEX change_table ON roar.change USING btree (table_name, id);
 --
 
 CREATE INDEX change_txid ON roar.change USING btree (txid);
+
+--
+-- Name: execution_step_table; Type: INDEX; Schema: roar; Owner: roar_owner
+--
+
+CREATE INDEX execution_step_table ON roar.execution_step USING btree (table_name) WHERE (observations > 0);
 
 --
 -- Name: interaction_other_object; Type: INDEX; Schema: roar; Owner: roar_owner
@@ -2401,6 +2490,12 @@ GRANT SELECT,DELETE ON TABLE roar.change TO roar_learner;
 --
 
 GRANT UPDATE(processed_run) ON TABLE roar.change TO roar_learner;
+
+--
+-- Name: TABLE execution_step; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_client;
 
 --
 -- Name: TABLE feature; Type: ACL; Schema: roar; Owner: roar_owner

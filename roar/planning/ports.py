@@ -1,8 +1,11 @@
-"""What the planner needs from ROAR, as two small interfaces (ports); adapters in ``roar.planning.adapters``.
+"""What the planner needs from ROAR, as small interfaces (ports); adapters in ``roar.planning.adapters``.
 
 * :class:`Knowledge` — which planning predicates stand for ROAR cells
   (``roar.predicate``), and ROAR's answer for given objects and cells;
-* :class:`Replacements` — which present object can stand in for a missing one.
+* :class:`Replacements` — which present object can stand in for a missing one;
+* :class:`Effects` — ROAR's stack effect for ordered pairs of objects (the tower planner);
+* :class:`WriteBack` — what an executed step observed, stored in ROAR (learning from use);
+* :class:`Freshness` — waiting until the learning loop has taken the write-back in.
 
 The planner, the monitor and the executor depend only on these, so the same
 code runs against the database (:mod:`~roar.planning.adapters.database`),
@@ -53,4 +56,50 @@ class ReplacementError(RuntimeError):
 class Replacements(Protocol):
     def ask(self, missing: str, required: Sequence[Cell], candidates: Sequence[str], min_confidence: float) -> Any:
         """ROAR's replacement answer (the body of ``POST /v1/replacements``); ReplacementError if it cannot answer."""
+        ...
+
+
+@dataclass(frozen=True)
+class EffectAnswer:
+    """ROAR's stack effect for one ordered pair: the category, its confidence, and whether it was observed."""
+
+    effect: str
+    confidence: float
+    provenance: str  # observed | predicted
+
+
+class Effects(Protocol):
+    def stack_effects(self, objects: Sequence[str]) -> Mapping[tuple[str, str], EffectAnswer]:
+        """The effect of releasing ``above`` onto ``below``, keyed (below, above), for the pairs ROAR knows."""
+        ...
+
+
+@dataclass(frozen=True)
+class Observed:
+    """One executed step, as ROAR stores it: what the plan expected, what was observed, the observation rows.
+
+    ``table`` is ``interaction`` (rows of roar.interaction, observed by the
+    simulator) or ``action_object`` (rows of roar.action_object, observed by
+    an executor); None when the step observed nothing ROAR keeps.
+    """
+
+    task: str
+    step: int
+    action: str
+    expected: str | None
+    observed: str
+    deviated: bool
+    table: str | None = None
+    rows: tuple[Mapping[str, object], ...] = ()
+
+
+class WriteBack(Protocol):
+    def record(self, observed: Observed) -> None:
+        """Store the step's observations and its account, or nothing."""
+        ...
+
+
+class Freshness(Protocol):
+    def wait(self, timeout: float) -> bool:
+        """Block until every observation written so far is covered by a finished refit; False on timeout."""
         ...

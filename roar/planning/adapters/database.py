@@ -1,13 +1,15 @@
-"""The :class:`~roar.planning.ports.Knowledge` port on a ROAR database connection."""
+"""The planner's ports on a ROAR database connection: knowledge, stack effects, write-back, freshness."""
 
 from __future__ import annotations
 
+import time
+import uuid
 from collections.abc import Mapping, Sequence
 
 import psycopg
 
-from roar.db import predicates
-from roar.planning.ports import Answer, Cell
+from roar.db import catalog, effects, execution, predicates
+from roar.planning.ports import Answer, Cell, EffectAnswer, Observed
 
 
 class DatabaseKnowledge:
@@ -22,3 +24,45 @@ class DatabaseKnowledge:
     ) -> Mapping[tuple[str, str, str | None], Answer]:
         found = predicates.affordance_answers(self.conn, objects, cells)
         return {key: Answer(p, provenance) for key, (p, provenance) in found.items()}
+
+
+class DatabaseEffects:
+    def __init__(self, conn: psycopg.Connection) -> None:
+        self.conn = conn
+
+    def stack_effects(self, objects: Sequence[str]) -> Mapping[tuple[str, str], EffectAnswer]:
+        found = effects.stack_effects(self.conn, objects)
+        return {pair: EffectAnswer(*answer) for pair, answer in found.items()}
+
+
+class DatabaseWriteBack:
+    """Every step of one execution (one id, ``execution``) into roar.execution_step, its observations beside it."""
+
+    def __init__(self, conn: psycopg.Connection, execution_id: uuid.UUID | None = None) -> None:
+        self.conn = conn
+        self.execution = execution_id or uuid.uuid4()
+
+    def record(self, observed: Observed) -> None:
+        record = execution.StepRecord(observed.task, observed.step, observed.action, observed.expected,
+                                      observed.observed, observed.deviated, observed.table, observed.rows)  # fmt: skip
+        execution.record_step(self.conn, self.execution, record)
+
+
+class DatabaseFreshness:
+    """Waits on roar.freshness: fresh when none of ``tables`` has a change that no finished refit covers."""
+
+    def __init__(self, conn: psycopg.Connection, tables: Sequence[str], every: float = 0.1) -> None:
+        self.conn = conn
+        self.tables = set(tables)
+        self.every = every
+
+    def wait(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while True:
+            pending = sum(n for table, n, _ in catalog.freshness(self.conn) if table in self.tables)
+            self.conn.commit()  # each poll sees the latest refit
+            if pending == 0:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(self.every)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from roar.planning.ports import Answer, Cell
+from roar.planning.ports import Answer, Cell, EffectAnswer, Observed
 
 
 class MemoryKnowledge:
@@ -42,3 +42,36 @@ class MemoryReplacements:
                 ranked.append({"object": candidate, "probability": p, "evidence": []})
         ranked.sort(key=lambda r: -r["probability"])
         return {"missing": missing, "replacements": ranked, "reason": None if ranked else "nothing qualifies"}
+
+
+class MemoryEffects:
+    """Stack effects from a dict keyed (below, above); :meth:`learn` is what a write-back adds."""
+
+    def __init__(self, answers: Mapping[tuple[str, str], EffectAnswer]) -> None:
+        self.answers = dict(answers)
+
+    def stack_effects(self, objects: Sequence[str]) -> Mapping[tuple[str, str], EffectAnswer]:
+        wanted = set(objects)
+        return {pair: a for pair, a in self.answers.items() if pair[0] in wanted and pair[1] in wanted}
+
+
+class MemoryWriteBack:
+    """Keeps what was recorded; an observed stack effect becomes an observed answer of ``effects`` (if given)."""
+
+    def __init__(self, effects: MemoryEffects | None = None) -> None:
+        self.effects = effects
+        self.recorded: list[Observed] = []
+
+    def record(self, observed: Observed) -> None:
+        self.recorded.append(observed)
+        if self.effects is not None and observed.table == "interaction":
+            for row in observed.rows:
+                pair = (str(row["object"]), str(row["other_object"]))
+                self.effects.answers[pair] = EffectAnswer(str(row["effect"]), 1.0, "observed")
+
+
+class NoWait:
+    """Freshness with nothing to wait for: no learner runs beside the memory adapters."""
+
+    def wait(self, timeout: float) -> bool:
+        return True
