@@ -106,18 +106,23 @@ def export_command(
 
 
 def status_command() -> None:
-    """Counts of observed, predicted and missing (NULL) cells per knowledge table."""
+    """Counts of observed, predicted and missing (NULL) cells per knowledge table, and how many observations
+    executed plans wrote (roar.execution_step)."""
+    from roar.db.execution import observations_from_execution
+
     settings = load_settings()
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
         counts = catalog.table_counts(conn)
         fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
-    table = Table("table", "observed", "predicted", "missing", "pending changes", "last run")
+        executed = observations_from_execution(conn)
+    table = Table("table", "observed", "from execution", "predicted", "missing", "pending changes", "last run")
     for row in counts:
         pending, last = fresh.get(row.table, (0, None))
         table.add_row(
             row.table,
             str(row.observed),
+            str(executed.get(row.table, 0)),
             str(row.predicted),
             str(row.missing),
             str(pending),
@@ -125,8 +130,10 @@ def status_command() -> None:
         )
     for name, (pending, last) in fresh.items():
         if name not in {r.table for r in counts}:
-            table.add_row(name + " (watched)", "", "", "", str(pending), str(last) if last else "never")
+            table.add_row(name + " (watched)", "", "", "", "", str(pending), str(last) if last else "never")
     out.print(table)
+    if executed:
+        out.print("from execution: observations that executed plan steps wrote (SELECT * FROM roar.execution_step)")
 
 
 def suggest_command(

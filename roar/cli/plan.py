@@ -39,7 +39,8 @@ def show_plan(title: str, steps: list[Step]) -> None:
 
 def plan_command(
     scenario: Annotated[
-        str, typer.Argument(help="A shipped scenario (salad), or any name with --domain and --problem.")
+        str,
+        typer.Argument(help="salad (a shipped scenario, or any name with --domain and --problem), or tower."),
     ],
     scene: Annotated[
         str | None, typer.Option("--scene", help="Comma-separated objects present; missing ones are replaced.")
@@ -55,8 +56,15 @@ def plan_command(
         ),
     ] = None,
     threshold: Annotated[
-        float, typer.Option("--threshold", min=0.5, max=1.0, help="A predicted affordance is a fact when p > this.")
-    ] = 0.9,
+        float | None,
+        typer.Option(
+            "--threshold",
+            min=0.5,
+            max=1.0,
+            help="A prediction is a fact when p > this (an affordance; default 0.9) or p ≥ this (a tower's stack "
+            "effect; default 0.5).",
+        ),
+    ] = None,
     min_confidence: Annotated[
         float, typer.Option("--min-confidence", min=0.0, max=1.0, help="Least probability of a replacement.")
     ] = 0.5,
@@ -69,8 +77,24 @@ def plan_command(
     pddl_out: Annotated[
         Path | None, typer.Option("--pddl-out", help="Also write domain.pddl/problem.pddl here.")
     ] = None,
+    objects_spec: Annotated[
+        str | None, typer.Option("--objects", help="tower: the simulator's objects to stack (see `roar sim objects`).")
+    ] = None,
+    execute: Annotated[
+        bool, typer.Option("--execute", help="tower: build it in the simulator, monitored, re-planning on deviations.")
+    ] = False,
+    seed: Annotated[int, typer.Option("--seed", help="tower --execute: the simulator's random seed.")] = 0,
+    wait: Annotated[
+        float, typer.Option("--wait", min=0.0, help="tower --execute: seconds to wait for a refit after a deviation.")
+    ] = 60.0,
 ) -> None:
     """Plan a task (`roar plan salad`: the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
+
+    `roar plan tower --objects a,b,c [--execute]`: the lowest single tower of
+    the simulator's objects on ROAR's stack effects (observed, or predicted with
+    p ≥ --threshold; tumbled-over is never planned), printed with the effect and
+    confidence each step relies on; --execute builds it in the simulator,
+    writes every observed effect back to ROAR and re-plans after a deviation.
 
     Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
     observed, or predicted with probability > --threshold. The mapping of
@@ -83,6 +107,14 @@ def plan_command(
     from roar.planning.adapters.database import DatabaseKnowledge
     from roar.planning.adapters.http import HttpReplacements
 
+    if scenario == "tower":
+        given = {"--scene": scene, "--domain": domain_file, "--problem": problem_file, "--api": api,
+                 "--offline": offline or None}  # fmt: skip
+        _tower(objects_spec, threshold, execute, seed, wait, validate, pddl_out, [k for k, v in given.items() if v])
+        return
+    if objects_spec is not None or execute:
+        raise fail("--objects and --execute are for `roar plan tower`", 2)
+    threshold = 0.9 if threshold is None else threshold
     domain, problem = _scenario(scenario, domain_file, problem_file)
     if offline and scene:
         raise fail("--offline plans with the problem file's own facts; replacing objects (--scene) asks ROAR", 2)
@@ -125,6 +157,29 @@ def plan_command(
                   f"(ours {len(steps)})")  # fmt: skip
         if not check.valid:
             raise typer.Exit(1)
+
+
+def _tower(spec, threshold, execute, seed, wait, validate, pddl_out, unused: list[str]) -> None:
+    from roar.cli.tower import DEFAULT_THRESHOLD, tower_command
+    from roar.sim.objects import UnknownObject
+    from roar.towers import objects
+
+    if unused:
+        raise fail(f"{', '.join(unused)}: not for `roar plan tower` (it takes --objects, --threshold, --execute)", 2)
+    if spec is None:
+        raise fail("roar plan tower needs --objects, e.g. --objects cup-large,cup-small,ball-small,box-large "
+                   "(see `roar sim objects`)", 2)  # fmt: skip
+    try:
+        names = [o.name for o in objects(spec)]
+    except UnknownObject as exc:
+        raise fail(str(exc), 2) from exc
+    if len(names) < 2:
+        raise fail("a tower needs at least two objects", 2)
+    settings = load_settings()
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        tower_command(settings, conn, names, DEFAULT_THRESHOLD if threshold is None else threshold, execute, seed,
+                      wait, validate, pddl_out)  # fmt: skip
 
 
 @contextmanager

@@ -23,6 +23,7 @@ a tumble is always a deviation from a plan, which never plans one.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -60,6 +61,7 @@ class TowerWorld(Protocol):
 
 
 Planner = Callable[[Sequence[str], Stack], TowerPlan]  # (free objects, the tower now) → a plan for the rest
+Observer = Callable[["TowerPlan | ExecutedStep"], None]  # told of every plan and every executed step, as they come
 
 
 def knowledge_planner(domain: Domain, effects: Effects, threshold: float, observed_only: bool = False) -> Planner:
@@ -99,6 +101,7 @@ class ExecutedStep:
     levels: int  # the tower's height in levels, counted from the observed effects
     details: Mapping[str, float] = field(default_factory=dict)  # the world's measurements of the release
     fresh: bool | None = None  # after a deviation that is re-planned: the learning loop caught up in time
+    waited: float = 0.0  # seconds spent waiting for it
 
     @property
     def expected(self) -> str | None:
@@ -151,12 +154,14 @@ def build_tower(
     write_back: WriteBack,
     freshness: Freshness,
     wait: float = 30.0,
+    observer: Observer | None = None,
 ) -> TowerRun:
     """Plan, execute and monitor one tower of ``objects``; every step's observation is written back."""
     run = TowerRun(list(dict.fromkeys(objects)))
     free = list(run.objects)
     budget = RELEASES_PER_OBJECT * len(free)
-    plan = _plan(run, planner, free)
+    tell = observer or (lambda _: None)
+    plan = _plan(run, planner, free, tell)
     while plan is not None and free:
         for planned in plan.steps:
             if len(run.steps) >= budget:
@@ -167,25 +172,29 @@ def build_tower(
                 run.stack = run.stack.adding(planned.above, step.observed)
                 free.remove(planned.above)
             _write_back(write_back, step)
+            if step.deviated and free:
+                started = time.monotonic()
+                step.fresh = freshness.wait(wait)
+                step.waited = time.monotonic() - started
+            tell(step)
             if step.deviated:
-                if free:
-                    step.fresh = freshness.wait(wait)
                 break
         if run.stopped or not free:
             break
         run.replans += 1  # after a deviation, or a plan that expected nothing and left objects out
-        plan = _plan(run, planner, free)
+        plan = _plan(run, planner, free, tell)
     run.left_out = free
     return run
 
 
-def _plan(run: TowerRun, planner: Planner, free: list[str]) -> TowerPlan | None:
+def _plan(run: TowerRun, planner: Planner, free: list[str], tell: Observer) -> TowerPlan | None:
     try:
         plan = planner(list(free), run.stack)
     except PlanningError as exc:
         run.stopped = str(exc)
         return None
     run.plans.append(plan)
+    tell(plan)
     return plan
 
 

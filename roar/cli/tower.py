@@ -1,0 +1,156 @@
+"""``roar plan tower``: the lowest tower of the simulator's objects on ROAR's stack effects, optionally executed.
+
+Planning reads ROAR (observed effects, predictions at ``--threshold`` or
+above); ``--execute`` builds the tower in the simulator, step by step,
+monitored: every observed effect is written back (roar.interaction, source
+sim, and its account in roar.execution_step), and after a deviation the
+command waits for the learning loop (a `roar worker`, or the one it runs
+in this process for its duration) and re-plans from the tower as it stands.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import psycopg
+
+from roar.cli.common import err, fail, out
+from roar.planning.ports import Freshness
+from roar.planning.tower_monitor import ExecutedStep, TowerRun
+from roar.planning.towers import TowerPlan
+from roar.settings import Settings
+
+DEFAULT_THRESHOLD = 0.5  # a predicted effect is acted on when the learner finds it likelier than all others together
+
+
+def tower_command(
+    settings: Settings,
+    conn: psycopg.Connection,
+    names: list[str],
+    threshold: float,
+    execute: bool,
+    seed: int,
+    wait: float,
+    validate: bool,
+    pddl_out: Path | None,
+) -> None:
+    from roar.planning import pddl
+    from roar.planning.adapters.database import DatabaseEffects, DatabaseFreshness, DatabaseWriteBack
+    from roar.planning.search import PlanningError
+    from roar.planning.tower_monitor import build_tower, knowledge_planner
+    from roar.planning.towers import Stack, tower_domain
+    from roar.towers import SimTowerWorld
+
+    domain = tower_domain()
+    effects = DatabaseEffects(conn)
+    if not effects.stack_effects(names):
+        raise fail(f"ROAR knows no stack effect among {', '.join(names)}: try some pairs first (roar sim run "
+                   f"--objects {','.join(names)} --actions stack), then `roar worker --once`")  # fmt: skip
+    planner = knowledge_planner(domain, effects, threshold)
+    if not execute:
+        try:
+            plan = planner(names, Stack())
+        except PlanningError as exc:
+            raise fail(str(exc)) from exc
+        show_tower_plan(plan, "tower plan")
+        runs = [plan]
+    else:
+        write_back = DatabaseWriteBack(conn)
+        with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
+            run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait, observer=Narrator())
+        show_summary(run, str(write_back.execution))
+        runs = run.plans
+    if (pddl_out or validate) and runs and runs[0].task is not None:
+        first = runs[0]
+        assert first.task is not None
+        if pddl_out:
+            pddl_out.mkdir(parents=True, exist_ok=True)
+            (pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, first.task))
+            (pddl_out / "problem.pddl").write_text(pddl.problem_pddl(first.task))
+            out.print(f"PDDL of the first plan's task written to {pddl_out}/domain.pddl and problem.pddl")
+        if validate:
+            check = pddl.check_with_unified_planning(domain, first.task, [s.step for s in first.steps])
+            verdict = "valid" if check.valid else f"INVALID ({check.reason})"
+            out.print(f"unified-planning sequential validator: {verdict}; pyperplan's plan: {check.external_length} "
+                      f"steps (ours {len(first.steps)})")  # fmt: skip
+            if not check.valid:
+                raise fail("the plan does not validate", 1)
+    if execute and not run.complete:
+        raise fail(f"the tower is incomplete: {', '.join(run.left_out)} left out ({run.stopped})")
+
+
+def show_tower_plan(plan: TowerPlan, title: str) -> None:
+    relaxed = f"; no plan at H = {', '.join(map(str, plan.relaxed))}" if plan.relaxed else ""
+    out.print(f"[bold]{title}[/]: {len(plan.steps)} objects, {plan.levels} level(s) high{relaxed}")
+    for k, step in enumerate(plan.steps, 1):
+        out.print(f"  {k}. {step.step}  {step.reliance()}  → {step.levels} level(s)", highlight=False)
+
+
+class Narrator:
+    """Prints the monitor's plans and steps as they come (a refit between them may take seconds)."""
+
+    def __init__(self) -> None:
+        self.plans = 0
+
+    def __call__(self, event: TowerPlan | ExecutedStep) -> None:
+        if isinstance(event, TowerPlan):
+            self.plans += 1
+            title = "plan" if self.plans == 1 else f"re-plan {self.plans - 1}, from the tower as it stands"
+            show_tower_plan(event, title)
+        else:
+            show_step(event)
+
+
+def show_step(event: ExecutedStep) -> None:
+    expected = event.planned.reliance()
+    verdict = "[red]deviation[/]" if event.deviated else "as planned"
+    onto = f" with {event.onto}" if event.onto else ""
+    out.print(f"  step {event.number}: {event.planned.step}: expected {expected}; observed {event.outcome}{onto} "
+              f"({verdict}); tower {event.levels} level(s), {100 * event.height:.1f} cm", highlight=False)  # fmt: skip
+    if event.fresh is not None:
+        learned = (f"the learner refitted in {event.waited:.1f} s" if event.fresh else
+                   f"no refit within {event.waited:.0f} s (--wait); re-planning on the knowledge as it is")  # fmt: skip
+        out.print(f"    stored in ROAR (source sim); {learned}")
+
+
+def show_summary(run: TowerRun, execution: str) -> None:
+    out.print(f"[bold]tower[/]: {len(run.stack.objects)} of {len(run.objects)} objects, {run.stack.levels} level(s), "
+              f"{100 * run.height:.1f} cm; {run.replans} re-plan(s), {run.failures} tumble(s) undone")  # fmt: skip
+    out.print(f"  {len(run.steps)} executed step(s) written back: SELECT * FROM roar.execution_step "
+              f"WHERE execution = '{execution}';")  # fmt: skip
+
+
+class LearningLoop:
+    """Freshness with the learning loop run in a thread of this process, started at the first wait.
+
+    Workers coordinate through PostgreSQL claims alone, so this one and any
+    `roar worker` already running share the work; the monitor waits for
+    whichever refits first. A tower built as planned never waits, and never
+    pays for starting the learners.
+    """
+
+    def __init__(self, settings: Settings, fresh: Freshness) -> None:
+        self.settings = settings
+        self.fresh = fresh
+        self.stopping = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    def __enter__(self) -> LearningLoop:
+        return self
+
+    def wait(self, timeout: float) -> bool:
+        if self.thread is None:
+            from roar.worker.loop import Worker
+
+            worker = Worker(self.settings, stopping=self.stopping)
+            self.thread = threading.Thread(target=worker.run, name="roar-learning-loop", daemon=True)
+            self.thread.start()
+        return self.fresh.wait(timeout)
+
+    def __exit__(self, *exc: object) -> None:
+        self.stopping.set()
+        if self.thread is not None:
+            self.thread.join(timeout=60)
+            if self.thread.is_alive():
+                err.print("the learning loop is still finishing a refit; leaving it to the process's exit")

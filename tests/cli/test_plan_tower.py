@@ -1,0 +1,118 @@
+"""`roar plan tower` end to end: real PostgreSQL, real pybullet, the real learning loop.
+
+The forced deviation: a person's guess (source observed, confidence 0.6)
+says box-small goes into box-large, which lets the planner promise a tower
+one level lower than physics allows. Executing it, the simulator sees
+box-small pile up instead: the step is written back (source sim, which now
+outweighs the guess), the command waits until the learning loop has refitted,
+re-plans from the tower as it stands and finishes one level higher.
+"""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from roar.cli import app
+from roar.cli import common as clitools
+from roar.db.connect import connect
+from roar.db.importer import import_records
+from roar.sim import dataset
+from roar.sim.objects import BY_NAME
+
+runner = CliRunner()
+OBJECTS = ["box-large", "box-small", "ball-small"]
+
+
+def store_pair_trials(settings, objects: list[str], skip: set[tuple[str, str]] = frozenset()) -> dict:
+    """Every ordered pair of ``objects`` tried in the simulator and stored (source sim), but ``skip``."""
+    trials = list(dataset.simulate(dataset.plan_tasks([BY_NAME[n] for n in objects], ["stack"])))
+    with connect(settings, "client") as conn:
+        import_records(conn, [t.row() for t in trials if t.pair not in skip], "interaction", "sim")
+    return {t.pair: t.effect for t in trials}
+
+
+def words(text: str) -> str:
+    return " ".join(text.split())
+
+
+@pytest.fixture
+def wide(monkeypatch):
+    monkeypatch.setattr(clitools.out, "width", 200)
+
+
+def test_the_plan_names_the_effect_and_confidence_of_every_step_and_validates(db, env_for, wide, tmp_path):
+    env_for(db)
+    store_pair_trials(db, ["cup-large", "cup-small", "ball-small", "box-large"])
+    result = runner.invoke(
+        app,
+        ["plan", "tower", "--objects", "cup-large,cup-small,ball-small,box-large", "--validate", "--pddl-out",
+         str(tmp_path)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    text = words(result.output)
+    assert "tower plan: 4 objects, 2 level(s) high; no plan at H = 1" in text
+    assert "pile(box-large,cup-large,h1,h2) piled-up (observed, p = 1.00) → 2 level(s)" in text
+    assert "insert(cup-small,ball-small) inserted-in (observed, p = 1.00)" in text
+    assert "unified-planning sequential validator: valid; pyperplan's plan: 4 steps (ours 4)" in text
+    assert "(k_piles box-large cup-large)" in (tmp_path / "problem.pddl").read_text()
+
+
+def test_a_deviation_is_written_back_learned_and_re_planned(db, env_for, wide):
+    env_for(db)
+    truth = store_pair_trials(db, OBJECTS, skip={("box-large", "box-small")})
+    assert truth[("box-large", "box-small")] == "piled-up"
+    guess = {"action": "stack", "object": "box-large", "other_object": "box-small", "effect": "inserted-in",
+             "confidence": 0.6}  # fmt: skip
+    with connect(db, "client") as conn:
+        import_records(conn, [guess], "interaction", "observed")
+    result = runner.invoke(app, ["plan", "tower", "--objects", ",".join(OBJECTS), "--execute", "--wait", "120"])
+    assert result.exit_code == 0, result.output
+    text = words(result.output)
+    assert "plan: 3 objects, 2 level(s) high" in text
+    assert ("step 2: insert(box-large,box-small): expected inserted-in (observed, p = 1.00); observed piled-up "
+            "with box-large (deviation)") in text  # fmt: skip
+    assert "stored in ROAR (source sim); the learner refitted in" in text
+    assert "re-plan 1, from the tower as it stands: 1 objects, 3 level(s) high" in text
+    assert "pile(box-small,ball-small,h2,h3)" in text
+    assert "tower: 3 of 3 objects, 3 level(s)" in text and "1 re-plan(s), 0 tumble(s) undone" in text
+    with connect(db, "client") as conn:
+        rows = conn.execute(
+            "SELECT step, expected, observed, deviated, table_name, observations FROM roar.execution_step ORDER BY step"
+        ).fetchall()
+        written = conn.execute(
+            "SELECT effect, details->>'objects_below' FROM roar.interaction WHERE object = 'box-large' "
+            "AND other_object = 'box-small' AND source = 'sim'"
+        ).fetchall()
+        refits = conn.execute(
+            "SELECT count(*) FROM roar.model_run WHERE table_name = 'roar.interaction' AND status = 'finished'"
+        ).fetchone()[0]
+    assert rows == [
+        (1, "on the table", "on the table", False, None, 0),
+        (2, "inserted-in", "piled-up", True, "roar.interaction", 1),
+        (3, "piled-up", "piled-up", False, "roar.interaction", 1),
+    ]
+    assert written == [("piled-up", "1")]
+    assert refits >= 1  # no worker ran before: the learning loop took the deviation in before the re-plan
+    status = words(runner.invoke(app, ["status"]).output.replace("│", " "))
+    assert "from execution" in status
+    assert "roar.interaction 7 2" in status  # 5 pair trials, the guess, a new row for the deviation; 2 from execution
+
+
+def test_bad_input_is_a_usage_error_that_names_the_way_out(db, env_for):
+    env_for(db)
+    cases = [
+        (["plan", "tower", "--objects", "box-large,nope"], "unknown object(s): nope (see `roar sim objects`"),
+        (["plan", "tower", "--objects", "box-large"], "a tower needs at least two objects"),
+        (["plan", "tower"], "roar plan tower needs --objects"),
+        (["plan", "tower", "--objects", "box-large,box-small", "--scene", "x"], "--scene: not for `roar plan tower`"),
+        (["plan", "salad", "--execute"], "--objects and --execute are for `roar plan tower`"),
+    ]
+    for args, message in cases:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        assert message in words(result.output) and "Traceback" not in result.output
+    nothing = runner.invoke(app, ["plan", "tower", "--objects", "box-large,box-small"])
+    assert nothing.exit_code == 1 and "ROAR knows no stack effect among box-large, box-small" in words(nothing.output)
+    with connect(db, "client") as conn:
+        assert conn.execute("SELECT count(*) FROM roar.execution_step").fetchone() == (0,)
