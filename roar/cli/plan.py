@@ -243,11 +243,18 @@ def show_report(report) -> None:
             )
     if report.replacements:
         show_plan(f"updated plan ({len(report.updated)} steps)", report.updated)
+    for repair in report.repairs:
+        out.print(f"[red]step {repair.step} ({repair.failed}) failed at execution: {repair.cause}[/]", highlight=False)
+        if repair.replacement is not None:
+            r = repair.replacement
+            out.print(f"  ROAR: [bold]{r.chosen}[/] takes over from {r.missing} for {', '.join(r.required)} "
+                      f"(p = {r.probability:.2f})")  # fmt: skip
+        show_plan(f"  repaired from the current state ({len(repair.repaired)} steps)", repair.repaired)
     run = report.execution
     if run.ok:
         out.print(f"executed {len(run.done)} steps: every precondition held, goal reached")
     elif run.failed_at is not None:
         unmet = ", ".join(f"K({lit})" for lit in run.unmet)
-        out.print(f"[red]execution failed at step {run.failed_at + 1} ({report.updated[run.failed_at]}): {unmet}[/]")
+        out.print(f"[red]execution failed at step {run.failed_at + 1} ({run.failed}): {unmet}[/]")
     else:
         out.print("[red]the plan ran but the goal is not reached[/]")

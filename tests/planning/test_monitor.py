@@ -6,15 +6,19 @@ from typer.testing import CliRunner
 
 from roar.api.serve import serving
 from roar.cli import app
+from roar.db import execution
 from roar.db.connect import connect
 from roar.db.importer import import_file
 from roar.db.predicates import load_predicates
 from roar.db.seed import DATA_DIR, PREDICATES_FILE, import_planner_facts
-from roar.planning.adapters.database import DatabaseKnowledge
+from roar.planning.adapters.database import DatabaseKnowledge, DatabaseWriteBack
 from roar.planning.adapters.http import HttpReplacements
+from roar.planning.execute import TurnsFalse
 from roar.planning.language import load_domain, load_problem
+from roar.planning.model import Literal
 from roar.planning.monitor import monitor
-from tests.api.conftest import insert_predictions
+from roar.planning.pddl import check_with_unified_planning
+from tests.api.conftest import insert_predictions, seeded_api
 from tests.conftest import REPO
 
 DATA = REPO / "roar" / "planning" / "data"
@@ -98,3 +102,29 @@ def test_roar_plan_without_roar_knowledge_says_why(db, env_for):
     assert "goal is unreachable" in result.output
     offline = runner.invoke(app, ["plan", "salad", "--offline"])  # the problem file's facts instead
     assert offline.exit_code == 0 and "stir(bowl,spoon)" in offline.output
+
+
+def test_a_mid_plan_failure_is_repaired_through_the_rest_api_and_written_back(pg_server):
+    """The knife turns out not to cut (a scripted failure of the symbolic executor): ROAR, over real HTTP, proposes
+    the cleaver for the failed role; the plan is repaired from the current state, re-validated, and ROAR learns."""
+    domain, problem = load_domain(DATA / "salad.pks"), load_problem(DATA / "salad.problem")
+    with seeded_api(pg_server) as api, connect(api.settings, "client") as conn:
+        write_back = DatabaseWriteBack(conn)
+        report = monitor(domain, problem, [*SCENE, "cleaver"], DatabaseKnowledge(conn), HttpReplacements(api.url),
+                         0.9, 0.5, [TurnsFalse(Literal("cutWith", ("knife",)))], write_back)  # fmt: skip
+        [repair] = report.repairs
+        assert repair.replacement is not None and repair.replacement.chosen == "cleaver"
+        assert {(e["provenance"], e["source"]) for e in repair.replacement.evidence} == {("observed", "planner")}
+        assert str(repair.repaired[0]) == "cut(banana,cleaver,board)"
+        assert report.execution.ok
+        check = check_with_unified_planning(domain, repair.task, repair.repaired)
+        assert check.valid and check.external_length == len(repair.repaired)
+        knife = conn.execute(
+            "SELECT relation, source FROM roar.action_object "
+            "WHERE action = 'cut' AND role = 'with' AND object = 'knife' ORDER BY source"
+        ).fetchall()
+        steps = execution.steps(conn, write_back.execution)
+    assert knife == [(False, "observed"), (True, "planner")]
+    assert [(n, observed, deviated) for n, _, _, observed, deviated in steps][:3] == [
+        (1, "done", False), (2, "cutWith(knife) is false", True), (3, "done", False)]  # fmt: skip
+    assert len(steps) == len(report.execution.done) + 1

@@ -11,8 +11,10 @@ import csv
 import pytest
 
 from roar.db.seed import PREDICATES_FILE
-from roar.planning.adapters.memory import MemoryKnowledge, MemoryReplacements
+from roar.planning.adapters.memory import MemoryKnowledge, MemoryReplacements, MemoryWriteBack
+from roar.planning.execute import TurnsFalse, Unavailable
 from roar.planning.language import load_domain, load_problem
+from roar.planning.model import Literal
 from roar.planning.monitor import monitor
 from roar.planning.ports import Answer, Cell, ReplacementError
 from tests.conftest import REPO
@@ -67,3 +69,56 @@ def test_a_lower_bar_lets_the_doubtful_candidate_through_and_the_plan_then_fails
         run(SCENE, salad_knowledge(CARROT), min_confidence=0.2)
     message = str(failure.value)
     assert "no candidate for cucumber lets the task be planned again: carrot" in message and "0.9" in message
+
+
+# ------------------------------------------------------------------ failures at execution time, repaired
+CLEAVER = {("cleaver", "cut", "with"): Answer(1.0, "observed")}
+
+
+def run_failing(scene, knowledge, script, write_back=None):
+    domain, problem = load_domain(DATA / "salad.pks"), load_problem(DATA / "salad.problem")
+    return monitor(domain, problem, scene, knowledge, MemoryReplacements(knowledge), 0.9, 0.5, script, write_back)
+
+
+def test_a_knife_that_does_not_cut_is_replaced_mid_plan_and_the_rest_re_planned_from_the_current_state():
+    write_back = MemoryWriteBack()
+    knowledge = salad_knowledge({**BANANA, **CLEAVER})
+    report = run_failing(["banana", "cleaver", *SCENE], knowledge, [TurnsFalse(Literal("cutWith", ("knife",)))],
+                         write_back)  # fmt: skip
+    [repair] = report.repairs
+    assert (repair.step, str(repair.failed), repair.cause) == (2, "cut(banana,knife,board)", "cutWith(knife) is false")
+    assert repair.replacement is not None and repair.replacement.chosen == "cleaver"
+    assert repair.replacement.required == ["cutWith"]
+    assert str(repair.repaired[0]) == "cut(banana,cleaver,board)"
+    assert Literal("on", ("banana", "board")) in repair.task.init  # the step done stays done
+    assert Literal("cutWith", ("knife",), False) in repair.task.init  # and what the failure taught is known
+    done = [str(s) for s in report.execution.done]
+    assert report.execution.ok and done[:2] == ["pick_place(banana,hand,table,board)", "cut(banana,cleaver,board)"]
+    failure = write_back.recorded[1]
+    assert (failure.step, failure.observed, failure.deviated, failure.table) == (
+        2, "cutWith(knife) is false", True, "action_object")  # fmt: skip
+    assert failure.rows == ({"action": "cut", "role": "with", "object": "knife", "relation": False},)
+    assert [r.observed for r in write_back.recorded].count("done") == len(report.execution.done)
+
+
+def test_an_object_gone_mid_plan_is_replaced_starting_where_it_started():
+    carrot = {("carrot", action, None): Answer(1.0, "observed") for action in ("pick place", "cut", "drop")}
+    knowledge = salad_knowledge({**BANANA, **carrot})
+    report = run_failing(["banana", *SCENE], knowledge, [Unavailable("banana", at=2)])
+    [repair] = report.repairs
+    assert repair.cause == "banana is unavailable" and repair.replacement.chosen == "carrot"
+    assert sorted(repair.replacement.required) == ["PPobj", "cutObj", "dropObj"]
+    assert str(repair.repaired[0]) == "pick_place(carrot,hand,table,board)"
+    assert Literal("cut", ("carrot",)) in repair.task.goal and "banana" not in repair.task.objects
+    assert report.execution.ok
+
+
+def test_when_nothing_can_take_over_the_failed_role_the_error_says_so():
+    with pytest.raises(ReplacementError, match="nothing in the scene can take over from knife for cutWith"):
+        run_failing(["banana", *SCENE], salad_knowledge(BANANA), [TurnsFalse(Literal("cutWith", ("knife",)))])
+
+
+def test_a_plan_that_fails_on_its_own_gap_is_reported_not_repaired():
+    """A fact the plan needs is not known at all: that is the plan's error, not the world's."""
+    report = run_failing(["banana", *SCENE], salad_knowledge(BANANA), [])
+    assert report.execution.ok and report.repairs == []
