@@ -19,7 +19,7 @@ from roar.sim import perception, world
 from roar.sim import tower as sim_tower
 from roar.sim.objects import BY_NAME, SimObject, select
 
-VIEW_EYE = (-0.42, -0.32, 0.36)  # a person's view of the tower, for pictures
+VIEW_DIRECTION = np.array([-0.7, -0.55, 0.45])  # a person's view of the tower, from the front, left and above
 VIEW_SIZE = (360, 300)
 
 
@@ -56,8 +56,9 @@ class SimTowerWorld:
         if self.tower is None:
             raise ValueError("no tower yet")
         sim_tower.rebuild(self.cid, self.tower)
-        target = (0.0, 0.0, self.tower.height / 2)
-        return perception.capture(self.cid, eye=VIEW_EYE, target=target, size=VIEW_SIZE).rgb
+        target = np.array([0.0, 0.0, self.tower.height / 2])
+        eye = target + VIEW_DIRECTION * max(0.3, 2.2 * self.tower.height)  # the tower fills the picture, short or tall
+        return perception.capture(self.cid, eye=tuple(eye), target=tuple(target), size=VIEW_SIZE).rgb
 
     def _rng(self, obj: str) -> np.random.Generator:
         names = ",".join(self.tower.names if self.tower else ())

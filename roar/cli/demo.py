@@ -7,7 +7,9 @@ poke/stack dataset (part of the stack matrix tried, the rest left to the
 learner); 3. run the learning loop until every table is fresh; 4. show
 cells that were NULL and are now predicted, and how good the predicted stack
 cells are against the simulator; 5. plan the salad with the cucumber missing:
-ROAR, over HTTP, proposes the banana; 6. write figures; 7. say how to go on.
+ROAR, over HTTP, proposes the banana; 6. plan the lowest tower of four objects
+on ROAR's stack effects and build it in the simulator, monitored, writing
+every observed effect back; 7. write figures; 8. say how to go on.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ DEMO_OBJECTS = (
 PLANNING_THRESHOLD = 0.9  # a predicted affordance the planner acts on must be this sure
 TRIED_FRACTION = 0.4  # of the stack matrix the demo stores; the learner predicts the rest
 SCENE = ("banana", "carrot", "hand", "table", "board", "knife", "jar", "sand", "bowl", "spoon")
+TOWER = ("cup-large", "bowl-medium", "box-small", "plate-small")  # the tower step's objects (of DEMO_OBJECTS)
+TOWER_THRESHOLD = 0.5  # as `roar plan tower`: a predicted effect likelier than all the others together
 DEMO_DATA = Path(__file__).resolve().parents[1] / "data" / "demo"  # the cells to fill, the wide table's rows
 
 
@@ -59,13 +63,15 @@ def demo_command(
     _show_predictions(settings, truth)
     _plan_with_replacement(settings)
     out_dir.mkdir(parents=True, exist_ok=True)
+    _tower(settings, out_dir)
     _figures(settings, truth, out_dir)
-    out.print(f"[bold]7.[/] done in {time.perf_counter() - started:.0f} s. Go on with:")
+    out.print(f"[bold]8.[/] done in {time.perf_counter() - started:.0f} s. Go on with:")
     out.print("   roar db psql                      # SQL: SELECT * FROM roar.affordance WHERE object = 'banana';")
     out.print('   psql "$(roar db url)"             # the same with your own psql')
     out.print("   roar worker                       # keep predictions fresh as you insert")
     out.print("   roar apikey create --name me      # then: roar api  (REST on http://127.0.0.1:8000/docs)")
     out.print("   roar plan salad --scene banana,hand,table,board,knife,jar,sand,bowl,spoon")
+    out.print(f"   roar plan tower --objects {','.join(TOWER)} --execute")
 
 
 def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
@@ -220,6 +226,25 @@ def _plan_with_replacement(settings) -> None:
     show_report(report)
 
 
+def _tower(settings, out_dir: Path) -> None:
+    """The lowest tower of TOWER on ROAR's knowledge, built in the simulator by the monitor, every step written back."""
+    from roar.cli.tower import LearningLoop, Narrator, show_summary, tower_figure
+    from roar.planning.adapters.database import DatabaseEffects, DatabaseFreshness, DatabaseWriteBack
+    from roar.planning.tower_monitor import build_tower, knowledge_planner
+    from roar.planning.towers import tower_domain
+    from roar.towers import SimTowerWorld
+
+    out.print(f"[bold]6.[/] the lowest tower of {', '.join(TOWER)} on ROAR's stack effects, built in the simulator")
+    world = SimTowerWorld(seed=0)
+    with dbconnect.connect(settings, "client") as conn:
+        write_back = DatabaseWriteBack(conn)
+        planner = knowledge_planner(tower_domain(), DatabaseEffects(conn), TOWER_THRESHOLD)
+        with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
+            run = build_tower(TOWER, planner, world, write_back, freshness, 60.0, observer=Narrator())
+    show_summary(run, str(write_back.execution))
+    tower_figure(run, world.picture() if run.steps else None, out_dir / "tower.png")
+
+
 def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None:
     import matplotlib
 
@@ -274,6 +299,6 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
     exploration.plot(curves, out_dir / "learning_curve.png", f"stack effects: {verdict}", len(truth))
     render.render("stack", [objects.BY_NAME["ball-large"], objects.BY_NAME["cup-large"]],
                   out_dir / "simulator.png")  # fmt: skip
-    out.print(f"[bold]6.[/] figures in {out_dir}/: relation_matrix.png, learning_curve.png, simulator.png")
+    out.print(f"[bold]7.[/] figures in {out_dir}/: relation_matrix.png, learning_curve.png, simulator.png, tower.png")
     out.print(f"   learning_curve.png, active learning against random choice of the next pairs: {verdict} "
               f"(mean accuracy {np.mean(active.accuracy):.2f} vs {np.mean(chance.accuracy):.2f})")  # fmt: skip

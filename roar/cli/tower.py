@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import numpy as np
 import psycopg
 
 from roar.cli.common import err, fail, out
@@ -154,3 +155,45 @@ class LearningLoop:
             self.thread.join(timeout=60)
             if self.thread.is_alive():
                 err.print("the learning loop is still finishing a refit; leaving it to the process's exit")
+
+
+COLOURS = {"on the table": "#d9d9d9", "piled-up": "#4e79a7", "inserted-in": "#59a14f", "covered": "#f28e2b",
+           "tumbled-over": "#e15759"}  # fmt: skip
+
+
+def tower_figure(run: TowerRun, picture: np.ndarray | None, out: Path) -> None:
+    """Expected against observed effect per executed step, beside a picture of the tower as built."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = max(len(run.steps), 1)
+    figure, (grid, photo) = plt.subplots(1, 2, figsize=(11, 1.2 + 0.55 * rows), width_ratios=(1.5, 1))
+    for y, step in enumerate(run.steps):
+        fact = step.planned.fact
+        cells = [(step.expected or "nothing expected", f"{fact.provenance}, p = {fact.confidence:.2f}" if fact else ""),
+                 (step.outcome, f"with {step.onto}" if step.onto else "")]  # fmt: skip
+        for x, (effect, note) in enumerate(cells):
+            grid.add_patch(plt.Rectangle((x, y), 0.96, 0.9, color=COLOURS.get(effect, "#ffffff")))
+            grid.text(x + 0.48, y + 0.45, f"{effect}\n{note}".strip(), ha="center", va="center", fontsize=7)
+        mark = "  ✗ deviation" if step.deviated else ""
+        grid.text(-0.05, y + 0.45, f"{step.number}. {step.planned.step}{mark}", ha="right", va="center", fontsize=7)
+    grid.set_xlim(-1.6, 2)
+    grid.set_ylim(rows, -0.2)
+    grid.set_xticks([0.48, 1.48], ["expected (the plan)", "observed (the simulator)"])
+    grid.xaxis.tick_top()
+    grid.set_yticks([])
+    for side in grid.spines.values():
+        side.set_visible(False)
+    planned = run.plans[0].levels if run.plans else 0
+    grid.set_title(f"planned {planned} level(s); built {run.stack.levels} level(s), {100 * run.height:.1f} cm; "
+                   f"{run.replans} re-plan(s)", fontsize=9, pad=22)  # fmt: skip
+    photo.axis("off")
+    if picture is not None:
+        photo.imshow(picture)
+        photo.set_title(", ".join(run.stack.objects), fontsize=8)
+    figure.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=100)
+    plt.close(figure)

@@ -27,7 +27,9 @@ def test_demo_runs_and_shows_the_banana_replacing_the_cucumber(db, env_for, tmp_
     assert "executed 5 steps: every precondition held, goal reached" in text
     assert "roar db psql" in text and "roar api" in text
     assert "stir(bowl,spoon)" in text  # Figure 3.7's last step, also after learning
-    for figure in ("relation_matrix.png", "learning_curve.png", "simulator.png"):
+    assert "the lowest tower of cup-large, bowl-medium, box-small, plate-small on ROAR's stack effects" in text
+    assert "step 4:" in text and "tower: 4 of 4 objects" in text and "written back" in text
+    for figure in ("relation_matrix.png", "learning_curve.png", "simulator.png", "tower.png"):
         assert (tmp_path / figure).stat().st_size > 10_000, figure
     again = runner.invoke(app, ["demo", "--out", str(tmp_path), "--workers", "1"])  # re-running is fine
     assert again.exit_code == 0, again.output
