@@ -60,7 +60,14 @@ class Settings(BaseSettings):
     prediction_cap: int = Field(
         default=1_000_000, description="Most absent cells predicted per relation table before top-k per entity."
     )
-    prediction_top_k: int = Field(default=50, description="Cells kept per row entity beyond prediction_cap.")
+    prediction_top_k: int = Field(
+        default=50, description="Cells kept per row entity beyond prediction_cap (tables not served from factors)."
+    )
+    prediction_hot_cells: int = Field(
+        default=50_000,
+        description="Beyond prediction_cap, roar.action_object materialises the cells of its most observed objects "
+        "up to this many; every other cell is answered from the stored factorisation.",
+    )
     suggestion_count: int = Field(default=50, description="Active-learning suggestions stored per run.")
     worker_fit_delay: float = Field(
         default=0.0, description="Testing knob: seconds to sleep between fitting and writing a refit."

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import functools
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import psycopg
@@ -67,3 +70,24 @@ def upgrade(url: str, revision: str = "head") -> None:
 
 def is_current(url: str) -> bool:
     return current_revision(url) == head_revision()
+
+
+@contextmanager
+def fresh_database() -> Iterator[str]:
+    """A throw-away embedded server with a freshly migrated database: the owner URL, for the generators.
+
+    Never the user's own database: it may have been migrated by other code
+    (another checkout shares the default data directory), and what is
+    generated must be what the migrations build, from nothing.
+    """
+    from roar.db import embedded
+    from roar.settings import Settings
+
+    with tempfile.TemporaryDirectory(prefix="roar-generate-") as tmp:
+        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
+        url = embedded.start(settings)
+        try:
+            upgrade(url)
+            yield url
+        finally:
+            embedded.stop(settings)

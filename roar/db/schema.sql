@@ -745,6 +745,27 @@ ALTER FUNCTION roar.observation_sources() OWNER TO roar_owner;
 COMMENT ON FUNCTION roar.observation_sources() IS 'The sources of observations: anything but the learner''s.';
 
 --
+-- Name: predict_affordance(text, text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.predict_affordance(object text, action text, role text DEFAULT NULL::text) RETURNS TABLE(relation boolean, confidence real, model_run bigint)
+    LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $_$
+    SELECT s.relation, s.confidence, s.model_run FROM roar.affordance_served s
+    WHERE s.object = roar.clean_name($1) AND s.action = roar.clean_name($2)
+      AND s.role IS NOT DISTINCT FROM roar.clean_name($3)
+$_$;
+
+ALTER FUNCTION roar.predict_affordance(object text, action text, role text) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION predict_affordance(object text, action text, role text); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.predict_affordance(object text, action text, role text) IS 'The served factorisation''s answer for one cell (no row when it knows neither the object nor the column).';
+
+--
 -- Name: problem_message(text, text[], text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -1288,10 +1309,160 @@ ALTER TABLE roar.action_object OWNER TO roar_owner;
 COMMENT ON TABLE roar.action_object IS 'Which object affords which action in which role: (cut, with, knife, true, 0.95). relation NULL = to be predicted. One row per (cell, source).';
 
 --
--- Name: affordance; Type: VIEW; Schema: roar; Owner: roar_owner
+-- Name: affordance_column_factor; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
-CREATE VIEW roar.affordance AS
+CREATE TABLE roar.affordance_column_factor (
+    action text NOT NULL,
+    role text,
+    factor double precision[] NOT NULL,
+    bias double precision NOT NULL
+);
+
+ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
+
+--
+-- Name: TABLE affordance_column_factor; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.affordance_column_factor IS 'Per (action, role): w (the factor) and b (its bias) of the served affordance model.';
+
+--
+-- Name: affordance_model; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.affordance_model (
+    served boolean DEFAULT true NOT NULL,
+    model_run bigint NOT NULL,
+    score_offset double precision NOT NULL,
+    temperature double precision NOT NULL,
+    knots_x double precision[],
+    knots_y double precision[],
+    rank integer NOT NULL,
+    generation text NOT NULL,
+    updates integer NOT NULL,
+    fitted_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT affordance_model_knots_pair CHECK ((((knots_x IS NULL) = (knots_y IS NULL)) AND COALESCE((cardinality(knots_x) = cardinality(knots_y)), true))),
+    CONSTRAINT affordance_model_rank_check CHECK ((rank > 0)),
+    CONSTRAINT affordance_model_served_check CHECK (served),
+    CONSTRAINT affordance_model_temperature_check CHECK ((temperature > (0)::double precision))
+);
+
+ALTER TABLE roar.affordance_model OWNER TO roar_owner;
+
+--
+-- Name: TABLE affordance_model; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.affordance_model IS 'The factorisation that answers affordance cells without a row (at most one row): score offset, temperature and isotonic calibration knots; generation and updates say which fit the factor rows are of (a partial refit rewrites only the rows it changed). Written by the learner with each refit.';
+
+--
+-- Name: affordance_object_factor; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.affordance_object_factor (
+    object text NOT NULL,
+    factor double precision[] NOT NULL,
+    bias double precision NOT NULL
+);
+
+ALTER TABLE roar.affordance_object_factor OWNER TO roar_owner;
+
+--
+-- Name: TABLE affordance_object_factor; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.affordance_object_factor IS 'Per object: u (the factor) and a (its bias) of the served affordance model.';
+
+--
+-- Name: affordance_served; Type: VIEW; Schema: roar; Owner: roar_owner
+--
+
+CREATE VIEW roar.affordance_served AS
+ WITH scored AS (
+         SELECT c.action,
+            c.role,
+            o.object,
+            m.model_run,
+            m.fitted_at,
+            m.knots_x,
+            m.knots_y,
+            ((((m.score_offset + o.bias) + c.bias) + (- ((o.factor)::public.vector OPERATOR(public.<#>) (c.factor)::public.vector))) / m.temperature) AS score
+           FROM ((roar.affordance_model m
+             CROSS JOIN roar.affordance_object_factor o)
+             CROSS JOIN roar.affordance_column_factor c)
+        ), topped AS (
+         SELECT s.action,
+            s.role,
+            s.object,
+            s.model_run,
+            s.fitted_at,
+            s.knots_x,
+            s.knots_y,
+            s.score,
+            ((1)::double precision / ((1)::double precision + exp((- LEAST(abs(s.score), (700)::double precision))))) AS top
+           FROM scored s
+        ), mapped AS (
+         SELECT t.action,
+            t.role,
+            t.object,
+            t.model_run,
+            t.fitted_at,
+            t.knots_x,
+            t.knots_y,
+            t.score,
+            t.top,
+            width_bucket(t.top, t.knots_x) AS bucket
+           FROM topped t
+        ), calibrated AS (
+         SELECT m.action,
+            m.role,
+            m.object,
+            m.model_run,
+            m.fitted_at,
+            m.knots_x,
+            m.knots_y,
+            m.score,
+            m.top,
+            m.bucket,
+                CASE
+                    WHEN (m.knots_x IS NULL) THEN m.top
+                    ELSE GREATEST(((0.5 + 0.000000001))::double precision,
+                    CASE
+                        WHEN (m.bucket = 0) THEN m.knots_y[1]
+                        WHEN (m.bucket >= cardinality(m.knots_x)) THEN m.knots_y[cardinality(m.knots_y)]
+                        ELSE (m.knots_y[m.bucket] + COALESCE((((m.top - m.knots_x[m.bucket]) * (m.knots_y[(m.bucket + 1)] - m.knots_y[m.bucket])) / NULLIF((m.knots_x[(m.bucket + 1)] - m.knots_x[m.bucket]), (0)::double precision)), (0)::double precision))
+                    END)
+                END AS confidence
+           FROM mapped m
+        )
+ SELECT action,
+    role,
+    object,
+    (score > (0)::double precision) AS relation,
+    (confidence)::real AS confidence,
+    (
+        CASE
+            WHEN (score > (0)::double precision) THEN confidence
+            ELSE ((1)::double precision - confidence)
+        END)::real AS p_true,
+    model_run,
+    fitted_at
+   FROM calibrated;
+
+ALTER VIEW roar.affordance_served OWNER TO roar_owner;
+
+--
+-- Name: VIEW affordance_served; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON VIEW roar.affordance_served IS 'What the served factorisation (roar.affordance_model) answers for every known object × (action, role), with or without a row: relation, calibrated confidence, p_true, model_run.';
+
+--
+-- Name: affordance_stored; Type: VIEW; Schema: roar; Owner: roar_owner
+--
+
+CREATE VIEW roar.affordance_stored AS
  WITH cell AS (
          SELECT action_object.action,
             action_object.role,
@@ -1353,13 +1524,55 @@ CREATE VIEW roar.affordance AS
     updated_at
    FROM cell;
 
+ALTER VIEW roar.affordance_stored OWNER TO roar_owner;
+
+--
+-- Name: VIEW affordance_stored; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON VIEW roar.affordance_stored IS 'The cells of roar.action_object that have rows: observations first, else the materialised prediction.';
+
+--
+-- Name: affordance; Type: VIEW; Schema: roar; Owner: roar_owner
+--
+
+CREATE VIEW roar.affordance AS
+ SELECT affordance_stored.action,
+    affordance_stored.role,
+    affordance_stored.object,
+    affordance_stored.relation,
+    affordance_stored.confidence,
+    affordance_stored.p_true,
+    affordance_stored.provenance,
+    affordance_stored.source,
+    affordance_stored.model_run,
+    affordance_stored.n_observations,
+    affordance_stored.updated_at
+   FROM roar.affordance_stored
+UNION ALL
+ SELECT s.action,
+    s.role,
+    s.object,
+    s.relation,
+    s.confidence,
+    s.p_true,
+    'predicted'::text AS provenance,
+    'predicted'::text AS source,
+    s.model_run,
+    (0)::bigint AS n_observations,
+    s.fitted_at AS updated_at
+   FROM roar.affordance_served s
+  WHERE (NOT (EXISTS ( SELECT 1
+           FROM roar.action_object a
+          WHERE ((a.object = s.object) AND (a.action = s.action) AND (NOT (a.role IS DISTINCT FROM s.role))))));
+
 ALTER VIEW roar.affordance OWNER TO roar_owner;
 
 --
 -- Name: VIEW affordance; Type: COMMENT; Schema: roar; Owner: roar_owner
 --
 
-COMMENT ON VIEW roar.affordance IS 'Consolidated answer per (action, role, object): observations first, else the prediction.';
+COMMENT ON VIEW roar.affordance IS 'Consolidated answer per (action, role, object): observations first, else the prediction -- a materialised row, or the served factorisation''s answer for a cell without one.';
 
 --
 -- Name: object_action; Type: VIEW; Schema: public; Owner: roar_owner
@@ -1821,6 +2034,27 @@ ALTER TABLE ONLY roar.action
     ADD CONSTRAINT action_pkey PRIMARY KEY (name);
 
 --
+-- Name: affordance_column_factor affordance_column_factor_one_per_cell; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.affordance_column_factor
+    ADD CONSTRAINT affordance_column_factor_one_per_cell UNIQUE NULLS NOT DISTINCT (action, role);
+
+--
+-- Name: affordance_model affordance_model_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.affordance_model
+    ADD CONSTRAINT affordance_model_pkey PRIMARY KEY (served);
+
+--
+-- Name: affordance_object_factor affordance_object_factor_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.affordance_object_factor
+    ADD CONSTRAINT affordance_object_factor_pkey PRIMARY KEY (object);
+
+--
 -- Name: api_key api_key_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2164,6 +2398,13 @@ ALTER TABLE ONLY roar.action_object
     ADD CONSTRAINT action_object_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name) ON UPDATE CASCADE;
 
 --
+-- Name: affordance_model affordance_model_model_run_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.affordance_model
+    ADD CONSTRAINT affordance_model_model_run_fkey FOREIGN KEY (model_run) REFERENCES roar.model_run(id);
+
+--
 -- Name: cell_prediction cell_prediction_model_run_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2333,6 +2574,13 @@ GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text
 GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]) TO roar_learner;
 
 --
+-- Name: FUNCTION predict_affordance(object text, action text, role text); Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT ALL ON FUNCTION roar.predict_affordance(object text, action text, role text) TO roar_client;
+GRANT ALL ON FUNCTION roar.predict_affordance(object text, action text, role text) TO roar_learner;
+
+--
 -- Name: FUNCTION read_watched(target regclass); Type: ACL; Schema: roar; Owner: roar_filler
 --
 
@@ -2358,6 +2606,41 @@ GRANT ALL ON FUNCTION roar.watch(target regclass, key_columns text[], value_colu
 GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.action_object TO roar_client;
 GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.action_object TO roar_learner;
 GRANT SELECT,INSERT,UPDATE ON TABLE roar.action_object TO roar_bulk_writer;
+
+--
+-- Name: TABLE affordance_column_factor; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.affordance_column_factor TO roar_client;
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.affordance_column_factor TO roar_learner;
+
+--
+-- Name: TABLE affordance_model; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.affordance_model TO roar_client;
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.affordance_model TO roar_learner;
+
+--
+-- Name: TABLE affordance_object_factor; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.affordance_object_factor TO roar_client;
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.affordance_object_factor TO roar_learner;
+
+--
+-- Name: TABLE affordance_served; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.affordance_served TO roar_client;
+GRANT SELECT ON TABLE roar.affordance_served TO roar_learner;
+
+--
+-- Name: TABLE affordance_stored; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.affordance_stored TO roar_client;
+GRANT SELECT ON TABLE roar.affordance_stored TO roar_learner;
 
 --
 -- Name: TABLE affordance; Type: ACL; Schema: roar; Owner: roar_owner

@@ -49,9 +49,9 @@ FEATURES = (
     "WHERE value IS NOT NULL AND source <> 'predicted' GROUP BY 1, 2"
 )
 
-ACTION_OBJECT = {
-    "observed": "SELECT object, action, role, relation FROM roar.affordance WHERE provenance = 'observed'",
-    "requested": "SELECT DISTINCT object, action, role FROM roar.affordance WHERE provenance <> 'observed'",
+ACTION_OBJECT = {  # the stored cells only: roar.affordance also answers every cell from the served factorisation
+    "observed": "SELECT object, action, role, relation FROM roar.affordance_stored WHERE provenance = 'observed'",
+    "requested": "SELECT DISTINCT object, action, role FROM roar.affordance_stored WHERE provenance <> 'observed'",
     "features": FEATURES,
 }
 

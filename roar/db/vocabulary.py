@@ -44,13 +44,9 @@ def _tuple(names: list[str]) -> str:
 
 
 def main() -> None:
-    from roar.db.connect import owner_url
-    from roar.db.migrate import upgrade
-    from roar.settings import Settings
+    from roar.db.migrate import fresh_database
 
-    url = owner_url(Settings())
-    upgrade(url)
-    with psycopg.connect(url) as conn:
+    with fresh_database() as url, psycopg.connect(url) as conn:
         TARGET.write_text(render(conn))
     print(f"wrote {TARGET}")
 

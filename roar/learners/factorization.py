@@ -35,7 +35,11 @@ only caps the cost, O(d²) per observation and O(d³) per entity.
 
 from __future__ import annotations
 
+import logging
+import time
+import uuid
 from collections.abc import Hashable, Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,6 +53,27 @@ from roar.learners.kernels import nystroem_features
 from roar.learners.pairs import FeatureMap, Space, check_features, check_labels, check_pairs, entity_spaces
 
 MIN_HELD_OUT = 20  # fewer observed cells: no split, fixed ridge, T = 1 (too little to estimate either)
+PROGRESS_AFTER = 10.0  # seconds: a fit running longer logs every sweep (a 10⁶-cell fit takes minutes)
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BinaryScores:
+    """A two-category model as one score per cell: s_1 − s_0 = offset + a_i + b_j + u_i · w_j.
+
+    The softmax of two scores is σ(s_1 − s_0), so these arrays (and the
+    temperature) are the whole prediction: what a database can store per
+    entity and evaluate for any cell with one dot product.
+    """
+
+    rows: list[Hashable]
+    row_factors: np.ndarray  # u, (n_rows, d)
+    row_bias: np.ndarray  # a, (n_rows,)
+    cols: list[Hashable]
+    col_factors: np.ndarray  # w, (n_cols, d)
+    col_bias: np.ndarray  # b, (n_cols,)
+    offset: float
+    temperature: float
 
 
 class RelationalFactorization(ClassifierMixin, BaseEstimator):
@@ -186,6 +211,8 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         self.row_factors_, self.row_bias_, self.col_factors_, self.col_bias_ = self._params
         self.n_sweeps_ = len(self.objective_path_)
         self._train_cells = set(zip(r.tolist(), c.tolist(), strict=True))
+        self._train_labels = (r, c, z)
+        self.generation_, self.updates_ = uuid.uuid4().hex, 0
         self.n_features_in_ = 2
         return self
 
@@ -270,11 +297,15 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         all_rows, all_cols = np.arange(n_rows), np.arange(n_cols)
         prior = _Prior(self._phi_rows, self._phi_cols, rho, U.shape, V.shape)
         path: list[float] = []
-        for _ in range(int(self.max_sweeps)):
+        started = time.perf_counter()
+        for sweep in range(int(self.max_sweeps)):
             als.col_step(ptr_c, r_by_col, t_by_col, U, A, V, B, prior.V, prior.B, lam, lam, all_cols)
             als.row_step(ptr_r, c_by_row, t_by_row, V, B, U, A, prior.U, prior.A, lam, lam, all_rows)
             penalty = prior.update(U, A, V, B)
             path.append(als.objective(r, c, targets, U, A, V, B, prior.means(), lam, lam) + lam * penalty)
+            if time.perf_counter() - started > PROGRESS_AFTER:
+                log.info("factorisation of %d cells, λ = %g: sweep %d/%d, objective %.6g, %.0f s",
+                         len(r), lam, sweep + 1, self.max_sweeps, path[-1], time.perf_counter() - started)  # fmt: skip
             if len(path) > 1 and path[-2] - path[-1] <= self.tol * path[-2]:
                 break
         return (U, A, V, B), path
@@ -300,6 +331,94 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
     def confidence(self, X: Any) -> np.ndarray:
         """The probability that the predicted category is right (the calibrated maximum)."""
         return self.predict_proba(X).max(axis=1)
+
+    def binary_scores(self) -> BinaryScores:
+        """The model as :class:`BinaryScores` (two categories only: classes_[1] against classes_[0])."""
+        check_is_fitted(self, "classes_")
+        if len(self.classes_) != 2:
+            raise ValueError(f"binary_scores needs two categories, the model has {len(self.classes_)}")
+        U, A, V, B = self._params
+        return BinaryScores(
+            rows=list(self.row_space_.names),
+            row_factors=U,
+            row_bias=A[:, 1] - A[:, 0],
+            cols=list(self.col_space_.names),
+            col_factors=V[:, 1, :] - V[:, 0, :],
+            col_bias=B[:, 1] - B[:, 0],
+            offset=float(self.class_prior_[1] - self.class_prior_[0]),
+            temperature=float(self.temperature_),
+        )
+
+    def refit_touched(self, X: Any, y: Any, sweeps: int = 3) -> RelationalFactorization:
+        """Refit after the observed cells changed, solving again only the rows and columns they touch.
+
+        ``X``, ``y`` are *all* observed cells now. A row (column) is touched
+        when one of its cells was added, changed its category or was removed,
+        or when it is new; only those blocks are re-solved, ``sweeps`` times,
+        from the current factors, so the cost follows the change, not the
+        table (each re-solved row still sees all of its cells). The category
+        frequencies π, λ, ρ and the temperature stay those of the last full
+        fit, and untouched entities keep their factors exactly: an
+        approximation of a full refit that the next selection (a quarter more
+        cells) replaces. A model with side features, or whose categories
+        changed, is refitted fully (warm) instead. Sets ``touched_`` to the
+        (row names, column names) re-solved and ``removed_`` to the entities
+        that no longer have a cell; ``generation_`` (new with every full fit)
+        and ``updates_`` (counted since) tell a copy of the factors whether
+        applying ``touched_`` brings it up to date.
+        """
+        check_is_fitted(self, "classes_")
+        pairs = check_pairs(X)
+        classes, z, _ = check_labels(y, len(pairs))
+        if self._phi_rows is not None or self._phi_cols is not None or not np.array_equal(classes, self.classes_):
+            self.set_params(ridge=self.ridge_, feature_ridge=self.feature_ridge_, warm_start=True)
+            self.fit(X, y)
+            self.touched_ = (list(self.row_space_.names), list(self.col_space_.names))
+            self.removed_: tuple[list[Hashable], list[Hashable]] = ([], [])
+            return self
+        old_rows, old_cols, (oU, oA, oV, oB) = self.row_space_, self.col_space_, self._params
+        old_labels = self._train_labels
+        same, rows, cols, _, _ = entity_spaces(pairs, {}, {}, self.same_entities_)
+        r, c = rows.lookup(pairs[:, 0]), cols.lookup(pairs[:, 1])
+        U, A = _moved((oU, oA), old_rows, rows)
+        V, B = _moved((oV, oB), old_cols, cols)
+        # cells as one int64 key in the new index; the old ones mapped there (cells of dropped entities: gone)
+        keys = r * len(cols.names) + c
+        old_r = rows.lookup(old_rows.names)[old_labels[0]]
+        old_c = cols.lookup(old_cols.names)[old_labels[1]]
+        kept = (old_r >= 0) & (old_c >= 0)
+        old_keys, old_z = old_r[kept] * len(cols.names) + old_c[kept], old_labels[2][kept]
+        order = np.argsort(old_keys)
+        where = np.searchsorted(old_keys[order], keys)
+        found = where < len(old_keys)
+        found[found] = old_keys[order][where[found]] == keys[found]
+        same_label = np.zeros(len(keys), dtype=bool)
+        same_label[found] = old_z[order][where[found]] == z[found]
+        gone = ~np.isin(old_keys, keys)
+        # a survivor whose partner in a cell was dropped lost that cell too
+        orphaned_r, orphaned_c = old_r[~kept & (old_r >= 0)], old_c[~kept & (old_c >= 0)]
+        touched_r = np.unique(np.concatenate([r[~same_label], old_r[kept][gone], orphaned_r, _new(old_rows, rows)]))
+        touched_c = np.unique(np.concatenate([c[~same_label], old_c[kept][gone], orphaned_c, _new(old_cols, cols)]))
+        targets = np.eye(len(self.classes_))[z] - self.class_prior_
+        self.row_space_, self.col_space_, self.same_entities_ = rows, cols, same
+        self._phi_rows = self._phi_cols = None
+        prior = _Prior(None, None, self.feature_ridge_, U.shape, V.shape)
+        order_r, ptr_r = als.csr_order(r, len(rows.names))
+        order_c, ptr_c = als.csr_order(c, len(cols.names))
+        lam = self.ridge_
+        for _ in range(int(sweeps)):
+            als.col_step(ptr_c, r[order_c], np.ascontiguousarray(targets[order_c]), U, A, V, B, prior.V, prior.B,
+                         lam, lam, touched_c.astype(np.int64))  # fmt: skip
+            als.row_step(ptr_r, c[order_r], np.ascontiguousarray(targets[order_r]), V, B, U, A, prior.U, prior.A,
+                         lam, lam, touched_r.astype(np.int64))  # fmt: skip
+        self._params = (U, A, V, B)
+        self.row_factors_, self.row_bias_, self.col_factors_, self.col_bias_ = self._params
+        self._train_cells = set(zip(r.tolist(), c.tolist(), strict=True))
+        self._train_labels = (r, c, z)
+        self.updates_ += 1
+        self.touched_ = ([rows.names[i] for i in touched_r], [cols.names[j] for j in touched_c])
+        self.removed_ = (_dropped(old_rows, rows), _dropped(old_cols, cols))
+        return self
 
     # ------------------------------------------------------------------ active learning
     def untried_pairs(self) -> list[tuple[Hashable, Hashable]]:
@@ -329,6 +448,25 @@ def untried(rows: Space, cols: Space, tried: set[tuple[int, int]], same: bool) -
         for j, b in enumerate(cols.names)
         if (i, j) not in tried and not (same and i == j)
     ]
+
+
+def _moved(params: tuple[np.ndarray, np.ndarray], old: Space, new: Space) -> tuple[np.ndarray, np.ndarray]:
+    """Factors and biases re-indexed to ``new``; a new entity starts at zero (the prior)."""
+    factors, bias = params
+    to = new.lookup(old.names)
+    moved_f = np.zeros((len(new.names), *factors.shape[1:]))
+    moved_b = np.zeros((len(new.names), bias.shape[1]))
+    moved_f[to[to >= 0]], moved_b[to[to >= 0]] = factors[to >= 0], bias[to >= 0]
+    return moved_f, moved_b
+
+
+def _new(old: Space, new: Space) -> np.ndarray:
+    """Indices in ``new`` of the entities ``old`` did not have."""
+    return np.array([i for i, name in enumerate(new.names) if name not in old.index], dtype=np.int64)
+
+
+def _dropped(old: Space, new: Space) -> list[Hashable]:
+    return [name for name in old.names if name not in new.index]
 
 
 def _feature_map(space: Space, side: dict, seed: int | None) -> np.ndarray | None:
@@ -391,4 +529,4 @@ def _ridge_solver(phi: np.ndarray, rho: float):
     return solve
 
 
-__all__ = ["RelationalFactorization"]
+__all__ = ["BinaryScores", "RelationalFactorization"]

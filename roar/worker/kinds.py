@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Protocol
 
 import psycopg
 
-from roar.db import predictions, snapshots
+from roar.db import factors, predictions, snapshots
 from roar.db.snapshots import Snapshot, WatchedTable
 from roar.worker import refit
 
@@ -63,12 +63,24 @@ class RelationKind:
 
 
 class ActionObject(RelationKind):
-    """``roar.action_object``: objects × (action, role), with numeric object features as side information."""
+    """``roar.action_object``: objects × (action, role), with numeric object features as side information.
+
+    Above the prediction cap its factorisation is stored too (roar/db/factors.py), and answers every cell
+    that has no row.
+    """
 
     name = "action_object"
     snapshot_queries = snapshots.ACTION_OBJECT
     target = predictions.ACTION_OBJECT
     refit_table = staticmethod(refit.refit_action_object)
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        written = super().write(conn, run, fitted)
+        if fitted.result.served is None:
+            factors.clear(conn)
+        else:
+            fitted.result.metrics["served"]["factor_rows_written"] = factors.write(conn, run, fitted.result.served)
+        return written
 
 
 class Interaction(RelationKind):

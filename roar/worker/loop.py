@@ -95,7 +95,9 @@ class Worker:
         self.conn: psycopg.Connection | None = None
         self.models: dict[str, Any] = {}
         self.refits = 0
-        self.limits = refit.Limits(settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count)
+        self.limits = refit.Limits(
+            settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count, settings.prediction_hot_cells
+        )
         self.kinds = kinds.registry()
         self.resting: dict[str, float] = {}  # table → monotonic time until which it is not claimed
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from roar.db.factors import AffordanceFactors
 from roar.learners import KGHA, JointSVM, KnowledgePropagation
 from roar.learners.active import select as select_batch
 from roar.learners.calibration import expected_calibration_error
@@ -46,6 +47,7 @@ class RefitResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     predictions: list[tuple] = field(default_factory=list)
     suggestions: list[tuple[dict, Any, float]] = field(default_factory=list)
+    served: AffordanceFactors | None = None  # answers the cells not materialised (roar.action_object only)
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,10 @@ class Limits:
     cap: int = 1_000_000
     top_k: int = 50
     suggestions: int = 50
+    hot_cells: int = 50_000  # above the cap: the cells of the most observed row entities that are materialised
+
+
+SUGGESTION_POOL = 20_000  # above the cap: untried cells drawn at random to choose the suggestions from
 
 
 # ------------------------------------------------------------------ relation matrices
@@ -62,6 +68,7 @@ class MatrixFit:
     suggestions: list[tuple[Hashable, Hashable, Any, float]]
     metrics: dict[str, Any]
     model: selection.SelectedModel | None
+    served: selection.SelectedModel | None = None
 
     @property
     def learner(self) -> str:
@@ -75,11 +82,16 @@ def fit_relation_matrix(
     same_entities: bool,
     limits: Limits,
     previous: selection.SelectedModel | None = None,
+    servable: bool = False,
 ) -> MatrixFit:
     """Choose (or refit) the learner on observed cells; predict requested cells and the untried cross product.
 
     Confidence is the calibrated probability that the predicted category is
     right; an entity the model never saw gets the prior (never an error).
+    When the cross product exceeds ``limits.cap`` and the table can be
+    served from factors (``servable``), only the requested cells, the cells
+    of the most observed rows (``limits.hot_cells``) and the suggestions are
+    predicted here; the returned ``served`` model answers every other cell.
     """
     if not observed:
         return MatrixFit([], [], {"observed": 0}, None)
@@ -102,21 +114,35 @@ def fit_relation_matrix(
         return MatrixFit(predictions, [], {"observed": len(y), "classes": 1}, None)
     model, chosen = _chosen_model(X, y, (rows_f, cols_f), previous)
     fit_seconds = time.perf_counter() - started
-    cells = _cells_to_predict(observed, requested, same_entities, limits)
+    rows, cols = _entities(observed, requested, same_entities)
+    served = None
+    if servable and len(rows) * len(cols) > limits.cap and len(model.classes_) == 2:
+        served = model.serving(X, y, (rows_f, cols_f))
+        cells = _materialised_cells(observed, requested, rows, cols, same_entities, limits)
+        pool = [*cells, *_untried_sample(observed, cells, rows, cols, same_entities, SUGGESTION_POOL)]
+    else:
+        cells = _cells_to_predict(observed, requested, same_entities, limits)
+        pool = cells
     predictions = _predict_cells(model, cells)
-    if len(cells) > limits.cap:
+    if served is None and len(cells) > limits.cap:
         predictions = _top_k_per_row(predictions, limits.top_k, {(r, c) for r, c in requested})
+        pool = [(r, c) for r, c, _, _ in predictions]
     # every predicted cell is untried, the requested ones too: after the first refit every unobserved cell of
     # roar.action_object is a row (NULL or predicted), so excluding them would leave nothing to suggest
-    untried = [(r, c) for r, c, _, _ in predictions]
     suggestions = []
-    if untried and limits.suggestions > 0:
-        proba = model.predict_proba(np.array(untried, dtype=object))
-        picks = select_batch(proba, untried, min(limits.suggestions, len(untried)), X.tolist(), SELECTION_SEED)
+    if pool and limits.suggestions > 0:
+        proba = model.predict_proba(np.array(pool, dtype=object))
+        picks = select_batch(proba, pool, min(limits.suggestions, len(pool)), X.tolist(), SELECTION_SEED)
         labels = model.classes_[proba[picks].argmax(axis=1)]
-        suggestions = [(*untried[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)]
+        suggestions = [(*pool[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)]
+    if served is not None:  # the suggested cells are materialised too
+        have = {(r, c) for r, c, _, _ in predictions}
+        predictions += [s for s in suggestions if (s[0], s[1]) not in have]
     metrics = {"observed": len(y), "classes": len(model.classes_), **chosen, "fit_seconds": round(fit_seconds, 4)}
-    return MatrixFit(predictions, suggestions, metrics, model)
+    if served is not None:
+        metrics["served"] = {"learner": served.name, "materialised_cells": len(predictions),
+                             "cells": len(rows) * len(cols)}  # fmt: skip
+    return MatrixFit(predictions, suggestions, metrics, model, served)
 
 
 def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
@@ -147,12 +173,44 @@ def _chosen_model(X, y, features, previous: selection.SelectedModel | None):
     return model, record
 
 
-def _cells_to_predict(observed, requested, same_entities, limits) -> list[tuple[Hashable, Hashable]]:
-    seen = {(r, c) for r, c, _ in observed}
+def _entities(observed, requested, same_entities) -> tuple[list[Hashable], list[Hashable]]:
     rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested}, key=str)
     cols = sorted({c for _, c, _ in observed} | {c for _, c in requested}, key=str)
     if same_entities:
         rows = cols = sorted(set(rows) | set(cols), key=str)
+    return rows, cols
+
+
+def _materialised_cells(observed, requested, rows, cols, same_entities, limits) -> list[tuple[Hashable, Hashable]]:
+    """Above the cap: the requested cells, then every untried cell of the most observed rows (hot_cells of them).
+
+    ROAR does not log reads (a read on a standby cannot write), so the rows
+    robots observe most stand for the rows they ask about most.
+    """
+    seen = {(r, c) for r, c, _ in observed}
+    cells = list(dict.fromkeys((r, c) for r, c in requested if (r, c) not in seen))
+    counts = Counter(r for r, _, _ in observed)
+    hot_rows = [r for r, _ in counts.most_common(max(0, limits.hot_cells // max(1, len(cols))))]
+    wanted = set(cells)
+    for r in hot_rows:
+        cells += [
+            (r, c) for c in cols if (r, c) not in seen and (r, c) not in wanted and not (same_entities and r == c)
+        ]
+    return cells
+
+
+def _untried_sample(observed, taken, rows, cols, same_entities, n: int) -> list[tuple[Hashable, Hashable]]:
+    """Up to ``n`` untried cells drawn at random (seeded) outside ``taken``: where suggestions are looked for."""
+    rng = np.random.default_rng(SELECTION_SEED)
+    excluded = {(r, c) for r, c, _ in observed} | set(taken)
+    drawn = zip(rng.integers(0, len(rows), 2 * n).tolist(), rng.integers(0, len(cols), 2 * n).tolist(), strict=True)
+    sample = dict.fromkeys((rows[i], cols[j]) for i, j in drawn)
+    return [cell for cell in sample if cell not in excluded and not (same_entities and cell[0] == cell[1])][:n]
+
+
+def _cells_to_predict(observed, requested, same_entities, limits) -> list[tuple[Hashable, Hashable]]:
+    seen = {(r, c) for r, c, _ in observed}
+    rows, cols = _entities(observed, requested, same_entities)
     cells = [(r, c) for r, c in requested if (r, c) not in seen]
     wanted = set(cells)
     for r in rows:
@@ -213,15 +271,46 @@ def object_features(rows: list[tuple]) -> dict[str, np.ndarray]:
 def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits: Limits, previous=None):
     observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in snapshot_rows["observed"]]
     requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in snapshot_rows["requested"]]
-    fit = fit_relation_matrix(observed, requested, features, same_entities=False, limits=limits, previous=previous)
+    fit = fit_relation_matrix(observed, requested, features, False, limits, previous, servable=True)
     result = RefitResult(fit.learner, _params(fit.model), len(observed), fit.metrics)
+    if fit.served is not None:
+        result.served = _served(fit.served)
     for obj, col, value, confidence in fit.predictions:
-        action, role = str(col).split(SEP)
-        result.predictions.append((action, role or None, obj, value, confidence))
+        result.predictions.append((*_action_role(col), obj, value, confidence))
     for obj, col, value, confidence in fit.suggestions:
-        action, role = str(col).split(SEP)
-        result.suggestions.append(({"action": action, "role": role or None, "object": obj}, value, confidence))
+        action, role = _action_role(col)
+        result.suggestions.append(({"action": action, "role": role, "object": obj}, value, confidence))
     return result, fit.model
+
+
+def _served(model: selection.SelectedModel) -> AffordanceFactors:
+    """A factorisation of roar.action_object as the database stores it: per-cell terms, then the calibration."""
+    factorisation = model.estimator
+    scores = factorisation.binary_scores()
+    knots = model.calibration.knots
+    changed = getattr(factorisation, "touched_", None)
+    removed: tuple[list, list] = getattr(factorisation, "removed_", ([], []))
+    return AffordanceFactors(
+        objects=[str(o) for o in scores.rows],
+        object_factors=scores.row_factors,
+        object_bias=scores.row_bias,
+        columns=[_action_role(c) for c in scores.cols],
+        column_factors=scores.col_factors,
+        column_bias=scores.col_bias,
+        offset=scores.offset,
+        temperature=scores.temperature * model.calibration.temperature,
+        knots=None if knots is None else (knots[0].tolist(), knots[1].tolist()),
+        rank=int(factorisation.rank),
+        generation=factorisation.generation_,
+        updates=factorisation.updates_,
+        changed=None if changed is None else ([str(o) for o in changed[0]], [_action_role(c) for c in changed[1]]),
+        removed=([str(o) for o in removed[0]], [_action_role(c) for c in removed[1]]),
+    )
+
+
+def _action_role(column: Hashable) -> tuple[str, str | None]:
+    action, role = str(column).split(SEP)
+    return action, role or None
 
 
 def refit_interaction(snapshot_rows: dict[str, list[tuple]], features, limits: Limits, previous=None):

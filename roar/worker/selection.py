@@ -52,6 +52,9 @@ TINY_TABLE = 12  # fewer: no cross-validation at all, the smoothed marginals
 RESELECT_GROWTH = 1.25  # select again once the observed cells have grown by a quarter
 WARM_SWEEPS = 5  # ALS sweeps of a refit between selections: it starts next to the optimum, each sweep descends
 KP_LIMIT = 20_000  # more observed cells: Knowledge Propagation is not cross-validated (minutes per fold)
+LARGE_TABLE = 200_000  # more observed cells: one held-out split, the factorisation against the marginals only
+LARGE_HELD_OUT = 0.05  # the share of a large table's cells held out (10,000 at 200,000: plenty to compare two)
+SERVABLE = ("factorization", "factorization+features")  # what the database can evaluate per cell (a dot product)
 LOG_FLOOR = 1e-9
 _ONE_AT_A_TIME = threading.Lock()  # background selections of several tables queue up: two cores, not ten
 
@@ -125,10 +128,7 @@ Features = tuple[dict | None, dict | None]  # (row entity features, column entit
 
 
 def _fit(candidate: Candidate, X, y, features: Features) -> Any:
-    model = candidate.make()
-    if candidate.uses_features:
-        return model.fit(X, y, row_features=features[0], col_features=features[1])
-    return model.fit(X, y)
+    return _fit_again(candidate, candidate.make(), X, y, features)
 
 
 def metrics_of(proba: np.ndarray, z: np.ndarray) -> dict[str, Any]:
@@ -208,6 +208,8 @@ class SelectedModel:
     pending_reason: str = ""
     prior: MarginalFrequency | None = None  # answers cells of entities with neither observations nor features
     known: tuple[set, set] = (set(), set())  # row / column entities with observations or features
+    calibrations: dict[str, ConfidenceMap] = field(default_factory=dict)  # of the servable candidates
+    served: SelectedModel | None = None  # the factorisation fitted beside a chosen learner that is not one
 
     def support(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
         """Remember which entities the learner knows, and fit the prior for the others.
@@ -252,6 +254,32 @@ class SelectedModel:
             out[~supported] = np.exp(log_proba(self.prior, X[~supported], self.classes_))
         return out
 
+    def serving(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
+        """The factorisation that answers the cells the database does not materialise (a dot product per cell).
+
+        The chosen learner itself when it is a factorisation; else the pool's
+        factorisation member, or the best servable candidate fitted on all
+        cells, each with the calibration fitted on its own out-of-fold scores.
+        """
+        if self.name in SERVABLE:
+            return self
+        for candidate, member in self.members:
+            if candidate.name in SERVABLE and isinstance(member, RelationalFactorization):
+                return self._wrap(candidate, member, X, y, features)
+        if self.served is None:
+            candidates, _ = relation_candidates(len(y), bool(features[0]) or bool(features[1]))
+            servable = [c for c in candidates if c.name in SERVABLE]
+            ranked = sorted(servable, key=lambda c: self.report.get("candidates", {}).get(c.name, {}).get("log_loss",
+                            np.inf))  # fmt: skip
+            self.served = self._wrap(ranked[0], _fit(ranked[0], X, y, features), X, y, features)
+        return self.served
+
+    def _wrap(self, candidate: Candidate, model: Any, X, y, features: Features) -> SelectedModel:
+        calibration = self.calibrations.get(candidate.name, ConfidenceMap())
+        return SelectedModel(candidate.name, model, calibration, self.classes_, self.selected_at, candidate).support(
+            X, y, features
+        )
+
     def refit(self, X: np.ndarray, y: np.ndarray, features: Features) -> SelectedModel:
         """Refit the chosen learner (warm, its selected hyper-parameters fixed); the calibration is kept.
 
@@ -272,11 +300,16 @@ class SelectedModel:
             self.estimator.members = [m for _, m in self.members]
         else:
             self.estimator = _refit(self.candidate, self.estimator, X, y, features)
+        if self.served is not None and self.served.candidate is not None:
+            self.served.estimator = _refit(self.served.candidate, self.served.estimator, X, y, features)
+            self.served.support(X, y, features)
         return self.support(X, y, features)
 
 
 def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
     if isinstance(model, RelationalFactorization):
+        if not candidate.uses_features:
+            return model.refit_touched(X, y, sweeps=WARM_SWEEPS)  # the cost follows the change
         model.set_params(
             ridge=model.ridge_, feature_ridge=model.feature_ridge_, warm_start=True, max_sweeps=WARM_SWEEPS
         )
@@ -284,9 +317,7 @@ def _refit(candidate: Candidate, model: Any, X, y, features) -> Any:
         model.set_params(warm_start=True)
     else:
         model = candidate.make()
-    if candidate.uses_features:
-        return model.fit(X, y, row_features=features[0], col_features=features[1])
-    return model.fit(X, y)
+    return _fit_again(candidate, model, X, y, features)
 
 
 def needs_selection(previous: Any, n_cells: int, classes: np.ndarray) -> str | None:
@@ -333,6 +364,8 @@ def select(
         return SelectedModel("marginal", model, ConfidenceMap(), classes, n, candidate, report=report).support(
             X, y, features
         )
+    if n >= LARGE_TABLE and candidates is None:
+        return _select_large(X, y, z, classes, features, seed)
     k_folds = 3 if n < SMALL_TABLE else FOLDS
     folds = fold_ids(n, k_folds, seed)
     scores: dict[str, np.ndarray] = {}
@@ -385,9 +418,64 @@ def select(
         "refit_seconds": round(time.perf_counter() - started, 3),
     }
     selected.support(X, y, features)
+    selected.calibrations = {name: ConfidenceMap.fit(scores[name], z) for name in SERVABLE if name in scores}
     if chosen == "stacked":
         selected.report["stacked"] = {"members": list(pooled), "weights": [round(float(w), 4) for w in weights]}
     return selected
+
+
+def _select_large(X, y, z, classes, features: Features, seed: int) -> SelectedModel:
+    """Above LARGE_TABLE cells: the factorisation against the marginals on one held-out split, then all cells.
+
+    Five folds of every candidate would take an hour at 10⁶ cells; a
+    held-out share of tens of thousands of cells tells two candidates apart
+    just as surely. The held-out scores are split in two for the reported
+    figures (each half calibrated on the other), and the calibration of the
+    final model is fitted on all of them.
+    """
+    started = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    held = rng.random(len(z)) < LARGE_HELD_OUT
+    halves = rng.integers(0, 2, int(held.sum()))
+    has_features = bool(features[0]) or bool(features[1])
+    rf = Candidate("factorization+features" if has_features else "factorization",
+                   lambda: RelationalFactorization(calibrate=False, random_state=seed), has_features)  # fmt: skip
+    candidates = [Candidate("marginal", MarginalFrequency, False), rf]
+    scores, rows, fitted = {}, {}, {}
+    for candidate in candidates:
+        begun = time.perf_counter()
+        model = _fit(candidate, X[~held], y[~held], features)
+        scores[candidate.name] = log_proba(model, X[held], classes)
+        fitted[candidate.name] = model
+        rows[candidate.name] = {**metrics_of(cross_fitted(scores[candidate.name], z[held], halves), z[held]),
+                                "cv_seconds": round(time.perf_counter() - begun, 3)}  # fmt: skip
+    chosen = min(rows, key=lambda name: rows[name]["log_loss"])
+    model = fitted[chosen]
+    if isinstance(model, RelationalFactorization):  # all cells, from the held-out fit's factors and λ
+        model.set_params(ridge=model.ridge_, feature_ridge=model.feature_ridge_, warm_start=True)
+    winner = next(c for c in candidates if c.name == chosen)
+    model = _fit_again(winner, model, X, y, features)
+    calibration = ConfidenceMap.fit(scores[chosen], z[held])
+    selected = SelectedModel(chosen, model, calibration, classes, len(z), winner)
+    selected.calibrations = {name: ConfidenceMap.fit(scores[name], z[held]) for name in SERVABLE if name in scores}
+    selected.report = {
+        "chosen": chosen,
+        "reason": f"lowest held-out log loss ({rows[chosen]['log_loss']:.3f}); above {LARGE_TABLE} observed cells "
+                  "only the factorisation and the marginals, on one held-out split",
+        "candidates": rows,
+        "folds": {"scheme": f"one held-out split ({LARGE_HELD_OUT:.0%} of the cells)", "k": 1, "seed": seed,
+                  "cells": len(z)},
+        "calibration": calibration.as_dict(),
+        "reliability": reliability_bins(*_top_and_right(calibration(scores[chosen]), z[held])),
+        "refit_seconds": round(time.perf_counter() - started, 3),
+    }  # fmt: skip
+    return selected.support(X, y, features)
+
+
+def _fit_again(candidate: Candidate, model: Any, X, y, features: Features) -> Any:
+    if candidate.uses_features:
+        return model.fit(X, y, row_features=features[0], col_features=features[1])
+    return model.fit(X, y)
 
 
 def _pool_candidate(scores, report_rows, z, folds) -> list[str]:

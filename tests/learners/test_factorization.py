@@ -161,3 +161,66 @@ def test_estimator_contract_and_bad_input():
     with pytest.raises(ValueError, match="labels"):
         RelationalFactorization().fit(cells, labels[:-1])
     assert set(model.suggest(3)) <= set(model.untried_pairs())
+
+
+def binary_block(n_rows=300, n_cols=40, fraction=0.2, seed=0):
+    """A planted two-category matrix: rows and columns in 4 latent classes, the rule decides true/false."""
+    rng = np.random.default_rng(seed)
+    lr, lc, rule = rng.integers(0, 4, n_rows), rng.integers(0, 4, n_cols), rng.random((4, 4)) < 0.5
+    cells = [(f"r{i}", f"c{j}") for i in range(n_rows) for j in range(n_cols)]
+    truth = np.array([rule[lr[i], lc[j]] for i in range(n_rows) for j in range(n_cols)])
+    seen = rng.random(len(cells)) < fraction
+    return np.array(cells, dtype=object), truth, seen
+
+
+def test_binary_scores_are_the_models_own_probabilities():
+    X, y, seen = binary_block()
+    model = RelationalFactorization(ridge=1.0, random_state=0).fit(X[seen], y[seen])
+    s = model.binary_scores()
+    r, c = model.row_space_.lookup(X[:, 0]), model.col_space_.lookup(X[:, 1])
+    score = s.offset + s.row_bias[r] + s.col_bias[c] + np.einsum("nd,nd->n", s.row_factors[r], s.col_factors[c])
+    assert s.cols == list(model.col_space_.names) and len(s.rows) == len(model.row_space_.names)
+    np.testing.assert_allclose(1 / (1 + np.exp(-score / s.temperature)), model.predict_proba(X)[:, 1], atol=1e-12)
+    with pytest.raises(ValueError, match="two categories"):
+        three = RelationalFactorization(ridge=1.0).fit([("a", "x"), ("b", "x"), ("c", "y")], ["p", "q", "s"])
+        three.binary_scores()
+
+
+def test_refit_touched_solves_only_the_rows_and_columns_the_new_cells_touch():
+    X, y, seen = binary_block(seed=1)
+    model = RelationalFactorization(ridge=1.0, random_state=0).fit(X[seen], y[seen])
+    before_rows, before_cols = model.row_factors_.copy(), model.col_factors_.copy()
+    rng = np.random.default_rng(2)
+    new = rng.choice(np.flatnonzero(~seen), 30, replace=False)
+    grown = seen.copy()
+    grown[new] = True
+    model.refit_touched(X[grown], y[grown])
+    touched_rows, touched_cols = model.touched_
+    assert set(touched_rows) == set(X[new, 0]) and set(touched_cols) == set(X[new, 1])
+    index = model.row_space_.index
+    untouched = [index[name] for name in model.row_space_.names if name not in set(touched_rows)]
+    np.testing.assert_array_equal(model.row_factors_[untouched], before_rows[untouched])
+    assert not np.allclose(
+        model.row_factors_[[index[n] for n in touched_rows]], before_rows[[index[n] for n in touched_rows]]
+    )
+    cols = model.col_space_.index
+    still = [cols[name] for name in model.col_space_.names if name not in set(touched_cols)]
+    np.testing.assert_array_equal(model.col_factors_[still], before_cols[still])
+    # as good as refitting everything on the same cells
+    full = RelationalFactorization(ridge=1.0, random_state=0).fit(X[grown], y[grown])
+    held = ~grown
+    touched_accuracy = (model.predict(X[held]) == y[held]).mean()
+    assert touched_accuracy >= (full.predict(X[held]) == y[held]).mean() - 0.02
+
+
+def test_refit_touched_handles_new_and_removed_entities_and_no_change():
+    X, y, seen = binary_block(seed=3)
+    model = RelationalFactorization(ridge=1.0, random_state=0).fit(X[seen], y[seen])
+    model.refit_touched(X[seen], y[seen])
+    assert model.touched_ == ([], []) and model.removed_ == ([], [])
+    keep = seen & (X[:, 0] != "r0")  # r0 loses all of its cells
+    newcomer = np.array([("fresh", "c1"), ("fresh", "c2")], dtype=object)
+    model.refit_touched(np.vstack([X[keep], newcomer]), np.concatenate([y[keep], [True, False]]))
+    assert model.removed_ == (["r0"], [])
+    assert "fresh" in model.touched_[0] and "r0" not in model.row_space_.index
+    assert model.predict_proba(newcomer).shape == (2, 2)
