@@ -136,14 +136,17 @@ def accuracy(client: str, truth, columns, n_columns: int, taken: set[int], rng) 
             )
         )
         served = conn.execute("SELECT count(*) FROM roar.affordance_model").fetchone()[0]
-    right, majority = [], rule[lo[:, None], lc[None, :]].mean() >= 0.5
+    majority = rule[lo[:, None], lc[None, :]].mean() >= 0.5
+    right, baseline = [], []
     for k, obj in zip(keys.tolist(), objects, strict=True):
-        column = columns[k % n_columns]
+        answer = answers.get((obj, *columns[k % n_columns]))
+        if answer is None:  # an object never observed: ROAR has no factor for it, and says nothing
+            continue
         truth_value = bool(rule[lo[k // n_columns], lc[k % n_columns]])
-        right.append(answers.get((obj, *column)) == truth_value)
-    planted_values = [bool(rule[lo[k // n_columns], lc[k % n_columns]]) for k in keys.tolist()]
-    return {"accuracy": float(np.mean(right)), "baseline": float(np.mean([v == majority for v in planted_values])),
-            "served": served}  # fmt: skip
+        right.append(answer == truth_value)
+        baseline.append(majority == truth_value)
+    return {"accuracy": float(np.mean(right)), "baseline": float(np.mean(baseline)), "served": served,
+            "answered": len(right) / len(keys)}  # fmt: skip
 
 
 def main() -> None:
@@ -228,8 +231,9 @@ def main() -> None:
         ["factor tables", f"{size['factors'] / 2**20:,.1f} MiB", ""],
         [f"a predicted row per cell ({cells:,} at {size['per_row']:.0f} B/row, estimate)",
          f"{estimate / 2**30:,.1f} GiB", f"stored: {(size['table'] + size['factors']) / estimate:.2%} of it"],
-        ["accuracy of 20,000 cells without a row (planted truth, 5 % noise in training)",
-         f"{quality['accuracy']:.3f}", f"always the most common value: {quality['baseline']:.3f}"],
+        [f"accuracy of the {quality['answered']:.0%} of 20,000 random unobserved cells that ROAR answers "
+         "(the others: objects never observed)", f"{quality['accuracy']:.3f}",
+         f"always the most common value: {quality['baseline']:.3f}"],
     ]  # fmt: skip
     text = table(["figure", "measured", "target / baseline"], rows)
     timings = "\n".join(

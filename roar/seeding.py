@@ -18,6 +18,12 @@ from roar.db.importer import ImportResult
 from roar.planning.language import load_problem
 
 SCENARIOS = Path(__file__).resolve().parent / "planning" / "data"
+SHIPPED = (  # what load_shipped_knowledge returns, in its order
+    "Table 3.1 (roar/data/table_3_1.tsv, source planner)",
+    "the web-mined sample (roar/data/web_mined_sample.tsv, source mined)",
+    "the salad recipe's affordance facts (roar/planning/data/salad.problem, source planner)",
+    "common-sense negatives (roar/data/salad_negatives.tsv; not from the seed)",
+)
 
 
 def load_shipped_knowledge(conn: psycopg.Connection) -> list[ImportResult]:

@@ -21,7 +21,9 @@ def import_command(
     problem: Annotated[
         Path | None, typer.Argument(help="With `roar import domain`: a problem file in PKS notation.")
     ] = None,
-    into: Annotated[str | None, typer.Option("--into", help=f"Target table: {', '.join(TARGETS)}.")] = None,
+    into: Annotated[
+        str | None, typer.Option("--into", help=f"Target table (required for a file): {', '.join(TARGETS)}.")
+    ] = None,
     source: Annotated[str, typer.Option("--source", help="Provenance: observed, mined, planner or sim.")] = "observed",
 ) -> None:
     """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
@@ -43,6 +45,7 @@ def import_command(
         raise fail(f"unexpected argument {problem} (did you mean `roar import domain {problem}`?)", 2)
     if into is None:
         raise fail("--into is required: action_object, object_feature or interaction", 2)
+    into = into.removeprefix("roar.")
     if into not in TARGETS:
         raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
     if not file.is_file():
@@ -68,7 +71,11 @@ def import_command(
             raise fail(str(exc)) from exc
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
-    out.print(f"imported {result.rows} rows into {result.table}")
+    out.print(f"imported {_count(result.rows, 'row')} into {result.table}")
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _import_domain(settings: Settings, problem: Path | None) -> None:
@@ -95,14 +102,28 @@ def _import_domain(settings: Settings, problem: Path | None) -> None:
 def export_command(
     table: Annotated[str, typer.Option("--table", help="Table or view, e.g. affordance or roar.interaction.")],
     file: Annotated[Path, typer.Argument(help="Output file (.tsv for tab-separated, else CSV).")],
+    observed_only: Annotated[
+        bool,
+        typer.Option("--observed-only", help="Observations only, in the columns `roar import` takes back."),
+    ] = False,
 ) -> None:
-    """Write a table or view to a CSV/TSV file with a header row."""
-    with dbconnect.connect(load_settings(), "client") as conn:
+    """Write a table or view to a CSV/TSV file with a header row (as roar_client sees it)."""
+    import psycopg
+
+    if not file.parent.is_dir():
+        raise fail(f"no such directory: {file.parent}", 2)
+    settings = load_settings()
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
         try:
-            rows = catalog.export_table(conn, table, file)
+            rows = catalog.export_table(conn, table, file, observed_only)
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
-    out.print(f"exported {rows} rows to {file}")
+        except psycopg.errors.InsufficientPrivilege as exc:
+            raise fail(f"roar_client may not read {table}: {exc.diag.message_primary}", 2) from exc
+        except OSError as exc:
+            raise fail(f"cannot write {file}: {exc.strerror}", 2) from exc
+    out.print(f"exported {_count(rows, 'row')} to {file}")
 
 
 def status_command() -> None:
@@ -126,28 +147,42 @@ def status_command() -> None:
     for name, (pending, last) in fresh.items():
         if name not in {r.table for r in counts}:
             table.add_row(name + " (watched)", "", "", "", str(pending), str(last) if last else "never")
+    table.columns[0].overflow = "fold"  # a table's name is worth a second line, never an ellipsis
     out.print(table)
+    if any(name not in {r.table for r in counts} for name in fresh):
+        out.print("watched tables: their cells are counted in the tables themselves (see docs/worker.md)")
 
 
 def suggest_command(
-    table: Annotated[str, typer.Option("--table", help="e.g. roar.interaction or public.object_object_feature")],
-    n: Annotated[int, typer.Option("-n", help="How many suggestions.", min=1)] = 10,
+    table: Annotated[
+        str | None, typer.Option("--table", help="e.g. interaction or demo.object_object_feature; default: every one")
+    ] = None,
+    n: Annotated[int, typer.Option("-n", help="How many suggestions per table.", min=1)] = 10,
 ) -> None:
     """The untried cells the latest run is least sure about: what to try next."""
     settings = load_settings()
     ensure_migrated(settings)
-    name = table if "." in table else f"roar.{table}"
     with dbconnect.connect(settings, "client") as conn:
-        if not catalog.is_learned(conn, name):
-            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
-        rows = catalog.suggestions_of(conn, name, n)
-    if not rows:
-        out.print(f"no suggestions for {name} yet: has the worker run?")
-        return
-    view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
-    for rank, cell, predicted, confidence in rows:
-        view.add_row(str(rank), ", ".join(f"{k}={v}" for k, v in cell.items()), str(predicted), f"{confidence:.2f}")
-    out.print(view)
+        names = catalog.learned_tables(conn) if table is None else [_learned(conn, table)]
+        listed = {name: catalog.suggestions_of(conn, name, n) for name in names}
+        ran = {name: bool(catalog.recent_runs(conn, name, 1)) for name in names}
+    for name, rows in listed.items():
+        if not rows:
+            why = "no run yet: `roar worker --once`" if not ran[name] else "its latest run left no untried cell"
+            out.print(f"no suggestions for {name} ({why})")
+            continue
+        view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
+        for rank, cell, predicted, confidence in rows:
+            view.add_row(str(rank), ", ".join(f"{k}={v}" for k, v in cell.items()), str(predicted),
+                         f"{confidence:.2f}")  # fmt: skip
+        out.print(view)
+
+
+def _learned(conn, table: str) -> str:
+    name = catalog.learned_table(conn, table)
+    if name is None:
+        raise fail(f"ROAR does not learn {table} (the tables it does: SELECT table_name FROM roar.refit_job)", 2)
+    return name
 
 
 def models_command(
@@ -163,13 +198,15 @@ def models_command(
 
     settings = load_settings()
     ensure_migrated(settings)
-    name = None if table is None else table if "." in table else f"roar.{table}"
     with dbconnect.connect(settings, "client") as conn:
-        if name is not None and not catalog.is_learned(conn, name):
-            raise fail(f"ROAR does not learn {name} (see SELECT table_name FROM roar.refit_job)", 2)
+        name = None if table is None else _learned(conn, table)
         runs = catalog.recent_runs(conn, name, limit)
+        counts = catalog.table_counts(conn)
     if not runs:
-        out.print("no learner run yet: run `roar worker --once`")
+        if not any(c.observed for c in counts):
+            out.print("no learner run yet, and nothing to learn from: store observations first (e.g. `roar seed`)")
+        else:
+            out.print("no learner run yet: run `roar worker --once`")
         return
     for run, run_table, learner, status, finished, rows, cells, metrics in runs:
         when = f"{finished:%Y-%m-%d %H:%M:%S}" if finished else "-"
@@ -190,10 +227,11 @@ def seed_command() -> None:
 
     Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
     """
-    from roar.seeding import load_shipped_knowledge
+    from roar.seeding import SHIPPED, load_shipped_knowledge
 
     settings = load_settings()
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        for result in load_shipped_knowledge(conn):
-            out.print(f"imported {result.rows} rows into {result.table}")
+        for what, result in zip(SHIPPED, load_shipped_knowledge(conn), strict=True):
+            out.print(f"{what}: {_count(result.rows, 'row')} in {result.table}")
+    out.print("and the salad's planning predicates (roar/data/salad_predicates.tsv) in roar.predicate")

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from roar.cli.common import err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out
 from roar.db import connect as dbconnect
 from roar.db import embedded, migrate
 
@@ -33,7 +33,7 @@ def _role(role: str) -> dbconnect.Role:
 
 @db_app.command("start")
 def db_start() -> None:
-    """Start the embedded PostgreSQL (or reuse the running one) and print its URL."""
+    """Start the embedded PostgreSQL (or reuse the running one) and print its superuser URL."""
     settings = load_settings()
     if not settings.embedded:
         raise fail("ROAR_DATABASE_URL is set: ROAR uses that server and never starts one", 2)
@@ -74,7 +74,14 @@ def db_status() -> None:
     if settings.embedded:
         state = embedded.status(settings)
         if not state.running:
-            out.print(f"embedded PostgreSQL: not running (data dir {state.pgdata})")
+            major = embedded.major_of(settings)
+            if major is not None and major != embedded.POSTGRES_MAJOR:
+                out.print(
+                    f"embedded PostgreSQL: not running; the data dir {state.pgdata} was made by PostgreSQL {major}, "
+                    f"ROAR runs {embedded.POSTGRES_MAJOR}: `roar db upgrade` upgrades it"
+                )
+            else:
+                out.print(f"embedded PostgreSQL: not running (data dir {state.pgdata}; any roar command starts it)")
             raise typer.Exit(3)
         out.print(f"embedded PostgreSQL: running, pid {state.pid}, data dir {state.pgdata}")
     url = dbconnect.owner_url(settings)
@@ -85,16 +92,25 @@ def db_status() -> None:
     out.print(f"schema revision: {current or 'none'} (latest {head})")
 
 
+def _url_of(role: str) -> str:
+    """The URL of ``role``, once the schema (which creates roar_client and roar_learner) is in place."""
+    settings = load_settings()
+    chosen = _role(role)
+    if chosen != "owner":
+        ensure_migrated(settings)
+    return dbconnect.role_url(settings, chosen)
+
+
 @db_app.command("url")
 def db_url(role: RoleOption = "client") -> None:
-    """Print a libpq URL for psql, psycopg or any PostgreSQL client."""
-    print(dbconnect.role_url(load_settings(), _role(role)))
+    """Print a libpq URL for psql, psycopg or any PostgreSQL client (migrating a fresh embedded database first)."""
+    print(_url_of(role))
 
 
 @db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
     """Open an interactive psql session; further arguments go to psql (e.g. `roar db psql -c 'SELECT 1'`)."""
-    url = dbconnect.role_url(load_settings(), _role(role))
+    url = _url_of(role)
     psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
     if psql is None:
         raise fail("psql not found")
@@ -113,4 +129,4 @@ def migrate_command(
         out.print(f"database is current (revision {head})")
         return
     migrate.upgrade(url)
-    out.print(f"database at revision {head}" + (" (was already)" if current == head else ""))
+    out.print(f"already at revision {head}" if current == head else f"migrated from {current or 'nothing'} to {head}")

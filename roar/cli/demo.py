@@ -173,25 +173,39 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
         metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
         majority = demo.majority_shares(conn)
         common = demo.most_common_stack_effect(conn)
-    view = Table("object", "cell", "ROAR says", "confidence", "provenance", title="cells that were NULL, filled")
+    view = Table(
+        "object",
+        "cell",
+        "ROAR says",
+        "confidence",
+        "provenance",
+        title="the cells that were NULL, filled",
+        title_justify="left",
+    )
     for obj, cell, value, confidence, provenance in [*filled, *wide]:
         view.add_row(obj, cell, str(value), f"{confidence:.2f}", provenance)
     ranked = sorted(stack, key=lambda r: -r[3])
     for below, above, effect, confidence in [*ranked[:3], *ranked[-3:]] if len(ranked) > 6 else ranked:
         verdict = "right" if truth.get((below, above)) == effect else f"wrong: {truth.get((below, above))}"
         view.add_row(f"{above} on {below}", "stack effect", effect, f"{confidence:.2f}", f"predicted ({verdict})")
-    out.print("[bold]4.[/]", view)
+    out.print("[bold]4.[/] what ROAR learned")
+    out.print(view)
     for table, run_metrics in metrics.items():
         for matrix, block in selection_blocks(run_metrics):
             if matrix not in (None, "stack"):
                 continue
             scores = block["candidates"]
             chosen = block["chosen"]
-            others = ", ".join(f"{name} {c['accuracy']:.2f}" for name, c in scores.items()
-                               if name != chosen and "accuracy" in c)  # fmt: skip
-            out.print(f"   {table}{' (stack)' if matrix else ''}: ROAR chose {chosen}, held-out accuracy "
-                      f"{scores[chosen]['accuracy']:.2f} ({block['folds']['scheme']}); the other candidates: "
-                      f"{others}; always the most common observed value: {majority.get(table, 0.0):.2f}")  # fmt: skip
+            others = ", ".join(f"{name} {c['log_loss']:.3f} ({c['accuracy']:.2f})" for name, c in scores.items()
+                               if name != chosen and "log_loss" in c)  # fmt: skip
+            out.print(f"   {table}{' (stack)' if matrix else ''}: ROAR chose {chosen}, the lowest held-out log loss "
+                      f"{scores[chosen]['log_loss']:.3f} (accuracy {scores[chosen]['accuracy']:.2f}; "
+                      f"{block['folds']['scheme']}); the others: {others}; always the most common observed value: "
+                      f"accuracy {majority.get(table, 0.0):.2f}")  # fmt: skip
+    out.print(
+        "   (log loss, a proper score, judges the confidence too: a right answer given at 0.55 is worth less "
+        "than one given at 0.95, and a confident wrong one costs most)"
+    )
     if stack:
         right = np.mean([truth.get((b, a)) == e for b, a, e, _ in stack])
         plain = np.mean([truth.get((b, a)) == common for b, a, _, _ in stack]) if common else 0.0

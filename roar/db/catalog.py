@@ -179,6 +179,22 @@ def is_learned(conn: psycopg.Connection, table: str) -> bool:
     return conn.execute(LEARNED, (table,)).fetchone() is not None
 
 
+def learned_table(conn: psycopg.Connection, name: str) -> str | None:
+    """The learned table a user means: ``schema.table`` as given, else ``roar.name``, else the one ``name`` watched
+    in any schema (None when ROAR keeps no such table filled, or ``name`` is ambiguous)."""
+    if "." in name:
+        return name if is_learned(conn, name) else None
+    if is_learned(conn, f"roar.{name}"):
+        return f"roar.{name}"
+    found = [t for (t,) in conn.execute("SELECT table_name FROM roar.refit_job WHERE table_name LIKE %s",
+                                        ("%." + name.replace("%", r"\%").replace("_", r"\_"),))]  # fmt: skip
+    return found[0] if len(found) == 1 else None
+
+
+def learned_tables(conn: psycopg.Connection) -> list[str]:
+    return [t for (t,) in conn.execute("SELECT table_name FROM roar.refit_job ORDER BY table_name")]
+
+
 async def learns(conn: DictConnection, table: str) -> bool:
     """Whether ROAR keeps ``table`` filled (the API's question)."""
     return await _one(conn, LEARNED, (table,)) is not None
@@ -297,18 +313,45 @@ def resolve_relation(conn: psycopg.Connection, name: str) -> sql.Composable:
     raise ValueError(f"no table or view named '{name}'")
 
 
-def export_table(conn: psycopg.Connection, name: str, path: Path) -> int:
-    """Write a table or view to CSV (or TSV for a .tsv file) with a header; return rows written."""
+def export_table(conn: psycopg.Connection, name: str, path: Path, observed_only: bool = False) -> int:
+    """Write a table or view to CSV (or TSV for a .tsv file) with a header; return rows written.
+
+    ``observed_only`` leaves out predicted rows and the columns only the
+    database sets (id, model_run, created_at, updated_at): what `roar import`
+    takes back. The file appears only when the export succeeded.
+    """
     relation = resolve_relation(conn, name)
     delimiter = "\t" if Path(path).suffix.lower() == ".tsv" else ","
-    query = sql.SQL("COPY (SELECT * FROM {}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
-        relation, sql.Literal(delimiter)
+    select = sql.SQL("SELECT * FROM {}").format(relation)
+    if observed_only:
+        columns = [c for c in _columns(conn, relation) if c not in BOOKKEEPING]
+        if "source" not in columns:
+            raise ValueError(f"{name} has no source column: --observed-only applies to the knowledge tables")
+        select = sql.SQL("SELECT {} FROM {} WHERE source <> 'predicted'").format(
+            sql.SQL(", ").join(map(sql.Identifier, columns)), relation
+        )
+    query = sql.SQL("COPY ({}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
+        select, sql.Literal(delimiter)
     )
-    with Path(path).open("wb") as out, conn.cursor() as cursor:
-        with cursor.copy(query) as copy:
-            for chunk in copy:
-                out.write(chunk)
-        return cursor.rowcount
+    partial = Path(path).with_name(Path(path).name + ".partial")
+    try:
+        with partial.open("wb") as out, conn.cursor() as cursor:
+            with cursor.copy(query) as copy:
+                for chunk in copy:
+                    out.write(chunk)
+            rows = cursor.rowcount
+        partial.replace(path)
+        return rows
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+BOOKKEEPING = ("id", "model_run", "created_at", "updated_at")  # set by the database, never imported
+
+
+def _columns(conn: psycopg.Connection, relation: sql.Composable) -> list[str]:
+    cursor = conn.execute(sql.SQL("SELECT * FROM {} LIMIT 0").format(relation))
+    return [c.name for c in cursor.description or ()]
 
 
 def recent_runs(conn: psycopg.Connection, table: str | None, limit: int) -> list[tuple]:

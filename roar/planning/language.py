@@ -122,6 +122,11 @@ def parse_problem(text: str) -> Problem:
     for lit in (*problem.init, *problem.goal):
         if variables := [a for a in lit.args if a.startswith("?")]:
             raise PlanningSyntaxError(f"problem {problem.name}: {lit} has variables ({', '.join(variables)})")
+        if undeclared := [a for a in lit.args if a not in problem.objects]:
+            raise PlanningSyntaxError(
+                f"problem {problem.name}: {lit} names undeclared object(s) {', '.join(undeclared)} "
+                f"(objects: {', '.join(problem.objects)})"
+            )
     return problem
 
 

@@ -52,6 +52,7 @@ TINY_TABLE = 12  # fewer: no cross-validation at all, the smoothed marginals
 RESELECT_GROWTH = 1.25  # select again once the observed cells have grown by a quarter
 WARM_SWEEPS = 5  # ALS sweeps of a refit between selections: it starts next to the optimum, each sweep descends
 KP_LIMIT = 20_000  # more observed cells: Knowledge Propagation is not cross-validated (minutes per fold)
+KP_ENTITY_LIMIT = 4_000  # more rows or columns: its dense entity kernels would take gigabytes (n² doubles each)
 LARGE_TABLE = 200_000  # more observed cells: one held-out split, the factorisation against the marginals only
 LARGE_HELD_OUT = 0.05  # the share of a large table's cells held out (10,000 at 200,000: plenty to compare two)
 SERVABLE = ("factorization", "factorization+features")  # what the database can evaluate per cell (a dot product)
@@ -81,8 +82,13 @@ class Candidate:
     uses_features: bool
 
 
-def relation_candidates(n_cells: int, has_features: bool, seed: int = 0) -> tuple[list[Candidate], str]:
-    """The candidates for a relation matrix of ``n_cells`` observed cells, and why these."""
+def relation_candidates(
+    n_cells: int, has_features: bool, seed: int = 0, n_entities: int = 0
+) -> tuple[list[Candidate], str]:
+    """The candidates for a relation matrix of ``n_cells`` observed cells, and why these.
+
+    ``n_entities`` is the larger of its numbers of rows and columns.
+    """
 
     def rf(**kw):
         return lambda: RelationalFactorization(calibrate=False, random_state=seed, **kw)
@@ -95,7 +101,7 @@ def relation_candidates(n_cells: int, has_features: bool, seed: int = 0) -> tupl
         if has_features:
             cheap.append(Candidate("feature SVC", PairFeatureSVC, True))
         return cheap, f"fewer than {SMALL_TABLE} observed cells: cheap candidates only, 3 folds"
-    with_kp = n_cells <= KP_LIMIT
+    with_kp = n_cells <= KP_LIMIT and n_entities <= KP_ENTITY_LIMIT
     candidates = [Candidate("marginal", MarginalFrequency, False), Candidate("factorization", rf(), False)]
     if with_kp:
         candidates.append(Candidate("KP", kp, False))
@@ -105,8 +111,10 @@ def relation_candidates(n_cells: int, has_features: bool, seed: int = 0) -> tupl
             candidates.append(Candidate("KP+features", kp, True))
         candidates.append(Candidate("feature SVC", PairFeatureSVC, True))
     why = f"{len(candidates)} candidates, {FOLDS} folds"
-    if not with_kp:
+    if n_cells > KP_LIMIT:
         why += f"; Knowledge Propagation left out above {KP_LIMIT} observed cells (its folds would take minutes)"
+    elif not with_kp:
+        why += f"; Knowledge Propagation left out above {KP_ENTITY_LIMIT} rows or columns (its kernels: n² each)"
     return candidates, why
 
 
@@ -351,7 +359,8 @@ def select(
     has_features = bool(features[0]) or bool(features[1])
     reason = None
     if candidates is None:
-        candidates, reason = relation_candidates(n, has_features, seed)
+        entities = max(len(set(X[:, 0].tolist())), len(set(X[:, 1].tolist()))) if n else 0
+        candidates, reason = relation_candidates(n, has_features, seed, entities)
     if n < TINY_TABLE:
         candidate = Candidate("marginal", MarginalFrequency, False)
         model = _fit(candidate, X, y, features)

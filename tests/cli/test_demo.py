@@ -19,7 +19,7 @@ def test_demo_runs_and_shows_the_banana_replacing_the_cucumber(db, env_for, tmp_
     assert "learning loop:" in text and "every table fresh" in text
     assert "cells that were NULL, filled" in text and "rollable (wide table)" in text
     assert "untried stack pairs predicted" in text and "the most common tried effect" in text
-    assert "held-out accuracy" in text and "always the most common observed value" in text
+    assert "the lowest held-out log loss" in text and "always the most common observed value" in text
     assert "learning_curve.png, active learning against random choice of the next pairs: active >= random at" in text
     assert "cucumber is missing; it must afford PPobj, cutObj, dropObj" in text
     assert "ROAR: banana replaces it" in text

@@ -140,7 +140,7 @@ def test_cli_import_reports_and_exits_nonzero(db, env_for, tmp_path):
     good = write(tmp_path, "good.tsv", "object\taction\tpreposition\tscore\nknife\tcut\twith\t0.95\n")
     ok = runner.invoke(app, ["import", str(good), "--into", "action_object", "--source", "mined"])
     assert ok.exit_code == 0, ok.output
-    assert "imported 1 rows into roar.action_object" in ok.output
+    assert "imported 1 row into roar.action_object" in ok.output
     bad = write(tmp_path, "bad.tsv", "object\taction\tpreposition\tscore\nknife\tcut\twith\t9\n")
     rejected = runner.invoke(app, ["import", str(bad), "--into", "action_object"])
     assert rejected.exit_code == 1

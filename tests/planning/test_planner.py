@@ -104,3 +104,19 @@ def test_problem_renaming_swaps_an_object_everywhere(salad):
 def test_problem_with_variables_is_rejected():
     with pytest.raises(PlanningSyntaxError, match="has variables"):
         parse_problem("problem p { objects: a init: K(on(?x, a)) goal: K(on(a, a)) }")
+
+
+def test_a_misspelt_object_is_named():
+    with pytest.raises(PlanningSyntaxError, match=r"undeclared object.s. cucumbr"):
+        parse_problem("problem p { objects: cucumber, table init: K(on(cucumbr, table)) goal: K(on(cucumber, table)) }")
+
+
+def test_among_equally_short_plans_the_one_relying_least_on_predictions_wins():
+    domain, problem = load_domain(DATA / "salad.pks"), load_problem(DATA / "salad.problem")
+    hand_stirs = Literal("stirWith", ("hand",))
+    believed = problem.with_init([*problem.init, hand_stirs], {hand_stirs: 0.95})  # predicted, above the bar
+    steps = [str(step) for step in plan(domain, believed)]
+    assert steps == FIGURE_3_7  # the recipe's spoon, not the predicted hand declared before it
+    only_the_hand = believed.with_init([lit for lit in believed.init if lit.predicate != "stirWith" or
+                                        lit.args != ("spoon",)], {hand_stirs: 0.95})  # fmt: skip
+    assert [str(s) for s in plan(domain, only_the_hand)][-1] == "stir(bowl,hand)"  # risk never blocks a plan
