@@ -7,11 +7,13 @@ another database just by building another ``Settings``.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Annotated
 
 import platformdirs
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
 def _default_data_dir() -> Path:
@@ -80,6 +82,41 @@ class Settings(BaseSettings):
     )
     api_page_limit: int = Field(default=1000, description="Largest page a list endpoint returns.")
     api_pool_size: int = Field(default=8, description="Database connections held by each API process.")
+
+    read_urls: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "libpq URLs of hot standbys of the primary (streaming replication) that `roar api` sends its read-only "
+            "endpoints to; writes, API keys and the knowledge cache stay on the primary. A comma-separated list, "
+            'or a JSON list (needed when a URL itself holds a comma): ["postgresql://...", ...]. '
+            "`roar db replica start` makes a local one and prints its URL."
+        ),
+    )
+    read_max_lag: float = Field(
+        default=10.0,
+        description=(
+            "Seconds a standby may be behind the primary and still answer reads; a standby further behind (or "
+            "one whose lag cannot be bounded, the primary being unreachable) is skipped for the primary."
+        ),
+    )
+    read_check_interval: float = Field(
+        default=1.0,
+        description="Seconds between checks of the primary's WAL position and of standbys out of use (to reinstate).",
+    )
+
+    @field_validator("read_urls", mode="before")
+    @classmethod
+    def _url_list(cls, value: object) -> object:
+        """ROAR_READ_URLS as an environment variable: a JSON list, or URLs separated by commas."""
+        if not isinstance(value, str):
+            return value
+        text = value.strip()
+        if text.startswith("["):
+            try:
+                return json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"a value starting with '[' must be a JSON list of URLs ({exc})") from exc
+        return [part.strip() for part in text.split(",") if part.strip()]
 
     @property
     def embedded(self) -> bool:

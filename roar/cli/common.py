@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import typer
+from pydantic import ValidationError
 from rich.console import Console
 
 from roar.settings import Settings
@@ -12,7 +13,14 @@ err = Console(stderr=True, soft_wrap=True)
 
 
 def load_settings() -> Settings:
-    return Settings()
+    """The configuration from ROAR_*; a bad value is a usage error naming the variable, not a traceback."""
+    try:
+        return Settings()
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"ROAR_{'_'.join(str(part) for part in error['loc'][:1]).upper()}: {error['msg']}" for error in exc.errors()
+        )
+        raise fail(f"invalid configuration: {problems}", 2) from exc
 
 
 def fail(message: str, code: int = 1) -> typer.Exit:

@@ -9,12 +9,15 @@ from typing import Annotated
 import typer
 
 from roar.cli.common import err, fail, load_settings, out
+from roar.cli.replica import replica_app
 from roar.db import connect as dbconnect
 from roar.db import embedded, migrate
 
 db_app = typer.Typer(
     rich_markup_mode=None, help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True
 )
+
+db_app.add_typer(replica_app, name="replica")
 
 RoleOption = Annotated[
     str,
