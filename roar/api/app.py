@@ -28,6 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from roar.api.deps import ReadKey
 from roar.api.knowledge_cache import KnowledgeCache, SharedCheck
+from roar.api.replicas import ReadRouter
 from roar.api.routes import health, learning, objects, observations, replacements
 from roar.db import catalog
 from roar.db.connect import DatabaseUnavailable, role_url
@@ -134,7 +135,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await pool.open(wait=False)  # a database that is down now gives 503s, not a dead server
         write_pool.open(wait=False)
         app.state.pool, app.state.write_pool = pool, write_pool
-        app.state.knowledge = KnowledgeCache(pool)
+        app.state.knowledge = KnowledgeCache(pool)  # version checks and loads on the primary (docs/api.md)
+        app.state.reads = ReadRouter(pool, settings)  # read-only endpoints: standbys of ROAR_READ_URLS, or pool
+        await app.state.reads.open()
 
         async def read_health():
             async with pool.connection() as conn:
@@ -153,6 +156,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            await app.state.reads.close()
             await pool.close()
             write_pool.close()
 

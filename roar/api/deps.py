@@ -1,14 +1,14 @@
-"""Request dependencies: a pooled client connection, the settings, and API-key checks."""
+"""Request dependencies: pooled client connections (the primary's, or a read's), the settings, API-key checks."""
 
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, Security
+from fastapi import Depends, Header, HTTPException, Request, Response, Security
 from fastapi.security import APIKeyHeader
 
-from roar.db import apikeys
+from roar.db import apikeys, replication
 from roar.db.catalog import DictConnection
 from roar.settings import Settings
 
@@ -25,8 +25,44 @@ async def get_connection(request: Request) -> AsyncIterator[DictConnection]:
         yield conn
 
 
+LSN_HEADER = "X-ROAR-LSN"  # writes return it; a read carrying it sees that write (docs/api.md)
+READ_FROM_HEADER = "X-ROAR-Read-From"  # which server answered a read: "primary" or "standby N"
+
+
+async def get_read_connection(
+    request: Request,
+    response: Response,
+    after: Annotated[
+        str | None,
+        Header(
+            alias=LSN_HEADER,
+            description=(
+                "The WAL position a write returned in its X-ROAR-LSN header: the answer then includes that write "
+                "(a standby answers only once it has replayed it, else the primary does)."
+            ),
+        ),
+    ] = None,
+) -> AsyncIterator[DictConnection]:
+    """A connection for a read-only endpoint: a hot standby's when ROAR_READ_URLS names a usable one, else the
+    primary's (roar/api/replicas.py decides)."""
+    try:
+        position = None if after is None else replication.lsn_value(after.strip())
+    except ValueError as exc:
+        raise HTTPException(422, f"{LSN_HEADER}: {exc} (send back the header a write returned)") from exc
+    async with request.app.state.reads.connection(position) as (conn, served_by):
+        response.headers[READ_FROM_HEADER] = served_by
+        try:
+            yield conn
+        except HTTPException as exc:  # a 404 from a standby is an answer too: say whose
+            exc.headers = {**(exc.headers or {}), READ_FROM_HEADER: served_by}
+            raise
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 Conn = Annotated[DictConnection, Depends(get_connection)]
+"""The primary: writes, API keys, and anything that must see the latest commit."""
+ReadConn = Annotated[DictConnection, Depends(get_read_connection)]
+"""A read that a hot standby may answer (bounded staleness; read-your-writes with X-ROAR-LSN)."""
 
 
 async def _check(conn: DictConnection, key: str | None) -> None:

@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query
 
-from roar.api.deps import Conn
+from roar.api.deps import ReadConn
 from roar.api.schemas import ModelRun, Suggestion
 from roar.db import catalog
 
@@ -18,13 +18,13 @@ UNKNOWN_TABLE: dict[int | str, dict[str, Any]] = {404: {"description": "ROAR doe
 
 
 @router.get("/suggestions", response_model=list[Suggestion], responses=UNKNOWN_TABLE)
-async def suggestions(conn: Conn, table: Table = None, n: Annotated[int, Query(ge=1, le=1000)] = 10) -> list:
+async def suggestions(conn: ReadConn, table: Table = None, n: Annotated[int, Query(ge=1, le=1000)] = 10) -> list:
     """The untried cells the latest run is least sure about: what a robot should try next."""
     return await catalog.suggestions(conn, await _learned(conn, table), n)
 
 
 @router.get("/models", response_model=list[ModelRun], responses=UNKNOWN_TABLE)
-async def models(conn: Conn, table: Table = None, limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> list:
+async def models(conn: ReadConn, table: Table = None, limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> list:
     """Learner runs, newest first, with what they trained on, predicted, and how well."""
     return await catalog.model_runs(conn, await _learned(conn, table), limit)
 

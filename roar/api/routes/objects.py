@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query
 from pydantic import BeforeValidator
 
-from roar.api.deps import Conn, SettingsDep
+from roar.api.deps import ReadConn, SettingsDep
 from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage, ObjectSummary, valid_text
 from roar.db import catalog
 
@@ -32,14 +32,14 @@ async def ensure_known(conn, registry: str, names: list[str | None]) -> None:
 
 
 @router.get("/objects", response_model=ObjectPage)
-async def list_objects(conn: Conn, settings: SettingsDep, limit: Limit = 100, offset: Offset = 0) -> ObjectPage:
+async def list_objects(conn: ReadConn, settings: SettingsDep, limit: Limit = 100, offset: Offset = 0) -> ObjectPage:
     """Known objects, by name, with how many affordances and features ROAR holds for each."""
     total, rows = await catalog.list_objects(conn, _page(limit, settings), offset)
     return ObjectPage(total=total, objects=[ObjectSummary(**row) for row in rows])
 
 
 @router.get("/objects/{name}", response_model=ObjectDetail, responses={404: {"description": "Unknown object"}})
-async def get_object(conn: Conn, name: Annotated[str, BeforeValidator(valid_text)]) -> ObjectDetail:
+async def get_object(conn: ReadConn, name: Annotated[str, BeforeValidator(valid_text)]) -> ObjectDetail:
     """One object's features and affordances, each with value, confidence and provenance."""
     found = await catalog.object_detail(conn, name)
     if found is None:
@@ -49,7 +49,7 @@ async def get_object(conn: Conn, name: Annotated[str, BeforeValidator(valid_text
 
 @router.get("/affordances", response_model=list[Affordance])
 async def list_affordances(
-    conn: Conn,
+    conn: ReadConn,
     settings: SettingsDep,
     object: NameQuery = None,
     action: NameQuery = None,
@@ -67,7 +67,7 @@ async def list_affordances(
 
 @router.get("/interactions", response_model=list[Interaction])
 async def list_interactions(
-    conn: Conn,
+    conn: ReadConn,
     settings: SettingsDep,
     action: NameQuery = None,
     object: NameQuery = None,

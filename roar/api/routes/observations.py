@@ -5,13 +5,14 @@ from __future__ import annotations
 from collections import defaultdict
 
 import psycopg
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from roar.api.deps import SettingsDep, WriteKey
+from roar.api.deps import LSN_HEADER, SettingsDep, WriteKey
 from roar.api.schemas import ObservationBatch, Rejected, Written
 from roar.db.importer import diagnose_records, merge_records
+from roar.db.replication import commit_position
 
 router = APIRouter(tags=["observations"])
 
@@ -29,14 +30,18 @@ router = APIRouter(tags=["observations"])
         422: {"model": Rejected, "description": "Invalid rows; nothing was written"},
     },
 )
-async def post_observations(batch: ObservationBatch, request: Request, settings: SettingsDep) -> Written | JSONResponse:
+async def post_observations(
+    batch: ObservationBatch, request: Request, response: Response, settings: SettingsDep
+) -> Written | JSONResponse:
     """Insert observations of any kind in one transaction: any bad row rejects the whole request.
 
     A null ``relation`` / ``effect`` asks ROAR to fill that cell. Observations
     never carry ``source = 'predicted'``: only the learner writes predictions.
     The validated rows go to the database's set-based merge in one round trip;
     should the database refuse the batch, the importer's checks then list every
-    bad row (the fast path stops at the first).
+    bad row (the fast path stops at the first). The ``X-ROAR-LSN`` header of
+    the answer is the commit's WAL position: send it back with a read to be
+    sure the read sees this write, even from a standby.
     """
     rows = batch.observations
     if len(rows) > settings.api_max_rows:
@@ -46,7 +51,7 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
         groups[row.kind].append((index, row.model_dump(exclude={"kind"})))
     pool = request.app.state.write_pool
 
-    def write() -> dict[str, int]:
+    def write() -> tuple[dict[str, int], str]:
         with pool.connection() as conn:
             for attempt in range(1, CONFLICT_ATTEMPTS + 1):
                 try:
@@ -55,7 +60,7 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
                         for kind, items in groups.items():
                             result = merge_records(conn, [record for _, record in items], kind)
                             written[result.table] = result.rows
-                        return written
+                    return written, commit_position(conn)  # committed: where that commit is in the WAL
                 except REFUSALS as refused:
                     raise _diagnose(conn, groups, refused) from refused
                 except psycopg.errors.TransactionRollback:
@@ -66,7 +71,9 @@ async def post_observations(batch: ObservationBatch, request: Request, settings:
         raise AssertionError("unreachable")
 
     try:
-        return Written(written=await run_in_threadpool(write))
+        written, position = await run_in_threadpool(write)
+        response.headers[LSN_HEADER] = position
+        return Written(written=written)
     except _Rejected as rejected:
         return JSONResponse(rejected.body(), status_code=422)
     except psycopg.errors.TransactionRollback:
