@@ -119,6 +119,13 @@ def slots_like(conn: psycopg.Connection, prefix: str) -> list[str]:
     return [name for (name,) in rows]
 
 
+def end_sender(conn: psycopg.Connection, slot: str) -> None:
+    """Terminate the WAL sender still holding ``slot`` (its standby was stopped or promoted)."""
+    conn.execute(
+        "SELECT pg_terminate_backend(active_pid) FROM pg_replication_slots WHERE slot_name = %s AND active", (slot,)
+    )
+
+
 def drop_slot(conn: psycopg.Connection, slot: str) -> bool:
     """Drop a physical replication slot that no standby is using; False when there was none (or it is in use)."""
     row = conn.execute(

@@ -24,6 +24,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,9 +229,11 @@ def _base_backup(primary: embedded.EmbeddedStatus, pgdata: Path, name: str) -> N
     conninfo = f"host={primary.socket_dir} user={embedded.SUPERUSER} application_name={slot}"
     try:
         # -c fast: checkpoint now, not spread over checkpoint_timeout (which made a backup of an idle test server
-        # take 90 s); -X stream: the WAL written meanwhile comes along; -C -S: the slot it will stream through
-        _run("pg_basebackup", "-D", str(pgdata), "-R", "-X", "stream", "-c", "fast", "-C", "-S", slot, "-d", conninfo,
-             timeout=600)  # fmt: skip
+        # take 90 s); -X stream: the WAL written meanwhile comes along; -C -S: the slot it will stream through;
+        # -N: no fsync of the copy (2.5 s of 2.8 on a busy machine), since the standby's first start syncs its data
+        # directory anyway before replaying (it starts from a backup label, as after a crash)
+        _run("pg_basebackup", "-D", str(pgdata), "-R", "-X", "stream", "-c", "fast", "-N", "-C", "-S", slot,
+             "-d", conninfo, timeout=600)  # fmt: skip
     except BaseException:
         shutil.rmtree(pgdata, ignore_errors=True)
         with _owner(primary) as conn:
@@ -243,6 +246,11 @@ def _base_backup(primary: embedded.EmbeddedStatus, pgdata: Path, name: str) -> N
     (pgdata / "log").write_text("")
     if user is not None:
         shutil.chown(pgdata / "log", user)
+    if sys.platform == "linux":
+        # the first start syncs the whole copy before replaying; one syncfs() instead of an fsync per file took
+        # 0.6 s instead of 3-4 s on a busy 2-core machine (the setting exists on Linux only)
+        with (pgdata / "postgresql.auto.conf").open("a") as auto:
+            auto.write("recovery_init_sync_method = syncfs\n")
 
 
 def stop(settings: Settings, name: str) -> bool:
@@ -288,6 +296,7 @@ def _drop_slot_if_possible(settings: Settings, slot: str) -> bool:
     if not state.running:
         return False
     with _owner(state) as conn:
+        replication.end_sender(conn, slot)  # the standby is gone or promoted: its sender would linger a while
         deadline = time.monotonic() + 5
         while replication.slot_exists(conn, slot):
             if replication.drop_slot(conn, slot):

@@ -1,0 +1,38 @@
+"""The one Settings object: ROAR_READ_URLS as a comma-separated or a JSON list."""
+
+from __future__ import annotations
+
+import pytest
+from pydantic import ValidationError
+
+from roar.settings import Settings
+
+
+@pytest.mark.parametrize(
+    ("value", "urls"),
+    [
+        ("", []),
+        ("postgresql://a/roar", ["postgresql://a/roar"]),
+        (" postgresql://a/roar , postgresql://b/roar ,", ["postgresql://a/roar", "postgresql://b/roar"]),
+        ('["postgresql://h1,h2/roar", "postgresql://c/roar"]', ["postgresql://h1,h2/roar", "postgresql://c/roar"]),
+    ],
+)
+def test_read_urls_from_the_environment(monkeypatch, value, urls):
+    monkeypatch.setenv("ROAR_READ_URLS", value)
+    assert Settings().read_urls == urls
+
+
+def test_a_broken_json_list_names_what_is_wrong(monkeypatch):
+    monkeypatch.setenv("ROAR_READ_URLS", '["postgresql://a/roar"')
+    with pytest.raises(ValidationError, match="must be a JSON list of URLs"):
+        Settings()
+
+
+def test_a_bad_setting_is_a_usage_error_naming_the_variable(monkeypatch):
+    from typer.testing import CliRunner
+
+    from roar.cli import app
+
+    monkeypatch.setenv("ROAR_API_PORT", "eighty")
+    result = CliRunner().invoke(app, ["db", "url"])
+    assert result.exit_code == 2 and "ROAR_API_PORT" in result.output and "Traceback" not in result.output
