@@ -34,6 +34,9 @@ def api_command(
     if shutdown.requested.is_set():
         return  # stopped while starting
     out.print(f"ROAR API on http://{host}:{port}/v1  (docs: http://{host}:{port}/docs)")
+    if settings.read_urls:
+        out.print(f"read-only endpoints from {len(settings.read_urls)} standby(s) of ROAR_READ_URLS, the primary "
+                  "when none is usable (docs/api.md, Read replicas)")  # fmt: skip
     try:
         api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log)
     except OSError as exc:
