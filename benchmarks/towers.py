@@ -237,7 +237,8 @@ def main() -> None:
         setup = (f"{args.sets} sets of 4–6 objects (seed 1); ROAR's knowledge from {tried} pair trials "
                  f"({100 * args.budget:.0f} % of the {83 * 82} ordered pairs) and every object's perception features; "
                  f"threshold {args.threshold}. The oracle's plan exists for {feasible} sets ({spread}); the share "
-                 f"reached is over those. {learned[0].upper()}{learned[1:]}. Total run time {elapsed / 60:.1f} min.")  # fmt: skip
+                 f"reached is over those. {learned[0].upper()}{learned[1:]}. "
+                 f"Total run time {elapsed / 60:.1f} min.")  # fmt: skip
         record("towers", f"## Towers on ROAR's predicted effects, executed and fed back (issue 17)\n\n"
                          f"{stamp(command)}\n\n{setup}\n\n{results}\n\n### Targets\n\n{verdicts}")  # fmt: skip
 

@@ -3,7 +3,7 @@
 One executed step is one transaction: its observations go through the same
 importer as files and the API (``roar.interaction`` from the simulator with
 source ``sim``, ``roar.action_object`` with source ``observed``), and its
-row in ``roar.execution_step`` (migration 0010) says what the plan expected,
+row in ``roar.execution_step`` (migration 0011) says what the plan expected,
 what was observed and how many observations it wrote into which table.
 """
 

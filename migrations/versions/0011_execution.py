@@ -1,7 +1,7 @@
 """Learning from execution: a log of executed plan steps, what was expected, what was observed.
 
-Revision ID: 0010
-Revises: 0009
+Revision ID: 0011
+Revises: 0010
 Create Date: 2026-12-16
 
 ROAR learns from its own use: a monitored executor (the tower builder in the
@@ -25,8 +25,8 @@ from __future__ import annotations
 
 from alembic import op
 
-revision = "0010"
-down_revision = "0009"
+revision = "0011"
+down_revision = "0010"
 branch_labels = None
 depends_on = None
 
