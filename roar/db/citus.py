@@ -77,6 +77,14 @@ PLAN: dict[str, Place] = {
     "roar.api_key": LOCAL,
     "roar.watched_table": LOCAL,
     "roar.cell_prediction": LOCAL,
+    # the served affordance model (migration 0010): an object's factor beside its knowledge rows, so a served
+    # prediction is one shard-local lookup and dot product; the per-(action, role) factors and the model's one
+    # row are small and read by every served prediction, so on every node
+    "roar.affordance_object_factor": DISTRIBUTED_BY_OBJECT,
+    "roar.affordance_column_factor": REFERENCE,
+    "roar.affordance_model": REFERENCE,
+    # the execution log (migration 0011): written by clients through the coordinator, read by roar status
+    "roar.execution_step": LOCAL,
 }
 """The placement docs/scaling.md proposes. A new table of the schema must be added here (the test says so)."""
 

@@ -23,4 +23,4 @@ def test_roar_models_shows_the_candidates_and_the_chosen_one(db, env_for, tmp_pa
         assert name in result.output
     assert plot.stat().st_size > 5_000
     unknown = runner.invoke(app, ["models", "--table", "nope"])
-    assert unknown.exit_code == 2 and "ROAR does not learn roar.nope" in unknown.output
+    assert unknown.exit_code == 2 and "ROAR does not learn nope" in unknown.output

@@ -22,6 +22,10 @@ EXPECTED = {
     ("foreign-key", "roar.interaction interaction_object_fkey → roar.object"),
     ("foreign-key", "roar.object_feature object_feature_object_fkey → roar.object"),
     ("view", "public.object_action (reads roar.action_object)"),
+    # through roar.affordance, which answers every cell from the served model (migration 0010)
+    ("view", "public.object_action (reads roar.affordance_model)"),
+    ("view", "public.object_action (reads roar.affordance_column_factor)"),
+    ("view", "public.object_action (reads roar.affordance_object_factor)"),
 }
 TRIGGERS_ON_DISTRIBUTED = 7  # per knowledge table: validate, two prediction guards, keep-on-request, three outbox ones
 TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 1, "roar.object": 1, "roar.predicate": 1}
