@@ -20,6 +20,7 @@ import argparse
 import os
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -69,11 +70,11 @@ def models(seed: int = 0):
     }
 
 
-def load(name: str):
+def load(name: str, data: Path = DATA):
     """Train and test split of a MULAN set, standardised on the training split."""
     arff, xml, ignore = DATASETS[name]
-    train = load_mulan(DATA / arff.format("train"), DATA / xml, ignore=ignore)
-    test = load_mulan(DATA / arff.format("test"), DATA / xml, ignore=ignore)
+    train = load_mulan(data / arff.format("train"), data / xml, ignore=ignore)
+    test = load_mulan(data / arff.format("test"), data / xml, ignore=ignore)
     scaler = StandardScaler(with_mean=not sp.issparse(train.X)).fit(train.X)
     return scaler.transform(train.X), train.Y.astype(int), scaler.transform(test.X), test.Y.astype(int)
 
@@ -104,8 +105,8 @@ def run(make, X_train, Y_train, X_test, Y_test) -> dict:
     return result
 
 
-def evaluate(name: str, skip: set[str]) -> dict[str, dict]:
-    X_train, Y_train, X_test, Y_test = load(name)
+def evaluate(name: str, skip: set[str], data: Path = DATA) -> dict[str, dict]:
+    X_train, Y_train, X_test, Y_test = load(name, data)
     raw = {}
     for method, make in models().items():
         if method in skip or (method == HINGE and X_train.shape[0] > HINGE_MAX_SAMPLES):
@@ -375,12 +376,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
     parser.add_argument("--quick", action="store_true", help="skip the slowest baselines, fewer seeds")
+    parser.add_argument("--data", type=Path, default=DATA,
+                        help=f"the folder of MULAN's ARFF and XML files (default: {DATA})")  # fmt: skip
     args = parser.parse_args()
+    missing = [name for name, (arff, xml, _) in DATASETS.items()
+               if not (args.data / arff.format("train")).is_file() or not (args.data / xml).is_file()]  # fmt: skip
+    if missing:
+        parser.error(f"MULAN files of {', '.join(missing)} not found in {args.data}: pass --data with the folder "
+                     "that holds them (the public MULAN repository's train/test ARFF and XML files)")  # fmt: skip
     started, load_before = time.time(), os.getloadavg()
     all_raw = {}
     for name in DATASETS:
         skip = {SVC_RBF} if args.quick and name == "tmc2007" else set()
-        all_raw[name] = evaluate(name, skip)
+        all_raw[name] = evaluate(name, skip, args.data)
     results, chosen = results_table(all_raw), chosen_table(all_raw)
     print("MULAN train/test splits\n" + results + "\n\n" + chosen + "\n", flush=True)
     corel, corel_targets = corel5k_section(all_raw["corel5k"])

@@ -124,7 +124,7 @@ def plan_command(
     conn = None if offline else dbconnect.connect(settings, "client")
     try:
         knowledge = None if conn is None else DatabaseKnowledge(conn)
-        if knowledge is not None and not knowledge.cells():
+        if knowledge is not None and not scene and not knowledge.cells():  # with --scene the monitor says so
             err.print("ROAR maps no planning predicate yet (roar.predicate is empty): run `roar seed`")
         facts_for = (lambda task: task) if knowledge is None else affordances.roar_facts(knowledge, domain, threshold)
         try:

@@ -115,6 +115,7 @@ async def affordances(
     object_name: str | None,
     action: str | None,
     role: str | None,
+    no_role: bool,
     min_confidence: float,
     limit: int,
     offset: int,
@@ -124,9 +125,9 @@ async def affordances(
         f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance "
         "WHERE relation IS NOT NULL AND confidence >= %s "
         "AND (%s::text IS NULL OR object = roar.clean_name(%s)) AND (%s::text IS NULL OR action = roar.clean_name(%s)) "
-        "AND (%s::text IS NULL OR role = roar.clean_name(%s)) "
+        "AND (%s::text IS NULL OR role = roar.clean_name(%s)) AND (NOT %s OR role IS NULL) "
         "ORDER BY object, action, role NULLS FIRST LIMIT %s OFFSET %s",
-        (min_confidence, *_twice(object_name), *_twice(action), *_twice(role), limit, offset),
+        (min_confidence, *_twice(object_name), *_twice(action), *_twice(role), no_role, limit, offset),
     )
 
 

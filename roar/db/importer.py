@@ -497,10 +497,12 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
             details = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
         pair = [_col(names, "other_object"), _col(names, "effect")]
         arguments = ["s.action", "s.object", *pair, confidence, src, details]
+    written = scalar(conn, "SELECT count(*) FROM roar_import_stage")
+    if not written:
+        return 0  # a header alone (an export of an empty table) imports nothing; the merge takes no empty batch
     # unchanged rows are left alone by the merge, so re-importing a file records no changes
     aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
     conn.execute(f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s")
-    written = scalar(conn, "SELECT count(*) FROM roar_import_stage")
     if "predicate" in names and "predicate" in target.columns:
         conn.execute(
             "INSERT INTO roar.predicate (name, action, role) "

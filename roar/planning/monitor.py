@@ -112,6 +112,12 @@ def monitor(
     report.missing = [o for o in plan_objects(report.original) if o not in present]
     for missing in report.missing:
         needed = needed_predicates(domain, task, report.original, missing, cells)
+        if not needed:
+            raise ReplacementError(
+                f"{missing} is missing, and ROAR cannot say what replaces it: none of the predicates the plan needs "
+                f"of {missing} maps to an (action, role) in roar.predicate. Run `roar seed` (the salad's mapping), "
+                "or map them (docs/planning.md)"
+            )
         used = set(plan_objects(report.original))
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
         answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)

@@ -71,7 +71,10 @@ def test_affordances_and_interactions_filters(api):
         assert http.get("/v1/affordances", params={"action": "juggle"}).status_code == 404
         assert http.get("/v1/interactions", params={"object": "unicorn"}).status_code == 404
         assert http.get("/v1/affordances", params={"limit": 100000}).status_code == 422
+        cut_alone = http.get("/v1/affordances", params={"action": "cut", "no_role": "true"}).json()
+        assert http.get("/v1/affordances", params={"role": "with", "no_role": "true"}).status_code == 422
     assert {"knife", "cleaver"} <= {a["object"] for a in cut_with}
+    assert cut_alone and all(a["role"] is None and a["action"] == "cut" for a in cut_alone)
     assert stacks == [
         {"action": "stack", "object": "bowl", "other_object": "banana", "effect": "inserted-in", "confidence": None,
          "provenance": "observed", "source": "observed", "model_run": None, "details": None}

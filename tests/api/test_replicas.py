@@ -146,12 +146,20 @@ def live(pg_server, db) -> Iterator[tuple]:
             yield made, url, api.key
 
 
+def _until_the_standby_answers(http: httpx.Client) -> None:
+    """A separate API process checks its standby's lag on its own clock: under load, after the first request."""
+    deadline = time.monotonic() + 10
+    while http.get("/v1/objects").headers[READ_FROM] != "standby 1":
+        assert time.monotonic() < deadline, "the standby was never used"
+        time.sleep(0.1)
+
+
 def test_a_promoted_standby_is_never_read_again(pg_server, db, live, caplog):
     from roar.db import standby
 
     made, url, key = live
     with httpx.Client(base_url=url, headers={"X-API-Key": key}, timeout=30) as http, caplog.at_level(logging.INFO):
-        assert http.get("/v1/objects").headers[READ_FROM] == "standby 1"
+        _until_the_standby_answers(http)
         standby.promote(pg_server.settings, made.name)
         # the promoted server now takes writes of its own, which are not ROAR's knowledge
         with psycopg.connect(url_on(made, database_of(db), "postgres"), autocommit=True) as promoted:
@@ -172,7 +180,7 @@ def test_a_stopped_standby_falls_back_to_the_primary_and_is_used_again_when_it_r
 
     made, url, key = live
     with httpx.Client(base_url=url, headers={"X-API-Key": key}, timeout=30) as http, caplog.at_level(logging.INFO):
-        assert http.get("/v1/objects").headers[READ_FROM] == "standby 1"
+        _until_the_standby_answers(http)
         standby.stop(pg_server.settings, made.name)
         position = http.post("/v1/observations", json={"observations": [CUT]}).headers[LSN]
         for _ in range(3):  # no error for the client: the primary answers, and sees the write

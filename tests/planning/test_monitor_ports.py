@@ -122,3 +122,9 @@ def test_a_plan_that_fails_on_its_own_gap_is_reported_not_repaired():
     """A fact the plan needs is not known at all: that is the plan's error, not the world's."""
     report = run_failing(["banana", *SCENE], salad_knowledge(BANANA), [])
     assert report.execution.ok and report.repairs == []
+
+
+def test_without_a_predicate_mapping_the_error_says_to_seed():
+    empty = MemoryKnowledge({}, {})
+    with pytest.raises(ReplacementError, match=r"cucumber is missing.*roar\.predicate\. Run `roar seed`"):
+        run(SCENE, empty)

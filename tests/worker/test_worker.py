@@ -364,7 +364,7 @@ def test_suggestions_and_freshness_are_visible_in_sql_and_the_cli(db, env_for):
     assert "least certain untried cells of roar.interaction" in " ".join(listed.output.split())
     assert sum(1 for line in listed.output.splitlines() if "action=stack" in line) == 3
     unknown = runner.invoke(app, ["suggest", "--table", "nope"])
-    assert unknown.exit_code == 2 and "does not learn roar.nope" in unknown.output
+    assert unknown.exit_code == 2 and "does not learn nope" in unknown.output
 
 
 def roar_entry(*args: str) -> list[str]:

@@ -54,14 +54,21 @@ async def list_affordances(
     object: NameQuery = None,
     action: NameQuery = None,
     role: NameQuery = None,
+    no_role: Annotated[bool, Query(description="only the cells without a role (cut(zucchini), not cut-with)")] = False,
     min_confidence: Annotated[float, Query(ge=0, le=1, allow_inf_nan=False)] = 0.0,
     limit: Limit = 100,
     offset: Offset = 0,
 ) -> list[Affordance]:
-    """Which object affords which action in which role: observed, else predicted (roar.affordance)."""
+    """Which object affords which action in which role: observed, else predicted (roar.affordance).
+
+    A role is free text, so no value of ``role`` can stand for "no role"; ``no_role=true`` asks for those cells.
+    """
+    if no_role and role is not None:
+        raise HTTPException(422, "give role= or no_role=true, not both")
     await ensure_known(conn, "object", [object])
     await ensure_known(conn, "action", [action])
-    rows = await catalog.affordances(conn, object, action, role, min_confidence, _page(limit, settings), offset)
+    rows = await catalog.affordances(conn, object, action, role, no_role, min_confidence, _page(limit, settings),
+                                     offset)  # fmt: skip
     return [Affordance(**r) for r in rows]
 
 

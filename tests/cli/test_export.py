@@ -1,0 +1,82 @@
+"""`roar export`: a table or view to CSV/TSV, observations only for a round trip, and no file when it fails."""
+
+from __future__ import annotations
+
+import pytest
+from psycopg import sql
+from typer.testing import CliRunner
+
+from roar.cli import app
+from roar.db.catalog import BOOKKEEPING
+from roar.db.connect import connect
+from roar.settings import Settings
+from tests.api.conftest import insert_predictions
+from tests.conftest import create_database, drop_database
+
+runner = CliRunner()
+KNOWLEDGE = ("action_object", "object_feature", "interaction")
+
+
+def observations(settings: Settings, table: str) -> set[tuple]:
+    with connect(settings, "client") as conn:
+        columns = [c.name for c in conn.execute(sql.SQL("SELECT * FROM roar.{} LIMIT 0").format(
+            sql.Identifier(table))).description if c.name not in BOOKKEEPING]  # fmt: skip
+        query = sql.SQL("SELECT {} FROM roar.{} WHERE source <> 'predicted'").format(
+            sql.SQL(", ").join(map(sql.Identifier, columns)), sql.Identifier(table)
+        )
+        return {tuple(map(str, row)) for row in conn.execute(query)}
+
+
+def test_observed_only_export_imports_back_into_an_empty_database(db, pg_server, env_for, tmp_path):
+    env_for(db)
+    assert runner.invoke(app, ["seed"]).exit_code == 0
+    insert_predictions(db, "banana", {"cut": 0.8})  # a prediction the round trip must leave behind
+    for table in KNOWLEDGE:
+        exported = runner.invoke(app, ["export", str(tmp_path / f"{table}.tsv"), "--table", table, "--observed-only"])
+        assert exported.exit_code == 0, exported.output
+    with (tmp_path / "action_object.tsv").open() as f:
+        header = f.readline().rstrip("\n").split("\t")
+        assert "model_run" not in header and "id" not in header and "predicted" not in f.read()
+    name = create_database(pg_server)
+    try:
+        fresh = Settings(database_url=pg_server.url(name), data_dir=pg_server.settings.data_dir)
+        env_for(fresh)
+        for table in ("object_feature", "action_object", "interaction"):
+            imported = runner.invoke(app, ["import", str(tmp_path / f"{table}.tsv"), "--into", table])
+            assert imported.exit_code == 0, imported.output
+        for table in KNOWLEDGE:
+            assert observations(fresh, table) == observations(db, table), table
+        assert observations(fresh, "action_object")  # the seed's knowledge made the trip, not an empty set
+    finally:
+        drop_database(pg_server, name)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--table", "object", "--observed-only"], "no source column"),
+        (["--table", "nope"], "nope"),
+    ],
+)
+def test_a_refused_export_leaves_no_file(db, env_for, tmp_path, arguments, message):
+    env_for(db)
+    target = tmp_path / "out.csv"
+    refused = runner.invoke(app, ["export", str(target), *arguments])
+    assert refused.exit_code == 2 and message in refused.output
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_into_a_missing_directory_says_so(db, env_for, tmp_path):
+    env_for(db)
+    refused = runner.invoke(app, ["export", str(tmp_path / "no" / "out.csv"), "--table", "affordance"])
+    assert refused.exit_code == 2 and "no such directory" in refused.output
+
+
+def test_a_view_exports_with_its_header(db, env_for, tmp_path):
+    env_for(db)
+    assert runner.invoke(app, ["seed"]).exit_code == 0
+    exported = runner.invoke(app, ["export", str(tmp_path / "a.csv"), "--table", "affordance"])
+    assert exported.exit_code == 0 and "exported" in exported.output
+    lines = (tmp_path / "a.csv").read_text().splitlines()
+    assert lines[0].startswith("object,") or "object" in lines[0].split(",")
+    assert len(lines) > 10
