@@ -1,4 +1,4 @@
-"""The one Settings object: ROAR_READ_URLS as a comma-separated or a JSON list."""
+"""The one Settings object: ROAR_READ_URLS as a comma-separated or a JSON list; every setting documented."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import pytest
 from pydantic import ValidationError
 
 from roar.settings import Settings
+from tests.conftest import REPO
 
 
 @pytest.mark.parametrize(
@@ -36,3 +37,9 @@ def test_a_bad_setting_is_a_usage_error_naming_the_variable(monkeypatch):
     monkeypatch.setenv("ROAR_API_PORT", "eighty")
     result = CliRunner().invoke(app, ["db", "url"])
     assert result.exit_code == 2 and "ROAR_API_PORT" in result.output and "Traceback" not in result.output
+
+
+def test_every_setting_is_documented():
+    docs = " ".join(p.read_text() for p in [REPO / "README.md", *(REPO / "docs").glob("*.md")])
+    undocumented = [f"ROAR_{name.upper()}" for name in Settings.model_fields if f"ROAR_{name.upper()}" not in docs]
+    assert not undocumented, f"add these to a knob table in docs/: {undocumented}"

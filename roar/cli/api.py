@@ -67,6 +67,7 @@ def apikey_list() -> None:
     from roar.db import apikeys
 
     settings = load_settings()
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "owner") as conn:
         keys = apikeys.list_keys(conn)
     view = Table("id", "name", "created", "revoked", title="API keys")
@@ -76,11 +77,16 @@ def apikey_list() -> None:
 
 
 @apikey_app.command("revoke")
-def apikey_revoke(key_id: Annotated[str, typer.Argument(help="The key's id (the 12 hex digits after roar_).")]) -> None:
+def apikey_revoke(
+    key_id: Annotated[str, typer.Argument(help="The key's id (the 12 hex digits after roar_), or the whole key.")],
+) -> None:
     """Revoke a key: requests with it get 403 from now on."""
     from roar.db import apikeys
 
+    whole = apikeys.KEY_PATTERN.match(key_id.strip())
+    key_id = whole.group(1) if whole else key_id.strip().removeprefix("roar_")  # never echo a secret back
     settings = load_settings()
+    ensure_migrated(settings)
     with dbconnect.connect(settings, "owner") as conn:
         if not apikeys.revoke(conn, key_id):
             raise fail(f"no live key with id '{key_id}'", 2)

@@ -72,7 +72,8 @@ class MatrixFit:
 
     @property
     def learner(self) -> str:
-        return "prior" if self.model is None else self.model.name
+        """The run's learner name; "constant" when one value was observed (every cell gets it, at 0.5)."""
+        return "constant" if self.model is None else self.model.name
 
 
 def fit_relation_matrix(
@@ -403,7 +404,7 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED) -> 
     """
     observed = ~table.missing & _present(table.values)
     n_observed = int(observed.sum())
-    result = RefitResult("prior", {}, n_observed)
+    result = RefitResult("constant", {}, n_observed)
     if n_observed == 0 or len(table.row_keys) < 2:
         return result
     table, scale = _scaled(table)
