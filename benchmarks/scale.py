@@ -21,13 +21,17 @@ noise) is imported with `roar import`'s code path; then
   tables, beside what 10⁸ predicted rows would take at the measured bytes
   per row;
 * accuracy of 20,000 cells without a row, read back from roar.affordance,
-  against the planted truth, beside always answering the most common value.
+  against the planted truth, beside always answering the most common value;
+* then the read-replica figures of benchmarks/replicas.py (API reads with one
+  local standby against the primary alone, replica lag under a write load,
+  stale reads after one's own write), on the benchmarks' populated server.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import statistics
 import tempfile
 import time
@@ -39,6 +43,7 @@ import psycopg
 
 from benchmarks.common import record, stamp, table
 from benchmarks.learning_loop import start_worker, wait_fresh
+from benchmarks.replicas import replica_figures
 from roar.db import embedded, migrate
 from roar.db.connect import with_user
 from roar.db.importer import import_records
@@ -154,8 +159,11 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=100_000)
     parser.add_argument("--columns", type=int, default=1_000)
     parser.add_argument("--fraction", type=float, default=0.01)
+    parser.add_argument("--replica-seconds", type=float, default=10.0,
+                        help="length of each read-replica run (0: leave the replica figures out)")  # fmt: skip
     parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     args = parser.parse_args()
+    busy = os.getloadavg()[0]
     rng = np.random.default_rng(1)
     truth, columns = planted(args.objects, args.columns), column_names(args.columns)
     n_observed = int(args.fraction * args.objects * args.columns)
@@ -243,7 +251,14 @@ def main() -> None:
         for n, (t, s, learner) in enumerate(runs)
     )
     text += f"\n\nImport of the {n_observed:,} observations: {loaded:.0f} s. The worker's runs:\n\n{timings}"
-    print(text)
+    text += f"\n\nLoad average when the run started: {busy:.1f} (other processes on the machine count too)."
+    print(text, flush=True)
+    if args.replica_seconds > 0:
+        replicas, _ = replica_figures(args.replica_seconds)
+        text += ("\n\n1,000 objects × 20 action-roles; one local hot standby of the embedded server on the same "
+                 "machine, so it adds no capacity here: the ratio shows what routing costs."
+                 f"\n\n{replicas}")  # fmt: skip
+        print(replicas)
     if args.record:
         command = "python -m benchmarks.scale --record"
         record("scale", f"## Web-scale affordances (issue 16)\n\n{stamp(command)}\n\n{text}")
