@@ -66,6 +66,9 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     with conn.cursor().copy(f"COPY roar_prediction ({keys}, {values}, confidence) FROM STDIN") as copy:
         for row in predictions:
             copy.write_row(row)
+    # a temporary table has no statistics until analysed: without them the joins below against a table of a
+    # million rows were planned as nested loops (5.8 s for 50,000 predictions instead of a fraction of it)
+    conn.execute("ANALYZE roar_prediction")
     table = cells.table
     observed = f"o.source <> 'predicted' AND {cells.has_value('o')}"
     # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
@@ -83,6 +86,7 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
         f"WHERE NOT {cells.has_value('o')} AND o.source <> 'predicted' "
         f"ORDER BY {', '.join(f'o.{k}' for k in cells.keys)}, o.id"
     )
+    conn.execute("ANALYZE roar_fill")
     conn.execute(
         f"DELETE FROM {table} t USING roar_fill f WHERE {cells.match('t', 'f')} AND t.id <> f.id "
         f"AND (t.source = 'predicted' OR NOT {cells.has_value('t')})"
@@ -93,12 +97,13 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
         f"FROM roar_fill f WHERE t.id = f.id AND NOT {cells.has_value('t')}",
         (run,),
     ).rowcount
-    # 3. every other cell: its predicted row, updated only where it changed, or inserted
+    # 3. every other cell: its predicted row, updated only where it changed, or inserted; such an in-place
+    #    update skips the row validation (migration 0012), so it sets updated_at itself
     pending = f"NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {cells.match('f', 'p')})"
     changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{column}" for column, _ in cells.values)
     assignments = ", ".join(f"{column} = p.{column}" for column, _ in cells.values)
     updated = conn.execute(
-        f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s "
+        f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
         f"FROM roar_prediction p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
         f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
         (run, CONFIDENCE_RESOLUTION),

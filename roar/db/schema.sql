@@ -1347,6 +1347,8 @@ CREATE TABLE roar.affordance_model (
     CONSTRAINT affordance_model_served_check CHECK (served),
     CONSTRAINT affordance_model_temperature_check CHECK ((temperature > (0)::double precision))
 );
+ALTER TABLE ONLY roar.affordance_model ALTER COLUMN knots_x SET STORAGE PLAIN;
+ALTER TABLE ONLY roar.affordance_model ALTER COLUMN knots_y SET STORAGE PLAIN;
 
 ALTER TABLE roar.affordance_model OWNER TO roar_owner;
 
@@ -2355,13 +2357,19 @@ CREATE TRIGGER action_object_keep_on_request BEFORE UPDATE ON roar.action_object
 -- Name: action_object action_object_validate; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
-CREATE TRIGGER action_object_validate BEFORE INSERT OR UPDATE ON roar.action_object FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_action_object();
+CREATE TRIGGER action_object_validate BEFORE INSERT ON roar.action_object FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_action_object();
 
 --
 -- Name: action_object action_object_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'action', 'role', 'object');
+
+--
+-- Name: action_object action_object_validate_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER action_object_validate_update BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.role IS DISTINCT FROM old.role)) AND (NOT (new.object IS DISTINCT FROM old.object)))))) EXECUTE FUNCTION roar.validate_action_object();
 
 --
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2403,13 +2411,19 @@ CREATE TRIGGER interaction_keep_on_request BEFORE UPDATE ON roar.interaction FOR
 -- Name: interaction interaction_validate; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
-CREATE TRIGGER interaction_validate BEFORE INSERT OR UPDATE ON roar.interaction FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_interaction();
+CREATE TRIGGER interaction_validate BEFORE INSERT ON roar.interaction FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_interaction();
 
 --
 -- Name: interaction interaction_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER interaction_validate_prediction_clash BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'action', 'object', 'other_object');
+
+--
+-- Name: interaction interaction_validate_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER interaction_validate_update BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.object IS DISTINCT FROM old.object)) AND (NOT (new.other_object IS DISTINCT FROM old.other_object)))))) EXECUTE FUNCTION roar.validate_interaction();
 
 --
 -- Name: object_feature object_feature_change_delete; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2445,13 +2459,19 @@ CREATE TRIGGER object_feature_keep_on_request BEFORE UPDATE ON roar.object_featu
 -- Name: object_feature object_feature_validate; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
-CREATE TRIGGER object_feature_validate BEFORE INSERT OR UPDATE ON roar.object_feature FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_object_feature();
+CREATE TRIGGER object_feature_validate BEFORE INSERT ON roar.object_feature FOR EACH ROW WHEN ((CURRENT_USER <> 'roar_bulk_writer'::name)) EXECUTE FUNCTION roar.validate_object_feature();
 
 --
 -- Name: object_feature object_feature_validate_prediction_clash; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER object_feature_validate_prediction_clash BEFORE UPDATE ON roar.object_feature FOR EACH ROW WHEN ((old.source = 'predicted'::text)) EXECUTE FUNCTION roar.guard_prediction_update('clash', 'object', 'feature');
+
+--
+-- Name: object_feature object_feature_validate_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_feature_validate_update BEFORE UPDATE ON roar.object_feature FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.object IS DISTINCT FROM old.object)) AND (NOT (new.feature IS DISTINCT FROM old.feature)))))) EXECUTE FUNCTION roar.validate_object_feature();
 
 --
 -- Name: object object_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner

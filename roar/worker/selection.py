@@ -110,7 +110,7 @@ def relation_candidates(
         if with_kp:
             candidates.append(Candidate("KP+features", kp, True))
         candidates.append(Candidate("feature SVC", PairFeatureSVC, True))
-    why = f"{len(candidates)} candidates and their log-linear pool (\"stacked\"), {FOLDS} folds"
+    why = f'{len(candidates)} candidates and their log-linear pool ("stacked"), {FOLDS} folds'
     if n_cells > KP_LIMIT:
         why += f"; Knowledge Propagation left out above {KP_LIMIT} observed cells (its folds would take minutes)"
     elif not with_kp:

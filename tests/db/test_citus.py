@@ -27,7 +27,8 @@ EXPECTED = {
     ("view", "public.object_action (reads roar.affordance_column_factor)"),
     ("view", "public.object_action (reads roar.affordance_object_factor)"),
 }
-TRIGGERS_ON_DISTRIBUTED = 7  # per knowledge table: validate, two prediction guards, keep-on-request, three outbox ones
+TRIGGERS_ON_DISTRIBUTED = 8  # per knowledge table: validate on insert and on update, two prediction guards,
+# keep-on-request, three outbox ones
 TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 1, "roar.object": 1, "roar.predicate": 1}
 
 

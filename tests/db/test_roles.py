@@ -87,3 +87,35 @@ def test_no_application_role_owns_tables(client):
         r[0] for r in client.execute("SELECT DISTINCT tableowner FROM pg_tables WHERE schemaname = 'roar'").fetchall()
     }
     assert owners == {"roar_owner"}
+
+
+def test_the_learners_in_place_update_of_a_prediction_skips_only_the_validation_it_already_passed(learner):
+    """Migration 0012: such an update is not re-validated; every other learner update still is."""
+    run = new_run(learner)
+    learner.execute(
+        "INSERT INTO roar.action_object (action, object, relation, confidence, source, model_run) "
+        "VALUES ('cut', 'banana', true, 0.8, 'predicted', %s)",
+        (run,),
+    )
+    learner.execute("UPDATE roar.action_object SET confidence = 0.7, relation = false, model_run = %s "
+                    "WHERE object = 'banana'", (run,))  # fmt: skip
+    assert learner.execute("SELECT relation, confidence, source FROM roar.action_object").fetchone() == (
+        False, pytest.approx(0.7), "predicted")  # fmt: skip
+    triggers = {
+        name: when
+        for name, when in learner.execute(
+            "SELECT tgname, pg_get_triggerdef(oid) FROM pg_trigger WHERE tgrelid = 'roar.action_object'::regclass "
+            "AND tgname LIKE 'action_object_validate%'"
+        )
+    }
+    assert set(triggers) == {"action_object_validate", "action_object_validate_update",
+                             "action_object_validate_prediction_clash"}  # fmt: skip
+    assert "roar_learner" in triggers["action_object_validate_update"]
+    # the learner turning a row into an observation, or moving it, is still validated and refused
+    with pytest.raises(psycopg.errors.InsufficientPrivilege, match="roar_learner writes predictions only"):
+        learner.execute("UPDATE roar.action_object SET source = 'observed', model_run = NULL WHERE object = 'banana'")
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match="unknown action"):
+        learner.execute("UPDATE roar.action_object SET action = 'juggle' WHERE object = 'banana'")
+    # and ranges are table constraints, so a bad confidence is refused on the fast path too
+    with pytest.raises(psycopg.errors.CheckViolation):
+        learner.execute("UPDATE roar.action_object SET confidence = 2 WHERE object = 'banana'")
