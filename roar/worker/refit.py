@@ -276,12 +276,28 @@ def refit_action_object(snapshot_rows: dict[str, list[tuple]], features, limits:
     result = RefitResult(fit.learner, _params(fit.model), len(observed), fit.metrics)
     if fit.served is not None:
         result.served = _served(fit.served)
+    one_sided = one_sided_columns(observed)
+    if one_sided:
+        result.metrics["one_sided_columns"] = sorted("/".join(filter(None, _action_role(c))) for c in one_sided)
     for obj, col, value, confidence in fit.predictions:
-        result.predictions.append((*_action_role(col), obj, value, confidence))
+        # a column observed with one value only (web mining finds what affords an action, never what does not)
+        # says nothing about how rare that value is among the objects not observed: its held-out cells are all
+        # of that value too, so cross-validation cannot see the bias. Such a prediction is a coin flip.
+        result.predictions.append((*_action_role(col), obj, value, 0.5 if col in one_sided else confidence))
     for obj, col, value, confidence in fit.suggestions:
         action, role = _action_role(col)
         result.suggestions.append(({"action": action, "role": role, "object": obj}, value, confidence))
     return result, fit.model
+
+
+def one_sided_columns(observed: Sequence[tuple[Hashable, Hashable, Any]]) -> set[Hashable]:
+    """The columns whose every observation has the same value, in a table that has seen both values."""
+    seen: dict[Hashable, set] = {}
+    for _, col, value in observed:
+        seen.setdefault(col, set()).add(value)
+    if len(set().union(*seen.values())) < 2:
+        return set()  # a one-valued table is handled whole (fit_relation_matrix: confidence 0.5 everywhere)
+    return {col for col, values in seen.items() if len(values) == 1}
 
 
 def _served(model: selection.SelectedModel) -> AffordanceFactors:

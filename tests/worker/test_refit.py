@@ -127,3 +127,19 @@ def test_no_features_and_no_observations_refit_to_nothing():
         ).predictions
         == []
     )
+
+
+def test_an_affordance_observed_only_as_true_is_never_predicted_with_confidence():
+    """Web mining finds the boards that one cuts on, never the things one cannot: the learner must not conclude
+    that yogurt is a cutting board because every observed cut/on cell is true."""
+    boards = [(f"board{i}", "cut", "on", True) for i in range(20)]
+    other = [(o, "cut", None, o.startswith("tomato")) for o in ("tomato1", "tomato2", "spoon", "yogurt", "board0")]
+    result, _ = refit.refit_action_object(
+        {"observed": [(o, a, r, v) for o, a, r, v in boards + other], "requested": [("yogurt", "cut", "on")]},
+        None, refit.Limits(),
+    )  # fmt: skip
+    cut_on = {obj: confidence for action, role, obj, _, confidence in result.predictions if role == "on"}
+    assert cut_on["yogurt"] == 0.5 and set(cut_on.values()) == {0.5}
+    assert result.metrics["one_sided_columns"] == ["cut/on"]
+    cut = [confidence for action, role, obj, _, confidence in result.predictions if role is None]
+    assert cut and all(c != 0.5 for c in cut)  # a column with both values keeps the learner's confidence
