@@ -64,7 +64,7 @@ TARGETS: dict[str, Target] = {
     ),
     "interaction": Target(
         table="interaction",
-        columns=("action", "object", "other_object", "effect", "confidence"),
+        columns=("action", "object", "other_object", "effect", "confidence", "details"),
         required=("action", "object"),
         key=("action", "object", "other_object"),
         extras_to_details=True,
@@ -396,11 +396,13 @@ def _boolean(expression: str) -> str:
 
 
 # the database's own check of each typed column: (column, condition on its text c, problem code)
+# (the range functions accept NULL, as CHECK constraints need; text that is no number parses to NULL, so
+# the number itself must be there)
 TYPE_CHECKS = (
     ("relation", "NOT pg_input_is_valid(c, 'boolean')", "not_boolean"),
-    ("confidence", f"NOT coalesce(roar.valid_confidence({_number('c')}), false)", "not_confidence"),
-    ("score", f"NOT coalesce(roar.valid_confidence({_number('c')}), false)", "not_confidence"),
-    ("value", f"NOT coalesce(roar.finite({_number('c')}), false)", "not_finite"),
+    ("confidence", f"{_number('c')} IS NULL OR NOT roar.valid_confidence({_number('c')})", "not_confidence"),
+    ("score", f"{_number('c')} IS NULL OR NOT roar.valid_confidence({_number('c')})", "not_confidence"),
+    ("value", f"{_number('c')} IS NULL OR NOT roar.finite({_number('c')})", "not_finite"),
 )
 
 # the arguments of each table's rule function (migration 0007), as SQL over the staged rows
@@ -457,9 +459,16 @@ def _validate(
     checks += [
         f"SELECT s.line, roar.problem_message('not_detail', ARRAY['{extra}', s.{extra}], 'file') "
         f"FROM roar_import_stage s "
-        f"WHERE s.{extra} IS NOT NULL AND NOT coalesce(roar.finite({_number('s.' + extra)}), false)"
+        f"WHERE s.{extra} IS NOT NULL AND ({_number('s.' + extra)} IS NULL OR NOT roar.finite({_number('s.' + extra)}))"
         for extra in extras
     ]
+    if "details" in names:
+        checks.append(
+            "SELECT s.line, 'details must be a JSON object, e.g. {\"dx\": 0.1}, got ' "
+            "|| quote_literal(left(s.details, 60)) FROM roar_import_stage s WHERE s.details IS NOT NULL "
+            "AND NOT CASE WHEN pg_input_is_valid(s.details, 'jsonb') THEN jsonb_typeof(s.details::jsonb) = 'object' "
+            "ELSE false END"
+        )
     checks.append(_table_problems(target.table, names, src))
     conn.execute("CREATE TEMP TABLE roar_import_problem (line integer, reason text) ON COMMIT DROP")
     conn.execute(f"INSERT INTO roar_import_problem {' UNION ALL '.join(checks)}")
@@ -491,10 +500,12 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     elif table == "object_feature":
         arguments = ["s.object", "s.feature", relation, f"{c['value']}::double precision", confidence, src]
     else:
-        details = "NULL::jsonb"
+        # a details column (what `roar export` writes) is a JSON object; further numeric columns join it
+        details = "s.details::jsonb" if "details" in names else "NULL::jsonb"
         if extras:
             pairs = ", ".join(f"'{e}', to_jsonb({_number('s.' + e)})" for e in extras)
-            details = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
+            numbers = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
+            details = f"nullif(coalesce({details}, '{{}}') || {numbers}, '{{}}')"
         pair = [_col(names, "other_object"), _col(names, "effect")]
         arguments = ["s.action", "s.object", *pair, confidence, src, details]
     written = scalar(conn, "SELECT count(*) FROM roar_import_stage")

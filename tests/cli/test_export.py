@@ -31,6 +31,12 @@ def test_observed_only_export_imports_back_into_an_empty_database(db, pg_server,
     env_for(db)
     assert runner.invoke(app, ["seed"]).exit_code == 0
     insert_predictions(db, "banana", {"cut": 0.8})  # a prediction the round trip must leave behind
+    with connect(db, "client") as conn:  # a simulator's trial, with its measurements in details
+        conn.execute(
+            "INSERT INTO roar.interaction (action, object, other_object, effect, confidence, source, details) "
+            "VALUES ('stack', 'bowl', 'banana', 'inserted-in', 0.9, 'sim', '{\"dz\": -0.02, \"tilt\": 3}')"
+        )
+        conn.commit()  # fmt: skip
     for table in KNOWLEDGE:
         exported = runner.invoke(app, ["export", str(tmp_path / f"{table}.tsv"), "--table", table, "--observed-only"])
         assert exported.exit_code == 0, exported.output
@@ -47,6 +53,7 @@ def test_observed_only_export_imports_back_into_an_empty_database(db, pg_server,
         for table in KNOWLEDGE:
             assert observations(fresh, table) == observations(db, table), table
         assert observations(fresh, "action_object")  # the seed's knowledge made the trip, not an empty set
+        assert any("'dz': -0.02" in str(row) for row in observations(fresh, "interaction"))
     finally:
         drop_database(pg_server, name)
 

@@ -186,3 +186,33 @@ def test_an_unreadable_field_and_a_directory_are_clear_errors(db, tmp_path):
         with pytest.raises(ImportRejected, match="is a directory"):
             import_file(conn, tmp_path, "action_object")
         assert conn.execute("SELECT count(*) FROM roar.action_object").fetchone() == (0,)
+
+
+@pytest.mark.parametrize(
+    ("into", "text", "message"),
+    [
+        ("action_object", "action,object,relation,confidence\ncut,apple,true,abc\n", "f.csv:2: confidence"),
+        ("action_object", "action,object,score\ncut,apple,high\n", "f.csv:2: score"),
+        ("object_feature", "object,feature,value\napple,mass,heavy\n", "f.csv:2: value"),
+        ("interaction", "action,object,other_object,effect,speed\nstack,bowl,cup,piled-up,abc\n", "column speed"),
+        ("interaction", "action,object,other_object,effect,details\nstack,bowl,cup,piled-up,[1]\n", "JSON object"),
+        ("interaction", "action,object,other_object,effect,details\nstack,bowl,cup,piled-up,{dx\n", "JSON object"),
+    ],
+)
+def test_a_value_that_is_no_number_or_no_json_object_is_refused_not_dropped(db, tmp_path, into, text, message):
+    """Text that does not parse used to become NULL silently (the range checks accept NULL)."""
+    path = write(tmp_path, "f.csv", text)
+    with connect(db, "client") as conn, pytest.raises(ImportRejected, match=message):
+        import_file(conn, path, into)
+    with connect(db, "client") as conn:
+        assert snapshot(conn)[into] == 0
+
+
+def test_details_and_numeric_columns_are_kept_together(db, tmp_path):
+    path = write(tmp_path, "f.tsv", 'action\tobject\tother_object\teffect\tdetails\tspeed\n'
+                                     'stack\tbowl\tcup\tpiled-up\t{"dx": 0.1, "label": "a"}\t2.5\n')  # fmt: skip
+    with connect(db, "client") as conn:
+        import_file(conn, path, "interaction")
+        conn.commit()
+        assert conn.execute("SELECT details FROM roar.interaction").fetchone()[0] == {"dx": 0.1, "label": "a",
+                                                                                      "speed": 2.5}  # fmt: skip
