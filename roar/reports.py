@@ -32,14 +32,16 @@ def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
     for matrix, block in selection_blocks(metrics):
         chosen = block.get("chosen")
         title = f"{matrix}: {block.get('reason', '')}" if matrix else str(block.get("reason", ""))
-        view = Table(
-            "candidate", "accuracy", "log loss", "ECE", "mean confidence", "", title=title, title_justify="left"
-        )
+        # wide tables score every cell kind on one scale (accuracy, or a clipped R² for numbers): "score"
+        scored = any("score" in scores for scores in block["candidates"].values())
+        view = Table("candidate", *(["score"] if scored else []), "accuracy", "log loss", "ECE", "mean confidence",
+                     "", title=title, title_justify="left")  # fmt: skip
         for name, scores in block["candidates"].items():
+            first = [_number(scores.get("score"))] if scored else []
             if "error" in scores:
-                view.add_row(name, "", "", "", "", f"failed: {scores['error']}")
+                view.add_row(name, *["" for _ in first], "", "", "", "", f"failed: {scores['error']}")
                 continue
-            view.add_row(name, _number(scores.get("accuracy")), _number(scores.get("log_loss")),
+            view.add_row(name, *first, _number(scores.get("accuracy")), _number(scores.get("log_loss")),
                          _number(scores.get("ece")), _number(scores.get("mean_confidence")),
                          "◀ chosen" if name == chosen else "")  # fmt: skip
         tables.append(view)

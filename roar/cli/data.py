@@ -24,7 +24,14 @@ def import_command(
     into: Annotated[
         str | None, typer.Option("--into", help=f"Target table (required for a file): {', '.join(TARGETS)}.")
     ] = None,
-    source: Annotated[str, typer.Option("--source", help="Provenance: observed, mined, planner or sim.")] = "observed",
+    source: Annotated[
+        str,
+        typer.Option(
+            "--source",
+            help="Provenance of rows whose file has no source column (a source column in the file wins): "
+            "observed, mined, planner or sim.",
+        ),
+    ] = "observed",
 ) -> None:
     """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
 
@@ -180,8 +187,8 @@ def suggest_command(
             continue
         view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
         for rank, cell, predicted, confidence in rows:
-            view.add_row(str(rank), ", ".join(f"{k}={v}" for k, v in cell.items()), str(predicted),
-                         f"{confidence:.2f}")  # fmt: skip
+            named = ", ".join(f"{k}={'NULL' if v is None else v}" for k, v in cell.items())
+            view.add_row(str(rank), named, str(predicted), f"{confidence:.2f}")
         out.print(view)
 
 
@@ -230,7 +237,8 @@ def models_command(
 
 def seed_command() -> None:
     """Load the knowledge shipped in roar/data: Table 3.1, the web-mined sample, the salad's predicates,
-    the salad recipe's affordance facts and common-sense negatives (idempotent).
+    the salad recipe's affordance facts and common-sense negatives (idempotent: re-running it restores the
+    shipped rows, also one you edited in place; store your corrections as rows of another source to keep them).
 
     Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
     """

@@ -122,10 +122,17 @@ def monitor(
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
         answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)
         if not answer["replacements"]:
+            unknown = answer.get("unknown_candidates") or []
+            if not candidates:
+                hint = "every object of the scene already has a role in the plan: add an object to --scene"
+            elif unknown and set(unknown) >= set(candidates):
+                hint = f"ROAR knows nothing of {_listed(unknown)}: store observations of them first"
+            else:
+                hint = "lower --min-confidence, or add observations" + (
+                    f"; ROAR knows nothing of {_listed(unknown)}" if unknown else "")  # fmt: skip
             raise ReplacementError(
                 f"nothing in the scene can replace {missing}: {answer.get('reason')} (asked about "
-                f"{_listed(candidates)} for {', '.join(needed)} with probability ≥ {min_confidence}; "
-                "lower --min-confidence, or add observations)"
+                f"{_listed(candidates)} for {', '.join(needed)} with probability ≥ {min_confidence}; {hint})"
             )
         for candidate in answer["replacements"]:
             trial = facts_for(problem.renamed(missing, candidate["object"]))

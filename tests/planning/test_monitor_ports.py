@@ -128,3 +128,13 @@ def test_without_a_predicate_mapping_the_error_says_to_seed():
     empty = MemoryKnowledge({}, {})
     with pytest.raises(ReplacementError, match=r"cucumber is missing.*roar\.predicate\. Run `roar seed`"):
         run(SCENE, empty)
+
+
+def test_a_candidate_roar_knows_nothing_of_is_named_as_unknown_not_as_unlikely():
+    with pytest.raises(ReplacementError, match=r"ROAR knows nothing of mug: store observations of them first"):
+        run([*SCENE[1:], "mug"], salad_knowledge({}))  # the carrot gone: the mug is the only spare object
+
+
+def test_a_scene_without_a_spare_object_says_to_add_one():
+    with pytest.raises(ReplacementError, match=r"already has a role in the plan: add an object to --scene"):
+        run([o for o in SCENE if o != "carrot"], salad_knowledge({}))

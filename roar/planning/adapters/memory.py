@@ -16,6 +16,10 @@ class MemoryKnowledge:
     def cells(self) -> Mapping[str, Cell]:
         return self._cells
 
+    def objects(self) -> set[str]:
+        """The objects it knows anything of (the REST API's "unknown_candidates" are the others)."""
+        return {obj for obj, _, _ in self._answers}
+
     def answers(
         self, objects: Sequence[str], cells: Sequence[tuple[str, str | None]]
     ) -> Mapping[tuple[str, str, str | None], Answer]:
@@ -41,7 +45,9 @@ class MemoryReplacements:
             if p >= min_confidence:
                 ranked.append({"object": candidate, "probability": p, "evidence": []})
         ranked.sort(key=lambda r: -r["probability"])
-        return {"missing": missing, "replacements": ranked, "reason": None if ranked else "nothing qualifies"}
+        known = self.knowledge.objects()
+        return {"missing": missing, "replacements": ranked, "reason": None if ranked else "nothing qualifies",
+                "unknown_candidates": [c for c in candidates if c not in known]}  # fmt: skip
 
 
 class MemoryEffects:
