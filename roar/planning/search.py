@@ -23,7 +23,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 from roar.planning.model import Action, Domain, Effect, KnowledgeState, Literal, Problem, Step
@@ -50,7 +50,7 @@ class GroundAction:
 
 def ground(domain: Domain, problem: Problem) -> list[GroundAction]:
     static = {a.predicate for a in (lit for act in domain.actions for lit in act.preconds)} - domain.fluents
-    init = set(problem.init)
+    init = list(dict.fromkeys(problem.init))
     grounded = []
     for action in domain.actions:
         statics = [p for p in action.preconds if p.predicate in static]
@@ -65,7 +65,7 @@ def ground(domain: Domain, problem: Problem) -> list[GroundAction]:
     return grounded
 
 
-def _bindings(action: Action, statics: list[Literal], init: set[Literal], objects) -> Iterator[dict[str, str]]:
+def _bindings(action: Action, statics: list[Literal], init: Sequence[Literal], objects) -> Iterator[dict[str, str]]:
     def extend(binding: dict[str, str], rest: list[Literal]) -> Iterator[dict[str, str]]:
         if not rest:
             free = [p for p in action.params if p not in binding]
@@ -83,15 +83,16 @@ def _bindings(action: Action, statics: list[Literal], init: set[Literal], object
             if all(trial.setdefault(a, v) == v if a.startswith("?") else a == v for a, v in pairs):
                 yield from extend(trial, others)
 
-    seen = set()
-    declared = set(objects)
+    # Facts are matched in the order the problem states them, and the bindings handed on in object order: a
+    # set's order changes with each process's string hashing, and with it which of two equally good plans is found.
+    position = {o: k for k, o in enumerate(objects)}
+    found: dict[tuple[str, ...], dict[str, str]] = {}
     for binding in extend({}, statics):
-        if not declared.issuperset(binding.values()):
+        if not set(position).issuperset(binding.values()):
             continue  # a fact about an object the problem does not declare
-        key = tuple(binding[p] for p in action.params)
-        if key not in seen:
-            seen.add(key)
-            yield binding
+        found.setdefault(tuple(binding[p] for p in action.params), binding)
+    for key in sorted(found, key=lambda values: [position[v] for v in values]):
+        yield found[key]
 
 
 def relaxed_plan_length(

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 from roar.planning import pddl
@@ -99,3 +103,24 @@ def test_the_tower_task_is_valid_pddl_for_unified_planning_and_pyperplan_agrees(
     check = pddl.check_with_unified_planning(domain, tower.task, [s.step for s in tower.steps])
     assert check.valid, check.reason
     assert check.external_length == len(tower.steps)
+
+
+PLAN_IN_A_FRESH_PROCESS = """
+from roar.planning.ports import EffectAnswer
+from roar.planning.towers import plan_tower, plannable, tower_domain
+names = ["box-a", "box-b", "box-c", "box-d"]
+answers = {(b, a): EffectAnswer("piled-up", 1.0, "observed") for b in names for a in names if a != b}
+print([str(s.step) for s in plan_tower(tower_domain(), names, plannable(answers, 0.5)).steps])
+"""
+
+
+def test_the_same_task_gives_the_same_plan_in_every_process():
+    """Every order of four boxes is a plan of the same height and risk; which one is found may not depend on the
+    process's string hashing (it once did: the grounding walked a set), so a run can be repeated and compared."""
+    plans = set()
+    for seed in ("0", "1", "2", "3"):
+        done = subprocess.run([sys.executable, "-c", PLAN_IN_A_FRESH_PROCESS], capture_output=True, text=True,
+                              env={**os.environ, "PYTHONHASHSEED": seed}, check=True)  # fmt: skip
+        plans.add(done.stdout.strip())
+    assert plans == {"['place(box-a,h0,h1)', 'pile(box-a,box-b,h1,h2)', 'pile(box-b,box-c,h2,h3)', "
+                     "'pile(box-c,box-d,h3,h4)']"}  # fmt: skip
