@@ -91,10 +91,14 @@ def plan_command(
     """Plan a task (`roar plan salad`: the seed's Figure 3.7); with --scene, replace missing objects via ROAR.
 
     `roar plan tower --objects a,b,c [--execute]`: the lowest single tower of
-    the simulator's objects on ROAR's stack effects (observed, or predicted with
-    p ≥ --threshold; tumbled-over is never planned), printed with the effect and
-    confidence each step relies on; --execute builds it in the simulator,
-    writes every observed effect back to ROAR and re-plans after a deviation.
+    the simulator's objects (names: `roar sim objects`) on ROAR's stack effects
+    (observed, or predicted with p ≥ --threshold; tumbled-over is never
+    planned), printed with the effect and confidence each step relies on;
+    --execute builds it in the simulator, writes every observed effect back to
+    ROAR and re-plans after a deviation. `roar seed` loads no stack effects:
+    `roar sim run --objects a,b,c --actions stack` tries every ordered pair and
+    stores it, and the learning loop (`roar worker`) predicts the pairs nobody
+    tried.
 
     Affordance facts (cutObj(cucumber), cutWith(knife) ...) come from ROAR:
     observed, or predicted with probability > --threshold. The mapping of

@@ -18,6 +18,7 @@ finger's force limit.
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 from dataclasses import dataclass
@@ -153,10 +154,16 @@ def select(spec: str) -> list[SimObject]:
         raise UnknownObject("no objects given: pass 'all' or a comma-separated list of names")
     unknown = [n for n in names if n not in BY_NAME]
     if unknown:
-        raise UnknownObject(
-            f"unknown object(s): {', '.join(unknown)} (see `roar sim objects`; e.g. {', '.join(list(BY_NAME)[:3])})"
-        )
+        examples = ", ".join(list(BY_NAME)[:3])
+        raise UnknownObject(f"unknown object(s): {'; '.join(map(_suggest, unknown))} (`roar sim objects` lists all "
+                            f"{len(BY_NAME)}, e.g. {examples})")  # fmt: skip
     return [BY_NAME[n] for n in dict.fromkeys(names)]
+
+
+def _suggest(name: str) -> str:
+    """``name``, with the library's closest names if any: a misspelling should not send anyone to the list."""
+    close = difflib.get_close_matches(name, BY_NAME, n=3, cutoff=0.6)
+    return f"{name} (did you mean {' or '.join(close)}?)" if close else name
 
 
 def library_json() -> str:

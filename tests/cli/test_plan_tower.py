@@ -102,7 +102,8 @@ def test_a_deviation_is_written_back_learned_and_re_planned(db, env_for, wide):
 def test_bad_input_is_a_usage_error_that_names_the_way_out(db, env_for):
     env_for(db)
     cases = [
-        (["plan", "tower", "--objects", "box-large,nope"], "unknown object(s): nope (see `roar sim objects`"),
+        (["plan", "tower", "--objects", "box-large,nope"], "unknown object(s): nope (`roar sim objects` lists all 83"),
+        (["plan", "tower", "--objects", "cup-lrge,box-large"], "cup-lrge (did you mean cup-large or"),
         (["plan", "tower", "--objects", "box-large"], "a tower needs at least two objects"),
         (["plan", "tower"], "roar plan tower needs --objects"),
         (["plan", "tower", "--objects", "box-large,box-small", "--scene", "x"], "--scene: not for `roar plan tower`"),
