@@ -13,8 +13,12 @@
   (every pair of the set tried first: the upper bound) and ``random`` (a random
   order, expecting nothing).
 * Reported per planner: the share of sets whose tower holds every object at no
-  more than the oracle's planned minimal height (levels), the mean re-plans,
-  tumbles (releases that failed, undone) and deviations per tower.
+  more than the oracle's planned minimal height (levels: the issue's target),
+  the share that do as well as the oracle's own executed tower (complete, and
+  no higher, over the sets where the oracle's tower is complete: pair effects
+  need not compose in a tower, so the oracle's plan is not always what its
+  execution builds), the mean re-plans, tumbles (releases that failed, undone)
+  and deviations per tower.
 * Then a second pass over the same sets, after the first pass's write-back
   has been learned: ``roar`` and ``observed`` learn from their own use, each in
   its own copy of the knowledge; ``oracle`` and ``random`` do not learn.
@@ -68,6 +72,7 @@ class Outcome:
 
     reached: bool  # every object in, no higher than the oracle's plan
     complete: bool
+    unplanned: bool  # no plan from the start: nothing was built
     levels: int
     height: float
     replans: int
@@ -75,19 +80,25 @@ class Outcome:
     deviations: int
 
 
+def percent(part: int, whole: int) -> str:
+    return f"{100 * part / max(whole, 1):.0f} %"
+
+
 @dataclass
 class Tally:
     outcomes: list[Outcome] = field(default_factory=list)
     seconds: float = 0.0
 
-    def row(self, name: str, run: str, feasible: int) -> list[str]:
+    def row(self, name: str, run: str, feasible: int, oracle: Sequence[Outcome]) -> list[str]:
         o = self.outcomes
         complete = [x for x in o if x.complete]
         levels = f"{np.mean([x.levels for x in complete]):.2f}" if complete else "—"
-        return [name, run, f"{100 * sum(x.reached for x in o) / max(feasible, 1):.0f} %",
-                f"{100 * len(complete) / max(len(o), 1):.0f} %", f"{np.mean([x.replans for x in o]):.2f}",
-                f"{np.mean([x.tumbles for x in o]):.2f}", f"{np.mean([x.deviations for x in o]):.2f}", levels,
-                f"{self.seconds:.0f} s"]  # fmt: skip
+        built = [(x, ref) for x, ref in zip(o, oracle, strict=True) if ref.complete]
+        matched = sum(x.complete and x.levels <= ref.levels for x, ref in built)
+        return [name, run, percent(sum(x.reached for x in o), feasible), percent(matched, len(built)),
+                percent(len(complete), len(o)), percent(sum(x.unplanned for x in o), len(o)),
+                f"{np.mean([x.replans for x in o]):.2f}", f"{np.mean([x.tumbles for x in o]):.2f}",
+                f"{np.mean([x.deviations for x in o]):.2f}", levels, f"{self.seconds:.0f} s"]  # fmt: skip
 
 
 def server(tmp: Path) -> tuple[Settings, str]:
@@ -125,7 +136,7 @@ def knowledge(settings: Settings, budget: float, workers: int) -> int:
 def sets(n: int, seed: int = 1) -> list[list[str]]:
     rng = np.random.default_rng(seed)
     names = [o.name for o in LIBRARY]
-    return [list(rng.choice(names, size=int(rng.integers(4, 7)), replace=False)) for _ in range(n)]
+    return [[str(o) for o in rng.choice(names, size=int(rng.integers(4, 7)), replace=False)] for _ in range(n)]
 
 
 def pair_trials(objects: Sequence[str], workers: int) -> dict[tuple[str, str], str]:
@@ -145,6 +156,7 @@ def outcome(run: TowerRun, oracle: int | None) -> Outcome:
     return Outcome(
         reached=oracle is not None and run.complete and run.stack.levels <= oracle,
         complete=run.complete,
+        unplanned=not run.plans,
         levels=run.stack.levels,
         height=run.height,
         replans=run.replans,
@@ -221,9 +233,11 @@ def main() -> None:
                 tallies[(name, run)] = Tally()
                 run_pass(name, towers, oracle, setups[name], tallies[(name, run)])
         learned = refits(conns["roar"])
-    header = ["planner", "pass", "reached the oracle's height", "complete towers", "re-plans / tower",
-              "tumbles / tower", "deviations / tower", "levels (complete towers)", "time"]  # fmt: skip
-    results = table(header, [t.row(name, str(run), feasible) for (name, run), t in tallies.items()])
+    header = ["planner", "pass", "reached the oracle's planned height", "as good as the oracle's tower",
+              "complete towers", "no plan at the start", "re-plans / tower", "tumbles / tower", "deviations / tower",
+              "levels (complete towers)", "time"]  # fmt: skip
+    built = tallies[("oracle", 1)].outcomes
+    results = table(header, [t.row(name, str(run), feasible, built) for (name, run), t in tallies.items()])
     print(results)
     verdicts = targets(tallies, feasible)
     print(verdicts)
@@ -232,12 +246,14 @@ def main() -> None:
     if args.record:
         command = (f"python -m benchmarks.towers --sets {args.sets} --budget {args.budget} --threshold "
                    f"{args.threshold} --workers {args.workers} --record")  # fmt: skip
+        built_complete = sum(x.complete for x in built)
         heights = np.bincount([h for h in oracle if h is not None]).tolist()
         spread = ", ".join(f"{n} at H = {h}" for h, n in enumerate(heights) if n)
         setup = (f"{args.sets} sets of 4–6 objects (seed 1); ROAR's knowledge from {tried} pair trials "
                  f"({100 * args.budget:.0f} % of the {83 * 82} ordered pairs) and every object's perception features; "
                  f"threshold {args.threshold}. The oracle's plan exists for {feasible} sets ({spread}); the share "
-                 f"reached is over those. {learned[0].upper()}{learned[1:]}. "
+                 f"reached is over those. The oracle's executed tower is complete in {built_complete} sets; the "
+                 f"share as good as it is over those. {learned[0].upper()}{learned[1:]}. "
                  f"Total run time {elapsed / 60:.1f} min.")  # fmt: skip
         record("towers", f"## Towers on ROAR's predicted effects, executed and fed back (issue 17)\n\n"
                          f"{stamp(command)}\n\n{setup}\n\n{results}\n\n### Targets\n\n{verdicts}")  # fmt: skip
@@ -269,7 +285,10 @@ def targets(tallies: dict[tuple[str, int], Tally], feasible: int) -> str:
          share("roar") > share("observed")],
         ["ROAR beats random", f"{100 * share('roar'):.0f} % vs {100 * share('random'):.0f} %",
          share("roar") > share("random")],
-        ["the second pass fails less (deviations per tower, tumbles included, ROAR)",
+        ["the second pass fails less (tumbles per tower, ROAR)",
+         f"{mean('roar', 'tumbles'):.2f} → {mean('roar', 'tumbles', 2):.2f}",
+         mean("roar", "tumbles", 2) < mean("roar", "tumbles")],
+        ["… and deviates less (deviations per tower, tumbles included, ROAR)",
          f"{mean('roar', 'deviations'):.2f} → {mean('roar', 'deviations', 2):.2f}",
          mean("roar", "deviations", 2) < mean("roar", "deviations")],
     ]  # fmt: skip
