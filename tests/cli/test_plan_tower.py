@@ -10,6 +10,9 @@ re-plans from the tower as it stands and finishes one level higher.
 
 from __future__ import annotations
 
+import re
+import shlex
+
 import pytest
 from typer.testing import CliRunner
 
@@ -19,9 +22,18 @@ from roar.db.connect import connect
 from roar.db.importer import import_records
 from roar.sim import dataset
 from roar.sim.objects import BY_NAME
+from tests.conftest import REPO
 
 runner = CliRunner()
 OBJECTS = ["box-large", "box-small", "ball-small"]
+
+
+def documented(name: str) -> list[list[str]]:
+    """The commands of docs/planning.md's ``<!-- example:NAME -->`` block, comments dropped."""
+    page = (REPO / "docs" / "planning.md").read_text()
+    found = re.search(rf"<!-- example:{name} -->\n```sh\n(.*?)\n```", page, re.S)
+    assert found, f"docs/planning.md has no example:{name}"
+    return [shlex.split(line, comments=True) for line in found.group(1).splitlines() if line.strip()]
 
 
 def store_pair_trials(settings, objects: list[str], skip: set[tuple[str, str]] = frozenset()) -> dict:
@@ -39,6 +51,26 @@ def words(text: str) -> str:
 @pytest.fixture
 def wide(monkeypatch):
     monkeypatch.setattr(clitools.out, "width", 200)
+
+
+def test_the_documented_commands_work_from_an_empty_database(db, env_for, wide):
+    """docs/planning.md's tower commands, as written, on a fresh database (one simulator process: tests run in
+    parallel already)."""
+    env_for(db)
+    commands = documented("tower")
+    assert [c[:3] for c in commands] == [["roar", "sim", "run"], ["roar", "plan", "tower"], ["roar", "plan", "tower"],
+                                         ["roar", "status"]]  # fmt: skip
+    said = []
+    for command in commands:
+        args = [*command[1:], *(["--workers", "1"] if command[1:3] == ["sim", "run"] else [])]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, (command, result.output)
+        said.append(words(result.output.replace("│", " ")))
+    assert "simulated 12 interactions" in said[0]
+    assert "tower plan: 4 objects, 2 level(s) high; no plan at H = 1" in said[1]
+    assert "unified-planning sequential validator: valid" in said[1]
+    assert "tower: 4 of 4 objects, 2 level(s)" in said[2] and "4 executed step(s) written back" in said[2]
+    assert "roar.interaction 12 3" in said[3]  # the tower's 3 releases replaced the trials of their pairs
 
 
 def test_the_plan_names_the_effect_and_confidence_of_every_step_and_validates(db, env_for, wide, tmp_path):
