@@ -18,7 +18,8 @@ training snapshot saw, stores the suggestions and moves the job on:
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +56,20 @@ OBJECT_FEATURE = CellTable(
 )
 
 
+@contextmanager
+def _hash_joins(conn: psycopg.Connection) -> Iterator[None]:
+    """Bulk joins of the predictions with their table, planned without nested loops.
+
+    The table's statistics lag behind refits (autovacuum analyses it later, and the learner may not ANALYZE
+    a table it does not own), so right after the first fill the planner still believed there was about one
+    predicted row and chose a nested-loop anti-join: 70 s for 57,000 predictions against 1,050,000 rows,
+    0.1 s as a hash join.
+    """
+    conn.execute("SET LOCAL enable_nestloop = off")
+    yield  # on an error the transaction is rolled back, and SET LOCAL with it
+    conn.execute("SET LOCAL enable_nestloop = on")
+
+
 def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Iterable[Sequence[Any]]) -> int:
     """Write (key..., value..., confidence) predictions; return how many cells were written. The caller commits."""
     keys = ", ".join(cells.keys)
@@ -72,10 +87,12 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     table = cells.table
     observed = f"o.source <> 'predicted' AND {cells.has_value('o')}"
     # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
-    conn.execute(f"DELETE FROM roar_prediction p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
-    conn.execute(
-        f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} AND {observed}"
-    )
+    with _hash_joins(conn):
+        conn.execute(f"DELETE FROM roar_prediction p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
+        conn.execute(
+            f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} "
+            f"AND {observed}"
+        )
     # 2. NULL request rows: the first of each cell takes the prediction in place
     conn.execute(
         f"CREATE TEMP TABLE roar_fill ON COMMIT DROP AS "
@@ -102,21 +119,24 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     pending = f"NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {cells.match('f', 'p')})"
     changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{column}" for column, _ in cells.values)
     assignments = ", ".join(f"{column} = p.{column}" for column, _ in cells.values)
-    updated = conn.execute(
-        f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
-        f"FROM roar_prediction p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
-        f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
-        (run, CONFIDENCE_RESOLUTION),
-    ).rowcount
+    with _hash_joins(conn):
+        updated = conn.execute(
+            f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
+            f"FROM roar_prediction p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
+            f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
+            (run, CONFIDENCE_RESOLUTION),
+        ).rowcount
+        conn.execute(
+            f"CREATE TEMP TABLE roar_new ON COMMIT DROP AS SELECT p.* FROM roar_prediction p WHERE {pending} "
+            f"AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' AND {cells.match('t', 'p')})"
+        )
+    # the new rows go through the row validation, whose own lookups are planned as usual
     inserted = conn.execute(
         f"INSERT INTO {table} ({keys}, {values}, confidence, source, model_run) "
-        f"SELECT {', '.join(f'p.{k}' for k in cells.keys)}, {', '.join(f'p.{c}' for c, _ in cells.values)}, "
-        f"p.confidence, 'predicted', %s FROM roar_prediction p "
-        f"WHERE {pending} AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' "
-        f"AND {cells.match('t', 'p')}) ON CONFLICT DO NOTHING",
+        f"SELECT {keys}, {values}, confidence, 'predicted', %s FROM roar_new ON CONFLICT DO NOTHING",
         (run,),
     ).rowcount
-    conn.execute("DROP TABLE roar_prediction, roar_fill")
+    conn.execute("DROP TABLE roar_prediction, roar_fill, roar_new")
     return filled + updated + inserted
 
 

@@ -45,7 +45,9 @@ class JsonFormatter(logging.Formatter):
     """One JSON object per line: easy to grep, easy to ship."""
 
     def format(self, record: logging.LogRecord) -> str:
-        entry = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S"), "level": record.levelname, "event": record.msg}
+        # getMessage, not msg: the learners log with %-style arguments (a long fit's progress)
+        entry = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S"), "level": record.levelname,
+                 "event": record.getMessage()}  # fmt: skip
         entry.update(getattr(record, "fields", {}))
         if record.exc_info:
             entry["error"] = self.formatException(record.exc_info)
