@@ -21,7 +21,11 @@ def _default_data_dir() -> Path:
 
 
 class Settings(BaseSettings):
-    """ROAR configuration; each field is read from ``ROAR_<FIELD>``."""
+    """ROAR configuration; each field is read from ``ROAR_<FIELD>``.
+
+    Numbers carry their ranges (NaN and infinities refused), so a bad value is a usage error naming the variable,
+    not an API that answers 500 or a worker that spins.
+    """
 
     model_config = SettingsConfigDict(env_prefix="ROAR_", extra="ignore")
 
@@ -47,48 +51,71 @@ class Settings(BaseSettings):
     database_name: str = Field(default="roar", description="Database created and used inside the embedded server.")
 
     worker_poll_interval: float = Field(
-        default=5.0, description="Seconds between outbox checks when no notification arrives."
+        gt=0,
+        allow_inf_nan=False,
+        default=5.0,
+        description="Seconds between outbox checks when no notification arrives.",
     )
     worker_debounce: float = Field(
-        default=0.05, description="Seconds to wait after a wake-up so that a burst of inserts makes one refit."
+        ge=0,
+        allow_inf_nan=False,
+        default=0.05,
+        description="Seconds to wait after a wake-up so that a burst of inserts makes one refit.",
     )
     worker_claim_timeout: float = Field(
-        default=30.0, description="A claim whose heartbeat is older than this is taken over by another worker."
+        gt=0,
+        allow_inf_nan=False,
+        default=30.0,
+        description="A claim whose heartbeat is older than this is taken over by another worker.",
     )
-    worker_heartbeat: float = Field(default=2.0, description="Seconds between heartbeats of a held claim.")
+    worker_heartbeat: float = Field(
+        gt=0, allow_inf_nan=False, default=2.0, description="Seconds between heartbeats of a held claim."
+    )
     worker_lock_timeout: float = Field(
-        default=5.0, description="Seconds a refit waits for a lock on a table before it leaves it for later."
+        gt=0,
+        allow_inf_nan=False,
+        default=5.0,
+        description="Seconds a refit waits for a lock on a table before it leaves it for later.",
     )
     prediction_cap: int = Field(
-        default=1_000_000, description="Most absent cells predicted per relation table before top-k per entity."
+        ge=1, default=1_000_000, description="Most absent cells predicted per relation table before top-k per entity."
     )
     prediction_top_k: int = Field(
-        default=50, description="Cells kept per row entity beyond prediction_cap (tables not served from factors)."
+        ge=1,
+        default=50,
+        description="Cells kept per row entity beyond prediction_cap (tables not served from factors).",
     )
     prediction_hot_cells: int = Field(
+        ge=0,
         default=50_000,
         description="Beyond prediction_cap, roar.action_object materialises the cells of its most observed objects "
         "up to this many; every other cell is answered from the stored factorisation.",
     )
-    suggestion_count: int = Field(default=50, description="Active-learning suggestions stored per run.")
+    suggestion_count: int = Field(ge=0, default=50, description="Active-learning suggestions stored per run.")
     worker_fit_delay: float = Field(
-        default=0.0, description="Testing knob: seconds to sleep between fitting and writing a refit."
+        ge=0,
+        allow_inf_nan=False,
+        default=0.0,
+        description="Testing knob: seconds to sleep between fitting and writing a refit.",
     )
 
     api_host: str = Field(default="127.0.0.1", description="Address `roar api` listens on.")
-    api_port: int = Field(default=8000, description="Port `roar api` listens on.")
-    api_workers: int = Field(default=1, description="uvicorn worker processes of `roar api`.")
+    api_port: int = Field(ge=0, le=65535, default=8000, description="Port `roar api` listens on.")
+    api_workers: int = Field(ge=1, default=1, description="uvicorn worker processes of `roar api`.")
     api_access_log: bool = Field(default=True, description="Log one line per request (`roar api`).")
     api_read_key_required: bool = Field(
         default=False, description="Also require an X-API-Key for reads (writes always need one)."
     )
-    api_max_rows: int = Field(default=100_000, description="Most observations in one POST /v1/observations.")
-    api_max_body_bytes: int = Field(default=16 * 2**20, description="Largest request body accepted (413 beyond).")
+    api_max_rows: int = Field(ge=1, default=100_000, description="Most observations in one POST /v1/observations.")
+    api_max_body_bytes: int = Field(ge=1, default=16 * 2**20, description="Largest request body accepted (413 beyond).")
     api_body_timeout: float = Field(
-        default=30.0, description="Seconds a request body may take to arrive (408 beyond: slow clients hold workers)."
+        gt=0,
+        allow_inf_nan=False,
+        default=30.0,
+        description="Seconds a request body may take to arrive (408 beyond: slow clients hold workers).",
     )
-    api_page_limit: int = Field(default=1000, description="Largest page a list endpoint returns.")
-    api_pool_size: int = Field(default=8, description="Database connections held by each API process.")
+    api_page_limit: int = Field(ge=1, default=1000, description="Largest page a list endpoint returns.")
+    api_pool_size: int = Field(ge=1, default=8, description="Database connections held by each API process.")
 
     read_urls: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
@@ -100,6 +127,8 @@ class Settings(BaseSettings):
         ),
     )
     read_max_lag: float = Field(
+        gt=0,
+        allow_inf_nan=False,
         default=10.0,
         description=(
             "Seconds a standby may be behind the primary and still answer reads; a standby further behind (or "
@@ -107,6 +136,8 @@ class Settings(BaseSettings):
         ),
     )
     read_check_interval: float = Field(
+        gt=0,
+        allow_inf_nan=False,
         default=1.0,
         description="Seconds between checks of the primary's WAL position and of standbys out of use (to reinstate).",
     )

@@ -39,6 +39,19 @@ def test_a_bad_setting_is_a_usage_error_naming_the_variable(monkeypatch):
     assert result.exit_code == 2 and "ROAR_API_PORT" in result.output and "Traceback" not in result.output
 
 
+@pytest.mark.parametrize(
+    ("variable", "value"),
+    [("ROAR_API_BODY_TIMEOUT", "nan"), ("ROAR_API_MAX_BODY_BYTES", "-1"), ("ROAR_API_POOL_SIZE", "0"),
+     ("ROAR_API_WORKERS", "0"), ("ROAR_READ_MAX_LAG", "inf"), ("ROAR_READ_CHECK_INTERVAL", "0"),
+     ("ROAR_WORKER_POLL_INTERVAL", "-1"), ("ROAR_PREDICTION_CAP", "0")],
+)  # fmt: skip
+def test_a_number_out_of_its_range_is_refused_by_name(monkeypatch, variable, value):
+    """NaN body timeouts made every request a 500; a zero poll interval made an idle worker spin."""
+    monkeypatch.setenv(variable, value)
+    with pytest.raises(ValidationError, match=variable.removeprefix("ROAR_").lower()):
+        Settings()
+
+
 def test_every_setting_is_documented():
     docs = " ".join(p.read_text() for p in [REPO / "README.md", *(REPO / "docs").glob("*.md")])
     undocumented = [f"ROAR_{name.upper()}" for name in Settings.model_fields if f"ROAR_{name.upper()}" not in docs]

@@ -37,6 +37,13 @@ several times per cell, so every read decompressed it again: 8.0 ms for the
 1,000 cells of one object, 3.8 ms with the knots stored plain (measured on
 100,000 objects, best of 30). A model row is rewritten by every refit, so the
 new storage applies from the next one.
+
+And ``roar.clean_name`` trims after collapsing whitespace, a no-break space
+included: it trimmed spaces only, so ``E'kiwi\t'`` became ``'kiwi '`` and a
+second cleaning changed it again (a raw foreign-key error on write, a 404
+for ``?object=banana%09``). Names stored so far have no surrounding
+whitespace of any kind (the old rule removed spaces, the registries' CHECKs
+refused the rest), so they clean to themselves under the new rule too.
 """
 
 from __future__ import annotations
@@ -82,12 +89,24 @@ def _execute(sql: str) -> None:
     op.get_bind().connection.driver_connection.execute(sql)
 
 
+CLEAN_NAME = r"""
+CREATE OR REPLACE FUNCTION roar.clean_name(raw text) RETURNS text
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE SET search_path = pg_catalog, pg_temp
+    AS $$ SELECT nullif(btrim(regexp_replace(lower(raw), '[\s\u00a0]+', ' ', 'g')), '') $$;
+"""
+OLD_CLEAN_NAME = r"""
+CREATE OR REPLACE FUNCTION roar.clean_name(raw text) RETURNS text
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE SET search_path = pg_catalog, pg_temp
+    AS $$ SELECT nullif(regexp_replace(lower(btrim(raw)), '\s+', ' ', 'g'), '') $$;
+"""
 KNOTS = "ALTER TABLE roar.affordance_model ALTER COLUMN knots_x SET STORAGE {0}, ALTER COLUMN knots_y SET STORAGE {0};"
 
 
 def upgrade() -> None:
-    _execute("SET LOCAL ROLE roar_owner;" + "".join(_split(t) for t in KEYS) + KNOTS.format("PLAIN") + "RESET ROLE;")
+    _execute("SET LOCAL ROLE roar_owner;" + "".join(_split(t) for t in KEYS) + KNOTS.format("PLAIN") + CLEAN_NAME
+             + "RESET ROLE;")  # fmt: skip
 
 
 def downgrade() -> None:
-    _execute("SET LOCAL ROLE roar_owner;" + "".join(_join(t) for t in KEYS) + KNOTS.format("EXTENDED") + "RESET ROLE;")
+    _execute("SET LOCAL ROLE roar_owner;" + "".join(_join(t) for t in KEYS) + KNOTS.format("EXTENDED")
+             + OLD_CLEAN_NAME + "RESET ROLE;")  # fmt: skip

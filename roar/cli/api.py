@@ -83,11 +83,15 @@ def apikey_revoke(
     """Revoke a key: requests with it get 403 from now on."""
     from roar.db import apikeys
 
-    whole = apikeys.KEY_PATTERN.match(key_id.strip())
-    key_id = whole.group(1) if whole else key_id.strip().removeprefix("roar_")  # never echo a secret back
+    parsed = apikeys.key_id_of(key_id)
+    if parsed is None:  # never echoed: it may be a mistyped secret
+        raise fail("not a key id nor a key: give the 12 hex digits after roar_ (see `roar apikey list`), or the "
+                   "whole key", 2)  # fmt: skip
+    key_id, secret = parsed
     settings = load_settings()
     ensure_migrated(settings)
     with dbconnect.connect(settings, "owner") as conn:
-        if not apikeys.revoke(conn, key_id):
-            raise fail(f"no live key with id '{key_id}'", 2)
+        if not apikeys.revoke(conn, key_id, secret):
+            whose = " with that secret" if secret else ""
+            raise fail(f"no live key with id '{key_id}'{whose}", 2)
     out.print(f"revoked {key_id}")

@@ -117,6 +117,8 @@ def export_command(
     """Write a table or view to a CSV/TSV file with a header row (as roar_client sees it)."""
     import psycopg
 
+    if not file.name:
+        raise fail("give the file to write, e.g. affordance.csv", 2)
     if not file.parent.is_dir():
         raise fail(f"no such directory: {file.parent}", 2)
     settings = load_settings()
@@ -128,6 +130,10 @@ def export_command(
             raise fail(str(exc), 2) from exc
         except psycopg.errors.InsufficientPrivilege as exc:
             raise fail(f"roar_client may not read {table}: {exc.diag.message_primary}", 2) from exc
+        except psycopg.Error as exc:  # an index, a composite type, a.b.c.d: what PostgreSQL says of it
+            raise fail(f"cannot export {table}: {exc.diag.message_primary or exc}", 2) from exc
+        except UnicodeError:
+            raise fail("the table name is not valid text (UTF-8)", 2) from None
         except OSError as exc:
             raise fail(f"cannot write {file}: {exc.strerror}", 2) from exc
     out.print(f"exported {_count(rows, 'row')} to {file}")
@@ -150,7 +156,7 @@ def status_command() -> None:
         table.add_row(
             row.table,
             str(row.observed),
-            str(executed.get(row.table, 0)),
+            str(min(executed.get(row.table, 0), row.observed)),
             str(row.predicted),
             str(row.missing),
             str(pending),

@@ -111,6 +111,12 @@ def plan_command(
     from roar.planning.adapters.database import DatabaseKnowledge
     from roar.planning.adapters.http import HttpReplacements
 
+    if pddl_out is not None:  # before planning (and building a tower): a folder we cannot write is said first
+        try:
+            pddl_out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise fail(f"--pddl-out {pddl_out}: {exc.strerror or exc} (give a folder to write domain.pddl into)",
+                       2) from exc  # fmt: skip
     if scenario == "tower":
         given = {"--scene": scene, "--domain": domain_file, "--problem": problem_file, "--api": api,
                  "--offline": offline or None}  # fmt: skip
@@ -150,7 +156,6 @@ def plan_command(
         if conn is not None:
             conn.close()
     if pddl_out:
-        pddl_out.mkdir(parents=True, exist_ok=True)
         (pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, task))
         (pddl_out / "problem.pddl").write_text(pddl.problem_pddl(task))
         out.print(f"PDDL written to {pddl_out}/domain.pddl and problem.pddl")
@@ -161,6 +166,9 @@ def plan_command(
                   f"(ours {len(steps)})")  # fmt: skip
         if not check.valid:
             raise typer.Exit(1)
+
+
+MAX_TOWER_OBJECTS = 8
 
 
 def _tower(spec, threshold, execute, seed, wait, validate, pddl_out, unused: list[str]) -> None:
@@ -179,6 +187,9 @@ def _tower(spec, threshold, execute, seed, wait, validate, pddl_out, unused: lis
         raise fail(str(exc), 2) from exc
     if len(names) < 2:
         raise fail("a tower needs at least two objects", 2)
+    if len(names) > MAX_TOWER_OBJECTS:
+        raise fail(f"roar plan tower plans at most {MAX_TOWER_OBJECTS} objects ({len(names)} given): the search "
+                   "over stacking orders grows exponentially (8 objects about 3 s, 10 about 30 s)", 2)  # fmt: skip
     settings = load_settings()
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:

@@ -50,6 +50,7 @@ def replica_start(
         typer.Option(
             "--delay",
             min=0,
+            max=86_400,
             help=(
                 "Apply each commit only this many seconds after the primary made it (recovery_min_apply_delay): "
                 "a standby that lags on purpose, to see stale reads. 0 removes it; omitted: keep what it has."

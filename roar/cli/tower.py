@@ -66,7 +66,6 @@ def tower_command(
         first = runs[0]
         assert first.task is not None
         if pddl_out:
-            pddl_out.mkdir(parents=True, exist_ok=True)
             (pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, first.task))
             (pddl_out / "problem.pddl").write_text(pddl.problem_pddl(first.task))
             out.print(f"PDDL of the first plan's task written to {pddl_out}/domain.pddl and problem.pddl")

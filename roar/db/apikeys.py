@@ -51,9 +51,25 @@ def list_keys(conn: psycopg.Connection) -> list[ApiKey]:
     return [ApiKey(*row) for row in rows]
 
 
-def revoke(conn: psycopg.Connection, key_id: str) -> bool:
+KEY_ID_PATTERN = re.compile(r"^(?:roar_)?([0-9a-f]{12})$")
+
+
+def key_id_of(given: str) -> tuple[str, str | None] | None:
+    """(id, secret or None) of a whole key or of a key id ("roar_" optional); None for anything else."""
+    text = given.strip()
+    whole = KEY_PATTERN.match(text)
+    if whole:
+        return whole.group(1), whole.group(2)
+    bare = KEY_ID_PATTERN.match(text)
+    return (bare.group(1), None) if bare else None
+
+
+def revoke(conn: psycopg.Connection, key_id: str, secret: str | None = None) -> bool:
+    """Revoke a live key by id; given its secret too (a whole key), only when the secret is that key's."""
     done = conn.execute(
-        "UPDATE roar.api_key SET revoked_at = now() WHERE id = %s AND revoked_at IS NULL", (key_id,)
+        "UPDATE roar.api_key SET revoked_at = now() WHERE id = %s AND revoked_at IS NULL "
+        "AND (%s::bytea IS NULL OR secret_sha256 = %s::bytea)",
+        (key_id, None if secret is None else _digest(secret), None if secret is None else _digest(secret)),
     ).rowcount
     conn.commit()
     return bool(done)

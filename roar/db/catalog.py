@@ -8,10 +8,12 @@ A query both front ends run is written once, as a module constant.
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import psycopg
 from psycopg import AsyncConnection, sql
@@ -120,14 +122,19 @@ async def affordances(
     limit: int,
     offset: int,
 ) -> list[Row]:
+    # object by object, in order, each through roar.affordance's per-object path, until the page is full: a page
+    # costs about the page, where one ORDER BY over the view scored every served cell first (10⁸ at full scale)
+    columns = ", ".join(f"a.{c.strip()}" for c in EVIDENCE_COLUMNS.split(","))
     return await _all(
         conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance "
-        "WHERE relation IS NOT NULL AND confidence >= %s "
-        "AND (%s::text IS NULL OR object = roar.clean_name(%s)) AND (%s::text IS NULL OR action = roar.clean_name(%s)) "
-        "AND (%s::text IS NULL OR role = roar.clean_name(%s)) AND (NOT %s OR role IS NULL) "
-        "ORDER BY object, action, role NULLS FIRST LIMIT %s OFFSET %s",
-        (min_confidence, *_twice(object_name), *_twice(action), *_twice(role), no_role, limit, offset),
+        f"SELECT {columns} FROM roar.object o CROSS JOIN LATERAL ("
+        "SELECT * FROM roar.affordance f WHERE f.object = o.name AND f.relation IS NOT NULL AND f.confidence >= %s "
+        "AND (%s::text IS NULL OR f.action = roar.clean_name(%s)) "
+        "AND (%s::text IS NULL OR f.role = roar.clean_name(%s)) AND (NOT %s OR f.role IS NULL) "
+        "ORDER BY f.action, f.role NULLS FIRST OFFSET 0) a "  # OFFSET 0: kept per object, not flattened
+        "WHERE (%s::text IS NULL OR o.name = roar.clean_name(%s)) "
+        "ORDER BY o.name, a.action, a.role NULLS FIRST LIMIT %s OFFSET %s",
+        (min_confidence, *_twice(action), *_twice(role), no_role, *_twice(object_name), limit, offset),
     )
 
 
@@ -325,29 +332,49 @@ def export_table(conn: psycopg.Connection, name: str, path: Path, observed_only:
     delimiter = "\t" if Path(path).suffix.lower() == ".tsv" else ","
     select = sql.SQL("SELECT * FROM {}").format(relation)
     if observed_only:
+        if relation.as_string(conn).replace('"', "") not in KNOWLEDGE_TABLES:
+            tables = ", ".join(KNOWLEDGE_TABLES)
+            raise ValueError(f"--observed-only is for the tables `roar import` takes back: {tables}")
         columns = [c for c in _columns(conn, relation) if c not in BOOKKEEPING]
-        if "source" not in columns:
-            raise ValueError(f"{name} has no source column: --observed-only applies to the knowledge tables")
         select = sql.SQL("SELECT {} FROM {} WHERE source <> 'predicted'").format(
             sql.SQL(", ").join(map(sql.Identifier, columns)), relation
         )
     query = sql.SQL("COPY ({}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
         select, sql.Literal(delimiter)
     )
-    partial = Path(path).with_name(Path(path).name + ".partial")
+    target = Path(os.path.realpath(path))  # through a symlink to the file it names
+    if target.exists() and not target.is_file():  # a FIFO, /dev/stdout: written to as it is, never replaced
+        with target.open("wb") as out:
+            return _copy_out(conn, query, out)
+    # a file of its own name per export, renamed over the target when complete: a failed or concurrent export
+    # never leaves a half-written or interleaved file
+    handle, partial = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".partial")
     try:
-        with partial.open("wb") as out, conn.cursor() as cursor:
-            with cursor.copy(query) as copy:
-                for chunk in copy:
-                    out.write(chunk)
-            rows = cursor.rowcount
-        partial.replace(path)
+        with os.fdopen(handle, "wb") as out:
+            rows = _copy_out(conn, query, out)
+        os.chmod(partial, target.stat().st_mode & 0o777 if target.exists() else 0o666 & ~_umask())
+        os.replace(partial, target)
         return rows
     finally:
-        partial.unlink(missing_ok=True)
+        Path(partial).unlink(missing_ok=True)
+
+
+def _umask() -> int:
+    current = os.umask(0)
+    os.umask(current)
+    return current
+
+
+def _copy_out(conn: psycopg.Connection, query: sql.Composed, out: BinaryIO) -> int:
+    with conn.cursor() as cursor:
+        with cursor.copy(query) as copy:
+            for chunk in copy:
+                out.write(chunk)
+        return cursor.rowcount
 
 
 BOOKKEEPING = ("id", "model_run", "created_at", "updated_at")  # set by the database, never imported
+KNOWLEDGE_TABLES = ("roar.action_object", "roar.object_feature", "roar.interaction")
 
 
 def _columns(conn: psycopg.Connection, relation: sql.Composable) -> list[str]:

@@ -43,7 +43,10 @@ def record_step(conn: psycopg.Connection, execution: uuid.UUID, record: StepReco
             import_records(conn, list(record.rows), record.table, SOURCES[record.table], label=f"step {record.step}")
         conn.execute(
             "INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, "
-            "table_name, observations) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s)",
+            "table_name, observations) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s) "
+            # the log is the clients' to write, so another client may have taken this step's key first: the
+            # observations still count, and the executor goes on (it only appends, it never reads its own log)
+            "ON CONFLICT (execution, step) DO NOTHING",
             (execution, record.task, record.step, record.action, record.expected, record.observed, record.deviated,
              None if record.table is None else f"roar.{record.table}", len(record.rows)),
         )  # fmt: skip
@@ -51,7 +54,8 @@ def record_step(conn: psycopg.Connection, execution: uuid.UUID, record: StepReco
 
 
 def observations_from_execution(conn: psycopg.Connection) -> dict[str, int]:
-    """Per knowledge table, how many observations executed steps wrote (``roar status``)."""
+    """Per knowledge table, how many observations executed steps wrote (``roar status``; a client-written log
+    can claim more than the table holds, so the caller bounds it by the observed count)."""
     rows = conn.execute(
         "SELECT table_name, sum(observations) FROM roar.execution_step WHERE observations > 0 GROUP BY 1"
     ).fetchall()

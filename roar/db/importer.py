@@ -171,6 +171,8 @@ def import_file(
             raw_header = next(reader)
         except StopIteration:
             raise ImportRejected(path, [(0, "the file is empty")]) from None
+        except csv.Error as exc:  # a header too long, or lines ended by a lone CR
+            raise ImportRejected(path, [(1, f"the header is not readable as CSV/TSV: {exc}")]) from None
         names, extras = _header(path, raw_header, target)
         rows = _load(conn, target, names, extras, source, _rows(reader, len(names), path), path)
     return ImportResult(table=f"roar.{target.table}", rows=rows)

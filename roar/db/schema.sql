@@ -149,9 +149,7 @@ ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-    SELECT nullif(regexp_replace(lower(btrim(raw)), '\s+', ' ', 'g'), '')
-$$;
+    AS $$ SELECT nullif(btrim(regexp_replace(lower(raw), '[\s\u00a0]+', ' ', 'g')), '') $$;
 
 ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 

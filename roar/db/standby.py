@@ -175,6 +175,9 @@ def _owner(primary: embedded.EmbeddedStatus) -> psycopg.Connection:
     return psycopg.connect(embedded.url(primary.socket_dir, embedded.SUPERUSER, "postgres"), autocommit=True)
 
 
+MAX_DELAY = 86_400.0  # a standby a day behind is plenty to see stale reads; PostgreSQL itself stops at 24.8 days
+
+
 def start(settings: Settings, name: str, delay: float | None = None) -> Standby:
     """Make the standby ``name`` (a base backup of the running primary) or start it again; return it running.
 
@@ -183,8 +186,8 @@ def start(settings: Settings, name: str, delay: float | None = None) -> Standby:
     a promoted one (it no longer follows this primary: remove it first).
     """
     pgdata = _path(settings, name)
-    if delay is not None and delay < 0:
-        raise StandbyError(f"the replay delay must be 0 or more seconds, got {delay:g}")
+    if delay is not None and not 0 <= delay <= MAX_DELAY:  # NaN fails too
+        raise StandbyError(f"the replay delay must be 0 to {MAX_DELAY:g} seconds (a day), got {delay:g}")
     primary = _primary(settings)
     if (pgdata / "PG_VERSION").exists():
         found = describe(settings, name)

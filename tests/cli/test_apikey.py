@@ -33,3 +33,17 @@ def test_a_key_is_revoked_by_its_id_or_by_the_whole_key(db, env_for, given):
         assert [k.revoked_at is not None for k in apikeys.list_keys(conn)] == [True]
     again = runner.invoke(app, ["apikey", "revoke", argument])
     assert again.exit_code == 2 and f"no live key with id '{key_id}'" in again.output
+
+
+def test_a_mistyped_key_is_never_echoed_and_a_foreign_secret_revokes_nothing(db, env_for):
+    env_for(db)
+    mine, other = created("mine"), created("other")
+    secret = mine.split("_", 2)[2]
+    for typo in (mine + "x", mine[:-1], f'"{mine}"', f"X-API-Key: {mine}"):
+        refused = runner.invoke(app, ["apikey", "revoke", typo])
+        assert refused.exit_code == 2 and secret not in refused.output and secret[:10] not in refused.output
+    other_id = apikeys.KEY_PATTERN.match(other).group(1)
+    forged = runner.invoke(app, ["apikey", "revoke", f"roar_{other_id}_{secret}"])
+    assert forged.exit_code == 2 and "with that secret" in forged.output
+    with connect(db, "owner") as conn:
+        assert all(k.revoked_at is None for k in apikeys.list_keys(conn))

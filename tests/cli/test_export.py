@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import stat
+import threading
+
 import pytest
 from psycopg import sql
 from typer.testing import CliRunner
@@ -61,8 +65,11 @@ def test_observed_only_export_imports_back_into_an_empty_database(db, pg_server,
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
-        (["--table", "object", "--observed-only"], "no source column"),
+        (["--table", "object", "--observed-only"], "--observed-only is for the tables"),
+        (["--table", "affordance", "--observed-only"], "--observed-only is for the tables"),
         (["--table", "nope"], "nope"),
+        (["--table", "roar.action_object_pkey"], "cannot export roar.action_object_pkey"),
+        (["--table", "a.b.c.d"], "cannot export a.b.c.d"),
     ],
 )
 def test_a_refused_export_leaves_no_file(db, env_for, tmp_path, arguments, message):
@@ -87,3 +94,38 @@ def test_a_view_exports_with_its_header(db, env_for, tmp_path):
     lines = (tmp_path / "a.csv").read_text().splitlines()
     assert lines[0].startswith("object,") or "object" in lines[0].split(",")
     assert len(lines) > 10
+
+
+def test_an_export_writes_through_a_symlink_and_into_a_fifo_without_replacing_them(db, env_for, tmp_path):
+    env_for(db)
+    target, link = tmp_path / "target.csv", tmp_path / "link.csv"
+    target.write_text("original\n")
+    link.symlink_to(target)
+    assert runner.invoke(app, ["export", str(link), "--table", "action"]).exit_code == 0
+    assert link.is_symlink() and target.read_text().startswith("name,")
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    received: list[bytes] = []
+    reader = threading.Thread(target=lambda: received.append(fifo.read_bytes()))
+    reader.start()
+    assert runner.invoke(app, ["export", str(fifo), "--table", "action"]).exit_code == 0
+    reader.join(timeout=30)
+    assert stat.S_ISFIFO(fifo.stat().st_mode) and received and received[0].startswith(b"name,")
+
+
+def test_concurrent_exports_to_one_file_leave_one_whole_export(db, env_for, tmp_path):
+    env_for(db)
+    assert runner.invoke(app, ["seed"]).exit_code == 0
+    out = tmp_path / "mix.csv"
+    with connect(db, "client") as first, connect(db, "client") as second:
+        from roar.db.catalog import export_table
+
+        threads = [threading.Thread(target=export_table, args=(conn, table, out))
+                   for conn, table in ((first, "action_object"), (second, "object"))]  # fmt: skip
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    lines = out.read_text().splitlines()
+    assert len({line.count(",") for line in lines[1:]} | {lines[0].count(",")}) == 1  # one table's rows only
+    assert [p.name for p in tmp_path.iterdir()] == ["mix.csv"]

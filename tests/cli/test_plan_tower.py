@@ -138,6 +138,8 @@ def test_bad_input_is_a_usage_error_that_names_the_way_out(db, env_for):
         (["plan", "tower", "--objects", "cup-lrge,box-large"], "cup-lrge (did you mean cup-large or"),
         (["plan", "tower", "--objects", "box-large"], "a tower needs at least two objects"),
         (["plan", "tower"], "roar plan tower needs --objects"),
+        (["plan", "tower", "--objects", "all"], "plans at most 8 objects (83 given)"),
+        (["plan", "tower", "--objects", "box-large,box-small", "--pddl-out", "/proc/nope"], "--pddl-out /proc/nope"),
         (["plan", "tower", "--objects", "box-large,box-small", "--scene", "x"], "--scene: not for `roar plan tower`"),
         (["plan", "salad", "--execute"], "--objects and --execute are for `roar plan tower`"),
     ]

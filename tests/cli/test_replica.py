@@ -61,6 +61,9 @@ def test_unknown_names_a_stopped_primary_and_a_server_of_ones_own_are_clear_erro
     assert bad.exit_code == 1 and "not a standby name" in bad.output
     negative = runner.invoke(app, ["db", "replica", "start", "--name", "x", "--delay", "-1"])
     assert negative.exit_code == 2  # typer refuses it before anything runs
+    for huge in ("inf", "1e400", "3000000", "nan"):  # overflowed a timeout, or stayed in postgresql.auto.conf
+        refused = runner.invoke(app, ["db", "replica", "start", "--name", "x", "--delay", huge])
+        assert refused.exit_code == 2 and "Traceback" not in refused.output, (huge, refused.output)
 
     monkeypatch.setenv("ROAR_DATA_DIR", str(tmp_path))  # no server here
     down = runner.invoke(app, ["db", "replica", "start", "--name", "r1"])

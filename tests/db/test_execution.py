@@ -92,3 +92,16 @@ def test_stack_effects_give_the_observed_effect_first_then_the_prediction(db):
     assert found[("cup", "ball")] == ("inserted-in", pytest.approx(0.9), "predicted")
     assert found[("ball", "cup")][0] == "tumbled-over"
     assert ("box", "ball") not in found
+
+
+def test_a_step_key_another_client_took_first_does_not_stop_the_execution(db):
+    """The log is the clients' to write: a forged row at this execution's next step must not roll the step back."""
+    run = uuid.uuid4()
+    with connect(db, "client", autocommit=True) as other:
+        other.execute("INSERT INTO roar.execution_step (execution, task, step, action, observed, deviated) "
+                      "VALUES (%s, 'forged', 2, 'forged', 'forged', false)", (run,))  # fmt: skip
+    with connect(db, "client") as conn:
+        execution.record_step(conn, run, execution.StepRecord(
+            "tower", 2, "insert(cup,box)", "inserted-in", "piled-up", True, "interaction",
+            [stack_row("cup", "box", "piled-up")]))  # fmt: skip
+        assert conn.execute("SELECT count(*) FROM roar.interaction").fetchone() == (1,)  # the observation stays

@@ -79,6 +79,8 @@ def test_a_bad_file_is_rejected_whole_with_line_numbers(db, tmp_path):
         ("role,object\nwith,knife\n", "missing required column 'action'"),
         ("action,object,relation\ncut,apple\n", "expected 3 fields, found 2"),
         ("action,object,score,relation\ncut,apple,1,true\n", "either 'score'"),
+        ("action,role,object,relation\r\rcut,,banana,t\r", "f.csv:1: the header is not readable"),
+        ("a" * 140_000 + ",object\ncut,apple\n", "f.csv:1: the header is not readable"),
     ],
 )
 def test_malformed_files_get_clear_errors(db, tmp_path, text, message):

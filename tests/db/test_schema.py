@@ -133,3 +133,13 @@ def test_object_action_view_takes_the_seed_reports_inserts(client):
     assert score == pytest.approx(0.2)
     with pytest.raises(psycopg.errors.CheckViolation, match=r"score must be a number in \[0, 1\]"):
         client.execute("INSERT INTO object_action VALUES ('rock', 'cut', NULL, 2)")
+
+
+@pytest.mark.parametrize("raw", ["kiwi\t", "\tkiwi", "kiwi\u00a0", " Kiwi \n", "kiwi"])
+def test_a_name_with_any_surrounding_whitespace_cleans_to_itself_once_cleaned(client, raw):
+    """Migration 0012: tabs and no-break spaces at either end are trimmed like spaces (a second cleaning changed
+    'kiwi ' again, and writes failed on a raw foreign-key error)."""
+    once = client.execute("SELECT roar.clean_name(%s)", (raw,)).fetchone()[0]
+    assert once == "kiwi" and client.execute("SELECT roar.clean_name(%s)", (once,)).fetchone()[0] == once
+    client.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', %s, true)", (raw,))
+    assert client.execute("SELECT object FROM roar.action_object").fetchall() == [("kiwi",)]
