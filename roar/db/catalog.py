@@ -332,8 +332,8 @@ def export_table(conn: psycopg.Connection, name: str, path: Path, observed_only:
     delimiter = "\t" if Path(path).suffix.lower() == ".tsv" else ","
     select = sql.SQL("SELECT * FROM {}").format(relation)
     if observed_only:
-        if relation.as_string(conn).replace('"', "") not in KNOWLEDGE_TABLES:
-            tables = ", ".join(KNOWLEDGE_TABLES)
+        if relation.as_string(conn).replace('"', "") not in {f"roar.{t}" for t in KNOWLEDGE_TABLES}:
+            tables = ", ".join(f"roar.{t}" for t in KNOWLEDGE_TABLES)
             raise ValueError(f"--observed-only is for the tables `roar import` takes back: {tables}")
         columns = [c for c in _columns(conn, relation) if c not in BOOKKEEPING]
         select = sql.SQL("SELECT {} FROM {} WHERE source <> 'predicted'").format(
@@ -374,7 +374,6 @@ def _copy_out(conn: psycopg.Connection, query: sql.Composed, out: BinaryIO) -> i
 
 
 BOOKKEEPING = ("id", "model_run", "created_at", "updated_at")  # set by the database, never imported
-KNOWLEDGE_TABLES = ("roar.action_object", "roar.object_feature", "roar.interaction")
 
 
 def _columns(conn: psycopg.Connection, relation: sql.Composable) -> list[str]:
