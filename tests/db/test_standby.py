@@ -58,7 +58,7 @@ def test_start_stop_promote_and_remove_refuse_what_cannot_be_done(pg_server):
     with standby_of(pg_server) as made:
         with pytest.raises(standby.StandbyError, match="already running"):
             standby.start(settings, made.name)
-        with pytest.raises(standby.StandbyError, match="0 or more seconds"):
+        with pytest.raises(standby.StandbyError, match="0 to 86400 seconds"):
             standby.start(settings, made.name, delay=-1)
         assert standby.promote(settings, made.name), "the slot goes with the promotion"
         promoted = standby.describe(settings, made.name)
