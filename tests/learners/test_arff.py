@@ -156,3 +156,33 @@ def test_unsupported_attributes_and_bad_labels_are_refused(tmp_path):
     (tmp_path / "other.xml").write_text(XML.replace("lab1", "nope"))
     with pytest.raises(ValueError, match="not attributes"):
         load_mulan(tmp_path / "tiny.arff", tmp_path / "other.xml")
+
+
+MADE_UP_HEADER = """% a MULAN-style file made up here, so the reader is checked wherever the public data is not at hand
+@relation 'made-up: -C -2'
+@attribute colour {red,green,blue}
+@attribute size numeric
+@attribute 'it\\'s round' {0,1}
+@attribute cut {0,1}
+@attribute stack {0,1}
+@data"""
+MADE_UP_XML = """<?xml version="1.0" encoding="utf-8"?>
+<labels xmlns="http://mulan.sourceforge.net/labels"><label name="cut"></label><label name="stack"></label></labels>
+"""
+
+
+def test_a_made_up_dense_and_sparse_file_read_to_the_same_known_arrays(tmp_path):
+    dense_rows = ["red,0.5,1,1,0", "blue,2,0,0,1", "green,?,0,1,1"]
+    sparse_rows = ["{0 red,1 0.5,2 1,3 1}", "{0 blue,1 2,4 1}", "{0 green,1 ?,3 1,4 1}"]
+    (tmp_path / "dense.arff").write_text(MADE_UP_HEADER + "\n" + "\n".join(dense_rows) + "\n")
+    (tmp_path / "sparse.arff").write_text(MADE_UP_HEADER + "\n" + "\n".join(sparse_rows) + "\n")
+    (tmp_path / "labels.xml").write_text(MADE_UP_XML)
+    dense = load_mulan(tmp_path / "dense.arff", tmp_path / "labels.xml")
+    sparse = load_mulan(tmp_path / "sparse.arff", tmp_path / "labels.xml")
+    assert dense.label_names == sparse.label_names == ["cut", "stack"]
+    np.testing.assert_array_equal(dense.Y, [[1, 0], [0, 1], [1, 1]])
+    np.testing.assert_array_equal(sparse.Y, dense.Y)
+    X = sparse.X.toarray() if sp.issparse(sparse.X) else sparse.X
+    np.testing.assert_array_equal(np.isnan(X), np.isnan(dense.X))
+    np.testing.assert_array_equal(np.nan_to_num(X, nan=-1), np.nan_to_num(dense.X, nan=-1))
+    assert dense.X.shape[0] == 3 and dense.X[0, list(dense.feature_names).index("size")] == 0.5
