@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from typing import Protocol
 
 import psycopg
 
@@ -20,18 +20,29 @@ from roar.db.importer import import_records
 SOURCES = {"interaction": "sim", "action_object": "observed"}  # who observed: the simulator, or an executor
 
 
-@dataclass(frozen=True)
-class StepRecord:
-    """One executed step: the plan's step, what it expected, what was observed, and the observation rows."""
+class StepRecord(Protocol):
+    """One executed step: the plan's step, what it expected, what was observed, and the observation rows.
 
-    task: str
-    step: int
-    action: str
-    expected: str | None
-    observed: str
-    deviated: bool
-    table: str | None = None  # interaction | action_object, when the step observed knowledge
-    rows: Sequence[Mapping[str, object]] = field(default_factory=tuple)
+    A protocol, not a class of its own: the planner's frozen ``Observed`` (roar.planning.ports) is what gets
+    stored. ``table`` is interaction or action_object when the step observed knowledge, else None.
+    """
+
+    @property
+    def task(self) -> str: ...
+    @property
+    def step(self) -> int: ...
+    @property
+    def action(self) -> str: ...
+    @property
+    def expected(self) -> str | None: ...
+    @property
+    def observed(self) -> str: ...
+    @property
+    def deviated(self) -> bool: ...
+    @property
+    def table(self) -> str | None: ...
+    @property
+    def rows(self) -> Sequence[Mapping[str, object]]: ...
 
 
 def record_step(conn: psycopg.Connection, execution: uuid.UUID, record: StepRecord) -> None:

@@ -10,6 +10,7 @@ import pytest
 from roar.db import effects, execution
 from roar.db.connect import connect
 from roar.db.importer import ImportRejected, import_records
+from roar.planning.ports import Observed
 
 
 def stack_row(below: str, above: str, effect: str) -> dict[str, object]:
@@ -19,9 +20,9 @@ def stack_row(below: str, above: str, effect: str) -> dict[str, object]:
 def test_a_step_stores_its_observation_and_its_account(db):
     run = uuid.uuid4()
     with connect(db, "client") as conn:
-        execution.record_step(conn, run, execution.StepRecord("tower", 1, "place(cup,h0,h1)", "on the table",
+        execution.record_step(conn, run, Observed("tower", 1, "place(cup,h0,h1)", "on the table",
                                                               "on the table", False))  # fmt: skip
-        execution.record_step(conn, run, execution.StepRecord(
+        execution.record_step(conn, run, Observed(
             "tower", 2, "insert(cup,box)", "inserted-in", "piled-up", True, "interaction",
             [stack_row("cup", "box", "piled-up")]))  # fmt: skip
     with connect(db, "client") as conn:
@@ -43,20 +44,20 @@ def test_a_refused_observation_writes_no_log_row_either(db):
             execution.record_step(
                 conn,
                 run,
-                execution.StepRecord("tower", 1, "pile(a,b,h1,h2)", "piled-up", "fell", True, "interaction", bad),
+                Observed("tower", 1, "pile(a,b,h1,h2)", "piled-up", "fell", True, "interaction", bad),
             )
         conn.rollback()
         assert execution.steps(conn, run) == []
         assert conn.execute("SELECT count(*) FROM roar.interaction").fetchone() == (0,)
         with pytest.raises(ValueError, match="exactly when it has observations"):
-            execution.record_step(conn, run, execution.StepRecord("tower", 1, "x", None, "y", False, "interaction"))
+            execution.record_step(conn, run, Observed("tower", 1, "x", None, "y", False, "interaction"))
 
 
 def test_an_executor_step_writes_affordance_observations(db):
     run = uuid.uuid4()
     row = {"action": "cut", "role": "with", "object": "knife", "relation": False}
     with connect(db, "client") as conn:
-        step = execution.StepRecord(
+        step = Observed(
             "salad", 2, "cut(cucumber,knife,board)", "cutWith(knife)", "!cutWith(knife)", True, "action_object", [row]
         )
         execution.record_step(conn, run, step)
@@ -101,7 +102,7 @@ def test_a_step_key_another_client_took_first_does_not_stop_the_execution(db):
         other.execute("INSERT INTO roar.execution_step (execution, task, step, action, observed, deviated) "
                       "VALUES (%s, 'forged', 2, 'forged', 'forged', false)", (run,))  # fmt: skip
     with connect(db, "client") as conn:
-        execution.record_step(conn, run, execution.StepRecord(
+        execution.record_step(conn, run, Observed(
             "tower", 2, "insert(cup,box)", "inserted-in", "piled-up", True, "interaction",
             [stack_row("cup", "box", "piled-up")]))  # fmt: skip
         assert conn.execute("SELECT count(*) FROM roar.interaction").fetchone() == (1,)  # the observation stays

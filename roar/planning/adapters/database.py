@@ -43,9 +43,7 @@ class DatabaseWriteBack:
         self.execution = execution_id or uuid.uuid4()
 
     def record(self, observed: Observed) -> None:
-        record = execution.StepRecord(observed.task, observed.step, observed.action, observed.expected,
-                                      observed.observed, observed.deviated, observed.table, observed.rows)  # fmt: skip
-        execution.record_step(self.conn, self.execution, record)
+        execution.record_step(self.conn, self.execution, observed)
 
 
 class DatabaseFreshness:
