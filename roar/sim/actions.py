@@ -277,20 +277,34 @@ def stack(
         above_opens_down=above.hollow in ("down", "through"),
         below_opens_up=below.hollow in ("up", "through"),
     )
-    delta = end_above - start_above
+    details = release_details(end_above - start_above, above_tilt, outcome.below_travel, outcome.touching,
+                              outcome.above_on_table, visible(end_above) and visible(end_below))  # fmt: skip
+    return Interaction("stack", below.name, above.name, classify_stack(outcome), details)
+
+
+def release_details(
+    moved: np.ndarray,
+    above_tilt: float,
+    below_travel: float,
+    touching: bool,
+    on_table: bool,
+    seen: bool,
+    **more: float,
+) -> dict[str, float]:
+    """What a release measured, as stored in an interaction's details: the released object's displacement,
+    its tilt, how far the object(s) below travelled, contact, whether it ended on the table, and visibility."""
     details = {
-        "dx": float(delta[0]),
-        "dy": float(delta[1]),
-        "dz": float(delta[2]),
+        "dx": float(moved[0]),
+        "dy": float(moved[1]),
+        "dz": float(moved[2]),
         "above_tilt": above_tilt,
-        "below_travel": outcome.below_travel,
-        "touching": float(outcome.touching),
-        "above_on_table": float(outcome.above_on_table),
-        "visible": float(visible(end_above) and visible(end_below)),
+        "below_travel": below_travel,
+        "touching": float(touching),
+        "above_on_table": float(on_table),
+        "visible": float(seen),
+        **more,
     }
-    return Interaction(
-        "stack", below.name, above.name, classify_stack(outcome), {k: round(v, 6) for k, v in details.items()}
-    )
+    return {k: round(v, 6) for k, v in details.items()}
 
 
 def perform(

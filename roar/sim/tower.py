@@ -41,6 +41,7 @@ from roar.sim.actions import (
     bounds,
     on_table,
     pose,
+    release_details,
     tilt,
     visible,
 )
@@ -139,20 +140,11 @@ def stack_onto(
         )
         perceived.append((obj.name, classify_stack(outcome)))
     onto, effect = interacted(perceived, tower.top)
-    delta = end_above - start_above
-    details = {
-        "dx": float(delta[0]),
-        "dy": float(delta[1]),
-        "dz": float(delta[2]),
-        "above_tilt": above_tilt,
-        "below_travel": travel,
-        "touching": float(any(pb.getContactPoints(upper, body, physicsClientId=cid) for _, body in bodies)),
-        "above_on_table": float(down),
-        "visible": float(visible(end_above)),
-        "objects_below": float(len(tower.placed)),
-    }
+    touching = any(pb.getContactPoints(upper, body, physicsClientId=cid) for _, body in bodies)
+    details = release_details(end_above - start_above, above_tilt, travel, touching, down, visible(end_above),
+                              objects_below=float(len(tower.placed)))  # fmt: skip
     after = tower if effect == "tumbled-over" else _state(cid, [*bodies, (above, upper)])
-    return TowerStep(above.name, onto, effect, {k: round(v, 6) for k, v in details.items()}, after)
+    return TowerStep(above.name, onto, effect, details, after)
 
 
 def interacted(perceived: Sequence[tuple[str, str]], top: str) -> tuple[str, str]:
