@@ -554,10 +554,15 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         rows, cols = len(self.row_space_.names), len(self.col_space_.names)
         grid_r, grid_c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
         predicted = np.argmax(self._score(self._models, grid_r.ravel(), grid_c.ravel()), axis=1).reshape(rows, cols)
-        onehot = [(predicted == t).astype(np.float64) for t in range(len(self.classes_))]
-        row_dist = 1.0 - sum(p @ p.T for p in onehot) / cols
-        col_dist = 1.0 - sum(p.T @ p for p in onehot) / rows
-        return row_dist, col_dist
+        # Two objects are close when the model predicts the same class for them in many columns: the
+        # one-hot agreement counts, summed over classes (and symmetrically for the columns).
+        agree_r = np.zeros((rows, rows))
+        agree_c = np.zeros((cols, cols))
+        for t in range(len(self.classes_)):
+            onehot = (predicted == t).astype(np.float64)
+            agree_r += onehot @ onehot.T
+            agree_c += onehot.T @ onehot
+        return 1.0 - agree_r / cols, 1.0 - agree_c / rows
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
