@@ -18,8 +18,7 @@ for every other cell:
 
 so that the score of a cell is Δ = offset + a_i + b_j + u_i · w_j, and its
 probability is the calibrated σ(Δ / T): one index lookup per side and a dot
-product (pgvector's inner product where the extension is available — the
-embedded server ships it — else an unnest).
+product (an unnest; see ``_dot_product`` for why not pgvector).
 
 ``roar.affordance_stored`` is what ``roar.affordance`` was (cells with rows);
 ``roar.affordance_served`` is the model's answer for every known object ×
@@ -30,7 +29,6 @@ for one cell. The learner writes the three tables, clients read them.
 
 from __future__ import annotations
 
-import psycopg
 from alembic import op
 
 revision = "0010"
@@ -211,27 +209,17 @@ def _as(role: str, sql: str) -> None:
 
 
 def _dot_product() -> str:
-    """o.factor · c.factor in SQL: pgvector's inner product when the extension can be had, else an unnest.
+    """o.factor · c.factor in plain SQL.
 
-    pgvector computes the 1,000 products of one object's cells in under a
-    millisecond; the unnest takes about ten. The extension is not required:
-    a server without it (or an account that may not create it) gets the
-    plain SQL, with the same answers.
+    This migration first used pgvector's inner product when the extension
+    could be created. The embedded server's pgvector was compiled for CPUs
+    with instructions that not every x86-64 machine has: on one of them the
+    first served read killed its backend with SIGILL, and PostgreSQL restarts
+    every session after a backend crash. Migration 0013 replaces the
+    expression in databases that took the pgvector path; a fresh database
+    never creates the extension.
     """
-    conn = op.get_bind().connection.driver_connection
-    try:
-        with conn.transaction():  # a savepoint: a refused CREATE EXTENSION must not abort the migration
-            conn.execute("CREATE EXTENSION IF NOT EXISTS vector")
-    except psycopg.Error:  # not installed, or not allowed: the fallback is correct, only slower
-        pass
-    row = conn.execute(
-        "SELECT quote_ident(n.nspname) FROM pg_extension e JOIN pg_namespace n ON n.oid = e.extnamespace "
-        "WHERE e.extname = 'vector'"
-    ).fetchone()
-    if row is None:
-        return "(SELECT sum(x * y) FROM unnest(o.factor, c.factor) AS t (x, y))"
-    schema = row[0]
-    return f"-(o.factor::{schema}.vector OPERATOR({schema}.<#>) c.factor::{schema}.vector)"
+    return "(SELECT sum(x * y) FROM unnest(o.factor, c.factor) AS t (x, y))"
 
 
 def upgrade() -> None:

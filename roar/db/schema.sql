@@ -1387,7 +1387,8 @@ CREATE VIEW roar.affordance_served AS
             m.fitted_at,
             m.knots_x,
             m.knots_y,
-            ((((m.score_offset + o.bias) + c.bias) + (- ((o.factor)::public.vector OPERATOR(public.<#>) (c.factor)::public.vector))) / m.temperature) AS score
+            ((((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
+                   FROM UNNEST(o.factor, c.factor) t(x, y))) / m.temperature) AS score
            FROM ((roar.affordance_model m
              CROSS JOIN roar.affordance_object_factor o)
              CROSS JOIN roar.affordance_column_factor c)

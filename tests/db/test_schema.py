@@ -143,3 +143,10 @@ def test_a_name_with_any_surrounding_whitespace_cleans_to_itself_once_cleaned(cl
     assert once == "kiwi" and client.execute("SELECT roar.clean_name(%s)", (once,)).fetchone()[0] == once
     client.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', %s, true)", (raw,))
     assert client.execute("SELECT object FROM roar.action_object").fetchall() == [("kiwi",)]
+
+
+def test_no_view_uses_pgvector_whose_build_crashes_some_cpus(client):
+    """The wheel's pgvector killed a backend with SIGILL on a CPU without AVX-512 (migration 0013)."""
+    assert client.execute("SELECT count(*) FROM pg_extension WHERE extname = 'vector'").fetchone() == (0,)
+    (definition,) = client.execute("SELECT pg_get_viewdef('roar.affordance_served'::regclass)").fetchone()
+    assert "unnest(o.factor, c.factor)" in definition.lower() and "vector" not in definition
