@@ -31,8 +31,16 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores{memory}, Python {platform.python_version()}, {platform.system()}"
 
 
+def load() -> str:
+    """The 1-minute load average as a reader of a figure wants it (the machine is often shared)."""
+    try:
+        return f"load average {os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "load average unknown"
+
+
 def stamp(command: str) -> str:
-    return f"Measured {dt.date.today().isoformat()} on {machine()} with `{command}`."
+    return f"Measured {dt.date.today().isoformat()} on {machine()}, {load()} at the start, with `{command}`."
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:

@@ -17,6 +17,21 @@ from typing import Any
 
 from rich.table import Table
 
+# One colour per effect, in every figure that shows effects (the relation matrix, the tower's steps), so that a
+# reader who learnt one figure can read the other.
+EFFECT_COLOURS = {
+    "on the table": "#d9d9d9",
+    "piled-up": "#4e79a7",
+    "inserted-in": "#59a14f",
+    "covered": "#f28e2b",
+    "tumbled-over": "#e15759",
+    "pushed": "#76b7b2",
+    "rolled": "#edc948",
+    "toppled": "#b07aa1",
+    "resisted": "#ff9da7",
+    "nothing": "#9c755f",
+}
+
 
 def selection_blocks(metrics: Mapping[str, Any]) -> Iterator[tuple[str | None, Mapping[str, Any]]]:
     """(matrix name or None, its selection record) for every block of a run's metrics that has candidates."""

@@ -24,12 +24,13 @@ ALLOWED: dict[str, set[str]] = {
     "roar.learners": set(),
     "roar.sim": set(),
     "roar.exploration": {"roar.learners"},
+    "roar.ranking": set(),  # replacement as a service: pure, asked by the API and the planner's database adapter
     "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
     "roar.db": {"roar.settings", "roar.vocabulary"},
-    "roar.planning": {"roar.db"},  # only its database adapter, checked below
+    "roar.planning": {"roar.db", "roar.ranking"},  # only its database adapter, checked below
     "roar.seeding": {"roar.db", "roar.planning"},
     "roar.worker": {"roar.db", "roar.learners", "roar.settings"},
-    "roar.api": {"roar.db", "roar.settings", "roar.shutdown", "roar.vocabulary"},
+    "roar.api": {"roar.db", "roar.ranking", "roar.settings", "roar.shutdown", "roar.vocabulary"},
     "roar.reports": set(),
     "roar.cli": {
         "roar.__main__",

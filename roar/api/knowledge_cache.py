@@ -26,8 +26,8 @@ from typing import Any, Generic, TypeVar
 
 from psycopg_pool import AsyncConnectionPool
 
-from roar.api.ranking import ObjectKnowledge
 from roar.db import catalog
+from roar.ranking import ObjectKnowledge
 
 MAX_OBJECTS = 20_000  # least recently used objects beyond this are dropped
 MAX_SPELLINGS = 100_000  # remembered name spellings beyond this are forgotten

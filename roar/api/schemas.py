@@ -217,3 +217,8 @@ class ReplacementAnswer(BaseModel):
     replacements: list[Replacement]
     reason: str | None = None
     unknown_candidates: list[str] = Field(default_factory=list, description="Candidates ROAR knows nothing about.")
+    unanswered_cells: int = Field(
+        0,
+        description="With no replacement: how many required cells of the closest candidate have no answer yet "
+        "(neither observed nor predicted; the learner, `roar worker`, fills them).",
+    )

@@ -9,10 +9,13 @@ from rich.table import Table
 
 from roar import shutdown
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.groups import FullHelpGroup
 from roar.db import connect as dbconnect
 
 apikey_app = typer.Typer(
-    rich_markup_mode=None, help="Create, list and revoke API keys (writes through the REST API need one)."
+    cls=FullHelpGroup,
+    rich_markup_mode=None,
+    help="Create, list and revoke API keys (writes through the REST API need one).",
 )
 
 
@@ -26,11 +29,18 @@ def api_command(
     With several workers on Linux, each process has its own listening socket
     (SO_REUSEPORT), so the kernel spreads connections evenly over them.
     """
+    from roar.api import ports
     from roar.api import workers as api_workers
 
     settings = load_settings()
-    ensure_migrated(settings)
     host, port = host or settings.api_host, port or settings.api_port
+    try:
+        ports.check(host, port)  # before anything else, and above all before the banner
+    except ports.PortInUse as exc:
+        raise fail(exc.strerror or str(exc), 1) from exc
+    except OSError as exc:
+        raise fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}", 1) from exc
+    ensure_migrated(settings)
     if shutdown.requested.is_set():
         return  # stopped while starting
     out.print(f"ROAR API on http://{host}:{port}/v1  (docs: http://{host}:{port}/docs)")

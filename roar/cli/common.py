@@ -2,18 +2,39 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import typer
-from pydantic import ValidationError
-from rich.console import Console
 
-from roar.settings import Settings
+if TYPE_CHECKING:
+    from rich.console import Console
 
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
+    from roar.settings import Settings
+
+
+out: Console  # made on first use, by __getattr__ below
+err: Console
+
+
+def __getattr__(name: str) -> Any:
+    """``out`` and ``err`` are rich Consoles made when first imported: rich costs a --help a tenth of a second.
+
+    (PEP 562: a module attribute computed on first access, then stored like any other.)
+    """
+    if name not in ("out", "err"):
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from rich.console import Console
+
+    globals()[name] = Console(stderr=name == "err", soft_wrap=True)
+    return globals()[name]
 
 
 def load_settings() -> Settings:
     """The configuration from ROAR_*; a bad value is a usage error naming the variable, not a traceback."""
+    from pydantic import ValidationError
+
+    from roar.settings import Settings
+
     try:
         return Settings()
     except ValidationError as exc:

@@ -140,8 +140,11 @@ def export_command(
 
 
 def status_command() -> None:
-    """Counts of observed, predicted and missing (NULL) cells per knowledge table, and how many observations
-    executed plans wrote (roar.execution_step)."""
+    """Observed, predicted and missing (NULL) cells per knowledge table.
+
+    Also how many observations executed plans wrote (roar.execution_step), and
+    each table's last run.
+    """
     from roar.db.execution import observations_from_execution
 
     settings = load_settings()
@@ -150,27 +153,58 @@ def status_command() -> None:
         counts = catalog.table_counts(conn)
         fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
         executed = observations_from_execution(conn)
-    table = Table("table", "observed", "from execution", "predicted", "missing", "pending changes", "last run")
+    rows = []
     for row in counts:
         pending, last = fresh.get(row.table, (0, None))
-        table.add_row(
-            row.table,
-            str(row.observed),
-            str(min(executed.get(row.table, 0), row.observed)),
-            str(row.predicted),
-            str(row.missing),
-            str(pending),
-            str(last) if last else "never",
-        )
+        executed_rows = min(executed.get(row.table, 0), row.observed)
+        rows.append([row.table, row.observed, executed_rows, row.predicted, row.missing, pending, _when(last)])
     for name, (pending, last) in fresh.items():
         if name not in {r.table for r in counts}:
-            table.add_row(name + " (watched)", "", "", "", "", str(pending), str(last) if last else "never")
-    table.columns[0].overflow = "fold"  # a table's name is worth a second line, never an ellipsis
-    out.print(table)
+            rows.append([f"{name} (watched)", "", "", "", "", pending, _when(last)])
+    _print_counts(rows)
     if any(name not in {r.table for r in counts} for name in fresh):
         out.print("watched tables: their cells are counted in the tables themselves (see docs/worker.md)")
-    if executed:
-        out.print("from execution: observations that executed plan steps wrote (SELECT * FROM roar.execution_step)")
+    out.print(
+        "executed: written by executed plan steps; pending: changes no finished refit covers yet", soft_wrap=False
+    )
+
+
+STATUS_COLUMNS = ("table", "observed", "executed", "predicted", "missing", "pending", "last run")
+
+
+def _when(finished: str | None) -> str:
+    """A run's finishing time as short as it can be read: the time of day when today, else the date."""
+    if finished is None:
+        return "never"
+    from datetime import datetime
+
+    at = datetime.fromisoformat(finished).astimezone()
+    return at.strftime("%H:%M:%S") if at.date() == datetime.now().astimezone().date() else at.strftime("%Y-%m-%d")
+
+
+def _print_counts(rows: list[list]) -> None:
+    """One line per table when the terminal is wide enough for every column, else one block per table.
+
+    Table names are never cut or wrapped: a name is what a user types next.
+    """
+    from rich import box
+
+    table = Table(*STATUS_COLUMNS, box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False, collapse_padding=True)
+    for column in table.columns[1:6]:
+        column.justify = "right"
+    for column in table.columns:
+        column.no_wrap = True
+    for row in rows:
+        table.add_row(*map(str, row))
+    widths = [max(len(str(r[i])) for r in [STATUS_COLUMNS, *rows]) for i in range(len(STATUS_COLUMNS))]
+    if sum(widths) + len(widths) + 1 <= out.width:  # one space between columns and at each edge
+        out.print(table)
+        return
+    for row in rows:
+        out.print(f"[bold]{row[0]}[/]", highlight=False)
+        for label, value in zip(STATUS_COLUMNS[1:], row[1:], strict=True):
+            if value != "":
+                out.print(f"  {label:<9} {value}", highlight=False)
 
 
 def suggest_command(
@@ -212,8 +246,11 @@ def models_command(
         Path | None, typer.Option("--plot", help="Also draw the newest run's reliability diagram into this PNG.")
     ] = None,
 ) -> None:
-    """The learner runs, newest first: every candidate's cross-validated accuracy, log loss and calibration
-    error, and the one chosen (marked). The same records as GET /v1/models."""
+    """The learner runs, newest first, with every candidate's scores and the one chosen.
+
+    Every candidate's cross-validated accuracy, log loss and calibration error,
+    the chosen one marked. The same records as GET /v1/models.
+    """
     from roar.reports import model_selection_tables, reliability_diagram
 
     settings = load_settings()
@@ -242,9 +279,12 @@ def models_command(
 
 
 def seed_command() -> None:
-    """Load the knowledge shipped in roar/data: Table 3.1, the web-mined sample, the salad's predicates,
-    the salad recipe's affordance facts and common-sense negatives (idempotent: re-running it restores the
-    shipped rows, also one you edited in place; store your corrections as rows of another source to keep them).
+    """Load the knowledge shipped in roar/data (idempotent).
+
+    Table 3.1, the web-mined sample, the salad's predicates, the salad recipe's
+    affordance facts and common-sense negatives. Re-running it restores the
+    shipped rows, also one you edited in place; store your corrections as rows
+    of another source to keep them.
 
     Afterwards `roar plan salad` plans Figure 3.7, and `roar worker --once` fills the NULL cells.
     """

@@ -9,12 +9,16 @@ from typing import Annotated
 import typer
 
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.groups import FullHelpGroup
 from roar.cli.replica import replica_app
 from roar.db import connect as dbconnect
 from roar.db import embedded, migrate
 
 db_app = typer.Typer(
-    rich_markup_mode=None, help="Manage the embedded PostgreSQL server and connect to it.", no_args_is_help=True
+    cls=FullHelpGroup,
+    rich_markup_mode=None,
+    help="Manage the embedded PostgreSQL server and connect to it.",
+    no_args_is_help=True,
 )
 
 db_app.add_typer(replica_app, name="replica")
@@ -112,7 +116,7 @@ def db_url(role: RoleOption = "client") -> None:
 
 @db_app.command("psql", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def db_psql(ctx: typer.Context, role: RoleOption = "client") -> None:
-    """Open an interactive psql session; further arguments go to psql (e.g. `roar db psql -c 'SELECT 1'`)."""
+    """Open an interactive psql session; further arguments go to psql, as in `roar db psql -c 'SELECT 1'`."""
     url = _url_of(role)
     psql = shutil.which("psql", path=str(embedded.bin_dir())) or shutil.which("psql")
     if psql is None:

@@ -27,7 +27,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from roar.cli.common import err, fail, load_settings, out
-from roar.cli.plan import show_report
+from roar.cli.planning import show_report
 from roar.db import connect as dbconnect
 from roar.db import demo, migrate
 from roar.db.importer import import_file, import_records
@@ -282,7 +282,11 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
             target = predicted if source == "predicted" else observed
             target[names.index(below), names.index(above)] = effects.index(effect)
     figure, axes = plt.subplots(1, 3, figsize=(18, 6), layout="constrained")
-    cmap = plt.get_cmap("tab10", len(effects))
+    from matplotlib.colors import ListedColormap
+
+    from roar.reports import EFFECT_COLOURS
+
+    cmap = ListedColormap([EFFECT_COLOURS.get(e, "#ffffff") for e in effects])
     for axis, matrix, title in (
         (axes[0], observed, "observed (tried in the simulator)"),
         (axes[1], np.where(np.isnan(observed), predicted, observed), "ROAR: observed + predicted"),

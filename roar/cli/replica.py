@@ -9,9 +9,11 @@ import typer
 from rich.table import Table
 
 from roar.cli.common import err, fail, load_settings, out
+from roar.cli.groups import FullHelpGroup
 from roar.db import standby
 
 replica_app = typer.Typer(
+    cls=FullHelpGroup,
     rich_markup_mode=None,
     no_args_is_help=True,
     help=(

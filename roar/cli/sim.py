@@ -23,12 +23,14 @@ from rich.progress import (
 from rich.table import Table
 
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.groups import FullHelpGroup
 from roar.db import connect as dbconnect
 from roar.db.importer import ImportRejected, import_records
 from roar.sim import objects
 from roar.sim.effects import ACTIONS
 
 sim_app = typer.Typer(
+    cls=FullHelpGroup,
     rich_markup_mode=None,
     help="Simulate poke, push and stack interactions with pybullet (headless) and store them in ROAR.",
     no_args_is_help=True,

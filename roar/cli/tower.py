@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psycopg
@@ -22,10 +23,8 @@ from roar.planning.tower_monitor import ExecutedStep, TowerRun
 from roar.planning.towers import TowerPlan
 from roar.settings import Settings
 
-DEFAULT_THRESHOLD = 0.5  # a predicted effect is acted on when the learner finds it likelier than all others together
 
-
-def tower_command(
+def run_tower(
     settings: Settings,
     conn: psycopg.Connection,
     names: list[str],
@@ -77,7 +76,20 @@ def tower_command(
             if not check.valid:
                 raise fail("the plan does not validate", 1)
     if execute and not run.complete:
-        raise fail(f"the tower is incomplete: {', '.join(run.left_out)} left out ({run.stopped})")
+        raise fail(f"the tower is incomplete: {', '.join(run.left_out)} left out ({run.stopped})"
+                   + _without_data(effects, names, run.left_out))  # fmt: skip
+
+
+def _without_data(effects: Any, names: list[str], left_out: list[str]) -> str:
+    """Which of the left-out objects ROAR has no stack effect for at all (observed or predicted), and what to do."""
+    known = effects.stack_effects(names)
+    bare = [o for o in left_out if not any(o in pair for pair in known)]
+    if not bare:
+        return ""
+    return (
+        f"; ROAR has no stack effect of {', '.join(bare)} with any other object: try its pairs (roar sim run "
+        f"--objects {','.join(names)} --actions stack), then `roar worker --once`"
+    )
 
 
 def show_tower_plan(plan: TowerPlan, title: str) -> None:
@@ -104,7 +116,13 @@ class Narrator:
 
 def show_step(event: ExecutedStep) -> None:
     expected = event.planned.reliance()
-    verdict = "[red]deviation[/]" if event.deviated else "as planned"
+    below = event.planned.below
+    if event.deviated:
+        verdict = "[red]deviation[/]"
+    elif below is not None and event.onto != below:
+        verdict = f"[red]landed on {event.onto or 'the table'}, not on {below}[/]"
+    else:
+        verdict = "as planned"
     onto = f" with {event.onto}" if event.onto else ""
     out.print(f"  step {event.number}: {event.planned.step}: expected {expected}; observed {event.outcome}{onto} "
               f"({verdict}); tower {event.levels} level(s), {100 * event.height:.1f} cm", highlight=False)  # fmt: skip
@@ -117,8 +135,9 @@ def show_step(event: ExecutedStep) -> None:
 def show_summary(run: TowerRun, execution: str) -> None:
     out.print(f"[bold]tower[/]: {len(run.stack.objects)} of {len(run.objects)} objects, {run.stack.levels} level(s), "
               f"{100 * run.height:.1f} cm; {run.replans} re-plan(s), {run.failures} tumble(s) undone")  # fmt: skip
-    out.print(f"  {len(run.steps)} executed step(s) written back: SELECT * FROM roar.execution_step "
-              f"WHERE execution = '{execution}';")  # fmt: skip
+    if run.steps:
+        out.print(f"  {len(run.steps)} executed step(s) written back: SELECT * FROM roar.execution_step "
+                  f"WHERE execution = '{execution}';")  # fmt: skip
 
 
 class LearningLoop:
@@ -156,16 +175,14 @@ class LearningLoop:
                 err.print("the learning loop is still finishing a refit; leaving it to the process's exit")
 
 
-COLOURS = {"on the table": "#d9d9d9", "piled-up": "#4e79a7", "inserted-in": "#59a14f", "covered": "#f28e2b",
-           "tumbled-over": "#e15759"}  # fmt: skip
-
-
 def tower_figure(run: TowerRun, picture: np.ndarray | None, out: Path) -> None:
     """Expected against observed effect per executed step, beside a picture of the tower as built."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from roar.reports import EFFECT_COLOURS
 
     rows = max(len(run.steps), 1)
     figure, (grid, photo) = plt.subplots(1, 2, figsize=(11, 1.2 + 0.55 * rows), width_ratios=(1.5, 1))
@@ -174,7 +191,7 @@ def tower_figure(run: TowerRun, picture: np.ndarray | None, out: Path) -> None:
         cells = [(step.expected or "nothing expected", f"{fact.provenance}, p = {fact.confidence:.2f}" if fact else ""),
                  (step.outcome, f"with {step.onto}" if step.onto else "")]  # fmt: skip
         for x, (effect, note) in enumerate(cells):
-            grid.add_patch(plt.Rectangle((x, y), 0.96, 0.9, color=COLOURS.get(effect, "#ffffff")))
+            grid.add_patch(plt.Rectangle((x, y), 0.96, 0.9, color=EFFECT_COLOURS.get(effect, "#ffffff")))
             grid.text(x + 0.48, y + 0.45, f"{effect}\n{note}".strip(), ha="center", va="center", fontsize=7)
         mark = "  ✗ deviation" if step.deviated else ""
         grid.text(-0.05, y + 0.45, f"{step.number}. {step.planned.step}{mark}", ha="right", va="center", fontsize=7)

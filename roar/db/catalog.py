@@ -17,6 +17,7 @@ from typing import Any, BinaryIO
 
 import psycopg
 from psycopg import AsyncConnection, sql
+from psycopg.rows import dict_row
 
 from roar.db.connect import one
 
@@ -50,9 +51,12 @@ async def unknown_names(conn: DictConnection, registry: str, names: Sequence[str
     return [r["name"] for r in rows]
 
 
+CLEAN_NAMES = "SELECT n, roar.clean_name(n) AS cleaned FROM unnest(%s::text[]) AS n"
+
+
 async def clean_names(conn: DictConnection, names: Sequence[str]) -> list[tuple[str, str | None]]:
     """(name, cleaned) by the database's rule, roar.clean_name."""
-    rows = await _all(conn, "SELECT n, roar.clean_name(n) AS cleaned FROM unnest(%s::text[]) AS n", (list(names),))
+    rows = await _all(conn, CLEAN_NAMES, (list(names),))
     return [(r["n"], r["cleaned"]) for r in rows]
 
 
@@ -247,23 +251,52 @@ async def knowledge_version(conn: DictConnection, running_before: Sequence[str])
     return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"])
 
 
+CELLS_OF_OBJECTS = f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND p_true IS NOT NULL"
+ACTION_ROLES = "SELECT name, roles FROM roar.action"
+ALL_OBJECTS = "SELECT name FROM roar.object ORDER BY name"
+
+
 async def cells_of_objects(conn: DictConnection, objects: Sequence[str]) -> list[Row]:
     """Every consolidated affordance cell (roar.affordance) of the given objects."""
-    return await _all(
-        conn,
-        f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND p_true IS NOT NULL",
-        (list(objects),),
-    )
+    return await _all(conn, CELLS_OF_OBJECTS, (list(objects),))
 
 
 async def all_action_roles(conn: DictConnection) -> dict[str, list[str]]:
-    rows = await _all(conn, "SELECT name, roles FROM roar.action")
-    return {r["name"]: list(r["roles"]) for r in rows}
+    return {r["name"]: list(r["roles"]) for r in await _all(conn, ACTION_ROLES)}
 
 
 async def all_objects(conn: DictConnection) -> list[str]:
-    rows = await _all(conn, "SELECT name FROM roar.object ORDER BY name")
-    return [r["name"] for r in rows]
+    return [r["name"] for r in await _all(conn, ALL_OBJECTS)]
+
+
+class ReplacementReads:
+    """The reads of a replacement query on a plain (sync) connection: what the planner's adapter asks in-process.
+
+    The same statements as the API's async reads above, so both answer from the same SQL.
+    """
+
+    def __init__(self, conn: psycopg.Connection) -> None:
+        self.conn = conn
+
+    def _rows(self, query: str, params: Sequence[Any] = ()) -> list[Row]:
+        with self.conn.cursor(row_factory=dict_row) as cur:
+            return cur.execute(query, params).fetchall()
+
+    def clean(self, names: Sequence[str]) -> dict[str, str | None]:
+        return {r["n"]: r["cleaned"] for r in self._rows(CLEAN_NAMES, (list(names),))}
+
+    def known_objects(self) -> set[str]:
+        return {r["name"] for r in self._rows(ALL_OBJECTS)}
+
+    def action_roles(self) -> dict[str, list[str]]:
+        return {r["name"]: list(r["roles"]) for r in self._rows(ACTION_ROLES)}
+
+    def cells_of_objects(self, objects: Sequence[str]) -> list[Row]:
+        return self._rows(CELLS_OF_OBJECTS, (list(objects),))
+
+    def end(self) -> None:
+        """End the read transaction, so that the next query sees what was committed since."""
+        self.conn.rollback()
 
 
 # ------------------------------------------------------------------ the CLI's summaries

@@ -66,6 +66,24 @@ class MonitorReport:
     repairs: list[Repair] = field(default_factory=list)
 
 
+def _hint(answer: Mapping, candidates: Sequence[str], min_confidence: float) -> str:
+    """What to do when no candidate qualified: the first of these that applies."""
+    unknown = answer.get("unknown_candidates") or []
+    if not candidates:
+        return "every object of the scene already has a role in the plan: add an object to --scene"
+    if unknown and set(unknown) >= set(candidates):
+        return f"ROAR knows nothing of {_listed(unknown)}: store observations of them first"
+    also = f"; ROAR knows nothing of {_listed(unknown)}" if unknown else ""
+    if answer.get("unanswered_cells"):
+        return (
+            "some of the cells asked about have no answer yet: run the learner (`roar worker --once`) to "
+            "predict them" + also
+        )
+    if min_confidence > 0:
+        return "lower --min-confidence, or add observations" + also
+    return "add observations of the scene's objects" + also
+
+
 def plan_objects(steps: Sequence[Step]) -> list[str]:
     return list(dict.fromkeys(arg for step in steps for arg in step.args))
 
@@ -122,17 +140,10 @@ def monitor(
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
         answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)
         if not answer["replacements"]:
-            unknown = answer.get("unknown_candidates") or []
-            if not candidates:
-                hint = "every object of the scene already has a role in the plan: add an object to --scene"
-            elif unknown and set(unknown) >= set(candidates):
-                hint = f"ROAR knows nothing of {_listed(unknown)}: store observations of them first"
-            else:
-                hint = "lower --min-confidence, or add observations" + (
-                    f"; ROAR knows nothing of {_listed(unknown)}" if unknown else "")  # fmt: skip
+            bar = f"with probability ≥ {min_confidence:g}" if min_confidence > 0 else "with any probability above 0"
             raise ReplacementError(
                 f"nothing in the scene can replace {missing}: {answer.get('reason')} (asked about "
-                f"{_listed(candidates)} for {', '.join(needed)} with probability ≥ {min_confidence}; {hint})"
+                f"{_listed(candidates)} for {', '.join(needed)} {bar}; {_hint(answer, candidates, min_confidence)})"
             )
         for candidate in answer["replacements"]:
             trial = facts_for(problem.renamed(missing, candidate["object"]))

@@ -90,7 +90,8 @@ def test_a_taken_port_is_a_clear_error(db):
         port = taken.getsockname()[1]
         done = subprocess.run(roar_api(port), env=environment(db), capture_output=True, text=True, timeout=60)
     assert done.returncode == 1
-    assert f"cannot listen on 127.0.0.1:{port}" in done.stderr
+    assert f"port {port} on 127.0.0.1 is in use by pid {os.getpid()} (" in " ".join(done.stderr.split())
+    assert "ROAR API on" not in done.stdout
 
 
 def test_sigterm_to_the_process_group_stops_every_api_process_cleanly(db):
@@ -160,3 +161,32 @@ def test_the_workers_die_with_their_parent(db):
     ):
         assert time.monotonic() < deadline, "a worker outlived its parent"
         time.sleep(0.2)
+
+
+@pytest.mark.slow  # own processes
+def test_a_second_api_on_a_busy_port_names_the_holder_before_any_banner(db):
+    from roar.api import ports
+
+    holder = subprocess.Popen([sys.executable, "-c", "import socket, time; s = socket.socket(); "
+                               "s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(('127.0.0.1', 0)); "
+                               "s.listen(); print(s.getsockname()[1], flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        port = int(holder.stdout.readline())
+        env = {**os.environ, "ROAR_DATABASE_URL": db.database_url, "ROAR_API_PORT": str(port)}
+        env.pop("ROAR_DATA_DIR", None)
+        done = subprocess.run([sys.executable, "-m", "roar", "api"], env=env, capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
+        assert done.returncode == 1
+        assert "ROAR API on" not in done.stdout
+        message = " ".join(done.stderr.split())
+        assert f"port {port} on 127.0.0.1 is in use by pid {holder.pid} (" in message and "--port" in message
+        with pytest.raises(ports.PortInUse):
+            ports.check("127.0.0.1", port)
+    finally:
+        holder.kill()
+        holder.wait()
+    with socket.socket() as s:  # released: free again
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+    ports.check("127.0.0.1", port)

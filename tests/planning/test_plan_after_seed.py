@@ -1,8 +1,8 @@
 """The documented path from an empty database: `roar seed`, then `roar plan salad` (with and without a scene).
 
 Nothing but what `roar seed` ships is loaded, `roar worker --once` is run
-where the docs run it, and no `roar api` is started: the command serves one
-itself when none answers.
+where the docs run it, and no `roar api` is started: replacements are ranked
+in-process by the same service as POST /v1/replacements.
 """
 
 from __future__ import annotations
@@ -41,13 +41,18 @@ def test_seed_then_plan_salad_prints_figure_3_7(seeded, learn_first):
 
 
 @pytest.mark.parametrize("learn_first", [False, True], ids=["seed", "seed+worker"])
-def test_seed_then_plan_with_a_scene_replaces_the_cucumber_through_its_own_api(seeded, learn_first):
+def test_seed_then_plan_with_a_scene_replaces_the_cucumber_in_process(seeded, learn_first, monkeypatch):
+    import roar.api.serve
+
+    def no_server(*args, **kwargs):
+        raise AssertionError("roar plan started an HTTP server to ask its own database")
+
+    monkeypatch.setattr(roar.api.serve, "serving", no_server)
     if learn_first:
         assert runner.invoke(app, ["worker", "--once"]).exit_code == 0
     result = runner.invoke(app, ["plan", "salad", "--scene", SCENE])
     assert result.exit_code == 0, result.output
     text = " ".join(result.output.split())
-    assert "no `roar api` answers at" in text and "serving one for this command at http://127.0.0.1:" in text
     assert "cucumber is missing; it must afford PPobj, cutObj, dropObj" in text
     assert "ROAR: banana replaces it" in text
     assert "executed 5 steps: every precondition held, goal reached" in text
@@ -83,7 +88,7 @@ def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(tm
         embedded.stop(Settings(data_dir=data, database_url=None))
 
 
-def test_a_roar_api_of_another_database_at_the_default_address_is_not_asked(seeded, pg_server, monkeypatch):
+def test_an_api_named_with_api_that_serves_another_database_is_used_with_a_warning(seeded, pg_server):
     from roar.api.serve import serving
     from roar.settings import Settings
     from tests.conftest import create_database, drop_database
@@ -91,12 +96,15 @@ def test_a_roar_api_of_another_database_at_the_default_address_is_not_asked(seed
     other = create_database(pg_server)  # migrated, but knows nothing of the salad
     try:
         with serving(Settings(database_url=pg_server.url(other), data_dir=pg_server.settings.data_dir)) as url:
-            monkeypatch.setenv("ROAR_API_PORT", url.rsplit(":", 1)[1])
-            result = runner.invoke(app, ["plan", "salad", "--scene", SCENE])
             warned = runner.invoke(app, ["plan", "salad", "--scene", SCENE, "--api", url])
     finally:
         drop_database(pg_server, other)
-    assert result.exit_code == 0, result.output
+    text = " ".join(warned.output.split())
+    assert "warning: the API at" in text and "serves another database" in text
+    assert warned.exit_code == 1 and "nothing in the scene can replace cucumber" in text  # it knows nothing
+
+
+def test_a_misspelt_scene_object_gets_a_did_you_mean(seeded):
+    result = runner.invoke(app, ["plan", "salad", "--scene", SCENE.replace("banana", "bananna")])
     text = " ".join(result.output.split())
-    assert "the `roar api` there serves another database" in text and "ROAR: banana replaces it" in text
-    assert "warning: the API at" in " ".join(warned.output.split())  # named explicitly: used, with a warning
+    assert "ROAR knows nothing of 'bananna' in --scene; did you mean banana?" in text

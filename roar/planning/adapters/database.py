@@ -5,11 +5,13 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import psycopg
 
+from roar import ranking
 from roar.db import catalog, effects, execution, predicates
-from roar.planning.ports import Answer, Cell, EffectAnswer, Observed
+from roar.planning.ports import Answer, Cell, EffectAnswer, Observed, ReplacementError
 
 
 class DatabaseKnowledge:
@@ -24,6 +26,30 @@ class DatabaseKnowledge:
     ) -> Mapping[tuple[str, str, str | None], Answer]:
         found = predicates.affordance_answers(self.conn, objects, cells)
         return {key: Answer(p, provenance) for key, (p, provenance) in found.items()}
+
+
+class DatabaseReplacements:
+    """The Replacements port answered in-process, from this connection, by the same service as the REST API.
+
+    ``roar plan --scene`` asks this one: no HTTP server is started to ask ROAR about its own database.
+    """
+
+    def __init__(self, conn: psycopg.Connection) -> None:
+        self.reads = catalog.ReplacementReads(conn)
+
+    def ask(self, missing: str, required: Sequence[Cell], candidates: Sequence[str], min_confidence: float) -> Any:
+        query = ranking.Query(missing, [(c.action, c.role) for c in required], list(candidates), min_confidence)
+        try:
+            resolved = ranking.resolve(query, self.reads.clean(ranking.spellings(query)), self.reads.known_objects())
+            rows: dict[str, list] = {name: [] for name in ranking.to_load(resolved)}
+            for row in self.reads.cells_of_objects(list(rows)):
+                rows[row["object"]].append(row)
+            knowledge = {name: ranking.ObjectKnowledge.from_rows(found) for name, found in rows.items()}
+            return ranking.answer(resolved, knowledge, self.reads.action_roles())
+        except ranking.QueryError as exc:
+            raise ReplacementError(str(exc)) from exc
+        finally:
+            self.reads.end()
 
 
 class DatabaseEffects:

@@ -31,3 +31,12 @@ class HttpReplacements:
         if answer.status_code != 200:
             raise ReplacementError(f"ROAR answered {answer.status_code}: {answer.text}")
         return answer.json()
+
+
+def served_database(url: str) -> str | None:
+    """The database_id the API at ``url`` reports in /v1/health; None when nothing healthy answers there."""
+    try:
+        answer = httpx.get(f"{url.rstrip('/')}/v1/health", timeout=2.0)
+        return str(answer.json().get("database_id", "unknown")) if answer.status_code < 500 else None
+    except (httpx.HTTPError, ValueError, AttributeError):
+        return None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from roar.api.ranking import ObjectKnowledge, rank, reason
+from roar.ranking import ObjectKnowledge, rank, reason
 
 CUT, DROP = ("cut", None), ("drop", None)
 
