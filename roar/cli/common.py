@@ -23,9 +23,15 @@ def __getattr__(name: str) -> Any:
     """
     if name not in ("out", "err"):
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    from rich.console import Console
+    return console(name)
 
-    globals()[name] = Console(stderr=name == "err", soft_wrap=True)
+
+def console(name: str) -> Console:
+    """The console ``out`` or ``err``, made on first use."""
+    if name not in globals():
+        from rich.console import Console
+
+        globals()[name] = Console(stderr=name == "err", soft_wrap=True)
     return globals()[name]
 
 
@@ -46,7 +52,7 @@ def load_settings() -> Settings:
 
 def fail(message: str, code: int = 1) -> typer.Exit:
     """Print ``message`` as an error and return the Exit to raise (1: failed, 2: bad usage, 3: no database)."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    console("err").print(f"[bold red]error:[/] {message}", highlight=False)
     return typer.Exit(code)
 
 
@@ -65,7 +71,7 @@ def ensure_migrated(settings: Settings) -> None:
         return
     if settings.embedded:
         migrate.upgrade(url)
-        err.print(f"migrated the embedded database to revision {head}")
+        console("err").print(f"migrated the embedded database to revision {head}")
         return
     if current is None:
         raise fail("the database at ROAR_DATABASE_URL has no ROAR schema yet: run `roar migrate`")

@@ -30,8 +30,13 @@ class AffordanceFactors:
     column_factors: np.ndarray
     column_bias: np.ndarray
     offset: float
-    temperature: float
+    temperature: float  # the learner's own: the top probability of a cell is σ(|score| / temperature)
+    calibration: Sequence[Sequence[float]]  # the calibrator's θ per evidence stratum (0: ordinary, 1: unanimous
+    # column, 2: an object without observations, predicted from its side features), all of one length
     knots: tuple[list[float], list[float]] | None
+    object_observations: Sequence[int]  # per object: its observed cells (0: stratum 2)
+    column_observations: Sequence[int]  # per column
+    column_unanimous: Sequence[bool]  # per column: its observations all agree (stratum 1)
     rank: int
     generation: str
     updates: int
@@ -44,14 +49,19 @@ def write(conn: psycopg.Connection, run: int, model: AffordanceFactors) -> int:
     stored = conn.execute("SELECT generation, updates FROM roar.affordance_model FOR UPDATE").fetchone()
     partial = model.changed is not None and stored == (model.generation, model.updates - 1)
     knots_x, knots_y = (None, None) if model.knots is None else model.knots
+    theta = [float(v) for stratum in model.calibration for v in stratum]
+    width = len(model.calibration[0])
     conn.execute(
-        "INSERT INTO roar.affordance_model (model_run, score_offset, temperature, knots_x, knots_y, rank, generation, "
-        "updates, fitted_at) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, now()) ON CONFLICT (served) DO UPDATE SET "
-        "model_run = EXCLUDED.model_run, score_offset = EXCLUDED.score_offset, temperature = EXCLUDED.temperature, "
+        "INSERT INTO roar.affordance_model (model_run, score_offset, temperature, calibration, calibration_width, "
+        "knots_x, knots_y, rank, generation, updates, fitted_at) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, "
+        "now()) ON CONFLICT (served) DO UPDATE SET model_run = EXCLUDED.model_run, "
+        "score_offset = EXCLUDED.score_offset, temperature = EXCLUDED.temperature, "
+        "calibration = EXCLUDED.calibration, calibration_width = EXCLUDED.calibration_width, "
         "knots_x = EXCLUDED.knots_x, knots_y = EXCLUDED.knots_y, rank = EXCLUDED.rank, "
         "generation = EXCLUDED.generation, updates = EXCLUDED.updates, fitted_at = EXCLUDED.fitted_at",
-        (run, model.offset, model.temperature, knots_x, knots_y, model.rank, model.generation, model.updates),
-    )
+        (run, model.offset, model.temperature, theta, width, knots_x, knots_y, model.rank, model.generation,
+         model.updates),
+    )  # fmt: skip
     if not partial:
         conn.execute("DELETE FROM roar.affordance_object_factor")
         conn.execute("DELETE FROM roar.affordance_column_factor")
@@ -63,13 +73,17 @@ def write(conn: psycopg.Connection, run: int, model: AffordanceFactors) -> int:
         index_o = {name: i for i, name in enumerate(model.objects)}
         index_c = {name: j for j, name in enumerate(model.columns)}
         rows = [index_o[n] for n in model.changed[0]], [index_c[n] for n in model.changed[1]]
-    with conn.cursor().copy("COPY roar.affordance_object_factor (object, factor, bias) FROM STDIN") as copy:
+    objects = "object, factor, bias, observations"
+    with conn.cursor().copy(f"COPY roar.affordance_object_factor ({objects}) FROM STDIN") as copy:
         for i in rows[0]:
-            copy.write_row((model.objects[i], model.object_factors[i].tolist(), float(model.object_bias[i])))
-    with conn.cursor().copy("COPY roar.affordance_column_factor (action, role, factor, bias) FROM STDIN") as copy:
+            copy.write_row((model.objects[i], model.object_factors[i].tolist(), float(model.object_bias[i]),
+                            int(model.object_observations[i])))  # fmt: skip
+    columns = "action, role, factor, bias, observations, unanimous"
+    with conn.cursor().copy(f"COPY roar.affordance_column_factor ({columns}) FROM STDIN") as copy:
         for j in rows[1]:
             action, role = model.columns[j]
-            copy.write_row((action, role, model.column_factors[j].tolist(), float(model.column_bias[j])))
+            copy.write_row((action, role, model.column_factors[j].tolist(), float(model.column_bias[j]),
+                            int(model.column_observations[j]), bool(model.column_unanimous[j])))  # fmt: skip
     return len(rows[0]) + len(rows[1])
 
 

@@ -103,6 +103,62 @@ $$;
 ALTER FUNCTION roar.blank_names(names text[], what text) OWNER TO roar_owner;
 
 --
+-- Name: calibrate_top(double precision, double precision[], double precision[], double precision[], double precision[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) RETURNS double precision
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+    -- q = σ(θ1 · x + θ2 + Σ θ(k+2) · u(k)), x = logit(top probability) capped as Python caps it (p in
+    -- [1e-6, 1 - 1e-6]), u the cell's covariates; then numpy.interp over the isotonic knots (flat beyond the ends)
+    WITH platt AS (
+        SELECT 1 / (1 + exp(-greatest(least(
+            theta[1] * least(greatest(x, -13.815509557963774), 13.815509557963774) + theta[2]
+            + coalesce((SELECT sum(theta[k + 2] * u[k]) FROM generate_subscripts(u, 1) AS k), 0),
+            700), -700))) AS q
+    ), bucket AS (
+        SELECT q, CASE WHEN knots_x IS NULL THEN NULL ELSE width_bucket(q, knots_x) END AS i FROM platt
+    )
+    SELECT CASE
+        WHEN knots_x IS NULL OR cardinality(knots_x) = 0 THEN q
+        WHEN i = 0 THEN knots_y[1]
+        WHEN i >= cardinality(knots_x) THEN knots_y[cardinality(knots_y)]
+        ELSE knots_y[i] + coalesce((q - knots_x[i]) * (knots_y[i + 1] - knots_y[i])
+                                   / nullif(knots_x[i + 1] - knots_x[i], 0), 0)
+    END FROM bucket
+$$;
+
+ALTER FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) IS 'The calibrated probability that a prediction is right, from logit(its top probability) and its covariates: roar.learners.calibration.Calibrator.top, evaluated in SQL for the served cells.';
+
+--
+-- Name: categories_changed(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.categories_changed() RETURNS trigger
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    -- the relation learners take the category closure as side features: both tables learn again
+    INSERT INTO roar.change (table_name, op, keys)
+    SELECT t, 'UPDATE', jsonb_build_object('categories', TG_TABLE_NAME)
+    FROM unnest(ARRAY['roar.action_object', 'roar.interaction']) AS t;
+    PERFORM pg_notify('roar_change', 'roar.action_object');
+    PERFORM pg_notify('roar_change', 'roar.interaction');
+    RETURN NULL;
+END
+$$;
+
+ALTER FUNCTION roar.categories_changed() OWNER TO roar_owner;
+
+--
 -- Name: check_batch_shape(integer[], text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -557,6 +613,33 @@ $$;
 ALTER FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) OWNER TO roar_bulk_writer;
 
 --
+-- Name: normalize_category(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.normalize_category() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    IF TG_TABLE_NAME = 'object_category' THEN
+        NEW.object := roar.normalize_name(NEW.object, 'object');
+        PERFORM roar.ensure_object(NEW.object);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    ELSIF TG_TABLE_NAME = 'category_parent' THEN
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+        NEW.parent := roar.normalize_name(NEW.parent, 'category');
+    ELSE
+        NEW.action := roar.normalize_name(NEW.action, 'action');
+        NEW.role := roar.clean_name(NEW.role);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    END IF;
+    RETURN NEW;
+END
+$$;
+
+ALTER FUNCTION roar.normalize_category() OWNER TO roar_owner;
+
+--
 -- Name: normalize_name(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -984,7 +1067,7 @@ CREATE FUNCTION roar.sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT '{observed,mined,planner,sim,predicted}'::text[]
+    SELECT '{observed,mined,planner,sim,wordnet,predicted}'::text[]
 $$;
 
 ALTER FUNCTION roar.sources() OWNER TO roar_owner;
@@ -1314,7 +1397,9 @@ CREATE TABLE roar.affordance_column_factor (
     action text NOT NULL,
     role text,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL
+    bias double precision NOT NULL,
+    observations integer DEFAULT 0 NOT NULL,
+    unanimous boolean DEFAULT false NOT NULL
 );
 
 ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
@@ -1340,6 +1425,9 @@ CREATE TABLE roar.affordance_model (
     generation text NOT NULL,
     updates integer NOT NULL,
     fitted_at timestamp with time zone DEFAULT now() NOT NULL,
+    calibration double precision[] DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0}'::double precision[] NOT NULL,
+    calibration_width smallint DEFAULT 4 NOT NULL,
+    CONSTRAINT affordance_model_calibration_width_check CHECK ((calibration_width >= 2)),
     CONSTRAINT affordance_model_knots_pair CHECK ((((knots_x IS NULL) = (knots_y IS NULL)) AND COALESCE((cardinality(knots_x) = cardinality(knots_y)), true))),
     CONSTRAINT affordance_model_rank_check CHECK ((rank > 0)),
     CONSTRAINT affordance_model_served_check CHECK (served),
@@ -1357,13 +1445,20 @@ ALTER TABLE roar.affordance_model OWNER TO roar_owner;
 COMMENT ON TABLE roar.affordance_model IS 'The factorisation that answers affordance cells without a row (at most one row): score offset, temperature and isotonic calibration knots; generation and updates say which fit the factor rows are of (a partial refit rewrites only the rows it changed). Written by the learner with each refit.';
 
 --
+-- Name: COLUMN affordance_model.calibration; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_model.calibration IS 'The calibrator''s θ per evidence stratum (ordinary, unanimous column, unobserved object), each calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
+
+--
 -- Name: affordance_object_factor; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
 CREATE TABLE roar.affordance_object_factor (
     object text NOT NULL,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL
+    bias double precision NOT NULL,
+    observations integer DEFAULT 0 NOT NULL
 );
 
 ALTER TABLE roar.affordance_object_factor OWNER TO roar_owner;
@@ -1385,71 +1480,68 @@ CREATE VIEW roar.affordance_served AS
             o.object,
             m.model_run,
             m.fitted_at,
+            (((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
+                   FROM UNNEST(o.factor, c.factor) t(x, y))) AS score,
+            m.temperature,
             m.knots_x,
             m.knots_y,
-            ((((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
-                   FROM UNNEST(o.factor, c.factor) t(x, y))) / m.temperature) AS score
+            m.calibration,
+            m.calibration_width AS w,
+                CASE
+                    WHEN (o.observations = 0) THEN 3
+                    WHEN c.unanimous THEN 2
+                    ELSE 1
+                END AS stratum,
+            ARRAY[ln(((1 + o.observations))::double precision), ln(((1 + c.observations))::double precision)] AS u
            FROM ((roar.affordance_model m
              CROSS JOIN roar.affordance_object_factor o)
              CROSS JOIN roar.affordance_column_factor c)
-        ), topped AS (
+        ), calibrated AS (
          SELECT s.action,
             s.role,
             s.object,
             s.model_run,
             s.fitted_at,
+            s.score,
+            s.temperature,
             s.knots_x,
             s.knots_y,
-            s.score,
-            ((1)::double precision / ((1)::double precision + exp((- LEAST(abs(s.score), (700)::double precision))))) AS top
+            s.calibration,
+            s.w,
+            s.stratum,
+            s.u,
+            roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y) AS q
            FROM scored s
-        ), mapped AS (
-         SELECT t.action,
-            t.role,
-            t.object,
-            t.model_run,
-            t.fitted_at,
-            t.knots_x,
-            t.knots_y,
-            t.score,
-            t.top,
-            width_bucket(t.top, t.knots_x) AS bucket
-           FROM topped t
-        ), calibrated AS (
-         SELECT m.action,
-            m.role,
-            m.object,
-            m.model_run,
-            m.fitted_at,
-            m.knots_x,
-            m.knots_y,
-            m.score,
-            m.top,
-            m.bucket,
+        ), answered AS (
+         SELECT c.action,
+            c.role,
+            c.object,
+            c.model_run,
+            c.fitted_at,
+            c.score,
+            c.temperature,
+            c.knots_x,
+            c.knots_y,
+            c.calibration,
+            c.w,
+            c.stratum,
+            c.u,
+            c.q,
                 CASE
-                    WHEN (m.knots_x IS NULL) THEN m.top
-                    ELSE GREATEST(((0.5 + 0.000000001))::double precision,
-                    CASE
-                        WHEN (m.bucket = 0) THEN m.knots_y[1]
-                        WHEN (m.bucket >= cardinality(m.knots_x)) THEN m.knots_y[cardinality(m.knots_y)]
-                        ELSE (m.knots_y[m.bucket] + COALESCE((((m.top - m.knots_x[m.bucket]) * (m.knots_y[(m.bucket + 1)] - m.knots_y[m.bucket])) / NULLIF((m.knots_x[(m.bucket + 1)] - m.knots_x[m.bucket]), (0)::double precision)), (0)::double precision))
-                    END)
-                END AS confidence
-           FROM mapped m
+                    WHEN (c.score > (0)::double precision) THEN c.q
+                    ELSE ((1)::double precision - c.q)
+                END AS p
+           FROM calibrated c
         )
  SELECT action,
     role,
     object,
-    (score > (0)::double precision) AS relation,
-    (confidence)::real AS confidence,
-    (
-        CASE
-            WHEN (score > (0)::double precision) THEN confidence
-            ELSE ((1)::double precision - confidence)
-        END)::real AS p_true,
+    (p > (0.5)::double precision) AS relation,
+    (GREATEST(p, ((1)::double precision - p)))::real AS confidence,
+    (p)::real AS p_true,
     model_run,
     fitted_at
-   FROM calibrated;
+   FROM answered;
 
 ALTER VIEW roar.affordance_served OWNER TO roar_owner;
 
@@ -1651,6 +1743,27 @@ ALTER TABLE roar.api_key OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.api_key IS 'REST API keys: id, label, SHA-256 of the secret; revoked keys stay for the record.';
+
+--
+-- Name: category_parent; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.category_parent (
+    category text NOT NULL,
+    parent text NOT NULL,
+    source text DEFAULT 'observed'::text NOT NULL,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT category_parent_not_itself CHECK ((category <> parent)),
+    CONSTRAINT category_parent_source_known CHECK ((source = ANY (roar.observation_sources())))
+);
+
+ALTER TABLE roar.category_parent OWNER TO roar_owner;
+
+--
+-- Name: TABLE category_parent; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.category_parent IS 'Category is-a parent (a WordNet hypernym, or a person''s statement).';
 
 --
 -- Name: cell_prediction; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -1946,6 +2059,79 @@ ALTER TABLE roar.object OWNER TO roar_owner;
 COMMENT ON TABLE roar.object IS 'Known objects; rows are added automatically when knowledge names a new object.';
 
 --
+-- Name: object_category; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.object_category (
+    id bigint NOT NULL,
+    object text NOT NULL,
+    category text NOT NULL,
+    source text DEFAULT 'observed'::text NOT NULL,
+    confidence real,
+    sense text,
+    note text,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT object_category_confidence_in_range CHECK (roar.valid_confidence((confidence)::double precision)),
+    CONSTRAINT object_category_not_itself CHECK ((object <> category)),
+    CONSTRAINT object_category_source_known CHECK ((source = ANY (roar.observation_sources())))
+);
+
+ALTER TABLE roar.object_category OWNER TO roar_owner;
+
+--
+-- Name: TABLE object_category; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.object_category IS 'Object is-a category, with provenance (source, confidence, created_at); sense: how a lexicon read the object''s name (a WordNet synset), note: how that sense was chosen. The learners take every category of an object (roar.object_category_closure) as side features.';
+
+--
+-- Name: object_category_closure; Type: VIEW; Schema: roar; Owner: roar_owner
+--
+
+CREATE VIEW roar.object_category_closure AS
+ WITH RECURSIVE up(object, category, depth, path) AS (
+         SELECT object_category.object,
+            object_category.category,
+            0 AS "?column?",
+            ARRAY[object_category.category] AS "array"
+           FROM roar.object_category
+        UNION ALL
+         SELECT u.object,
+            p.parent,
+            (u.depth + 1),
+            (u.path || p.parent)
+           FROM (up u
+             JOIN roar.category_parent p ON ((p.category = u.category)))
+          WHERE ((NOT (p.parent = ANY (u.path))) AND (u.depth < 64))
+        )
+ SELECT object,
+    category,
+    min(depth) AS depth
+   FROM up
+  GROUP BY object, category;
+
+ALTER VIEW roar.object_category_closure OWNER TO roar_owner;
+
+--
+-- Name: VIEW object_category_closure; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON VIEW roar.object_category_closure IS 'Every category of an object and above it (cycles cut), with the shortest depth (0: a direct category).';
+
+--
+-- Name: object_category_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE roar.object_category ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
+    SEQUENCE NAME roar.object_category_id_seq
+    START WITH 1
+    INCREMENT BY 1
+    NO MINVALUE
+    NO MAXVALUE
+    CACHE 1
+);
+
+--
 -- Name: object_feature; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -2028,6 +2214,25 @@ ALTER VIEW roar.predicted_cell OWNER TO roar_owner;
 --
 
 COMMENT ON VIEW roar.predicted_cell IS 'Predicted cells of watched tables with their confidence and model run.';
+
+--
+-- Name: role_category; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.role_category (
+    action text NOT NULL,
+    role text,
+    category text NOT NULL,
+    created_at timestamp with time zone DEFAULT now() NOT NULL
+);
+
+ALTER TABLE roar.role_category OWNER TO roar_owner;
+
+--
+-- Name: TABLE role_category; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.role_category IS 'The objects that can fill an action''s role: those of this category (or below it). Role NULL: the acted-on object; for a pair action of roar.interaction the other object fills the action''s first role. Cells outside are neither predicted nor suggested.';
 
 --
 -- Name: suggestion_entry; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -2132,6 +2337,13 @@ ALTER TABLE ONLY roar.api_key
     ADD CONSTRAINT api_key_pkey PRIMARY KEY (id);
 
 --
+-- Name: category_parent category_parent_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.category_parent
+    ADD CONSTRAINT category_parent_pkey PRIMARY KEY (category, parent, source);
+
+--
 -- Name: cell_prediction cell_prediction_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2188,6 +2400,20 @@ ALTER TABLE ONLY roar.model_run
     ADD CONSTRAINT model_run_pkey PRIMARY KEY (id);
 
 --
+-- Name: object_category object_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_once UNIQUE (object, category, source);
+
+--
+-- Name: object_category object_category_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_pkey PRIMARY KEY (id);
+
+--
 -- Name: object_feature object_feature_one_per_source; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2228,6 +2454,13 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_pkey PRIMARY KEY (table_name);
+
+--
+-- Name: role_category role_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.role_category
+    ADD CONSTRAINT role_category_once UNIQUE NULLS NOT DISTINCT (action, role);
 
 --
 -- Name: suggestion_entry suggestion_entry_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2285,6 +2518,12 @@ CREATE INDEX execution_step_table ON roar.execution_step USING btree (table_name
 --
 
 CREATE INDEX interaction_other_object ON roar.interaction USING btree (other_object);
+
+--
+-- Name: object_category_category; Type: INDEX; Schema: roar; Owner: roar_owner
+--
+
+CREATE INDEX object_category_category ON roar.object_category USING btree (category);
 
 --
 -- Name: object_feature_feature; Type: INDEX; Schema: roar; Owner: roar_owner
@@ -2371,6 +2610,18 @@ CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.act
 CREATE TRIGGER action_object_validate_update BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.role IS DISTINCT FROM old.role)) AND (NOT (new.object IS DISTINCT FROM old.object)))))) EXECUTE FUNCTION roar.validate_action_object();
 
 --
+-- Name: category_parent category_parent_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER category_parent_changed AFTER INSERT OR DELETE OR UPDATE ON roar.category_parent FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: category_parent category_parent_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER category_parent_normalize BEFORE INSERT OR UPDATE ON roar.category_parent FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
+
+--
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -2423,6 +2674,18 @@ CREATE TRIGGER interaction_validate_prediction_clash BEFORE UPDATE ON roar.inter
 --
 
 CREATE TRIGGER interaction_validate_update BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.object IS DISTINCT FROM old.object)) AND (NOT (new.other_object IS DISTINCT FROM old.other_object)))))) EXECUTE FUNCTION roar.validate_interaction();
+
+--
+-- Name: object_category object_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.object_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: object_category object_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_category_normalize BEFORE INSERT OR UPDATE ON roar.object_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: object_feature object_feature_change_delete; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2483,6 +2746,18 @@ CREATE TRIGGER object_normalize BEFORE INSERT OR UPDATE ON roar.object FOR EACH 
 --
 
 CREATE TRIGGER predicate_normalize BEFORE INSERT OR UPDATE ON roar.predicate FOR EACH ROW EXECUTE FUNCTION roar.normalize_predicate();
+
+--
+-- Name: role_category role_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER role_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.role_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: role_category role_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER role_category_normalize BEFORE INSERT OR UPDATE ON roar.role_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: action_object action_object_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2562,6 +2837,13 @@ ALTER TABLE ONLY roar.interaction
     ADD CONSTRAINT interaction_other_object_fkey FOREIGN KEY (other_object) REFERENCES roar.object(name) ON UPDATE CASCADE;
 
 --
+-- Name: object_category object_category_object_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name) ON UPDATE CASCADE ON DELETE CASCADE;
+
+--
 -- Name: object_feature object_feature_feature_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2595,6 +2877,13 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_last_run_fkey FOREIGN KEY (last_run) REFERENCES roar.model_run(id);
+
+--
+-- Name: role_category role_category_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.role_category
+    ADD CONSTRAINT role_category_action_fkey FOREIGN KEY (action) REFERENCES roar.action(name) ON UPDATE CASCADE ON DELETE CASCADE;
 
 --
 -- Name: suggestion_entry suggestion_entry_model_run_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2773,6 +3062,13 @@ GRANT SELECT ON TABLE roar.action TO roar_learner;
 GRANT SELECT ON TABLE roar.action TO roar_bulk_writer;
 
 --
+-- Name: TABLE category_parent; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.category_parent TO roar_client;
+GRANT SELECT ON TABLE roar.category_parent TO roar_learner;
+
+--
 -- Name: TABLE cell_prediction; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -2845,6 +3141,20 @@ GRANT SELECT,INSERT ON TABLE roar.object TO roar_learner;
 GRANT SELECT,INSERT ON TABLE roar.object TO roar_bulk_writer;
 
 --
+-- Name: TABLE object_category; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.object_category TO roar_client;
+GRANT SELECT ON TABLE roar.object_category TO roar_learner;
+
+--
+-- Name: TABLE object_category_closure; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.object_category_closure TO roar_learner;
+GRANT SELECT ON TABLE roar.object_category_closure TO roar_client;
+
+--
 -- Name: TABLE object_feature; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -2865,6 +3175,13 @@ GRANT SELECT ON TABLE roar.predicate TO roar_learner;
 
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_client;
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_learner;
+
+--
+-- Name: TABLE role_category; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.role_category TO roar_client;
+GRANT SELECT ON TABLE roar.role_category TO roar_learner;
 
 --
 -- Name: TABLE suggestion_entry; Type: ACL; Schema: roar; Owner: roar_owner

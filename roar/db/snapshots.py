@@ -49,10 +49,21 @@ FEATURES = (
     "WHERE value IS NOT NULL AND source <> 'predicted' GROUP BY 1, 2"
 )
 
+# every category of every object (the closure): side features of the relation tables
+CATEGORIES = "SELECT object, category FROM roar.object_category_closure"
+# the roles that take objects of a category, and the objects that may fill them
+ROLE_TYPES = (
+    "SELECT r.action, r.role, array_agg(c.object) FILTER (WHERE c.object IS NOT NULL) "
+    "FROM roar.role_category r LEFT JOIN roar.object_category_closure c ON c.category = r.category "
+    "GROUP BY r.action, r.role"
+)
+
 ACTION_OBJECT = {  # the stored cells only: roar.affordance also answers every cell from the served factorisation
     "observed": "SELECT object, action, role, relation FROM roar.affordance_stored WHERE provenance = 'observed'",
     "requested": "SELECT DISTINCT object, action, role FROM roar.affordance_stored WHERE provenance <> 'observed'",
     "features": FEATURES,
+    "categories": CATEGORIES,
+    "role_types": ROLE_TYPES,
 }
 
 INTERACTION = {
@@ -70,8 +81,10 @@ INTERACTION = {
         "AND o.object = i.object AND o.other_object IS NOT DISTINCT FROM i.other_object "
         "AND o.source <> 'predicted' AND o.effect IS NOT NULL)"
     ),
-    "actions": "SELECT name, arity FROM roar.action WHERE cardinality(effects) > 0",
+    "actions": "SELECT name, arity, effects, roles FROM roar.action WHERE cardinality(effects) > 0",
     "features": FEATURES,
+    "categories": CATEGORIES,
+    "role_types": ROLE_TYPES,
 }
 
 OBJECT_FEATURE = {

@@ -1,15 +1,16 @@
 """The kinds of table the worker keeps filled: how each is read, fitted and written, in one place.
 
-``roar.refit_job.kind`` names one of :data:`KINDS`. A kind knows the
-snapshot queries of its table, how to turn a snapshot into a refit (the pure
-functions of :mod:`roar.worker.refit`, which choose the learner) and how to
-write the result with the guarded writers of :mod:`roar.db.predictions`. The
-loop only asks the registry; a new kind of learned table is one class here.
+``roar.refit_job.kind`` names one of :func:`registry`'s kinds. A kind knows
+the snapshot queries of its table, how to turn a snapshot into a refit (the
+pure functions of :mod:`roar.worker.refit` and :mod:`roar.worker.wide`,
+which choose the learner) and how to write the result with the guarded
+writers of :mod:`roar.db.predictions`. The loop only asks the registry; a
+new kind of learned table is one class here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
@@ -17,9 +18,14 @@ import psycopg
 
 from roar.db import factors, predictions, snapshots
 from roar.db.snapshots import Snapshot, WatchedTable
-from roar.worker import refit
+from roar.worker import refit, wide
+from roar.worker.engine import SelectedModel
+from roar.worker.evidence import Evidence
+from roar.worker.features import side_features
+from roar.worker.refit import SEP, Fitting, Limits, RefitResult
 
 INTEGER_TYPES = ("smallint", "integer", "bigint")
+TableModel = dict[str | None, SelectedModel | None]  # a table's chosen learner per matrix (None: the only one)
 
 
 @dataclass
@@ -27,8 +33,8 @@ class Fitted:
     """A refit's result and what writing it needs besides (cells of a watched table a client overwrote)."""
 
     table: str
-    result: refit.RefitResult
-    model: Any = None  # handed back as ``previous`` on the next refit of the same table (warm starts)
+    result: RefitResult
+    model: TableModel = field(default_factory=dict)  # handed back as ``previous`` on the next refit (warm starts)
     overwritten: list[tuple[dict, str]] = field(default_factory=list)
 
 
@@ -37,45 +43,66 @@ class TableKind(Protocol):
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]: ...
 
-    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted: ...
+    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted: ...
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int: ...
 
 
-class RelationKind:
-    """A relation table: snapshot queries, a refit of its matrices with the objects' numeric features, one writer."""
-
-    name: ClassVar[str]
-    snapshot_queries: ClassVar[dict[str, str]]
-    target: ClassVar[predictions.CellTable]
-    refit_table: ClassVar[Callable[..., tuple[refit.RefitResult, Any]]]
-
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(self.snapshot_queries)
-
-    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
-        rows = snapshot.rows
-        result, model = type(self).refit_table(rows, refit.object_features(rows["features"]), limits, previous)
-        return Fitted(snapshot.table_name, result, model)
-
-    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
-        return predictions.write(conn, self.target, run, fitted.result.predictions)
+def _features(rows: dict[str, list[tuple]]) -> dict[Hashable, Any]:
+    return side_features(rows["features"], rows.get("categories", []))
 
 
-class ActionObject(RelationKind):
-    """``roar.action_object``: objects × (action, role), with numeric object features as side information.
+def _action_role(column: Hashable) -> tuple[str, str | None]:
+    action, role = str(column).split(SEP)
+    return action, role or None
+
+
+class RoleTypes:
+    """Which objects may fill a role (``roar.role_category``): a typed role takes only its category's objects."""
+
+    def __init__(self, rows: Sequence[tuple[str, str | None, list[str] | None]]) -> None:
+        self.allowed = {(action, role): set(objects or ()) for action, role, objects in rows}
+
+    def admits(self, action: str, role: str | None, obj: Hashable) -> bool:
+        allowed = self.allowed.get((action, role))
+        return allowed is None or obj in allowed
+
+
+class ActionObject:
+    """``roar.action_object``: objects × (action, role), with the objects' side features.
 
     Above the prediction cap its factorisation is stored too (roar/db/factors.py), and answers every cell
     that has no row.
     """
 
-    name = "action_object"
-    snapshot_queries = snapshots.ACTION_OBJECT
-    target = predictions.ACTION_OBJECT
-    refit_table = staticmethod(refit.refit_action_object)
+    name: ClassVar[str] = "action_object"
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        return dict(snapshots.ACTION_OBJECT)
+
+    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
+        rows = snapshot.rows
+        observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in rows["observed"]]
+        requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in rows["requested"]]
+        types = RoleTypes(rows.get("role_types", []))
+
+        def admit(obj: Hashable, column: Hashable) -> bool:
+            return types.admits(*_action_role(column), obj)
+
+        fit = refit.fit_relation_matrix(observed, requested, _features(rows), False, limits, previous.get(None),
+                                        servable=True, categories=2, fitting=fitting, admit=admit)  # fmt: skip
+        result = RefitResult(fit.learner, refit.params_of(fit.model), len(observed), fit.metrics)
+        if fit.served is not None:
+            result.served = _served(fit.served)
+        result.predictions = [(*_action_role(col), obj, value, confidence)
+                              for obj, col, value, confidence in fit.predictions]  # fmt: skip
+        for obj, col, value, confidence in fit.suggestions:
+            action, role = _action_role(col)
+            result.suggestions.append(({"action": action, "role": role, "object": obj}, value, confidence))
+        return Fitted(snapshot.table_name, result, {None: fit.model})
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
-        written = super().write(conn, run, fitted)
+        written = predictions.write(conn, predictions.ACTION_OBJECT, run, fitted.result.predictions)
         if fitted.result.served is None:
             factors.clear(conn)
         else:
@@ -83,13 +110,133 @@ class ActionObject(RelationKind):
         return written
 
 
-class Interaction(RelationKind):
+def _served(model: SelectedModel) -> factors.AffordanceFactors:
+    """A factorisation of roar.action_object as the database stores it: per-cell terms, then the calibration."""
+    factorisation = model.estimator
+    scores = factorisation.binary_scores()
+    calibrator = model.calibrator
+    assert calibrator is not None
+    context = model.context
+    changed = getattr(factorisation, "touched_", None)
+    removed: tuple[list, list] = getattr(factorisation, "removed_", ([], []))
+    knots = calibrator.knots_
+    return factors.AffordanceFactors(
+        objects=[str(o) for o in scores.rows],
+        object_factors=scores.row_factors,
+        object_bias=scores.row_bias,
+        columns=[_action_role(c) for c in scores.cols],
+        column_factors=scores.col_factors,
+        column_bias=scores.col_bias,
+        offset=scores.offset,
+        temperature=scores.temperature,
+        calibration=[_padded(calibrator.params_for(s), SERVED_WIDTH) for s in SERVED_STRATA],
+        knots=None if knots is None else (knots[0].tolist(), knots[1].tolist()),
+        object_observations=[context.row_counts.get(o, 0) for o in scores.rows],
+        column_observations=[context.col_counts.get(c, 0) for c in scores.cols],
+        column_unanimous=[context.values >= 2 and len(context.column_values.get(c, ())) == 1 for c in scores.cols],
+        rank=int(factorisation.rank),
+        generation=factorisation.generation_,
+        updates=factorisation.updates_,
+        changed=None if changed is None else ([str(o) for o in changed[0]], [_action_role(c) for c in changed[1]]),
+        removed=([str(o) for o in removed[0]], [_action_role(c) for c in removed[1]]),
+    )
+
+
+SERVED_STRATA = (Evidence.ORDINARY, Evidence.UNANIMOUS_COLUMN, Evidence.UNSEEN_WITH_FEATURES)  # the view's 1, 2, 3
+SERVED_WIDTH = 4  # a, b and the two covariates' coefficients (roar.affordance_model.calibration_width)
+
+
+def _padded(theta: list[float], width: int) -> list[float]:
+    """θ of a calibrator fitted without some covariates: their coefficients are 0."""
+    return [*theta, *([0.0] * (width - len(theta)))][:width]
+
+
+class Interaction:
     """``roar.interaction``: one object × object matrix per pair action, one object × action for the rest."""
 
-    name = "interaction"
-    snapshot_queries = snapshots.INTERACTION
-    target = predictions.INTERACTION
-    refit_table = staticmethod(refit.refit_interaction)
+    name: ClassVar[str] = "interaction"
+
+    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+        return dict(snapshots.INTERACTION)
+
+    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
+        rows = snapshot.rows
+        actions = {name: (arity, len(effects), roles) for name, arity, effects, roles in rows["actions"]}
+        matrices = _matrices(rows, actions)
+        result = RefitResult("", {}, len(rows["observed"]))
+        fitted: TableModel = {}
+        learners: dict[str, str] = {}
+        features, types = _features(rows), RoleTypes(rows.get("role_types", []))
+        for key in sorted(matrices, key=lambda k: (k is None, k or "")):
+            observed, requested = matrices[key]
+            label = key or "single-object actions"
+            fit = refit.fit_relation_matrix(observed, requested, features, _same_objects(observed, requested, key),
+                                            limits, previous.get(key), categories=_categories(actions, key),
+                                            fitting=fitting, admit=_admit(types, actions, key))  # fmt: skip
+            fitted[key], learners[label] = fit.model, fit.learner
+            result.metrics[label] = fit.metrics
+            result.params.setdefault("per_matrix", {})[label] = refit.params_of(fit.model)
+            result.predictions += [_interaction_cell(key, obj, col, value, conf)
+                                   for obj, col, value, conf in fit.predictions]  # fmt: skip
+            result.suggestions += [({"action": key or col, "object": obj, "other_object": col if key else None},
+                                    value, conf) for obj, col, value, conf in fit.suggestions]  # fmt: skip
+        result.suggestions.sort(key=lambda s: s[2])  # across matrices: least sure first
+        result.suggestions = result.suggestions[: limits.suggestions]
+        distinct = set(learners.values())
+        result.learner = distinct.pop() if len(distinct) == 1 else "; ".join(f"{m}: {n}" for m, n in learners.items())
+        return Fitted(snapshot.table_name, result, fitted)
+
+    def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
+        return predictions.write(conn, predictions.INTERACTION, run, fitted.result.predictions)
+
+
+Actions = dict[str, tuple[int, int, list[str]]]  # name → (arity, number of effects, roles)
+
+
+def _matrices(rows: dict[str, list[tuple]], actions: Actions) -> dict[str | None, tuple[list[tuple], list[tuple]]]:
+    """(observed, requested) cells per pair action (object × other object), and of every single-object action
+    together (object × action) under the key None."""
+    matrices: dict[str | None, tuple[list[tuple], list[tuple]]] = {}
+    for action, obj, other, effect in rows["observed"]:
+        pair = actions.get(action, (1, 0, []))[0] == 2
+        matrices.setdefault(action if pair else None, ([], []))[0].append(
+            (obj, other, effect) if pair else (obj, action, effect))  # fmt: skip
+    for action, obj, other in rows["requested"]:
+        pair = actions.get(action, (1, 0, []))[0] == 2
+        matrices.setdefault(action if pair else None, ([], []))[1].append((obj, other) if pair else (obj, action))
+    return matrices
+
+
+def _same_objects(observed: list[tuple], requested: list[tuple], key: str | None) -> bool:
+    """Whether a pair action's two sides are the same objects (stacking: any object is below or above), so that
+    every object × object pair is a cell -- or two sets (a tool used on objects: object × tool only)."""
+    if key is None:
+        return False
+    below = {c[0] for c in observed} | {c[0] for c in requested}
+    above = {c[1] for c in observed} | {c[1] for c in requested}
+    return bool(below & above)
+
+
+def _categories(actions: Actions, key: str | None) -> int:
+    if key is not None:
+        return actions.get(key, (2, 2, []))[1]
+    return max([n for arity, n, _ in actions.values() if arity != 2] or [2])
+
+
+def _admit(types: RoleTypes, actions: Actions, key: str | None) -> Callable[[Hashable, Hashable], bool]:
+    """A pair action's object fills its NULL role, the other object its first role; a single action's object
+    its NULL role."""
+    if key is None:
+        return lambda obj, action: types.admits(str(action), None, obj)
+    roles = actions.get(key, (2, 0, []))[2]
+    first = roles[0] if roles else None
+    return lambda obj, other: types.admits(key, None, obj) and (first is None or types.admits(key, first, other))
+
+
+def _interaction_cell(action: str | None, obj: Hashable, col: Hashable, value: Any, conf: float) -> tuple:
+    """(action, object, other object, effect, confidence): a pair matrix's column is the other object, the
+    single-object matrix's is the action."""
+    return (action, obj, col, value, conf) if action is not None else (col, obj, None, value, conf)
 
 
 class ObjectFeature:
@@ -100,9 +247,9 @@ class ObjectFeature:
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
         return dict(snapshots.OBJECT_FEATURE)
 
-    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
-        wide = refit.object_feature_table(snapshot.rows["cells"], dict(snapshot.rows["kinds"]))
-        return Fitted(snapshot.table_name, refit.refit_wide(wide, limits))
+    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
+        table = wide.object_feature_table(snapshot.rows["cells"], dict(snapshot.rows["kinds"]))
+        return Fitted(snapshot.table_name, wide.refit_wide(table, limits, stopping=fitting.stopping))
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
         rows = [
@@ -125,12 +272,13 @@ class Watched:
         self.tables[table] = snapshots.watched_table(conn, table)
         return self.tables[table].queries(conn)
 
-    def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
+    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
         table = self.tables[snapshot.table_name]
         description = {"keys": list(table.keys), "values": list(table.values), "types": table.types}
         rows = table.as_tuples(snapshot.rows["rows"])
-        wide, overwritten = refit.watched_table(rows, snapshot.rows["predicted"], description)
-        return Fitted(snapshot.table_name, refit.refit_wide(wide, limits), overwritten=overwritten)
+        grid, overwritten = wide.watched_table(rows, snapshot.rows["predicted"], description)
+        result = wide.refit_wide(grid, limits, stopping=fitting.stopping)
+        return Fitted(snapshot.table_name, result, overwritten=overwritten)
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
         table = self.tables[fitted.table]
@@ -147,3 +295,4 @@ def registry() -> dict[str, TableKind]:
     """One instance of every kind, by the name ``roar.refit_job.kind`` uses (a worker's own registry)."""
     kinds: list[TableKind] = [ActionObject(), Interaction(), ObjectFeature(), Watched()]
     return {kind.name: kind for kind in kinds}
+

@@ -28,6 +28,7 @@ import logging
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import psycopg
@@ -35,7 +36,7 @@ import psycopg
 from roar.db import jobs, predictions, snapshots
 from roar.db.connect import DatabaseUnavailable, connect
 from roar.settings import Settings
-from roar.worker import kinds, refit
+from roar.worker import engine, kinds, refit
 
 log = logging.getLogger("roar.worker")
 LOCKED_TABLE_REST = 30.0  # seconds a table someone holds a lock on is left alone before it is tried again
@@ -95,13 +96,16 @@ class Worker:
         self.stopping = stopping or threading.Event()
         self.listener: psycopg.Connection | None = None
         self.conn: psycopg.Connection | None = None
-        self.models: dict[str, Any] = {}
+        self.models: dict[str, kinds.TableModel] = {}  # the chosen learner per table, refitted warm next time
         self.refits = 0
         self.limits = refit.Limits(
             settings.prediction_cap, settings.prediction_top_k, settings.suggestion_count, settings.prediction_hot_cells
         )
         self.kinds = kinds.registry()
         self.resting: dict[str, float] = {}  # table → monotonic time until which it is not claimed
+        # background re-selections run here, one at a time (two cores, not ten); the worker shuts it down
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="roar-selection")
+        self.fitting = refit.Fitting(self.executor, self.stopping)
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self, *_: Any) -> None:
@@ -126,6 +130,7 @@ class Worker:
                 self.stopping.wait(backoff)
                 backoff = min(backoff * 2, 10.0)
         self._close()
+        self.executor.shutdown(wait=False, cancel_futures=True)  # a running selection sees stopping and ends
         event("worker stopped", worker=self.me, refits=self.refits)
         return 0
 
@@ -189,7 +194,7 @@ class Worker:
         try:
             snapshot = snapshots.read(conn, table, kind.queries(conn, table))
             read = time.perf_counter()
-            fitted = kind.fit(snapshot, self.limits, self.models.get(table))
+            fitted = kind.fit(snapshot, self.limits, self.models.get(table, {}), self.fitting)
             self.models[table] = fitted.model
             result = fitted.result
             done_fitting = time.perf_counter()
@@ -222,6 +227,11 @@ class Worker:
                 changes=marked,
                 seconds=round(done - started, 3),
             )
+        except engine.Interrupted:
+            conn.rollback()
+            with conn.transaction():
+                jobs.end_run(conn, run, jobs.RunOutcome("abandoned", {"reason": "shutting down"}))
+            event("refit abandoned", table=table, run=run, reason="shutting down")
         except psycopg.errors.LockNotAvailable as exc:
             # someone holds a lock on the table (lock_timeout, migration 0009): try it again later, leave the
             # changes pending, and go on with the other tables meanwhile

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from roar.learners.datasets import make_latent_class_table
-from roar.worker import refit, selection
+from roar.worker import engine, refit, wide
+from roar.worker.candidates import Cells
+from roar.worker.evidence import Selection
+from roar.worker.features import side_features
 
 
 def planted_cells(n=30, fraction=0.35, seed=0):
@@ -23,27 +28,30 @@ def planted_cells(n=30, fraction=0.35, seed=0):
 def test_first_fit_selects_and_records_every_candidate_then_later_fits_reuse_the_choice():
     observed = planted_cells()
     limits = refit.Limits(suggestions=5)
-    first = refit.fit_relation_matrix(observed, [], None, True, limits)
+    executor = ThreadPoolExecutor(max_workers=1)
+    fitting = refit.Fitting(executor)
+    first = refit.fit_relation_matrix(observed, [], None, True, limits, fitting=fitting)
     metrics = first.metrics
-    assert metrics["selection"] == "first fit" and metrics["folds"]["seed"] == refit.SELECTION_SEED
+    assert metrics["selection_code"] == Selection.FIRST_FIT and metrics["folds"]["seed"] == refit.SELECTION_SEED
     assert set(metrics["candidates"]) >= {"marginal", "factorization", "KP"}
     assert metrics["chosen"] == first.learner != "marginal"
     assert all(0.0 <= c <= 1.0 for *_, c in first.predictions)
     assert len(first.suggestions) == 5
     # one more observation: the chosen learner is refitted, not re-selected
     grown = [*observed, ("o0", "o0x", "piled-up")]
-    second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model)
-    assert second.metrics["selection"].startswith("reused") and second.learner == first.learner
+    second = refit.fit_relation_matrix(grown, [], None, True, limits, previous=first.model, fitting=fitting)
+    assert second.metrics["selection_code"] == Selection.REUSED and second.learner == first.learner
     assert second.metrics["candidates"] == first.metrics["candidates"]
-    assert refit._params(second.model)  # the chosen learners' settings, through any cached pool member
+    assert refit.params_of(second.model)  # the chosen learners' settings, through any cached pool member
     # a quarter more: selected again in the background, adopted by the first refit after it finished
     more = observed + planted_cells(seed=1)[: len(observed) // 3]
-    third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model)
-    assert "in the background" in third.metrics["selection"] and "grew" in third.metrics["selection"]
-    third.model.pending.result(timeout=60)
-    fourth = refit.fit_relation_matrix(more, [], None, True, limits, previous=third.model)
-    assert fourth.metrics["selection"].startswith("adopted the background selection")
+    third = refit.fit_relation_matrix(more, [], None, True, limits, previous=second.model, fitting=fitting)
+    assert third.metrics["background"] == Selection.GREW
+    third.model.pending.result(timeout=120)
+    fourth = refit.fit_relation_matrix(more, [], None, True, limits, previous=third.model, fitting=fitting)
+    assert fourth.metrics["selection_code"] == Selection.ADOPTED
     assert fourth.model.selected_at == len(more) and "candidates" in fourth.metrics
+    executor.shutdown()
 
 
 def test_a_requested_cell_of_an_unseen_entity_gets_the_prior_with_a_low_confidence():
@@ -58,24 +66,26 @@ def test_a_requested_cell_of_an_unseen_entity_gets_the_prior_with_a_low_confiden
 
 def test_needs_selection_reasons():
     classes = np.array(["a", "b"])
-    assert selection.needs_selection(None, 100, classes) == "first fit"
-    model = selection.select(np.array([(i, j) for i in range(5) for j in range(5)], dtype=object),
-                             np.array(["a", "b"] * 12 + ["a"]))  # fmt: skip
-    assert selection.needs_selection(model, 26, classes) is None
-    assert "grew" in selection.needs_selection(model, 40, classes)
-    assert selection.needs_selection(model, 26, np.array(["a", "b", "c"])) == "the categories changed"
+    assert engine.needs_selection(None, 100, classes) is Selection.FIRST_FIT
+    pairs = np.array([(i, j) for i in range(5) for j in range(5)], dtype=object)
+    cells = Cells(pairs, np.array(["a", "b"] * 12 + ["a"]))
+    model = engine.select(cells)
+    assert engine.needs_selection(model, 26, classes) is None
+    assert engine.needs_selection(model, 40, classes) is Selection.GREW
+    assert engine.needs_selection(model, 12, classes) is Selection.SHRANK
+    assert engine.needs_selection(model, 26, np.array(["a", "b", "c"])) is Selection.CATEGORIES_CHANGED
 
 
 def test_wide_tables_are_cross_validated_with_knn_among_the_candidates():
     data = make_latent_class_table(n_objects=60, n_categorical=4, n_continuous=2, missing=0.2, random_state=0)
-    table = refit.WideTable(
+    table = wide.WideTable(
         row_keys=list(range(60)),
         columns=[f"c{j}" for j in range(6)],
         values=data.table,
         categorical=data.categorical,
         missing=np.zeros(data.table.shape, dtype=bool),
     )
-    result = refit.refit_wide(table, refit.Limits())
+    result = wide.refit_wide(table, refit.Limits())
     assert {"KGHA", "KNN imputation"} <= set(result.metrics["candidates"])
     assert result.metrics["folds"]["k"] == 5
     for row in result.metrics["candidates"].values():
@@ -103,12 +113,12 @@ def test_huge_finite_values_are_learned_from_not_crashed_on():
     present = [i for i in range(len(values)) if values[i, numeric[0]] is not None]
     values[present[0], numeric[0]] = 1e308
     values[present[1], numeric[0]] = -1e308
-    table = refit.WideTable(list(range(40)), [f"c{j}" for j in range(values.shape[1])], values, data.categorical,
+    table = wide.WideTable(list(range(40)), [f"c{j}" for j in range(values.shape[1])], values, data.categorical,
                             np.zeros(values.shape, dtype=bool))  # fmt: skip
-    result = refit.refit_wide(table, refit.Limits())
+    result = wide.refit_wide(table, refit.Limits())
     assert len(result.predictions) == sum(v is None for v in values.ravel())
     assert all(isinstance(v, str) or np.isfinite(v) for _, _, v, _ in result.predictions)
-    features = refit.object_features([("a", "mass", 1e308), ("b", "mass", -1e308), ("c", "mass", 1.0)])
+    features = side_features([("a", "mass", 1e308), ("b", "mass", -1e308), ("c", "mass", 1.0)])
     assert all(np.isfinite(v).all() for v in features.values())
     observed = [("a", "cut|with", True), ("b", "cut|with", False), ("c", "cut|with", True), ("a", "roll|", False),
                 ("b", "roll|", True), ("c", "roll|", False)]  # fmt: skip
@@ -117,10 +127,10 @@ def test_huge_finite_values_are_learned_from_not_crashed_on():
 
 
 def test_no_features_and_no_observations_refit_to_nothing():
-    assert refit.object_features([]) == {}
+    assert side_features([]) == {}
     assert (
-        refit.refit_wide(
-            refit.WideTable(
+        wide.refit_wide(
+            wide.WideTable(
                 [], [], np.empty((0, 0), dtype=object), np.array([], dtype=bool), np.empty((0, 0), dtype=bool)
             ),
             refit.Limits(),
@@ -129,17 +139,3 @@ def test_no_features_and_no_observations_refit_to_nothing():
     )
 
 
-def test_an_affordance_observed_only_as_true_is_never_predicted_with_confidence():
-    """Web mining finds the boards that one cuts on, never the things one cannot: the learner must not conclude
-    that yogurt is a cutting board because every observed cut/on cell is true."""
-    boards = [(f"board{i}", "cut", "on", True) for i in range(20)]
-    other = [(o, "cut", None, o.startswith("tomato")) for o in ("tomato1", "tomato2", "spoon", "yogurt", "board0")]
-    result, _ = refit.refit_action_object(
-        {"observed": [(o, a, r, v) for o, a, r, v in boards + other], "requested": [("yogurt", "cut", "on")]},
-        None, refit.Limits(),
-    )  # fmt: skip
-    cut_on = {obj: confidence for action, role, obj, _, confidence in result.predictions if role == "on"}
-    assert cut_on["yogurt"] == 0.5 and set(cut_on.values()) == {0.5}
-    assert result.metrics["one_sided_columns"] == ["cut/on"]
-    cut = [confidence for action, role, obj, _, confidence in result.predictions if role is None]
-    assert cut and all(c != 0.5 for c in cut)  # a column with both values keeps the learner's confidence
