@@ -39,7 +39,8 @@ from roar.learners.calibration import expected_calibration_error, reliability_bi
 from roar.learners.datasets import make_stacking_matrix
 from roar.learners.factorization import RelationalFactorization
 from roar.learners.knowledge_propagation import KnowledgePropagation
-from roar.worker import selection
+from roar.worker import engine
+from roar.worker.candidates import Cells
 
 FRACTIONS = (0.02, 0.05, 0.10, 0.20, 0.50)
 NOISES = (0.05, 0.10)
@@ -190,7 +191,7 @@ def planted(repeats: int):
                         model, proba = fit_predict(make, pairs, y, train, test, f)
                         results[key][name].append(scored(proba, model.classes_, y[test]))
                     for name, feats in (("selected", (features, features)), ("selected, no features", (None, None))):
-                        model = selection.select(pairs[train], y[train], feats, seed=0)
+                        model = engine.select(Cells(pairs[train], y[train], feats, True), seed=0)
                         proba = model.predict_proba(pairs[test])
                         s = scored(proba, model.classes_, y[test])
                         results[key][name].append(s)
@@ -216,7 +217,7 @@ def unseen_objects(repeats: int) -> str:
             train = np.flatnonzero(~involves & (rng.random(len(pairs)) < 0.10))
             test = np.flatnonzero(involves)
             for name, feats in (("selected, with features", (features, features)), ("selected, no features", None)):
-                model = selection.select(pairs[train], y[train], feats or (None, None), seed=0)
+                model = engine.select(Cells(pairs[train], y[train], feats or (None, None), True), seed=0)
                 rows[name].append(scored(model.predict_proba(pairs[test]), model.classes_, y[test]))
             marginal, proba = fit_predict(MarginalFrequency, pairs, y, train, test)
             rows["prior (smoothed marginals)"].append(scored(proba, marginal.classes_, y[test]))
@@ -242,10 +243,10 @@ def speed() -> str:
             model, proba = fit_predict(make, pairs, y, train, test, features)
             timings[name] = (time.perf_counter() - t0, scored(proba, model.classes_, y[test])["acc"])
         t0 = time.perf_counter()
-        selected = selection.select(pairs[train[:-1]], y[train[:-1]], (features, features), seed=0)
+        selected = engine.select(Cells(pairs[train[:-1]], y[train[:-1]], (features, features), True), seed=0)
         t_select = time.perf_counter() - t0
         t0 = time.perf_counter()
-        selected.refit(pairs[train], y[train], (features, features))
+        selected.refit(Cells(pairs[train], y[train], (features, features), True))
         proba = selected.predict_proba(pairs[test])
         t_refit = time.perf_counter() - t0
         timings[f"the loop's refit after one new cell (chosen: {selected.name}, warm)"] = (

@@ -18,8 +18,8 @@ from the stored θ -- tests check it agrees with the Python.
   ``calibration_width`` long: [a, b, then one coefficient per covariate];
 * ``roar.affordance_object_factor.observations``, ``roar.affordance_column_factor.observations`` and
   ``.unanimous``: each cell's stratum and covariates (log(1 + observed cells) of its object and its column);
-* ``roar.affordance_served``: a prediction whose calibrated confidence falls below one half is the other value
-  (binary: the calibrator found the learner wrong there more often than right).
+* ``roar.affordance_served``: the learner's answer with its calibrated confidence (at least one half: a
+  calibrator that finds the learner wrong more often than not in some stratum says so with ½).
 
 Taxonomy. Objects have categories, with provenance like every other fact:
 
@@ -99,15 +99,16 @@ WITH scored AS (
     CROSS JOIN roar.affordance_object_factor o
     CROSS JOIN roar.affordance_column_factor c
 ), calibrated AS (
-    SELECT s.*, roar.calibrate_top(abs(score) / temperature, u, calibration[(stratum - 1) * w + 1 : stratum * w],
-                                   knots_x, knots_y) AS q
+    -- the learner's answer stays the likelier one (Calibrator.transform): its confidence is at least one half
+    SELECT s.*, greatest(0.5 + 1e-6, roar.calibrate_top(abs(score) / temperature, u,
+                                                 calibration[(stratum - 1) * w + 1 : stratum * w], knots_x, knots_y)) AS q
     FROM scored s
 ), answered AS (
     SELECT c.*, CASE WHEN score > 0 THEN q ELSE 1 - q END AS p
     FROM calibrated c
 )
 SELECT action, role, object,
-       p > 0.5 AS relation,
+       score > 0 AS relation,
        greatest(p, 1 - p)::real AS confidence,
        p::real AS p_true,
        model_run,

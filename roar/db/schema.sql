@@ -1510,7 +1510,7 @@ CREATE VIEW roar.affordance_served AS
             s.w,
             s.stratum,
             s.u,
-            roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y) AS q
+            GREATEST(((0.5 + 0.000001))::double precision, roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y)) AS q
            FROM scored s
         ), answered AS (
          SELECT c.action,
@@ -1536,7 +1536,7 @@ CREATE VIEW roar.affordance_served AS
  SELECT action,
     role,
     object,
-    (p > (0.5)::double precision) AS relation,
+    (score > (0)::double precision) AS relation,
     (GREATEST(p, ((1)::double precision - p)))::real AS confidence,
     (p)::real AS p_true,
     model_run,

@@ -303,6 +303,11 @@ class Calibrator:
         top = proba.argmax(axis=1)
         q = self.top(_logit(proba[rows, top]), strata, covariates)
         rest = _rest_shares(proba, top, self.prior_, self.eta_)
+        # the learner's category stays the most likely: q ≥ (1 − q) · the largest other share (binary: q ≥ ½).
+        # A calibrator that finds the learner wrong more often than not in some stratum says so with ½, the least
+        # a coherent distribution over the same answer can say; it does not swap the answer for another.
+        largest = rest.max(axis=1)
+        q = np.maximum(q, largest / (1.0 + largest) + 1e-6)  # strictly: a tie would let argmax pick another
         out = rest * (1.0 - q)[:, None]
         out[rows, top] = q
         return out

@@ -18,6 +18,7 @@ from roar.db.connect import connect
 from roar.db.importer import import_records
 from roar.settings import Settings
 from roar.worker import refit
+from roar.worker.candidates import Cells
 from roar.worker.loop import Worker
 
 COLUMNS = [("cut", "with"), ("cut", "on"), ("cut", None), ("chop", "with"), ("drop", "from"), ("drop", "into"),
@@ -55,7 +56,7 @@ def learner_proba(worker: Worker, settings: Settings, cells: list[tuple[str, str
         ).fetchall()
     X = np.array([(o, f"{a}{refit.SEP}{r or ''}") for o, a, r, _ in rows], dtype=object)
     y = np.array([rel for *_, rel in rows])
-    served = worker.models[TABLE].serving(X, y, (None, None))
+    served = worker.models[TABLE][None].serving(Cells(X, y))
     asked = np.array([(o, f"{a}{refit.SEP}{r or ''}") for o, a, r in cells], dtype=object)
     return served.predict_proba(asked)
 

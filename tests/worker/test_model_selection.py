@@ -14,9 +14,9 @@ import pytest
 from roar.db.connect import connect
 from roar.db.importer import import_records
 from roar.worker.loop import Worker
-from roar.worker.selection import relation_candidates
+from roar.worker.candidates import relation
 
-FEATURE_LEARNERS = {c.name for c in relation_candidates(1000, True)[0] if c.uses_features}
+FEATURE_LEARNERS = {e.candidate.name for e in relation() if e.candidate.uses_features}
 
 
 def load(settings, stack: list[tuple[str, str, str]], features: dict[str, list[float]]) -> None:
@@ -44,7 +44,7 @@ def check_recorded(metrics: dict) -> None:
     for name, row in metrics["candidates"].items():
         assert {"accuracy", "log_loss", "ece"} <= set(row), name
     assert metrics["chosen"] in metrics["candidates"] and metrics["reason"]
-    assert metrics["reliability"] and metrics["calibration"]["temperature"] > 0
+    assert metrics["reliability"] and len(metrics["calibration"]["pooled"]) >= 2
 
 
 @pytest.mark.slow  # a worker run with 5-fold selection over 7 candidates: ~10 s

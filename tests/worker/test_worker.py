@@ -16,7 +16,7 @@ import pytest
 from roar.db import embedded, migrate
 from roar.db.connect import connect, with_user
 from roar.settings import Settings
-from roar.worker.selection import relation_candidates
+from roar.worker.candidates import relation
 
 STACK = [
     # below, above, effect: a tiny stacking world with structure to learn
@@ -134,7 +134,7 @@ def test_a_null_inserted_with_psycopg_is_filled(db):
             "SELECT learner, status, rows_trained, metrics ? 'timings' FROM roar.model_run ORDER BY id DESC LIMIT 1"
         ).fetchone()
         assert run[1:] == ("finished", len(STACK), True)
-        assert run[0] in {c.name for c in relation_candidates(len(STACK), True)[0]}  # chosen by cross-validation
+        assert run[0] in {e.candidate.name for e in relation()} | {"stacked", "constant"}  # chosen by cross-validation
         assert worker.poll() is None
 
 
