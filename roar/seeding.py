@@ -13,7 +13,8 @@ from pathlib import Path
 
 import psycopg
 
-from roar.db import seed
+from roar import lexicon
+from roar.db import categories, seed
 from roar.db.importer import ImportResult
 from roar.planning.language import load_problem
 
@@ -23,11 +24,19 @@ SHIPPED = (  # what load_shipped_knowledge returns, in its order
     "the web-mined sample (roar/data/web_mined_sample.tsv, source mined)",
     "the salad recipe's affordance facts (roar/planning/data/salad.problem, source planner)",
     "common-sense negatives (roar/data/salad_negatives.tsv; not from the seed)",
+    "the objects' WordNet categories (roar/data/categories.tsv, source wordnet)",
 )
 
 
+CATEGORIES = Path(__file__).resolve().parent / "data" / "categories.tsv"
+
+
 def load_shipped_knowledge(conn: psycopg.Connection) -> list[ImportResult]:
-    """Table 3.1, the web-mined sample, the salad's predicates, its recipe's facts, the negatives; idempotent."""
+    """Table 3.1, the web-mined sample, the salad's predicates, its recipe's facts, the negatives and the
+    objects' categories; idempotent."""
     recipe = load_problem(SCENARIOS / "salad.problem")
-    return [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
-            seed.load_negatives(conn)]  # fmt: skip
+    results = [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
+               seed.load_negatives(conn)]  # fmt: skip
+    readings = lexicon.load_tsv(CATEGORIES)
+    categories.store(conn, readings, "wordnet")
+    return [*results, ImportResult("roar.object_category", len(readings))]

@@ -20,6 +20,10 @@ def _default_data_dir() -> Path:
     return Path(platformdirs.user_data_dir("roar", appauthor=False))
 
 
+def _default_cache_dir() -> Path:
+    return Path(platformdirs.user_cache_dir("roar", appauthor=False))
+
+
 class Settings(BaseSettings):
     """ROAR configuration; each field is read from ``ROAR_<FIELD>``.
 
@@ -49,6 +53,15 @@ class Settings(BaseSettings):
         description="Where the embedded PostgreSQL keeps its data directory.",
     )
     database_name: str = Field(default="roar", description="Database created and used inside the embedded server.")
+    cache_dir: Path = Field(
+        default_factory=_default_cache_dir,
+        description="Where ROAR keeps what it can rebuild: a readable copy of WordNet's dict files.",
+    )
+    wordnet_dir: Path | None = Field(
+        default=None,
+        description="A folder with WordNet 3.0's dict files (data.noun, index.noun ...). Unset: nltk's downloaded "
+        "WordNet, else Debian's wordnet-base in /usr/share/wordnet.",
+    )
 
     worker_poll_interval: float = Field(
         gt=0,

@@ -24,11 +24,12 @@ ALLOWED: dict[str, set[str]] = {
     "roar.learners": set(),
     "roar.sim": set(),
     "roar.exploration": {"roar.learners"},
-    "roar.ranking": set(),  # replacement as a service: pure, asked by the API and the planner's database adapter
+    "roar.ranking": set(),
+    "roar.lexicon": {"roar.settings"},  # WordNet through nltk: pure, its maintainers' export reads the settings  # replacement as a service: pure, asked by the API and the planner's database adapter
     "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
     "roar.db": {"roar.settings", "roar.vocabulary"},
     "roar.planning": {"roar.db", "roar.ranking"},  # only its database adapter, checked below
-    "roar.seeding": {"roar.db", "roar.planning"},
+    "roar.seeding": {"roar.db", "roar.lexicon", "roar.planning"},
     "roar.worker": {"roar.db", "roar.learners", "roar.settings"},
     "roar.api": {"roar.db", "roar.ranking", "roar.settings", "roar.shutdown", "roar.vocabulary"},
     "roar.reports": set(),
@@ -37,6 +38,7 @@ ALLOWED: dict[str, set[str]] = {
         "roar.api",
         "roar.db",
         "roar.exploration",
+        "roar.lexicon",
         "roar.planning",
         "roar.reports",
         "roar.seeding",

@@ -29,7 +29,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from roar.api.deps import ReadKey
 from roar.api.knowledge_cache import KnowledgeCache, SharedCheck
 from roar.api.replicas import ReadRouter
-from roar.api.routes import health, learning, objects, observations, replacements
+from roar.api.routes import categories, health, learning, objects, observations, replacements
 from roar.db import catalog
 from roar.db.connect import DatabaseUnavailable, role_url
 from roar.settings import Settings
@@ -170,6 +170,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     reads = [ReadKey] if settings.api_read_key_required else []
     app.include_router(health.router, prefix="/v1")
     app.include_router(observations.router, prefix="/v1")
+    app.include_router(categories.router, prefix="/v1", dependencies=reads)
     for router in (objects.router, replacements.router, learning.router):
         app.include_router(router, prefix="/v1", dependencies=reads)
 

@@ -187,6 +187,28 @@ class Rejected(BaseModel):
     errors: list[RowError]
 
 
+# ------------------------------------------------------------------ taxonomy
+class CategoryOf(BaseModel):
+    """One category of an object: its own (depth 0, with provenance) or one above it."""
+
+    category: str
+    depth: int = Field(..., description="0: the object's own category; n: n is-a steps above it.")
+    source: str | None = Field(None, description="Of the object's own categories: who said so (wordnet, observed).")
+    sense: str | None = Field(None, description="How a lexicon read the object's name (a WordNet synset).")
+    note: str | None = Field(None, description="How that sense was chosen: the only one, the first, the kitchen's.")
+
+
+class CategoryFact(Strict):
+    object: Name
+    category: Name
+    confidence: Confidence | None = None
+    source: Source = "observed"
+
+
+class CategoryFacts(Strict):
+    facts: list[CategoryFact] = Field(..., min_length=1, max_length=1000)
+
+
 # ------------------------------------------------------------------ replacement
 class Requirement(Strict):
     action: Name

@@ -32,6 +32,10 @@ def import_command(
             "observed, mined, planner or sim.",
         ),
     ] = "observed",
+    objects: Annotated[
+        str | None,
+        typer.Option("--objects", help="With `roar import wordnet`: the objects to look up (default: all ROAR knows)."),
+    ] = None,
 ) -> None:
     """Import a CSV/TSV file in one transaction: any bad row rejects the whole file.
 
@@ -44,8 +48,16 @@ def import_command(
     `roar import domain PROBLEM` instead stores a planning problem's affordance
     facts (K(cutWith(knife)), K(!cutObj(spoon)) ...) as observations with
     source 'planner', through the predicate mapping in roar.predicate.
+
+    `roar import wordnet [--objects courgette,peach]` stores each object's
+    WordNet categories (its noun sense, chosen by the kitchen context, and every
+    category above it) in roar.object_category, source 'wordnet'.
     """
     settings = load_settings()
+    if str(file) == "wordnet":
+        return _import_wordnet(settings, objects)
+    if objects is not None:
+        raise fail("--objects is for `roar import wordnet`", 2)
     if str(file) == "domain":
         return _import_domain(settings, problem)
     if problem is not None:
@@ -83,6 +95,31 @@ def import_command(
 
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+def _import_wordnet(settings: Settings, spec: str | None) -> None:
+    """WordNet's categories of the named objects (or every object ROAR knows), in one transaction."""
+    from roar import lexicon
+    from roar.db import categories
+
+    try:
+        root = lexicon.locate(settings.wordnet_dir, settings.cache_dir)
+    except lexicon.WordNetMissing as exc:
+        raise fail(str(exc), 1) from exc
+    ensure_migrated(settings)
+    with dbconnect.connect(settings, "client") as conn:
+        names = [n.strip().lower() for n in spec.split(",") if n.strip()] if spec else categories.object_names(conn)
+        if not names:
+            raise fail("no objects to look up: ROAR knows none yet (`roar seed`), or name them with --objects", 2)
+        err.print(f"reading WordNet from {root} ...")
+        readings, unknown = lexicon.read_all(lexicon.Lexicon(root), names)
+        stored = categories.store(conn, readings, "wordnet")
+    for r in readings:
+        out.print(f"  {r.name}: {r.sense} ({r.note})", markup=False, highlight=False)
+    out.print(f"{len(readings)} object(s) categorised ({stored.objects} new readings, {stored.edges} new is-a edges) "
+              "in roar.object_category; the relation tables learn again with them")  # fmt: skip
+    if unknown:
+        out.print(f"not in WordNet as nouns: {', '.join(unknown)}", markup=False)
 
 
 def _import_domain(settings: Settings, problem: Path | None) -> None:
@@ -282,7 +319,8 @@ def seed_command() -> None:
     """Load the knowledge shipped in roar/data (idempotent).
 
     Table 3.1, the web-mined sample, the salad's predicates, the salad recipe's
-    affordance facts and common-sense negatives. Re-running it restores the
+    affordance facts, common-sense negatives and the objects' WordNet
+    categories (shipped: no WordNet needed). Re-running it restores the
     shipped rows, also one you edited in place; store your corrections as rows
     of another source to keep them.
 

@@ -93,6 +93,7 @@ def fit_relation_matrix(
     categories: int = 2,
     fitting: Fitting = Fitting(),
     admit: Callable[[Hashable, Hashable], bool] | None = None,
+    cold_start: bool = True,
 ) -> MatrixFit:
     """Choose (or refit) the learner on observed cells; predict requested cells and the untried cross product.
 
@@ -104,7 +105,10 @@ def fit_relation_matrix(
     predicted here; the returned ``served`` model answers every other cell.
     ``categories`` is how many values a cell may take (a one-value table's
     confidence is the rule of succession over them); ``admit`` says which
-    cells may be predicted at all (a role that takes tools: only tools).
+    cells may be predicted at all (a role that takes tools: only tools). With
+    ``cold_start`` an entity known only by its side features (categories,
+    numbers) is a row too: a courgette nobody observed is predicted from what
+    its categories earn.
     """
     if not observed:
         return MatrixFit([], [], {"observed": 0}, None)
@@ -112,14 +116,15 @@ def fit_relation_matrix(
     cells = _cells(observed, features, same_entities)
     model, chosen = _chosen_model(cells, previous, categories, fitting)
     fit_seconds = time.perf_counter() - started
-    rows, cols = _entities(observed, requested, same_entities)
+    known = list(features or ()) if cold_start else []
+    rows, cols = _entities(observed, requested, same_entities, known)
     served = None
     if servable and len(rows) * len(cols) > limits.cap and len(model.classes_) == 2:
         served = model.serving(cells)
         wanted = _materialised_cells(observed, requested, cols, same_entities, limits)
         pool = [*wanted, *_untried_sample(observed, wanted, rows, cols, same_entities, SUGGESTION_POOL)]
     else:
-        wanted = _cells_to_predict(observed, requested, same_entities)
+        wanted = _cells_to_predict(observed, requested, same_entities, known)
         pool = wanted
     if admit is not None:
         wanted = [cell for cell in wanted if admit(*cell)]
@@ -201,8 +206,8 @@ def _suggestions(model: SelectedModel, pool: list[Cell], cells: Cells, limits: L
     return [(*pool[i], _plain(v), float(proba[i].max())) for i, v in zip(picks, labels, strict=True)]
 
 
-def _entities(observed, requested, same_entities) -> tuple[list[Hashable], list[Hashable]]:
-    rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested}, key=str)
+def _entities(observed, requested, same_entities, known=()) -> tuple[list[Hashable], list[Hashable]]:
+    rows = sorted({r for r, _, _ in observed} | {r for r, _ in requested} | set(known), key=str)
     cols = sorted({c for _, c, _ in observed} | {c for _, c in requested}, key=str)
     if same_entities:
         rows = cols = sorted(set(rows) | set(cols), key=str)
@@ -236,9 +241,9 @@ def _untried_sample(observed, taken, rows, cols, same_entities, n: int) -> list[
     return [cell for cell in sample if cell not in excluded and not (same_entities and cell[0] == cell[1])][:n]
 
 
-def _cells_to_predict(observed, requested, same_entities) -> list[Cell]:
+def _cells_to_predict(observed, requested, same_entities, known=()) -> list[Cell]:
     seen = {(r, c) for r, c, _ in observed}
-    rows, cols = _entities(observed, requested, same_entities)
+    rows, cols = _entities(observed, requested, same_entities, known)
     cells = [(r, c) for r, c in requested if (r, c) not in seen]
     wanted = set(cells)
     for r in rows:

@@ -1,0 +1,46 @@
+"""The object taxonomy: an object's categories (and those above them), and is-a facts written by clients."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import psycopg
+from fastapi import APIRouter, HTTPException
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BeforeValidator
+from starlette.requests import Request
+
+from roar.api.deps import ReadConn, WriteKey
+from roar.api.schemas import CategoryFacts, CategoryOf, Written, valid_text
+from roar.db import catalog, categories
+
+router = APIRouter(tags=["taxonomy"])
+
+
+@router.get("/objects/{name}/categories", response_model=list[CategoryOf],
+            responses={404: {"description": "Unknown object"}})  # fmt: skip
+async def object_categories(conn: ReadConn, name: Annotated[str, BeforeValidator(valid_text)]) -> list[CategoryOf]:
+    """Every category of the object, nearest first (roar.object_category_closure): a courgette is a zucchini, a
+    squash, a vegetable, produce, food ... The learners take them as side features."""
+    if await catalog.unknown_names(conn, "object", [name]):
+        raise HTTPException(404, f"unknown object '{name}'")
+    return [CategoryOf(**row) for row in await categories.categories_of_async(conn, name)]
+
+
+@router.post("/categories", response_model=Written, status_code=201, dependencies=[WriteKey],
+             responses={401: {"description": "No API key"}, 403: {"description": "Invalid API key"}})  # fmt: skip
+async def add_categories(facts: CategoryFacts, request: Request) -> Written:
+    """Object is-a category facts, in one transaction (new objects are registered); the relation tables learn
+    again, with the categories as side features."""
+    pool = request.app.state.write_pool
+
+    def write() -> int:
+        with pool.connection() as conn, conn.transaction():
+            return sum(categories.add_fact(conn, f.object, f.category, f.source, f.confidence) for f in facts.facts)
+
+    try:
+        written = await run_in_threadpool(write)
+    except (psycopg.errors.IntegrityError, psycopg.errors.RaiseException, psycopg.errors.DataError) as exc:
+        # the database's rules (blank names, an object that is its own category): nothing was written
+        raise HTTPException(422, exc.diag.message_primary or str(exc).splitlines()[0]) from exc
+    return Written(written={"object_category": written})
