@@ -10,6 +10,8 @@ migration); this module only decides which account a connection uses.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, Literal
 from urllib.parse import urlsplit, urlunsplit
 
@@ -85,10 +87,54 @@ def connect(
 LEARNER_SEARCH_PATH = "pg_catalog, pg_temp"
 
 
-def restore_search_path(conn: psycopg.Connection) -> None:
-    """Reassert the learner's search path after running code a client owns (a watched table's triggers or
-    policies may SET it, and a plain SET inside a function outlives the function)."""
-    conn.execute(f"SET search_path = {LEARNER_SEARCH_PATH}")
+def reset_settings(conn: psycopg.Connection) -> None:
+    """Put every setting back to the session's defaults after running code a client owns.
+
+    A watched table's triggers or policies may change any setting (``set_config(..., false)`` inside a
+    function outlives the function): the search path, ``statement_timeout``, ``extra_float_digits``,
+    ``application_name`` ... ``RESET ALL`` returns each to the value the session started with (the
+    connection's options included), so the rest of the transaction runs with the learner's settings. It is
+    transactional and allowed inside a transaction, unlike ``DISCARD ALL``; what it cannot undo (the current
+    transaction made read-only, temporary tables, session locks) is why such code runs in a session of its
+    own (:func:`isolated`).
+    """
+    conn.execute("RESET ALL")
+
+
+class ClientCodeFailed(RuntimeError):
+    """Work that runs a client's code (a watched table's triggers, policies, column types) failed.
+
+    Whatever the error -- even one whose SQLSTATE claims a lost connection or a shutdown -- it is that
+    table's failure, recorded on its run, and never mistaken for the database going away.
+    """
+
+
+@contextmanager
+def isolated(settings: Settings, what: str) -> Iterator[psycopg.Connection]:
+    """A learner session of its own for work that runs a client's code, closed when the work is done.
+
+    The code a table's owner attaches to it runs inside the learner's session (as ``roar_filler``, without
+    the learner's rights, but in the same backend). Closing the session is the only reset that covers
+    everything such code can leave behind -- settings, a read-only default, temporary tables planted under
+    the learner's names, advisory locks, prepared plans -- including what later PostgreSQL versions add;
+    ``RESET ALL`` or ``DISCARD`` would each cover a list. The work stays one transaction (its predictions,
+    outbox marks and run record commit together), so nothing is lost by using another session.
+
+    An error raised by the database in here becomes :class:`ClientCodeFailed`, except a broken connection
+    (the server really went away: the caller reconnects) and a lock wait that timed out (the table is
+    tried again later).
+    """
+    conn = connect(settings, "learner", start_server=False)
+    try:
+        yield conn
+    except psycopg.errors.LockNotAvailable:
+        raise
+    except psycopg.Error as exc:
+        if conn.broken:
+            raise
+        raise ClientCodeFailed(f"the {what} failed: {type(exc).__name__}: {exc}") from exc
+    finally:
+        conn.close()
 
 
 def one(conn: psycopg.Connection, query: QueryNoTemplate, params: Params | None = None) -> tuple[Any, ...]:

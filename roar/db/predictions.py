@@ -25,12 +25,20 @@ from typing import Any
 
 import psycopg
 
-from roar.db.connect import restore_search_path, scalar
+from roar.db.connect import reset_settings, scalar
 from roar.db.snapshots import Snapshot, WatchedTable
 
 # A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
 # rewriting it would cost two row-trigger calls per cell per refit for no visible difference.
 CONFIDENCE_RESOLUTION = 0.01
+
+# The learner's temporary tables, named in pg_temp explicitly and under a prefix of their own. A client's code
+# never runs in a session that writes knowledge tables, and where it does run (a watched table's fill, in a
+# session of its own: roar.db.connect.isolated) these are created before it runs, so a table a client's
+# trigger plants can neither take their place nor make their creation fail.
+PREDICTIONS = "pg_temp.roar_learner_prediction"
+FILL = "pg_temp.roar_learner_fill"
+NEW = "pg_temp.roar_learner_new"
 
 
 @dataclass(frozen=True)
@@ -75,68 +83,68 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     keys = ", ".join(cells.keys)
     values = ", ".join(column for column, _ in cells.values)
     conn.execute(
-        f"CREATE TEMP TABLE roar_prediction ({', '.join(f'{k} text' for k in cells.keys)}, "
+        f"CREATE TEMP TABLE {PREDICTIONS} ({', '.join(f'{k} text' for k in cells.keys)}, "
         f"{', '.join(f'{column} {kind}' for column, kind in cells.values)}, confidence real) ON COMMIT DROP"
     )
-    with conn.cursor().copy(f"COPY roar_prediction ({keys}, {values}, confidence) FROM STDIN") as copy:
+    with conn.cursor().copy(f"COPY {PREDICTIONS} ({keys}, {values}, confidence) FROM STDIN") as copy:
         for row in predictions:
             copy.write_row(row)
     # a temporary table has no statistics until analysed: without them the joins below against a table of a
     # million rows were planned as nested loops (5.8 s for 50,000 predictions instead of a fraction of it)
-    conn.execute("ANALYZE roar_prediction")
+    conn.execute(f"ANALYZE {PREDICTIONS}")
     table = cells.table
     observed = f"o.source <> 'predicted' AND {cells.has_value('o')}"
     # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
     with _hash_joins(conn):
-        conn.execute(f"DELETE FROM roar_prediction p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
+        conn.execute(f"DELETE FROM {PREDICTIONS} p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
         conn.execute(
             f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} "
             f"AND {observed}"
         )
     # 2. NULL request rows: the first of each cell takes the prediction in place
     conn.execute(
-        f"CREATE TEMP TABLE roar_fill ON COMMIT DROP AS "
+        f"CREATE TEMP TABLE {FILL} ON COMMIT DROP AS "
         f"SELECT DISTINCT ON ({', '.join(f'o.{k}' for k in cells.keys)}) o.id, "
         f"{', '.join(f'p.{column}' for column, _ in cells.values)}, p.confidence, "
         f"{', '.join(f'o.{k}' for k in cells.keys)} "
-        f"FROM roar_prediction p JOIN {table} o ON {cells.match('o', 'p')} "
+        f"FROM {PREDICTIONS} p JOIN {table} o ON {cells.match('o', 'p')} "
         f"WHERE NOT {cells.has_value('o')} AND o.source <> 'predicted' "
         f"ORDER BY {', '.join(f'o.{k}' for k in cells.keys)}, o.id"
     )
-    conn.execute("ANALYZE roar_fill")
+    conn.execute(f"ANALYZE {FILL}")
     conn.execute(
-        f"DELETE FROM {table} t USING roar_fill f WHERE {cells.match('t', 'f')} AND t.id <> f.id "
+        f"DELETE FROM {table} t USING {FILL} f WHERE {cells.match('t', 'f')} AND t.id <> f.id "
         f"AND (t.source = 'predicted' OR NOT {cells.has_value('t')})"
     )
     assignments = ", ".join(f"{column} = f.{column}" for column, _ in cells.values)
     filled = conn.execute(
         f"UPDATE {table} t SET {assignments}, confidence = f.confidence, source = 'predicted', model_run = %s "
-        f"FROM roar_fill f WHERE t.id = f.id AND NOT {cells.has_value('t')}",
+        f"FROM {FILL} f WHERE t.id = f.id AND NOT {cells.has_value('t')}",
         (run,),
     ).rowcount
     # 3. every other cell: its predicted row, updated only where it changed, or inserted; such an in-place
     #    update skips the row validation (migration 0012), so it sets updated_at itself
-    pending = f"NOT EXISTS (SELECT 1 FROM roar_fill f WHERE {cells.match('f', 'p')})"
+    pending = f"NOT EXISTS (SELECT 1 FROM {FILL} f WHERE {cells.match('f', 'p')})"
     changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{column}" for column, _ in cells.values)
     assignments = ", ".join(f"{column} = p.{column}" for column, _ in cells.values)
     with _hash_joins(conn):
         updated = conn.execute(
             f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
-            f"FROM roar_prediction p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
+            f"FROM {PREDICTIONS} p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
             f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
             (run, CONFIDENCE_RESOLUTION),
         ).rowcount
         conn.execute(
-            f"CREATE TEMP TABLE roar_new ON COMMIT DROP AS SELECT p.* FROM roar_prediction p WHERE {pending} "
+            f"CREATE TEMP TABLE {NEW} ON COMMIT DROP AS SELECT p.* FROM {PREDICTIONS} p WHERE {pending} "
             f"AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' AND {cells.match('t', 'p')})"
         )
     # the new rows go through the row validation, whose own lookups are planned as usual
     inserted = conn.execute(
         f"INSERT INTO {table} ({keys}, {values}, confidence, source, model_run) "
-        f"SELECT {keys}, {values}, confidence, 'predicted', %s FROM roar_new ON CONFLICT DO NOTHING",
+        f"SELECT {keys}, {values}, confidence, 'predicted', %s FROM {NEW} ON CONFLICT DO NOTHING",
         (run,),
     ).rowcount
-    conn.execute("DROP TABLE roar_prediction, roar_fill, roar_new")
+    conn.execute(f"DROP TABLE {PREDICTIONS}, {FILL}, {NEW}")
     return filled + updated + inserted
 
 
@@ -150,28 +158,33 @@ def write_watched(
     cannot act with the learner's): a cell only while it is NULL or still
     holds the value ROAR wrote there last; a different value is a client's
     observation and is never overwritten.
+
+    The owner's triggers run in this session: ``conn`` is one of its own
+    (:func:`roar.db.connect.isolated`), the learner's temporary table is made
+    before they run, and the settings they changed are reset before the
+    learner's own statements go on.
     """
     cells = [(key, column, value, confidence) for key, column, value, confidence in predictions]
+    conn.execute(
+        f"CREATE TEMP TABLE {PREDICTIONS} (row_key jsonb, column_name text, value jsonb, confidence real) "
+        "ON COMMIT DROP"
+    )
+    with conn.cursor().copy(f"COPY {PREDICTIONS} FROM STDIN") as copy:
+        for key, column, value, confidence in cells:
+            copy.write_row((json.dumps(key, default=str), column, json.dumps(value, default=str), confidence))
     payload = [{"row_key": key, "column_name": column, "value": value} for key, column, value, _ in cells]
     written = scalar(
         conn, "SELECT roar.fill_watched(%s::oid::regclass, %s::jsonb)", (table.oid, json.dumps(payload, default=str))
     )
-    restore_search_path(conn)  # the table owner's code ran inside: a plain SET there outlives the function
-    conn.execute(
-        "CREATE TEMP TABLE roar_prediction (row_key jsonb, column_name text, value jsonb, confidence real) "
-        "ON COMMIT DROP"
-    )
-    with conn.cursor().copy("COPY roar_prediction FROM STDIN") as copy:
-        for key, column, value, confidence in cells:
-            copy.write_row((json.dumps(key, default=str), column, json.dumps(value, default=str), confidence))
+    reset_settings(conn)  # the table owner's code ran inside: a plain SET there outlives the function
     conn.execute(
         "INSERT INTO roar.cell_prediction (table_name, row_key, column_name, value, confidence, model_run) "
-        "SELECT %s, row_key, column_name, value, confidence, %s FROM roar_prediction "
+        f"SELECT %s, row_key, column_name, value, confidence, %s FROM {PREDICTIONS} "
         "ON CONFLICT (table_name, row_key, column_name) DO UPDATE SET value = EXCLUDED.value, "
         "confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = now()",
         (table.name, run),
     )
-    conn.execute("DROP TABLE roar_prediction")
+    conn.execute(f"DROP TABLE {PREDICTIONS}")
     return int(written)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import psycopg
 from psycopg import sql
 
-from roar.db.connect import restore_search_path, scalar
+from roar.db.connect import reset_settings, scalar
 
 
 @dataclass
@@ -35,10 +35,10 @@ def read(conn: psycopg.Connection, table_name: str, queries: dict[str, str]) -> 
             result = Snapshot(table_name, snap)
             for name, query in queries.items():
                 result.rows[name] = conn.execute(query).fetchall()
-                restore_search_path(conn)  # a watched table's policies are its owner's code
+                reset_settings(conn)  # a watched table's policies are its owner's code
     finally:
         conn.isolation_level = None
-    restore_search_path(conn)
+    reset_settings(conn)
     conn.commit()
     return result
 

@@ -34,6 +34,9 @@ class Fitted:
 
 class TableKind(Protocol):
     name: ClassVar[str]
+    # True when reading or writing the table runs code its owner wrote (triggers, policies): the loop then
+    # gives each of those transactions a session of its own (roar.db.connect.isolated)
+    runs_client_code: ClassVar[bool]
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]: ...
 
@@ -46,6 +49,7 @@ class RelationKind:
     """A relation table: snapshot queries, a refit of its matrices with the objects' numeric features, one writer."""
 
     name: ClassVar[str]
+    runs_client_code: ClassVar[bool] = False  # ROAR's own tables: only ROAR's triggers
     snapshot_queries: ClassVar[dict[str, str]]
     target: ClassVar[predictions.CellTable]
     refit_table: ClassVar[Callable[..., tuple[refit.RefitResult, Any]]]
@@ -96,6 +100,7 @@ class ObjectFeature:
     """``roar.object_feature``: a wide table of objects × features, boolean and numeric."""
 
     name: ClassVar[str] = "object_feature"
+    runs_client_code: ClassVar[bool] = False
 
     def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
         return dict(snapshots.OBJECT_FEATURE)
@@ -117,6 +122,7 @@ class Watched:
     """A user's table made intelligent with ``roar.watch``; its description is read with each snapshot."""
 
     name: ClassVar[str] = "watched"
+    runs_client_code: ClassVar[bool] = True  # the owner's triggers and policies run in its reads and fills
 
     def __init__(self) -> None:
         self.tables: dict[str, WatchedTable] = {}

@@ -33,7 +33,7 @@ from typing import Any
 import psycopg
 
 from roar.db import jobs, predictions, snapshots
-from roar.db.connect import DatabaseUnavailable, connect
+from roar.db.connect import DatabaseUnavailable, connect, isolated
 from roar.settings import Settings
 from roar.worker import kinds, refit
 
@@ -179,6 +179,14 @@ class Worker:
                     jobs.release(self.conn, claimed.table_name, self.me)
         jobs.prune_outbox(self.conn)
 
+    def _session(self, kind: kinds.TableKind, what: str) -> contextlib.AbstractContextManager[psycopg.Connection]:
+        """The worker's connection, or -- for a table whose reads and writes run its owner's code -- a session
+        of its own for this one transaction, closed after it, its errors that table's failure."""
+        if kind.runs_client_code:
+            return isolated(self.settings, what)
+        assert self.conn is not None
+        return contextlib.nullcontext(self.conn)
+
     def refit(self, claimed: jobs.Claim, beat: Heartbeat) -> None:
         conn = self.conn
         assert conn is not None
@@ -187,7 +195,8 @@ class Worker:
         run = jobs.start_run(conn, table, "to be chosen", self.me)
         snapshot = None
         try:
-            snapshot = snapshots.read(conn, table, kind.queries(conn, table))
+            with self._session(kind, f"read of {table}") as work:
+                snapshot = snapshots.read(work, table, kind.queries(work, table))
             read = time.perf_counter()
             fitted = kind.fit(snapshot, self.limits, self.models.get(table))
             self.models[table] = fitted.model
@@ -201,14 +210,15 @@ class Worker:
                     jobs.end_run(conn, run, jobs.RunOutcome("abandoned", {"reason": reason}))
                 event("refit abandoned", table=table, run=run, reason=reason)
                 return
-            with conn.transaction():  # predictions, outbox marks and the run's record: all or nothing
-                written = kind.write(conn, run, fitted)
-                marked = predictions.finish_write(conn, snapshot, run, result.suggestions)
+            # predictions, outbox marks and the run's record: all or nothing
+            with self._session(kind, f"fill of {table}") as work, work.transaction():
+                written = kind.write(work, run, fitted)
+                marked = predictions.finish_write(work, snapshot, run, result.suggestions)
                 done = time.perf_counter()
                 timings = {"read": read - started, "fit": done_fitting - read, "write": done - done_fitting,
                            "total": done - started}  # fmt: skip
                 metrics = {**result.metrics, "timings": timings, "changes": marked, "cells_written": written}
-                jobs.end_run(conn, run, jobs.RunOutcome("finished", metrics, result.learner, result.params,
+                jobs.end_run(work, run, jobs.RunOutcome("finished", metrics, result.learner, result.params,
                                                         result.rows_trained, len(result.predictions)))  # fmt: skip
             self.refits += 1
             event(
