@@ -15,6 +15,10 @@ import platformdirs
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+# The most observations one POST /v1/observations may carry, whatever ROAR_API_MAX_ROWS says: the request
+# schema's bound (documented in the OpenAPI schema), which the setting can only lower.
+MAX_OBSERVATIONS = 100_000
+
 
 def _default_data_dir() -> Path:
     return Path(platformdirs.user_data_dir("roar", appauthor=False))
@@ -106,7 +110,12 @@ class Settings(BaseSettings):
     api_read_key_required: bool = Field(
         default=False, description="Also require an X-API-Key for reads (writes always need one)."
     )
-    api_max_rows: int = Field(ge=1, default=100_000, description="Most observations in one POST /v1/observations.")
+    api_max_rows: int = Field(
+        ge=1,
+        le=MAX_OBSERVATIONS,
+        default=MAX_OBSERVATIONS,
+        description=f"Most observations in one POST /v1/observations (at most {MAX_OBSERVATIONS:,}).",
+    )
     api_max_body_bytes: int = Field(ge=1, default=16 * 2**20, description="Largest request body accepted (413 beyond).")
     api_body_timeout: float = Field(
         gt=0,

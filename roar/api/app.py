@@ -12,14 +12,11 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
-import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 import psycopg
 from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from psycopg.rows import dict_row
@@ -30,6 +27,7 @@ from roar.api.deps import ReadKey
 from roar.api.knowledge_cache import KnowledgeCache, SharedCheck
 from roar.api.replicas import ReadRouter
 from roar.api.routes import health, learning, objects, observations, replacements
+from roar.api.validation import json_safe, rejection
 from roar.db import catalog
 from roar.db.connect import DatabaseUnavailable, role_url
 from roar.settings import Settings
@@ -87,28 +85,6 @@ class BodyLimit:
         response = JSONResponse({"detail": detail}, status_code=status)
         await send({"type": "http.response.start", "status": status, "headers": response.raw_headers})
         await send({"type": "http.response.body", "body": response.body})
-
-
-ECHO_LIMIT = 200  # characters of an offending input an error message repeats
-
-
-def json_safe(value: Any) -> Any:
-    """``value`` with what JSON cannot carry spelled out: NaN and infinities as text, lone surrogates escaped.
-
-    Validation errors echo the offending input; without this, echoing a NaN
-    or a lone surrogate back to the client would itself fail (a 500). A long
-    string is cut: a 10 MB name is not worth sending back.
-    """
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    if isinstance(value, str):
-        text = value.encode("utf-8", "backslashreplace").decode("utf-8")
-        return text if len(text) <= ECHO_LIMIT else f"{text[:ECHO_LIMIT]}... ({len(text)} characters)"
-    if isinstance(value, dict):
-        return {json_safe(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    return value
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -182,7 +158,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse({"detail": json_safe(jsonable_encoder(exc.errors()))}, status_code=422)
+        return rejection(exc.errors())
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -5,8 +5,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, SkipValidation, StringConstraints
 
+from roar.settings import MAX_OBSERVATIONS
 from roar.vocabulary import CONFIDENCE_MAX, CONFIDENCE_MIN, OBSERVATION_SOURCES
 
 
@@ -169,8 +170,16 @@ Observation = Annotated[
 ]
 
 
+# Every array a request may send is bounded (tests/api/test_openapi.py walks the schema for it): a length is
+# checked before any item is, so an oversized array costs nothing to refuse.
+MAX_REQUIRED = 100  # (action, role) pairs one replacement query may require
+MAX_CANDIDATES = 1000  # objects one replacement query may name
+
+
 class ObservationBatch(Strict):
-    observations: list[Observation] = Field(..., min_length=1)
+    # The items are validated by the route, a chunk at a time (roar/api/validation.py), not here: in one
+    # pydantic call 100,000 of them held the event loop for seconds. The schema documents them all the same.
+    observations: list[SkipValidation[Observation]] = Field(..., min_length=1, max_length=MAX_OBSERVATIONS)
 
 
 class Written(BaseModel):
@@ -196,10 +205,12 @@ class Requirement(Strict):
 class ReplacementQuery(Strict):
     missing: Name = Field(..., description="The object the plan needs but the scene lacks.")
     required: list[Requirement] | None = Field(
-        None, description="Affordances the stand-in must have; omitted: the missing object's own observed affordances."
+        None,
+        max_length=MAX_REQUIRED,
+        description="Affordances the stand-in must have; omitted: the missing object's own observed affordances.",
     )
     candidates: list[Name] | None = Field(
-        None, max_length=1000, description="Objects present in the scene; omitted: every known object."
+        None, max_length=MAX_CANDIDATES, description="Objects present in the scene; omitted: every known object."
     )
     min_confidence: Confidence = 0.5
 

@@ -9,6 +9,7 @@ request here is a valid request with one leaf replaced by a hostile value.
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -145,3 +146,43 @@ def test_concurrent_writes_of_the_same_cells_all_succeed(live):
     with ThreadPoolExecutor(6) as pool:
         codes = list(pool.map(post, range(36)))
     assert codes == [201] * 36
+
+
+ERROR_BODY_LIMIT = 64 * 1024  # bytes
+ANSWER_SECONDS = 10.0  # generous on a loaded 2-core machine: the attacks below took 30 s and 58 s
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "keyed"),
+    [
+        # issue 23: a 1 MB body, no key needed; 422 after 30 s with a 75.9 MB body
+        ("/v1/replacements", {"missing": "cucumber", "required": [1] * 500_000}, False),
+        ("/v1/replacements", {"missing": "cucumber", "candidates": [1] * 500_000}, False),
+        # issue 23: with a key, 1 M invalid items took 58 s and answered 156 MB
+        ("/v1/observations", {"observations": [{}] * 1_000_000}, True),
+        # as many rows as allowed, every one of them invalid (three problems each)
+        ("/v1/observations", {"observations": [{"kind": "action_object", "action": 1}] * 100_000}, True),
+    ],
+)
+def test_a_huge_invalid_array_answers_briefly_and_does_not_freeze_the_server(live, path, body, keyed):
+    """The request is refused with the first problems and their count, and /v1/health answers meanwhile."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    url, key = live
+    content = json.dumps(body).encode()
+    headers = {"Content-Type": "application/json", **({"X-API-Key": key} if keyed else {})}
+    with ThreadPoolExecutor(1) as pool, httpx.Client(base_url=url, timeout=60) as client:
+        started = time.monotonic()
+        attack = pool.submit(client.post, path, content=content, headers=headers)
+        health = []
+        while not attack.done():
+            asked = time.monotonic()
+            assert client.get("/v1/health").status_code == 200
+            health.append(time.monotonic() - asked)
+        response = attack.result()
+        took = time.monotonic() - started
+    assert response.status_code == 422, response.text[:500]
+    assert len(response.content) < ERROR_BODY_LIMIT
+    answer = response.json()
+    assert 1 <= len(answer["detail"]) <= 20 and answer["error_count"] >= len(answer["detail"])
+    assert took < ANSWER_SECONDS and max(health, default=0.0) < ANSWER_SECONDS / 2, (took, health)

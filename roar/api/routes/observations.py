@@ -9,6 +9,7 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
+from roar.api import validation
 from roar.api.deps import LSN_HEADER, SettingsDep, WriteKey
 from roar.api.schemas import ObservationBatch, Rejected, Written
 from roar.db.importer import diagnose_records, merge_records
@@ -43,9 +44,13 @@ async def post_observations(
     the answer is the commit's WAL position: send it back with a read to be
     sure the read sees this write, even from a standby.
     """
-    rows = batch.observations
-    if len(rows) > settings.api_max_rows:
-        raise HTTPException(413, f"at most {settings.api_max_rows} observations per request, got {len(rows)}")
+    if len(batch.observations) > settings.api_max_rows:
+        raise HTTPException(413, f"at most {settings.api_max_rows} observations per request, "
+                                 f"got {len(batch.observations)}")  # fmt: skip
+    try:
+        rows = await validation.observations(batch.observations)
+    except validation.Invalid as invalid:
+        return validation.rejection(invalid.errors, invalid.count)
     groups: dict[str, list[tuple[int, dict]]] = defaultdict(list)
     for index, row in enumerate(rows):
         groups[row.kind].append((index, row.model_dump(exclude={"kind"})))
