@@ -91,14 +91,17 @@ class KnowledgeCache:
         The function is immutable, so a spelling is asked once and then
         remembered across versions; only spellings not seen yet cost a query.
         """
-        unseen = [n for n in dict.fromkeys(names) if n not in self.spellings]
+        # the answer is taken from what is remembered now: forgetting below must not lose part of it
+        answer = {n: self.spellings[n] for n in dict.fromkeys(names) if n in self.spellings}
+        unseen = [n for n in dict.fromkeys(names) if n not in answer]
         if unseen:
             async with self.pool.connection() as conn:
-                found = await catalog.clean_names(conn, unseen)
+                found = dict(await catalog.clean_names(conn, unseen))
+            answer.update(found)
             if len(self.spellings) + len(found) > MAX_SPELLINGS:
                 self.spellings = {}
             self.spellings.update(found)
-        return {n: self.spellings[n] for n in names}
+        return answer
 
     async def _refresh(self) -> None:
         """Read the version (one run at a time, through the shared check); forget everything if it moved."""

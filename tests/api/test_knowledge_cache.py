@@ -71,3 +71,23 @@ def test_a_cancelled_caller_does_not_cancel_the_others():
         return await survivor
 
     assert asyncio.run(main()) == 0
+
+
+
+def test_a_known_name_is_answered_after_the_cache_forgot_every_spelling(api):
+    """Issue 23: past MAX_SPELLINGS remembered spellings the cache emptied itself, then looked up a spelling of
+    the same request it had just forgotten: a KeyError, a 500 from /v1/replacements, no key needed."""
+    from roar.api.knowledge_cache import MAX_SPELLINGS
+
+    with api.client() as http:
+        http.post("/v1/observations", json={"observations": [
+            {"kind": "action_object", "action": "cut", "object": "knife", "relation": True}]},
+            headers={"X-API-Key": api.key})  # fmt: skip
+        asked = {"missing": "Knife ", "required": [{"action": "cut"}]}
+        assert http.post("/v1/replacements", json=asked).status_code == 200  # "Knife " is remembered
+        for turn in range(MAX_SPELLINGS // 1000 + 1):
+            names = [f"thing {turn}-{i}" for i in range(1000)]
+            assert http.post("/v1/replacements", json={**asked, "candidates": names}).status_code == 200
+        answer = http.post("/v1/replacements", json={**asked, "candidates": ["Knife ", "spoon"]})
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["missing"] == "knife"
