@@ -1,23 +1,30 @@
 """Learning from execution: what a monitored executor observed, stored as observations and logged per step.
 
-One executed step is one transaction: its observations go through the same
-importer as files and the API (``roar.interaction`` from the simulator with
-source ``sim``, ``roar.action_object`` with source ``observed``), and its
-row in ``roar.execution_step`` (migration 0011) says what the plan expected,
-what was observed and how many observations it wrote into which table.
+One executed step is one call of ``roar.record_execution_step`` (migration
+0014): it writes the step's observations through the merge functions
+(``roar.interaction`` from the simulator with source ``sim``,
+``roar.action_object`` with source ``observed``) and the step's row in
+``roar.execution_step``, which says what the plan expected, what was
+observed and how many observations it wrote into which table. Clients have
+no other way into the log, so the count cannot claim observations no
+execution wrote. A refused observation is diagnosed row by row, by the same
+rules as an import.
 """
 
 from __future__ import annotations
 
+import json
 import uuid
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Protocol
 
 import psycopg
 
-from roar.db.importer import import_records
+from roar.db.importer import ImportRejected, diagnose_records
 
-SOURCES = {"interaction": "sim", "action_object": "observed"}  # who observed: the simulator, or an executor
+# what the merge functions raise for a bad batch (an outage is not among them)
+REFUSALS = (psycopg.IntegrityError, psycopg.DataError)
 
 
 class StepRecord(Protocol):
@@ -49,19 +56,30 @@ def record_step(conn: psycopg.Connection, execution: uuid.UUID, record: StepReco
     """Store the step's observations and its log row together and commit, or write nothing (ImportRejected)."""
     if bool(record.rows) != (record.table is not None):
         raise ValueError("a step names its knowledge table exactly when it has observations")
+    rows = [dict(row) for row in record.rows]
     with conn.transaction():
-        if record.table is not None:
-            import_records(conn, list(record.rows), record.table, SOURCES[record.table], label=f"step {record.step}")
-        conn.execute(
-            "INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, "
-            "table_name, observations) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s) "
-            # the log is the clients' to write, so another client may have taken this step's key first: the
-            # observations still count, and the executor goes on (it only appends, it never reads its own log)
-            "ON CONFLICT (execution, step) DO NOTHING",
-            (execution, record.task, record.step, record.action, record.expected, record.observed, record.deviated,
-             None if record.table is None else f"roar.{record.table}", len(record.rows)),
-        )  # fmt: skip
+        try:
+            with conn.transaction():
+                # another client may have logged this execution's step first: the observations still count, and
+                # the executor goes on (it only appends, it never reads its own log)
+                conn.execute(
+                    "SELECT roar.record_execution_step(%s, %s, %s, %s, %s, %s, %s, %s, %s::jsonb)",
+                    (execution, record.task, record.step, record.action, record.expected, record.observed,
+                     record.deviated, None if record.table is None else f"roar.{record.table}",
+                     json.dumps(rows) if rows else None),
+                )  # fmt: skip
+        except REFUSALS as refused:
+            raise _rejected(conn, record, rows, refused) from refused
     conn.commit()  # the log row is the step's account: it must not wait for whatever the caller does next
+
+
+def _rejected(conn: psycopg.Connection, record: StepRecord, rows: list[dict], refused: psycopg.Error) -> ImportRejected:
+    """Every problem of the step's observations, numbered from 1, by the rules the merge applied."""
+    assert record.table is not None  # a step without observations has nothing to refuse
+    problems = diagnose_records(conn, rows, record.table, list(range(1, len(rows) + 1)))
+    if not problems:
+        problems = [(0, f"database rejected the rows: {refused.diag.message_primary or refused}")]
+    return ImportRejected(Path(f"step {record.step}"), problems)
 
 
 def observations_from_execution(conn: psycopg.Connection) -> dict[str, int]:

@@ -149,7 +149,11 @@ ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$ SELECT nullif(btrim(regexp_replace(lower(raw), '[\s\u00a0]+', ' ', 'g')), '') $$;
+    AS $$
+    SELECT nullif(btrim(normalize(regexp_replace(lower(normalize(
+        regexp_replace(regexp_replace(raw, '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]', ' ', 'g'), '[\u0001-\u0008\u000e-\u001f\u007f-\u0084\u0086-\u009f\u00ad\u034f\u0600-\u0605\u061c\u06dd\u070f\u0890-\u0891\u08e2\u115f-\u1160\u17b4-\u17b5\u180b-\u180f\u200b-\u200f\u202a-\u202e\u2060-\u206f\u3164\ufe00-\ufe0f\ufeff\uffa0\ufff0-\ufffb\U000110bd\U000110cd\U00013430-\U00013438\U0001bca0-\U0001bca3\U0001d173-\U0001d17a\U000e0000-\U000e0fff]', '', 'g'), NFKC)),
+        '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]+', ' ', 'g'), NFKC)), '')
+$$;
 
 ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 
@@ -354,6 +358,36 @@ END
 $$;
 
 ALTER FUNCTION roar.guard_action_update() OWNER TO roar_owner;
+
+--
+-- Name: guard_feature_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.guard_feature_update() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    used bigint;
+BEGIN
+    IF NEW.kind IS NOT DISTINCT FROM OLD.kind THEN
+        RETURN NEW;
+    END IF;
+    SELECT count(*) INTO used FROM roar.object_feature
+    WHERE feature = OLD.name AND source <> 'predicted'
+      AND CASE OLD.kind WHEN 'boolean' THEN relation IS NOT NULL ELSE value IS NOT NULL END;
+    IF used > 0 THEN
+        RAISE EXCEPTION 'feature "%" keeps kind %: % stored observation(s) use it', OLD.name, OLD.kind, used
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = format('delete those rows first: DELETE FROM roar.object_feature WHERE feature = %L '
+                                'AND source <> ''predicted''', OLD.name);
+    END IF;
+    DELETE FROM roar.object_feature WHERE feature = OLD.name AND source = 'predicted';
+    RETURN NEW;
+END
+$$;
+
+ALTER FUNCTION roar.guard_feature_update() OWNER TO roar_owner;
 
 --
 -- Name: guard_prediction_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -885,6 +919,64 @@ $$;
 ALTER FUNCTION roar.record_change() OWNER TO roar_owner;
 
 --
+-- Name: record_execution_step(uuid, text, integer, text, text, text, boolean, text, jsonb); Type: FUNCTION; Schema: roar; Owner: roar_bulk_writer
+--
+
+CREATE FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text DEFAULT NULL::text, observations jsonb DEFAULT NULL::jsonb) RETURNS boolean
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    n integer := CASE WHEN jsonb_typeof(observations) = 'array' THEN jsonb_array_length(observations) ELSE 0 END;
+    known constant text[] := ARRAY['action', 'role', 'object', 'other_object', 'relation', 'effect', 'confidence'];
+    bad record;
+    logged integer;
+BEGIN
+    IF observations IS NOT NULL AND jsonb_typeof(observations) <> 'array' THEN
+        RAISE EXCEPTION 'a step''s observations are a JSON array of objects' USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    IF (knowledge IS NULL) <> (n = 0) THEN
+        RAISE EXCEPTION 'a step names its knowledge table exactly when it has observations'
+            USING ERRCODE = 'check_violation';
+    END IF;
+    IF knowledge = 'roar.interaction' THEN
+        -- the keys beyond the table's columns are the trial's numeric measurements (its details)
+        SELECT e.key, e.value INTO bad FROM jsonb_array_elements(observations) o(r), jsonb_each(o.r) e
+        WHERE NOT e.key = ANY (known) AND jsonb_typeof(e.value) NOT IN ('number', 'null') LIMIT 1;
+        IF FOUND THEN
+            RAISE EXCEPTION '%', roar.problem_message('not_detail', ARRAY[bad.key, bad.value #>> '{}'])
+                USING ERRCODE = 'check_violation';
+        END IF;
+        PERFORM roar.merge_interaction(
+            array_agg(x.action ORDER BY i), array_agg(x.object ORDER BY i), array_agg(x.other_object ORDER BY i),
+            array_agg(x.effect ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('sim'::text ORDER BY i),
+            array_agg((SELECT jsonb_object_agg(e.key, to_jsonb((e.value #>> '{}')::float8)) FROM jsonb_each(o.r) e
+                       WHERE NOT e.key = ANY (known) AND e.value <> 'null') ORDER BY i))
+        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
+             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, confidence real);
+    ELSIF knowledge = 'roar.action_object' THEN
+        PERFORM roar.merge_action_object(
+            array_agg(x.action ORDER BY i), array_agg(x.role ORDER BY i), array_agg(x.object ORDER BY i),
+            array_agg(x.relation ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('observed'::text ORDER BY i))
+        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
+             jsonb_to_record(o.r) AS x(action text, role text, object text, relation boolean, confidence real);
+    ELSIF knowledge IS NOT NULL THEN
+        RAISE EXCEPTION 'an executed step observes roar.interaction or roar.action_object, not %', knowledge
+            USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    -- another client may have logged this execution's step first: the observations still count, the row is theirs
+    INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, table_name,
+                                     observations)
+    VALUES (execution, task, step, action, expected, observed, deviated, knowledge, n)
+    ON CONFLICT ON CONSTRAINT execution_step_once DO NOTHING;
+    GET DIAGNOSTICS logged = ROW_COUNT;
+    RETURN logged = 1;
+END
+$$;
+
+ALTER FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) OWNER TO roar_bulk_writer;
+
+--
 -- Name: refuse_batch(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -929,6 +1021,7 @@ CREATE FUNCTION roar.register_watch(target regclass, keys text[], vals text[]) R
 DECLARE
     owner oid;
     name text;
+    refused text;
 BEGIN
     SELECT relowner INTO owner FROM pg_class WHERE oid = target;
     IF owner IS NULL OR NOT pg_has_role(session_user, owner, 'USAGE') THEN
@@ -940,6 +1033,14 @@ BEGIN
                   AND a.attnum > 0 AND NOT a.attisdropped)) THEN
         RAISE EXCEPTION 'a named column does not exist in %, or none is named', target
             USING ERRCODE = 'undefined_column';
+    END IF;
+    SELECT string_agg(format('%I (%s)', u.name, u.type), ', ') INTO refused FROM roar.unfillable_columns(target, vals) u;
+    IF refused IS NOT NULL THEN
+        RAISE EXCEPTION 'the learner cannot fill column(s) % of %: it fills booleans, numbers and single values '
+                        'of other types, not arrays, json, jsonb or composite values', refused, target
+            USING ERRCODE = 'datatype_mismatch',
+                  HINT = format('name the columns to fill, leaving those out: SELECT roar.watch(%L, '
+                                'value_columns => ARRAY[...])', target::text);
     END IF;
     IF NOT EXISTS (SELECT 1 FROM pg_index i WHERE i.indrelid = target AND i.indisunique AND i.indpred IS NULL
                    AND i.indexprs IS NULL AND (SELECT array_agg(a.attname::text) FROM pg_attribute a
@@ -994,6 +1095,29 @@ ALTER FUNCTION roar.sources() OWNER TO roar_owner;
 --
 
 COMMENT ON FUNCTION roar.sources() IS 'Every provenance a knowledge row may have; predicted is the learner''s.';
+
+--
+-- Name: unfillable_columns(regclass, text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.unfillable_columns(target regclass, columns text[]) RETURNS TABLE(name text, type text)
+    LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+    WITH RECURSIVE base (col, ord, typ) AS (
+        SELECT a.attname::text, c.ord, a.atttypid FROM unnest(columns) WITH ORDINALITY AS c(col, ord)
+        JOIN pg_attribute a ON a.attrelid = target AND a.attname = c.col AND a.attnum > 0 AND NOT a.attisdropped
+        UNION ALL
+        SELECT b.col, b.ord, t.typbasetype FROM base b JOIN pg_type t ON t.oid = b.typ AND t.typtype = 'd'
+    )
+    SELECT b.col, format_type(a.atttypid, a.atttypmod) FROM base b
+    JOIN pg_type t ON t.oid = b.typ AND t.typtype <> 'd'
+    JOIN pg_attribute a ON a.attrelid = target AND a.attname = b.col
+    WHERE t.typcategory IN ('A', 'C') OR t.oid IN ('json'::regtype, 'jsonb'::regtype)
+    ORDER BY b.ord
+$$;
+
+ALTER FUNCTION roar.unfillable_columns(target regclass, columns text[]) OWNER TO roar_owner;
 
 --
 -- Name: unregister_watch(regclass); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -1216,6 +1340,8 @@ DECLARE
     name text;
     op text;
     schema text;
+    skipped text;
+    unfillable text[];
 BEGIN
     IF keys IS NULL THEN  -- the primary key, else the NOT NULL text columns
         SELECT array_agg(a.attname ORDER BY a.attnum) INTO keys
@@ -1231,9 +1357,16 @@ BEGIN
                 USING ERRCODE = 'invalid_parameter_value';
         END IF;
     END IF;
-    IF vals IS NULL THEN
+    IF vals IS NULL THEN  -- every other column the learner can fill; the rest are named
         SELECT array_agg(attname ORDER BY attnum) INTO vals FROM pg_attribute
         WHERE attrelid = target AND attnum > 0 AND NOT attisdropped AND NOT attname = ANY (keys);
+        SELECT string_agg(format('%I (%s)', u.name, u.type), ', '), array_agg(u.name) INTO skipped, unfillable
+        FROM roar.unfillable_columns(target, vals) u;
+        IF skipped IS NOT NULL THEN
+            vals := ARRAY(SELECT v FROM unnest(vals) v WHERE NOT v = ANY (unfillable));
+            RAISE NOTICE 'not watching column(s) % of %: the learner cannot fill arrays, json, jsonb or composite '
+                         'values', skipped, target;
+        END IF;
     END IF;
     IF vals IS NULL OR cardinality(vals) = 0 THEN
         RAISE EXCEPTION '% has no value columns to fill', target USING ERRCODE = 'invalid_parameter_value';
@@ -2371,6 +2504,12 @@ CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.act
 CREATE TRIGGER action_object_validate_update BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.role IS DISTINCT FROM old.role)) AND (NOT (new.object IS DISTINCT FROM old.object)))))) EXECUTE FUNCTION roar.validate_action_object();
 
 --
+-- Name: feature feature_keeps_what_is_used; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER feature_keeps_what_is_used BEFORE UPDATE OF kind ON roar.feature FOR EACH ROW EXECUTE FUNCTION roar.guard_feature_update();
+
+--
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -2696,6 +2835,13 @@ REVOKE ALL ON FUNCTION roar.read_watched(target regclass) FROM PUBLIC;
 GRANT ALL ON FUNCTION roar.read_watched(target regclass) TO roar_learner;
 
 --
+-- Name: FUNCTION record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb); Type: ACL; Schema: roar; Owner: roar_bulk_writer
+--
+
+REVOKE ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) TO roar_client;
+
+--
 -- Name: FUNCTION unwatch(target text); Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -2797,7 +2943,8 @@ GRANT UPDATE(processed_run) ON TABLE roar.change TO roar_learner;
 -- Name: TABLE execution_step; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
-GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_client;
+GRANT SELECT ON TABLE roar.execution_step TO roar_client;
+GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_bulk_writer;
 
 --
 -- Name: TABLE feature; Type: ACL; Schema: roar; Owner: roar_owner

@@ -193,6 +193,27 @@ def test_rows_the_database_rejects_are_reported_by_row_and_nothing_is_written(ap
     assert count(api.settings, "action_object") == 0 and count(api.settings, "interaction") == 0
 
 
+def test_invisible_and_confusable_names_are_one_name_or_none_through_the_api(api):
+    """Issue 23: the API's spellings are the database's (roar.clean_name): NFKC, no invisible characters."""
+    body = {"observations": [
+        {"kind": "action_object", "action": "ＣＵＴ", "object": "cafe\u0301", "relation": True},
+        {"kind": "action_object", "action": "cut", "object": "caf\u00e9", "relation": True, "source": "mined"},
+    ]}  # fmt: skip
+    with api.client(api.key) as http:
+        assert http.post("/v1/observations", json=body).status_code == 201
+        invisible = http.post("/v1/observations", json={"observations": [
+            {"kind": "action_object", "action": "cut", "object": "\u200b\ufeff", "relation": True}]})  # fmt: skip
+        asked = http.post("/v1/replacements", json={"missing": "CAFE\u0301", "required": [{"action": "ｃｕｔ"}]})
+        blank = http.post("/v1/replacements", json={"missing": "\u2060", "required": [{"action": "cut"}]})
+    assert invisible.status_code == 422
+    assert "object name must be non-empty" in invisible.json()["errors"][0]["message"]
+    assert asked.status_code == 200 and asked.json()["missing"] == "caf\u00e9"
+    assert asked.json()["required"] == [{"action": "cut", "role": None}]
+    assert blank.status_code == 422 and "blank once cleaned" in blank.json()["detail"]
+    with connect(api.settings, "client") as conn:
+        assert conn.execute("SELECT DISTINCT object FROM roar.action_object").fetchall() == [("caf\u00e9",)]
+
+
 def test_the_same_cell_twice_in_one_request_is_reported_and_nothing_is_written(api):
     row = {"kind": "action_object", "action": "cut", "role": "with", "object": "knife", "relation": True}
     other = {"kind": "object_feature", "object": "knife", "feature": "sharp", "relation": True}

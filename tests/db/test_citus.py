@@ -29,7 +29,7 @@ EXPECTED = {
 }
 TRIGGERS_ON_DISTRIBUTED = 8  # per knowledge table: validate on insert and on update, two prediction guards,
 # keep-on-request, three outbox ones
-TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 1, "roar.object": 1, "roar.predicate": 1}
+TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 2, "roar.object": 1, "roar.predicate": 1}
 
 
 def test_the_schema_under_the_documented_plan(db):

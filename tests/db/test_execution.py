@@ -96,13 +96,40 @@ def test_stack_effects_give_the_observed_effect_first_then_the_prediction(db):
 
 
 def test_a_step_key_another_client_took_first_does_not_stop_the_execution(db):
-    """The log is the clients' to write: a forged row at this execution's next step must not roll the step back."""
+    """Any client may log a step (through roar.record_execution_step): one logged first at this execution's
+    next step must not roll the step back."""
     run = uuid.uuid4()
     with connect(db, "client", autocommit=True) as other:
-        other.execute("INSERT INTO roar.execution_step (execution, task, step, action, observed, deviated) "
-                      "VALUES (%s, 'forged', 2, 'forged', 'forged', false)", (run,))  # fmt: skip
+        other.execute("SELECT roar.record_execution_step(%s, 'forged', 2, 'forged', NULL, 'forged', false)", (run,))
     with connect(db, "client") as conn:
         execution.record_step(conn, run, Observed(
             "tower", 2, "insert(cup,box)", "inserted-in", "piled-up", True, "interaction",
             [stack_row("cup", "box", "piled-up")]))  # fmt: skip
         assert conn.execute("SELECT count(*) FROM roar.interaction").fetchone() == (1,)  # the observation stays
+
+
+def test_the_log_is_written_only_with_the_observations_it_counts(db):
+    """Issue 23: the client role could INSERT into roar.execution_step, and one forged row made `roar status`
+    report every observation as "from execution". Now the log is written only by
+    roar.record_execution_step, which writes the step's observations itself and counts those."""
+    run = uuid.uuid4()
+    with connect(db, "client", autocommit=True) as conn:
+        import_records(conn, [stack_row(f"cup-{i}", "box", "piled-up") for i in range(5)], "interaction", "sim")
+        with pytest.raises(psycopg.errors.InsufficientPrivilege):
+            conn.execute("INSERT INTO roar.execution_step (execution, task, step, action, observed, deviated, "
+                         "table_name, observations) VALUES (%s, 'forged', 1, 'forged', 'forged', false, "
+                         "'roar.interaction', 1000000)", (run,))  # fmt: skip
+        with pytest.raises(psycopg.errors.InsufficientPrivilege):
+            conn.execute("UPDATE roar.execution_step SET observations = 1000000")
+        # the function has no count to forge: a step naming a table without observations is refused
+        with pytest.raises(psycopg.errors.CheckViolation, match="exactly when it has observations"):
+            conn.execute("SELECT roar.record_execution_step(%s, 'forged', 1, 'forged', NULL, 'forged', false, "
+                         "'roar.interaction', '[]')", (run,))  # fmt: skip
+        assert execution.observations_from_execution(conn) == {}
+    with connect(db, "client") as conn:
+        execution.record_step(conn, run, Observed("tower", 1, "insert(cup,box)", "inserted-in", "piled-up", True,
+                                                  "interaction", [stack_row("cup-0", "box", "piled-up")]))  # fmt: skip
+        assert execution.observations_from_execution(conn) == {"roar.interaction": 1}
+        [(source, below)] = conn.execute("SELECT source, details->>'objects_below' FROM roar.interaction "
+                                         "WHERE object = 'cup-0'").fetchall()  # fmt: skip
+        assert (source, below) == ("sim", "1")

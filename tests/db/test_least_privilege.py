@@ -120,6 +120,15 @@ def test_a_dropped_watched_table_fails_once_and_can_be_unwatched(db, client):
         ("CREATE TABLE w (object text PRIMARY KEY, soft boolean)", "roar.register_watch('w', '{object}', '{nope}')",
          "a named column does not exist"),
         ("CREATE TABLE w (object text NOT NULL, soft boolean)", "roar.watch('w')", "do not identify a row"),
+        # issue 23: columns the learner cannot fill made every refit fail (TypeError)
+        ("CREATE TABLE w (object text PRIMARY KEY, sizes int[], soft boolean)",
+         "roar.watch('w', value_columns => '{sizes, soft}')", r"cannot fill column\(s\) sizes \(integer\[\]\)"),
+        ("CREATE TABLE w (object text PRIMARY KEY, facts jsonb)", "roar.register_watch('w', '{object}', '{facts}')",
+         r"cannot fill column\(s\) facts \(jsonb\)"),
+        ("CREATE DOMAIN notes AS json; CREATE TABLE w (object text PRIMARY KEY, n notes)",
+         "roar.watch('w', '{object}', '{n}')", r"cannot fill column\(s\) n \(public.notes\)"),
+        ("CREATE TYPE pair AS (a int, b int); CREATE TABLE w (object text PRIMARY KEY, p pair)", "roar.watch('w')",
+         "has no value columns to fill"),
     ],
 )  # fmt: skip
 def test_watching_needs_real_columns_and_unique_keys(client, create, call, message):
@@ -127,6 +136,16 @@ def test_watching_needs_real_columns_and_unique_keys(client, create, call, messa
     with pytest.raises(psycopg.Error, match=message):
         client.execute(f"SELECT {call}")
     assert client.execute("SELECT count(*) FROM roar.watched_table").fetchone() == (0,)
+
+
+def test_watching_by_default_leaves_out_the_columns_the_learner_cannot_fill(client):
+    client.execute("CREATE TABLE w (object text PRIMARY KEY, soft boolean, sizes int[], facts jsonb, height real)")
+    notices: list[str] = []
+    client.add_notice_handler(lambda notice: notices.append(notice.message_primary or ""))
+    client.execute("SELECT roar.watch('w')")
+    assert client.execute("SELECT value_columns FROM roar.watched_table").fetchone() == (["soft", "height"],)
+    assert notices == ["not watching column(s) sizes (integer[]), facts (jsonb) of public.w: the learner cannot "
+                       "fill arrays, json, jsonb or composite values"]  # fmt: skip
 
 
 def test_a_prediction_cannot_be_moved_to_another_cell(db, client):

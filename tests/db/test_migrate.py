@@ -33,3 +33,36 @@ def test_commands_refuse_a_database_that_is_behind(empty_db, env_for):
     result = runner.invoke(app, ["status"])
     assert result.exit_code == 1
     assert "roar migrate" in result.output
+
+
+def test_names_stored_before_0014_are_cleaned_by_its_rule_unless_that_would_merge_them(empty_db):
+    """Migration 0014 cleans names with NFKC and without invisible characters: stored names follow where that
+    renames, with every row of the name, predictions included; a name that would merge into another, or
+    vanish, is kept for its owner to decide."""
+    from roar.db.connect import connect
+
+    url = empty_db.database_url
+    knife = "ＫＮＩＦＥ".lower()  # how 0013 stored it
+    migrate.upgrade(url, "0013")
+    with connect(empty_db, "client") as conn:
+        for name in ("ＫＮＩＦＥ", "cafe\u0301", "caf\u00e9", "\u200b", "ｓｐｏｏｎ"):
+            conn.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', %s, true)",
+                         (name,))  # fmt: skip
+        conn.execute(
+            "INSERT INTO roar.object_feature (object, feature, relation) VALUES ('ｓｐｏｏｎ', 'ＳＯＦＴ', false)"
+        )
+        conn.commit()
+    with connect(empty_db, "learner") as learner:
+        run = learner.execute("INSERT INTO roar.model_run (table_name, learner) VALUES ('roar.action_object', 't') "
+                              "RETURNING id").fetchone()[0]  # fmt: skip
+        learner.execute("INSERT INTO roar.action_object (action, role, object, relation, confidence, source, "
+                        "model_run) VALUES ('cut', 'with', %s, true, 0.8, 'predicted', %s)", (knife, run))  # fmt: skip
+        learner.commit()
+    migrate.upgrade(url)
+    with connect(empty_db, "client") as conn:
+        objects = {name for (name,) in conn.execute("SELECT name FROM roar.object")}
+        assert objects == {"knife", "spoon", "cafe\u0301", "caf\u00e9", "\u200b"}
+        rows = conn.execute("SELECT object, role, source FROM roar.action_object WHERE object = 'knife' ORDER BY 3")
+        assert rows.fetchall() == [("knife", None, "observed"), ("knife", "with", "predicted")]
+        assert conn.execute("SELECT object, feature FROM roar.object_feature").fetchall() == [("spoon", "soft")]
+        assert {name for (name,) in conn.execute("SELECT name FROM roar.feature")} == {"soft"}

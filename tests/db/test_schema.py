@@ -150,3 +150,77 @@ def test_no_view_uses_pgvector_whose_build_crashes_some_cpus(client):
     assert client.execute("SELECT count(*) FROM pg_extension WHERE extname = 'vector'").fetchone() == (0,)
     (definition,) = client.execute("SELECT pg_get_viewdef('roar.affordance_served'::regclass)").fetchone()
     assert "unnest(o.factor, c.factor)" in definition.lower() and "vector" not in definition
+
+
+@pytest.mark.parametrize(
+    ("raw", "clean"),
+    [
+        ("ＣＵＴ", "cut"),  # fullwidth letters (NFKC)
+        ("cafe\u0301", "café"),  # NFD: the same object as NFC café
+        ("caf\u00e9", "café"),
+        ("ﬁle", "file"),  # a ligature
+        ("kn\u200bife", "knife"),  # an invisible character inside a name
+        ("\ufeffknife\u2060", "knife"),
+        ("big\u3000knife", "big knife"),  # ideographic space: a space
+        ("big\u0085knife", "big knife"),  # NEL is a line break: a space
+        ("e\u200b\u0301", "é"),  # what removing the invisible joins is normalised too: cleaning is idempotent
+    ],
+)
+def test_names_are_nfkc_normalized_once(client, raw, clean):
+    """Issue 23: café in NFC and NFD were two objects, fullwidth ＣＵＴ was stored as ｃｕｔ."""
+    once = client.execute("SELECT roar.clean_name(%s)", (raw,)).fetchone()[0]
+    assert once == clean and client.execute("SELECT roar.clean_name(%s)", (once,)).fetchone()[0] == once
+
+
+@pytest.mark.parametrize("raw", ["\u200b", "\ufeff", "\u0085", " \u200b\u200d ", "\u2060\u00ad", "\u3164", "\x01"])
+def test_a_name_of_invisible_characters_only_is_refused(client, raw):
+    """Issue 23: U+200B, U+FEFF and U+0085 were accepted as object names."""
+    assert client.execute("SELECT roar.clean_name(%s)", (raw,)).fetchone() == (None,)
+    with pytest.raises(psycopg.errors.CheckViolation, match="object name must be non-empty"):
+        insert_affordance(client, obj=raw)
+    with pytest.raises(psycopg.errors.CheckViolation, match=r"batch refused.*object name must be non-empty"):
+        client.execute("SELECT roar.merge_action_object(ARRAY['cut'], ARRAY[NULL], ARRAY[%s], ARRAY[true], "
+                       "ARRAY[NULL::real], ARRAY['observed'])", (raw,))  # fmt: skip
+    assert client.execute("SELECT count(*) FROM roar.object").fetchone() == (0,)
+
+
+def test_cleaning_is_idempotent_on_any_text(client):
+    """A property over random Unicode text (hypothesis), checked in one query: clean(clean(x)) = clean(x)."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    texts = st.text(st.characters(blacklist_categories=["Cs"], blacklist_characters="\x00"), max_size=12)
+
+    @given(st.lists(texts, min_size=1, max_size=50))
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+    def check(names: list[str]) -> None:
+        unstable = client.execute(
+            "SELECT n, c, roar.clean_name(c) FROM (SELECT n, roar.clean_name(n) AS c FROM unnest(%s::text[]) n) t "
+            "WHERE roar.clean_name(c) IS DISTINCT FROM c",
+            (names,),
+        ).fetchall()
+        assert unstable == []
+
+    check()
+
+
+def test_a_feature_keeps_its_kind_while_observations_use_it(client, db):
+    """Issue 23: `UPDATE roar.feature SET kind` was accepted under boolean rows; the next refit dropped them."""
+    client.execute("INSERT INTO roar.object_feature (object, feature, relation) VALUES ('cucumber', 'soft', true)")
+    with pytest.raises(psycopg.errors.ForeignKeyViolation, match='feature "soft" keeps kind boolean') as info:
+        client.execute("UPDATE roar.feature SET kind = 'numeric' WHERE name = 'soft'")
+    assert "delete" in info.value.diag.message_hint
+    assert client.execute("SELECT kind FROM roar.feature WHERE name = 'soft'").fetchone() == ("boolean",)
+    client.execute("UPDATE roar.feature SET description = 'gives way' WHERE name = 'soft'")  # other columns: fine
+    # only predictions (and requests) of the old kind: the change is allowed, and the predictions go with it
+    client.execute("INSERT INTO roar.feature (name, kind) VALUES ('height', 'numeric')")
+    with connect(db, "learner") as learner:
+        run = learner.execute("INSERT INTO roar.model_run (table_name, learner) VALUES ('roar.object_feature', "
+                              "'test') RETURNING id").fetchone()[0]  # fmt: skip
+        learner.execute("INSERT INTO roar.object_feature (object, feature, value, confidence, source, model_run) "
+                        "VALUES ('apple', 'height', 0.1, 0.7, 'predicted', %s)", (run,))  # fmt: skip
+        learner.commit()
+    client.execute("INSERT INTO roar.object_feature (object, feature) VALUES ('banana', 'height')")  # a request
+    client.execute("UPDATE roar.feature SET kind = 'boolean' WHERE name = 'height'")
+    rows = client.execute("SELECT object, relation, value, source FROM roar.object_feature WHERE feature = 'height'")
+    assert rows.fetchall() == [("banana", None, None, "observed")]
