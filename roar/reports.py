@@ -48,6 +48,19 @@ def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
     return tables
 
 
+def run_notes(metrics: Mapping[str, Any]) -> list[str]:
+    """What a run's record says beside the model selection: why it failed, which cells it left alone."""
+    notes = []
+    if metrics.get("error"):
+        notes.append(f"error: {metrics['error']}")
+    skipped = metrics.get("skipped_cells") or {}
+    if skipped:
+        per_column = ", ".join(f"{column} {count}" for column, count in skipped.items())
+        notes.append(f"skipped {sum(skipped.values())} cell(s) the learner cannot use (NaN, infinite, beyond double "
+                     f"precision): {per_column}")  # fmt: skip
+    return notes
+
+
 def _number(value: Any) -> str:
     return "" if value is None else f"{float(value):.3f}"
 

@@ -214,7 +214,7 @@ def models_command(
 ) -> None:
     """The learner runs, newest first: every candidate's cross-validated accuracy, log loss and calibration
     error, and the one chosen (marked). The same records as GET /v1/models."""
-    from roar.reports import model_selection_tables, reliability_diagram
+    from roar.reports import model_selection_tables, reliability_diagram, run_notes
 
     settings = load_settings()
     ensure_migrated(settings)
@@ -232,6 +232,8 @@ def models_command(
         when = f"{finished:%Y-%m-%d %H:%M:%S}" if finished else "-"
         out.print(f"[bold]run {run}[/] {run_table}: {status}, {learner}, {rows or 0} cells trained on, "
                   f"{cells or 0} predicted, {when}", highlight=False)  # fmt: skip
+        for note in run_notes(metrics):
+            out.print(f"  {note}", markup=False, highlight=False)  # the error echoes a client's code and data
         for view in model_selection_tables(metrics):
             out.print(view)
     if plot is not None:

@@ -3,7 +3,10 @@
 * **claims** — one ``roar.refit_job`` row per learned table, taken with
   ``FOR UPDATE SKIP LOCKED``; a claim whose heartbeat is older than the
   timeout, or whose worker process on this host is gone, is taken over, and
-  the runs its worker left ``running`` are marked ``abandoned``;
+  the runs left ``running`` are marked ``abandoned`` with what happened: the
+  worker died, this worker lost its connection, or the claim expired --
+  while the database was away (its last heartbeat is older than the
+  server's start), or with the database up;
 * **wake-ups** — ``LISTEN roar_change`` (the outbox, not the notification, is
   the record of work: see :mod:`roar.db.predictions` for how it is marked);
 * **runs** — ``roar.model_run``, started before a refit and finished, failed
@@ -13,6 +16,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 from collections.abc import Sequence
@@ -33,7 +37,8 @@ class Claim:
     table_name: str
     kind: str
     pending: int
-    abandoned: int = 0  # runs of this table left 'running' by a worker that died, now marked abandoned
+    abandoned: int = 0  # runs of this table left 'running' by an earlier claim, now marked abandoned
+    reasons: tuple[str, ...] = ()  # why, one per abandoned run
 
 
 def listen(conn: psycopg.Connection) -> None:
@@ -67,7 +72,8 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
             """
             SELECT j.table_name, j.kind,
                    (SELECT count(*) FROM roar.change c
-                     WHERE c.table_name = j.table_name AND c.processed_run IS NULL) AS pending
+                     WHERE c.table_name = j.table_name AND c.processed_run IS NULL) AS pending,
+                   j.heartbeat_at < pg_postmaster_start_time() AS away
             FROM roar.refit_job j
             WHERE (j.worker IS NULL OR j.worker = %(me)s OR j.worker = ANY(%(dead)s)
                    OR j.heartbeat_at < now() - make_interval(secs => %(timeout)s))
@@ -83,18 +89,34 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
         ).fetchone()
         if row is None:
             return None
+        table, kind, pending, away = row
         conn.execute(
             "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
-            (me, row[0]),
+            (me, table),
         )
-        # whoever held this table before cannot be running anything on it now: its runs died with it
-        abandoned = conn.execute(
-            "UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), "
-            "metrics = metrics || jsonb_build_object('reason', 'its worker died (' || coalesce(worker, '?') || ')') "
-            "WHERE table_name = %s AND status = 'running'",
-            (row[0],),
-        ).rowcount
-    return Claim(row[0], row[1], int(row[2]), abandoned)
+        # whoever held this table before is not running anything on it now: its runs end, with the reason
+        reasons = [
+            reason
+            for (reason,) in conn.execute(
+                """
+                UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), metrics = metrics
+                    || jsonb_build_object('reason', CASE
+                        WHEN worker = ANY(%(dead)s) THEN format('its worker died (%%s)', worker)
+                        WHEN worker = %(me)s THEN format('this worker (%%s) lost its connection to the database '
+                                                         'during the run', worker)
+                        WHEN %(away)s::boolean THEN format(
+                            'the claim of %%s expired while the database was away (it started again at %%s); that '
+                            'worker may still be running, and gives the table up', coalesce(worker, '?'),
+                            pg_postmaster_start_time())
+                        ELSE format('the claim of %%s expired: no heartbeat for more than %%s s', coalesce(worker, '?'),
+                                    %(timeout)s::text) END)
+                WHERE table_name = %(table)s AND status = 'running'
+                RETURNING metrics->>'reason'
+                """,
+                {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
+            )
+        ]
+    return Claim(table, kind, int(pending), len(reasons), tuple(reasons))
 
 
 def heartbeat(conn: psycopg.Connection, table_name: str, me: str) -> bool:
@@ -144,6 +166,18 @@ class RunOutcome:
     cells_predicted: int | None = None
 
 
+def _finite(value: Any) -> Any:
+    """``value`` with NaN and the infinities as null: JSON has no such numbers, and PostgreSQL refuses the
+    ``NaN`` that ``json.dumps`` writes, which would fail the run's whole write for one figure."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
 def end_run(conn: psycopg.Connection, run: int, outcome: RunOutcome) -> None:
     """Record the outcome in ``roar.model_run``; the caller commits (with the predictions, for a finished run)."""
     conn.execute(
@@ -152,9 +186,9 @@ def end_run(conn: psycopg.Connection, run: int, outcome: RunOutcome) -> None:
         "rows_trained = coalesce(%s, rows_trained), cells_predicted = coalesce(%s, cells_predicted) WHERE id = %s",
         (
             outcome.status,
-            json.dumps(outcome.metrics, default=str),
+            json.dumps(_finite(outcome.metrics), default=str),
             outcome.learner,
-            None if outcome.params is None else json.dumps(outcome.params, default=str),
+            None if outcome.params is None else json.dumps(_finite(outcome.params), default=str),
             outcome.rows_trained,
             outcome.cells_predicted,
             run,

@@ -9,6 +9,7 @@ loop only asks the registry; a new kind of learned table is one class here.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
@@ -30,6 +31,7 @@ class Fitted:
     result: refit.RefitResult
     model: Any = None  # handed back as ``previous`` on the next refit of the same table (warm starts)
     overwritten: list[tuple[dict, str]] = field(default_factory=list)
+    unusable: set[tuple[tuple, str]] = field(default_factory=set)  # (row key, column) cells never to be written
 
 
 class TableKind(Protocol):
@@ -134,9 +136,19 @@ class Watched:
     def fit(self, snapshot: Snapshot, limits: refit.Limits, previous: Any) -> Fitted:
         table = self.tables[snapshot.table_name]
         description = {"keys": list(table.keys), "values": list(table.values), "types": table.types}
-        rows = table.as_tuples(snapshot.rows["rows"])
+        rows, unusable = _usable(table, table.as_tuples(snapshot.rows["rows"]))
         wide, overwritten = refit.watched_table(rows, snapshot.rows["predicted"], description)
-        return Fitted(snapshot.table_name, refit.refit_wide(wide, limits), overwritten=overwritten)
+        result = refit.refit_wide(wide, limits)
+        if unusable:
+            counts: dict[str, int] = {}
+            for _, column in unusable:
+                counts[column] = counts.get(column, 0) + 1
+            result.metrics["skipped_cells"] = {c: counts[c] for c in table.values if c in counts}
+        # a cell ROAR wrote that now holds a value it cannot use is a client's: its provenance goes
+        written = {(refit.json_key(key), column) for key, column, _ in snapshot.rows["predicted"]}
+        overwritten += [(key, column) for key, column in unusable if (refit.json_key(key), column) in written]
+        skip = {(refit.json_key(key), column) for key, column in unusable}
+        return Fitted(snapshot.table_name, result, overwritten=overwritten, unusable=skip)
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
         table = self.tables[fitted.table]
@@ -145,8 +157,48 @@ class Watched:
             (key, column, round(value) if table.types[column] in INTEGER_TYPES and isinstance(value, float) else value,
              confidence)
             for key, column, value, confidence in fitted.result.predictions
+            if (refit.json_key(key), column) not in fitted.unusable and _finite(table, column, value)
         ]  # fmt: skip
         return predictions.write_watched(conn, table, run, cells)
+
+
+def _numeric(table: WatchedTable, column: str) -> bool:
+    return table.types[column].startswith(refit.NUMERIC_TYPES)
+
+
+def _finite(table: WatchedTable, column: str, value: Any) -> bool:
+    """A number a double can hold, for a numeric column; anything (a category) for the others.
+
+    NaN and the infinities reach the learner as the strings "NaN" and "Infinity" (JSON has no such numbers),
+    a numeric beyond 1.8e308 as an int that no float holds.
+    """
+    if not _numeric(table, column) or value is None:
+        return True
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def _usable(table: WatchedTable, rows: list[tuple]) -> tuple[list[tuple], list[tuple[dict, str]]]:
+    """The rows with the values the learner cannot use as None, and those cells (row key, column).
+
+    Such a cell is the client's value all the same: it is neither trained on nor written over, and the run
+    says how many there were per column (``roar models``).
+    """
+    nk = len(table.keys)
+    unusable: list[tuple[dict, str]] = []
+    cleaned = []
+    for row in rows:
+        values = list(row)
+        for j, column in enumerate(table.values):
+            if not _finite(table, column, values[nk + j]):
+                values[nk + j] = None
+                unusable.append((dict(zip(table.keys, row[:nk], strict=True)), column))
+        cleaned.append(tuple(values))
+    return cleaned, unusable
 
 
 def registry() -> dict[str, TableKind]:

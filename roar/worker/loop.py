@@ -15,7 +15,9 @@
   a write in progress finishes (it is one transaction), and the process exits
   0; a second signal ends it at once, leaving its claim to expire.
 * A run left ``running`` by a worker that died (kill -9, a lost connection)
-  is marked ``abandoned`` when its table is claimed again.
+  is marked ``abandoned`` when its table is claimed again, with what
+  happened: the worker died, this worker lost its connection, or the claim
+  expired (while the database was away, or not).
 * The worker never starts the embedded server on a reconnect: a `roar db
   stop` holds, and the worker waits with backoff until the server is back.
 """
@@ -166,7 +168,8 @@ class Worker:
             if claimed is None:
                 return
             if claimed.abandoned:
-                event("runs of a dead worker marked abandoned", table=claimed.table_name, runs=claimed.abandoned)
+                event("runs left running marked abandoned", table=claimed.table_name, runs=claimed.abandoned,
+                      reasons=list(dict.fromkeys(claimed.reasons)))  # fmt: skip
             beat = Heartbeat(self.settings, claimed.table_name, self.me)
             beat.start()
             try:

@@ -73,7 +73,6 @@ def test_a_cancelled_caller_does_not_cancel_the_others():
     assert asyncio.run(main()) == 0
 
 
-
 def test_a_known_name_is_answered_after_the_cache_forgot_every_spelling(api):
     """Issue 23: past MAX_SPELLINGS remembered spellings the cache emptied itself, then looked up a spelling of
     the same request it had just forgotten: a KeyError, a 500 from /v1/replacements, no key needed."""
