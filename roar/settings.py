@@ -123,6 +123,21 @@ class Settings(BaseSettings):
         default=30.0,
         description="Seconds a request body may take to arrive (408 beyond: slow clients hold workers).",
     )
+    api_header_timeout: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        default=10.0,
+        description="Seconds a request's line and headers may take to arrive, from the connection's start or a "
+        "keep-alive connection's next request (408 and closed beyond: slow clients hold connections).",
+    )
+    api_keep_alive_timeout: int = Field(
+        ge=1, default=5, description="Seconds an idle keep-alive connection is kept open (uvicorn's timeout)."
+    )
+    api_max_connections: int = Field(
+        ge=1,
+        default=1000,
+        description="Open connections each API process accepts; one more gets 503 and is closed.",
+    )
     api_page_limit: int = Field(ge=1, default=1000, description="Largest page a list endpoint returns.")
     api_pool_size: int = Field(ge=1, default=8, description="Database connections held by each API process.")
 

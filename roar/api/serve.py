@@ -11,6 +11,7 @@ from contextlib import contextmanager
 import uvicorn
 
 from roar.api.app import create_app
+from roar.api.protocol import uvicorn_options
 from roar.settings import Settings
 
 
@@ -24,7 +25,9 @@ def free_port(host: str = "127.0.0.1") -> int:
 def serving(settings: Settings, host: str = "127.0.0.1", port: int | None = None) -> Iterator[str]:
     """Run the API until the block ends; yields its base URL."""
     port = port or free_port(host)
-    server = uvicorn.Server(uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning"))
+    options = uvicorn_options(settings)
+    config = uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning", **options)
+    server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="roar-api", daemon=True)
     thread.start()
     deadline = time.monotonic() + 15

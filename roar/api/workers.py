@@ -71,12 +71,14 @@ def _die_with(parent: int) -> None:
 
 
 def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = True, log_level: str = "info",
-          access_log: bool = True) -> None:  # fmt: skip
+          access_log: bool = True, limits: dict[str, Any] | None = None) -> None:  # fmt: skip
     """Serve ``app`` (an import string; by default the ROAR API) until SIGINT/SIGTERM.
 
-    Raises OSError when the address is taken.
+    ``limits`` are more uvicorn options, e.g. :func:`roar.api.protocol.uvicorn_options`. Raises OSError when
+    the address is taken.
     """
-    options: dict[str, Any] = {"app": app, "factory": factory, "log_level": log_level, "access_log": access_log}
+    options: dict[str, Any] = {"app": app, "factory": factory, "log_level": log_level, "access_log": access_log,
+                               **(limits or {})}  # fmt: skip
     if workers == 1 or not balanced_workers_supported():
         uvicorn.run(host=host, port=port, workers=workers, **options)
         return

@@ -27,6 +27,7 @@ def api_command(
     (SO_REUSEPORT), so the kernel spreads connections evenly over them.
     """
     from roar.api import workers as api_workers
+    from roar.api.protocol import uvicorn_options
 
     settings = load_settings()
     ensure_migrated(settings)
@@ -38,7 +39,8 @@ def api_command(
         out.print(f"read-only endpoints from {len(settings.read_urls)} standby(s) of ROAR_READ_URLS, the primary "
                   "when none is usable (docs/api.md, Read replicas)")  # fmt: skip
     try:
-        api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log)
+        api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log,
+                          limits=uvicorn_options(settings))  # fmt: skip
     except OSError as exc:
         raise fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}", 1) from exc
     except ValueError as exc:

@@ -186,3 +186,64 @@ def test_a_huge_invalid_array_answers_briefly_and_does_not_freeze_the_server(liv
     answer = response.json()
     assert 1 <= len(answer["detail"]) <= 20 and answer["error_count"] >= len(answer["detail"])
     assert took < ANSWER_SECONDS and max(health, default=0.0) < ANSWER_SECONDS / 2, (took, health)
+
+
+def read_until_closed(sock, deadline: float = 30.0) -> bytes:
+    """Everything the server sends until it closes the connection (a timeout here fails the test)."""
+    sock.settimeout(deadline)
+    received = b""
+    while chunk := sock.recv(65536):
+        received += chunk
+    return received
+
+
+def test_a_request_whose_headers_do_not_arrive_in_time_is_closed(db):
+    """Issue 23: 2,000 connections that sent a request line and one header were all open 120 s later."""
+    import socket
+
+    from roar.api.serve import serving
+
+    with serving(db.model_copy(update={"api_header_timeout": 1.0})) as url:
+        host, port = url.removeprefix("http://").split(":")
+        slow = [socket.create_connection((host, int(port)), timeout=10) for _ in range(200)]
+        for sock in slow[:100]:
+            sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n")  # and never the blank line
+        # the other 100 send nothing at all; a keep-alive client's second request stalls the same way
+        with socket.create_connection((host, int(port)), timeout=10) as kept:
+            kept.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n\r\n")
+            first = kept.recv(65536)
+            assert first.startswith(b"HTTP/1.1 200"), first
+            kept.sendall(b"GET /v1/health HTTP/1.1\r\nHo")
+            assert b"408 Request Timeout" in read_until_closed(kept)
+        answers = [read_until_closed(sock) for sock in slow]
+        for sock in slow:
+            sock.close()
+        assert all(a.startswith(b"HTTP/1.1 408") and b"did not arrive within 1 s" in a for a in answers)
+        assert httpx.get(f"{url}/v1/health", timeout=10).status_code == 200  # and the server serves on
+
+
+def test_connections_over_the_bound_are_refused_with_a_503(db):
+    import socket
+
+    from roar.api.serve import serving
+
+    with serving(db.model_copy(update={"api_max_connections": 5, "api_header_timeout": 60.0})) as url:
+        host, port = url.removeprefix("http://").split(":")
+        held = [socket.create_connection((host, int(port)), timeout=10) for _ in range(5)]
+        with socket.create_connection((host, int(port)), timeout=10) as extra:
+            refused = read_until_closed(extra)
+        assert refused.startswith(b"HTTP/1.1 503") and b"more than 5 connections are open" in refused
+        held.pop().close()
+        with httpx.Client(timeout=10) as client:
+
+            def served() -> bool:
+                try:
+                    return client.get(f"{url}/v1/health").status_code == 200
+                except httpx.RemoteProtocolError:  # the server had not seen the close yet
+                    return False
+
+            from tests.worker.test_worker import wait_until
+
+            wait_until(served, timeout=10)
+        for sock in held:
+            sock.close()
