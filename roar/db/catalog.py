@@ -19,6 +19,7 @@ import psycopg
 from psycopg import AsyncConnection, sql
 
 from roar.db.connect import one
+from roar.db.spreadsheet import guarded
 
 Row = dict[str, Any]
 DictConnection = AsyncConnection[Row]
@@ -326,19 +327,24 @@ def export_table(conn: psycopg.Connection, name: str, path: Path, observed_only:
 
     ``observed_only`` leaves out predicted rows and the columns only the
     database sets (id, model_run, created_at, updated_at): what `roar import`
-    takes back. The file appears only when the export succeeded.
+    takes back. The file appears only when the export succeeded. A text cell
+    a spreadsheet would read as a formula is written with a ``'`` in front
+    (:mod:`roar.db.spreadsheet`; `roar import` takes it off).
     """
     relation = resolve_relation(conn, name)
     delimiter = "\t" if Path(path).suffix.lower() == ".tsv" else ","
-    select = sql.SQL("SELECT * FROM {}").format(relation)
+    columns = _columns(conn, relation)
+    where = sql.SQL("")
     if observed_only:
         if relation.as_string(conn).replace('"', "") not in {f"roar.{t}" for t in KNOWLEDGE_TABLES}:
             tables = ", ".join(f"roar.{t}" for t in KNOWLEDGE_TABLES)
             raise ValueError(f"--observed-only is for the tables `roar import` takes back: {tables}")
-        columns = [c for c in _columns(conn, relation) if c not in BOOKKEEPING]
-        select = sql.SQL("SELECT {} FROM {} WHERE source <> 'predicted'").format(
-            sql.SQL(", ").join(map(sql.Identifier, columns)), relation
-        )
+        columns = [c for c in columns if c not in BOOKKEEPING]
+        where = sql.SQL(" WHERE source <> 'predicted'")
+    text = set(_text_columns(conn, relation))
+    select = sql.SQL("SELECT {} FROM {}{}").format(
+        sql.SQL(", ").join(guarded(c) if c in text else sql.Identifier(c) for c in columns), relation, where
+    )
     query = sql.SQL("COPY ({}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
         select, sql.Literal(delimiter)
     )
@@ -379,6 +385,16 @@ BOOKKEEPING = ("id", "model_run", "created_at", "updated_at")  # set by the data
 def _columns(conn: psycopg.Connection, relation: sql.Composable) -> list[str]:
     cursor = conn.execute(sql.SQL("SELECT * FROM {} LIMIT 0").format(relation))
     return [c.name for c in cursor.description or ()]
+
+
+def _text_columns(conn: psycopg.Connection, relation: sql.Composable) -> list[str]:
+    """Columns of a string or enum type (domains over them too: they share their type's category)."""
+    rows = conn.execute(
+        "SELECT a.attname FROM pg_attribute a JOIN pg_type t ON t.oid = a.atttypid WHERE a.attrelid = %s::regclass "
+        "AND a.attnum > 0 AND NOT a.attisdropped AND t.typcategory IN ('S', 'E')",
+        (relation.as_string(conn),),
+    )
+    return [name for (name,) in rows]
 
 
 def recent_runs(conn: psycopg.Connection, table: str | None, limit: int) -> list[tuple]:

@@ -29,6 +29,7 @@ from psycopg import sql
 from psycopg.types.json import Jsonb
 
 from roar.db.connect import scalar
+from roar.db.spreadsheet import unguarded
 from roar.vocabulary import OBSERVATION_SOURCES
 
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
@@ -142,7 +143,8 @@ def _rows(reader: Iterator[list[str]], width: int, path: Path) -> Iterator[list[
             raise ImportRejected(path, [(number, f"expected {width} fields, found {len(record)}")])
         if any("\x00" in cell for cell in record):
             raise ImportRejected(path, [(number, "a field contains a NUL character")])
-        yield [str(number), *[(cell.strip() or None) for cell in record]]
+        # a cell `roar export` guarded against spreadsheets (roar.db.spreadsheet) is read back as it was
+        yield [str(number), *[(unguarded(cell.strip()) or None) for cell in record]]
 
 
 def import_file(

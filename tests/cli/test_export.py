@@ -129,3 +129,41 @@ def test_concurrent_exports_to_one_file_leave_one_whole_export(db, env_for, tmp_
     lines = out.read_text().splitlines()
     assert len({line.count(",") for line in lines[1:]} | {lines[0].count(",")}) == 1  # one table's rows only
     assert [p.name for p in tmp_path.iterdir()] == ["mix.csv"]
+
+
+FORMULAS = ['=cmd|"/c calc"!a0', '+hyperlink("http://evil.example/?q="&a1)', "@sum(1+1)", "-2+3 cells",
+            "'=already quoted", "''+twice", "'plain quote"]  # fmt: skip
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".tsv"])
+def test_an_export_opened_in_a_spreadsheet_runs_no_formula_and_imports_back_as_it_was(
+    db, pg_server, env_for, tmp_path, suffix
+):
+    """Issue 23: names such as =cmd|"/C calc"!A0 were exported verbatim. Text cells that a spreadsheet would
+    read as a formula (starting with = + - @, a tab or a CR) start with ' in the file (OWASP's advice), and
+    `roar import` takes one ' off again; numbers are left as they are."""
+    import csv
+
+    env_for(db)
+    with connect(db, "client") as conn:
+        for name in FORMULAS:
+            conn.execute("INSERT INTO roar.object_feature (object, feature, value) VALUES (%s, 'depth', -0.5)", (name,))
+        conn.commit()
+    target = tmp_path / f"object_feature{suffix}"
+    exported = runner.invoke(app, ["export", str(target), "--table", "object_feature", "--observed-only"])
+    assert exported.exit_code == 0, exported.output
+    with target.open(newline="") as f:
+        rows = list(csv.DictReader(f, delimiter="\t" if suffix == ".tsv" else ","))
+    assert {row["value"] for row in rows} == {"-0.5"}  # a number is no formula
+    cells = [cell for row in rows for cell in row.values()]
+    assert not [cell for cell in cells if cell[:1] in ("=", "+", "-", "@", "\t", "\r") and cell != "-0.5"]
+    assert {row["object"] for row in rows} == {f"'{n}" if n.lstrip("'")[:1] in "=+-@" else n for n in FORMULAS}
+    name = create_database(pg_server)
+    try:
+        fresh = Settings(database_url=pg_server.url(name), data_dir=pg_server.settings.data_dir)
+        env_for(fresh)
+        imported = runner.invoke(app, ["import", str(target), "--into", "object_feature"])
+        assert imported.exit_code == 0, imported.output
+        assert observations(fresh, "object_feature") == observations(db, "object_feature")
+    finally:
+        drop_database(pg_server, name)

@@ -1,0 +1,34 @@
+"""Text cells a spreadsheet would run as a formula: how `roar export` writes them and `roar import` reads them.
+
+A CSV cell that starts with ``=``, ``+``, ``-`` or ``@`` (or a tab or a
+carriage return, which some spreadsheets skip before one of those) is read by
+Excel, LibreOffice and Google Sheets as a formula: an object named
+``=cmd|"/C calc"!A0`` would run a command on the machine that opens the
+export (CSV injection, OWASP). ``roar export`` therefore writes such a text
+cell with a ``'`` in front -- the spreadsheets' own mark for "this is text" --
+and ``roar import`` takes one ``'`` off again, so the round trip keeps the
+true name. To stay reversible, a cell that already starts with quotes before
+such a character gets one more (``'=x`` is written ``''=x``). Numbers are
+written as they are: a number is never a formula.
+"""
+
+from __future__ import annotations
+
+import re
+
+from psycopg import sql
+
+FORMULA_START = "=+-@\t\r"
+_GUARDED = re.compile(r"'+[=+\-@\t\r]")
+
+
+def guarded(column: str) -> sql.Composed:
+    """SQL: the text column ``column`` as the export writes it (a ``'`` before what could start a formula)."""
+    return sql.SQL("CASE WHEN {0} ~ '^''*[=+@\\t\\r-]' THEN '''' || {0} ELSE {0} END AS {0}").format(
+        sql.Identifier(column)
+    )
+
+
+def unguarded(cell: str) -> str:
+    """A cell of an imported file as it was before the export guarded it (one leading ``'`` fewer)."""
+    return cell[1:] if _GUARDED.match(cell) else cell
