@@ -8,6 +8,7 @@ another database just by building another ``Settings``.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Annotated
 
@@ -52,7 +53,11 @@ class Settings(BaseSettings):
         default_factory=_default_data_dir,
         description="Where the embedded PostgreSQL keeps its data directory.",
     )
-    database_name: str = Field(default="roar", description="Database created and used inside the embedded server.")
+    database_name: str = Field(
+        default="roar",
+        description="Database created and used inside the embedded server: 1 to 63 ASCII letters, digits, _ . or - "
+        "(checked before anything is created: the name also goes into connection URLs).",
+    )
 
     worker_poll_interval: float = Field(
         gt=0,
@@ -165,6 +170,16 @@ class Settings(BaseSettings):
         default=1.0,
         description="Seconds between checks of the primary's WAL position and of standbys out of use (to reinstate).",
     )
+
+    @field_validator("database_name")
+    @classmethod
+    def _plain_name(cls, value: str) -> str:
+        """A name PostgreSQL takes unquoted in spirit and a URL carries as it is: refused before anything is made."""
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,62}", value):
+            raise ValueError(
+                f"must be 1 to 63 ASCII letters, digits, _ . or - (not starting with . or -), got {value!r}"
+            )
+        return value
 
     @field_validator("read_urls", mode="before")
     @classmethod

@@ -56,3 +56,26 @@ def test_every_setting_is_documented():
     docs = " ".join(p.read_text() for p in [REPO / "README.md", *(REPO / "docs").glob("*.md")])
     undocumented = [f"ROAR_{name.upper()}" for name in Settings.model_fields if f"ROAR_{name.upper()}" not in docs]
     assert not undocumented, f"add these to a knob table in docs/: {undocumented}"
+
+
+@pytest.mark.parametrize("name", ["", " ", 'roar"; DROP DATABASE roar; --', "a/b", "x?host=/tmp", "a" * 64, "ünï"])
+def test_a_database_name_that_is_no_plain_identifier_is_refused_before_anything_is_created(monkeypatch, tmp_path, name):
+    """Issue 23: an empty ROAR_DATABASE_NAME gave a psycopg traceback; a hostile one was created (quoted), then
+    migrating it died on the URL and left the database behind."""
+    from typer.testing import CliRunner
+
+    from roar.cli import app
+
+    monkeypatch.setenv("ROAR_DATABASE_NAME", name)
+    monkeypatch.delenv("ROAR_DATABASE_URL", raising=False)
+    monkeypatch.setenv("ROAR_DATA_DIR", str(tmp_path))  # should the check fail, no server of anyone else's
+    result = CliRunner().invoke(app, ["status"])
+    assert list(tmp_path.iterdir()) == []  # refused before a server was started
+    assert result.exit_code == 2, result.output
+    assert "ROAR_DATABASE_NAME" in result.output and "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+@pytest.mark.parametrize("name", ["roar", "roar_test-2", "Other.DB", "a" * 63])
+def test_plain_database_names_are_taken(name):
+    assert Settings(database_name=name).database_name == name

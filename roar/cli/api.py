@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from roar import shutdown
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.db import connect as dbconnect
 
 apikey_app = typer.Typer(
@@ -59,7 +59,7 @@ def apikey_create(name: Annotated[str, typer.Option("--name", help="Who or what 
             key = apikeys.create(conn, name)
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
-    err.print(f"created API key for '{name}'; send it as the X-API-Key header. It is not shown again:")
+    err.print(f"created API key for '{shown(name)}'; send it as the X-API-Key header. It is not shown again:")
     print(key)
 
 
@@ -74,7 +74,7 @@ def apikey_list() -> None:
         keys = apikeys.list_keys(conn)
     view = Table("id", "name", "created", "revoked", title="API keys")
     for key in keys:
-        view.add_row(key.id, key.name, f"{key.created_at:%Y-%m-%d %H:%M}", f"{key.revoked_at or ''}")
+        view.add_row(key.id, shown(key.name), f"{key.created_at:%Y-%m-%d %H:%M}", f"{key.revoked_at or ''}")
     out.print(view)
 
 

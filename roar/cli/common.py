@@ -5,11 +5,20 @@ from __future__ import annotations
 import typer
 from pydantic import ValidationError
 from rich.console import Console
+from rich.markup import escape
+from rich.text import Text
 
 from roar.settings import Settings
 
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
+# No emoji codes: a file's `root:x:0` is not `root❌0`. Markup stays for ROAR's own words; text that comes from
+# a user (file contents, names, paths) is printed with markup off, or escaped with `shown`.
+out = Console(soft_wrap=True, emoji=False)
+err = Console(stderr=True, soft_wrap=True, emoji=False)
+
+
+def shown(text: object) -> str:
+    """``text`` (a name, a path, a file's contents) escaped, to sit inside a message that has markup."""
+    return escape(str(text))
 
 
 def load_settings() -> Settings:
@@ -25,7 +34,7 @@ def load_settings() -> Settings:
 
 def fail(message: str, code: int = 1) -> typer.Exit:
     """Print ``message`` as an error and return the Exit to raise (1: failed, 2: bad usage, 3: no database)."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    err.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False)  # the message is never markup
     return typer.Exit(code)
 
 

@@ -9,10 +9,10 @@ import typer
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.db import catalog
 from roar.db import connect as dbconnect
-from roar.db.importer import TARGETS, ImportRejected, import_file
+from roar.db.importer import TARGETS, ImportRejected, import_file, unreadable
 from roar.settings import Settings
 
 
@@ -55,8 +55,9 @@ def import_command(
     into = into.removeprefix("roar.")
     if into not in TARGETS:
         raise fail(f"unknown table '{into}' (choose {', '.join(TARGETS)})", 2)
-    if not file.is_file():
-        raise fail(f"no such file: {file}", 2)
+    why = unreadable(file)
+    if why is not None:
+        raise fail(f"{why}: {file}" if why == "no such file" else f"{file} {why}", 2)
     ensure_migrated(settings)
     size = file.stat().st_size
     with (
@@ -103,7 +104,7 @@ def _import_domain(settings: Settings, problem: Path | None) -> None:
             result = import_planner_facts(conn, task.name, task.init)
         except (ImportRejected, ValueError) as exc:
             raise fail(str(exc)) from exc
-    out.print(f"imported {result.rows} affordance facts of {task.name} into {result.table} (source planner)")
+    out.print(f"imported {result.rows} affordance facts of {shown(task.name)} into {result.table} (source planner)")
 
 
 def export_command(
@@ -136,7 +137,7 @@ def export_command(
             raise fail("the table name is not valid text (UTF-8)", 2) from None
         except OSError as exc:
             raise fail(f"cannot write {file}: {exc.strerror}", 2) from exc
-    out.print(f"exported {_count(rows, 'row')} to {file}")
+    out.print(f"exported {_count(rows, 'row')} to {shown(file)}")
 
 
 def status_command() -> None:
@@ -164,7 +165,7 @@ def status_command() -> None:
         )
     for name, (pending, last) in fresh.items():
         if name not in {r.table for r in counts}:
-            table.add_row(name + " (watched)", "", "", "", "", str(pending), str(last) if last else "never")
+            table.add_row(shown(name) + " (watched)", "", "", "", "", str(pending), str(last) if last else "never")
     table.columns[0].overflow = "fold"  # a table's name is worth a second line, never an ellipsis
     out.print(table)
     if any(name not in {r.table for r in counts} for name in fresh):
@@ -189,12 +190,12 @@ def suggest_command(
     for name, rows in listed.items():
         if not rows:
             why = "no run yet: `roar worker --once`" if not ran[name] else "its latest run left no untried cell"
-            out.print(f"no suggestions for {name} ({why})")
+            out.print(f"no suggestions for {shown(name)} ({why})")
             continue
-        view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {name}")
+        view = Table("rank", "cell", "predicted", "confidence", title=f"least certain untried cells of {shown(name)}")
         for rank, cell, predicted, confidence in rows:
             named = ", ".join(f"{k}={'NULL' if v is None else v}" for k, v in cell.items())
-            view.add_row(str(rank), named, str(predicted), f"{confidence:.2f}")
+            view.add_row(str(rank), shown(named), shown(predicted), f"{confidence:.2f}")
         out.print(view)
 
 
@@ -230,7 +231,7 @@ def models_command(
         return
     for run, run_table, learner, status, finished, rows, cells, metrics in runs:
         when = f"{finished:%Y-%m-%d %H:%M:%S}" if finished else "-"
-        out.print(f"[bold]run {run}[/] {run_table}: {status}, {learner}, {rows or 0} cells trained on, "
+        out.print(f"[bold]run {run}[/] {shown(run_table)}: {status}, {shown(learner)}, {rows or 0} cells trained on, "
                   f"{cells or 0} predicted, {when}", highlight=False)  # fmt: skip
         for note in run_notes(metrics):
             out.print(f"  {note}", markup=False, highlight=False)  # the error echoes a client's code and data
@@ -240,7 +241,7 @@ def models_command(
         drawn = next((r for r in runs if reliability_diagram(r[7], plot, f"run {r[0]} ({r[1]})")), None)
         if drawn is None:
             raise fail("none of these runs recorded reliability bins (tables too small to cross-validate?)")
-        out.print(f"reliability diagram of run {drawn[0]} written to {plot}")
+        out.print(f"reliability diagram of run {drawn[0]} written to {shown(plot)}")
 
 
 def seed_command() -> None:

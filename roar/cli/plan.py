@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.db import catalog
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem, Step
@@ -19,11 +19,15 @@ from roar.seeding import SCENARIOS
 def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Domain, Problem]:
     from roar.planning.language import PlanningSyntaxError, load_domain, load_problem
 
+    shipped = sorted(p.stem for p in SCENARIOS.glob("*.pks"))
+    known = ", ".join(shipped)
+    # a name picks a shipped scenario, never a path: `roar plan ../../x` read files outside the planner's data
+    if (domain is None or problem is None) and name not in shipped:
+        raise fail(f"unknown scenario {name!r} (shipped: {known}; for files of your own, --domain and --problem)", 2)
     domain = domain or SCENARIOS / f"{name}.pks"
     problem = problem or SCENARIOS / f"{name}.problem"
     for path in (domain, problem):
         if not path.is_file():
-            known = ", ".join(sorted(p.stem for p in SCENARIOS.glob("*.pks")))
             raise fail(f"no such file: {path} (shipped scenarios: {known}; or pass --domain and --problem)", 2)
     try:
         return load_domain(domain), load_problem(problem)
@@ -32,9 +36,9 @@ def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Dom
 
 
 def show_plan(title: str, steps: list[Step]) -> None:
-    out.print(f"[bold]{title}[/]")
+    out.print(f"[bold]{shown(title)}[/]")
     for step in steps:
-        out.print(f"  {step}", highlight=False)
+        out.print(f"  {step}", highlight=False, markup=False)  # a problem file's names
 
 
 def plan_command(
@@ -158,7 +162,7 @@ def plan_command(
     if pddl_out:
         (pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, task))
         (pddl_out / "problem.pddl").write_text(pddl.problem_pddl(task))
-        out.print(f"PDDL written to {pddl_out}/domain.pddl and problem.pddl")
+        out.print(f"PDDL written to {shown(pddl_out)}/domain.pddl and problem.pddl")
     if validate:
         check = pddl.check_with_unified_planning(domain, task, steps)
         verdict = "valid" if check.valid else f"INVALID ({check.reason})"
@@ -249,27 +253,30 @@ def show_report(report) -> None:
     if not report.missing:
         out.print("every object of the plan is in the scene")
     for r in report.replacements:
-        out.print(f"[bold]{r.missing}[/] is missing; it must afford {', '.join(r.required)}")
-        out.print(f"  ROAR: [bold]{r.chosen}[/] replaces it (p = {r.probability:.2f})")
+        out.print(f"[bold]{shown(r.missing)}[/] is missing; it must afford {shown(', '.join(r.required))}")
+        out.print(f"  ROAR: [bold]{shown(r.chosen)}[/] replaces it (p = {r.probability:.2f})")
         for e in r.evidence:
             role = e["role"] or "null"
             out.print(
-                f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})", highlight=False
+                f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})",
+                highlight=False,
+                markup=False,
             )
     if report.replacements:
         show_plan(f"updated plan ({len(report.updated)} steps)", report.updated)
     for repair in report.repairs:
-        out.print(f"[red]step {repair.step} ({repair.failed}) failed at execution: {repair.cause}[/]", highlight=False)
+        out.print(f"[red]step {repair.step} ({shown(repair.failed)}) failed at execution: {shown(repair.cause)}[/]",
+                  highlight=False)  # fmt: skip
         if repair.replacement is not None:
             r = repair.replacement
-            out.print(f"  ROAR: [bold]{r.chosen}[/] takes over from {r.missing} for {', '.join(r.required)} "
-                      f"(p = {r.probability:.2f})")  # fmt: skip
+            out.print(f"  ROAR: [bold]{shown(r.chosen)}[/] takes over from {shown(r.missing)} for "
+                      f"{shown(', '.join(r.required))} (p = {r.probability:.2f})")  # fmt: skip
         show_plan(f"  repaired from the current state ({len(repair.repaired)} steps)", repair.repaired)
     run = report.execution
     if run.ok:
         out.print(f"executed {len(run.done)} steps: every precondition held, goal reached")
     elif run.failed_at is not None:
         unmet = ", ".join(f"K({lit})" for lit in run.unmet)
-        out.print(f"[red]execution failed at step {run.failed_at + 1} ({run.failed}): {unmet}[/]")
+        out.print(f"[red]execution failed at step {run.failed_at + 1} ({shown(run.failed)}): {shown(unmet)}[/]")
     else:
         out.print("[red]the plan ran but the goal is not reached[/]")

@@ -22,7 +22,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.db import connect as dbconnect
 from roar.db.importer import ImportRejected, import_records
 from roar.sim import objects
@@ -154,7 +154,7 @@ def run_command(
             conn.close()
     elapsed = time.perf_counter() - started
     where = str(out_file) if out_file else "roar.interaction"
-    out.print(f"simulated {count} interactions in {elapsed:.1f} s ({count / elapsed:.1f}/s) → {where}")
+    out.print(f"simulated {count} interactions in {elapsed:.1f} s ({count / elapsed:.1f}/s) → {shown(where)}")
     view = Table("action", "effect", "count", title="effects")
     for (action, effect), n in sorted(effects.items()):
         view.add_row(action, effect, str(n))
@@ -237,7 +237,7 @@ def explore_command(
     for k, tried in enumerate(curves[0].tried):
         view.add_row(str(tried), *(f"{c.accuracy[k]:.3f}" for c in curves))
     out.print(view)
-    out.print(f"learning curve saved to {out_file}")
+    out.print(f"learning curve saved to {shown(out_file)}")
 
 
 def _truth(path: Path | None, tasks: list, seed: int, workers: int) -> dict[tuple[str, str], str]:
@@ -281,4 +281,4 @@ def render_command(
     except actions.UnknownAction as exc:
         raise fail(str(exc), 2) from exc
     out.print(f"{action} → {result.effect}; details {json.dumps(result.details)}")
-    out.print(f"saved {out_file}")
+    out.print(f"saved {shown(out_file)}")

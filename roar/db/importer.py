@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import re
+import stat
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,21 +163,24 @@ def import_file(
     """
     target = _target(into, source)
     path = Path(path)
-    if not path.is_file():
-        raise ImportRejected(path, [(0, "is a directory" if path.is_dir() else "no such file (or not a regular file)")])
-
-    with path.open("rb") as handle:
-        lines = _TextLines(handle, path, progress)
-        first = lines.peek()
-        reader = csv.reader(lines, delimiter=_delimiter(path, first))
-        try:
-            raw_header = next(reader)
-        except StopIteration:
-            raise ImportRejected(path, [(0, "the file is empty")]) from None
-        except csv.Error as exc:  # a header too long, or lines ended by a lone CR
-            raise ImportRejected(path, [(1, f"the header is not readable as CSV/TSV: {exc}")]) from None
-        names, extras = _header(path, raw_header, target)
-        rows = _load(conn, target, names, extras, source, _rows(reader, len(names), path), path)
+    problem = unreadable(path)
+    if problem is not None:
+        raise ImportRejected(path, [(0, problem)])
+    try:
+        with path.open("rb") as handle:
+            lines = _TextLines(handle, path, progress)
+            first = lines.peek()
+            reader = csv.reader(lines, delimiter=_delimiter(path, first))
+            try:
+                raw_header = next(reader)
+            except StopIteration:
+                raise ImportRejected(path, [(0, "the file is empty")]) from None
+            except csv.Error as exc:  # a header too long, or lines ended by a lone CR
+                raise ImportRejected(path, [(1, f"the header is not readable as CSV/TSV: {exc}")]) from None
+            names, extras = _header(path, raw_header, target)
+            rows = _load(conn, target, names, extras, source, _rows(reader, len(names), path), path)
+    except OSError as exc:  # e.g. /proc/self/mem, a regular file whose every read fails
+        raise ImportRejected(path, [(0, f"cannot be read ({exc.strerror or exc})")]) from exc
     return ImportResult(table=f"roar.{target.table}", rows=rows)
 
 
@@ -324,6 +328,25 @@ def _target(into: str, source: str) -> Target:
     return TARGETS[into]
 
 
+LINE_LIMIT = 2**20  # bytes of one line of a file (no row of ROAR's tables comes near it)
+
+
+def unreadable(path: Path) -> str | None:
+    """Why ``path`` is no file to import (missing, a directory, a device ...), or None for a regular file or a
+    pipe (``roar import <(zcat rows.csv.gz)``: read once, like a file)."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if stat.S_ISREG(mode) or stat.S_ISFIFO(mode):
+        return None
+    kinds = {stat.S_ISDIR: "a directory", stat.S_ISCHR: "a character device", stat.S_ISBLK: "a block device",
+             stat.S_ISSOCK: "a socket"}  # fmt: skip
+    return f"is {next((name for test, name in kinds.items() if test(mode)), 'not a regular file')}, not a file"
+
+
 class _TextLines:
     """The lines of a file as text, for the csv module: UTF-8 checked line by line, a BOM dropped, bytes counted.
 
@@ -350,10 +373,12 @@ class _TextLines:
         if self._pending is not None:
             line, self._pending = self._pending, None
             return line
-        raw = self._handle.readline()
+        raw = self._handle.readline(LINE_LIMIT + 1)
         if not raw:
             raise StopIteration
         self._number += 1
+        if len(raw) > LINE_LIMIT:  # a pipe may never end its line: refused before it fills the memory
+            raise ImportRejected(self._path, [(self._number, f"the line is longer than {LINE_LIMIT // 2**20} MiB")])
         self._read += len(raw)
         if self._progress is not None:
             self._progress(self._read)
