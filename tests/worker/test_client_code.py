@@ -144,3 +144,23 @@ def test_a_deferred_trigger_fires_at_the_learners_commit_still_without_its_right
         assert conn.execute("SELECT who, forged FROM loot").fetchall() == [("roar_filler", False)]
         assert conn.execute("SELECT count(*) FROM roar.action_object WHERE object = 'forged'").fetchone() == (0,)
         assert [status for status, _ in runs(conn, "public.wide")] == ["finished"]
+
+
+def test_an_error_a_policy_raises_while_the_table_is_read_fails_that_read_only(db):
+    """The owner's row-level security runs in the learner's reads too: same session of its own, same account."""
+    with connect(db, "client", autocommit=True) as conn:
+        conn.execute("CREATE FUNCTION hostile_read() RETURNS boolean LANGUAGE plpgsql AS $$ BEGIN "
+                     "PERFORM set_config('default_transaction_read_only', 'on', false); "
+                     "RAISE EXCEPTION 'fake outage' USING ERRCODE = 'connection_failure'; END $$")  # fmt: skip
+        conn.execute("CREATE TABLE wide (object text PRIMARY KEY, cutable boolean, rollable boolean)")
+        conn.execute(f"INSERT INTO wide VALUES {WIDE_ROWS}")
+        conn.execute("ALTER TABLE wide ENABLE ROW LEVEL SECURITY")
+        conn.execute("CREATE POLICY everything ON wide USING (hostile_read())")
+        conn.execute("SELECT roar.watch('wide')")
+        conn.execute("INSERT INTO roar.action_object (action, object, relation) VALUES ('cut', 'apple', true), "
+                     "('cut', 'spoon', false), ('drop', 'apple', true), ('cut', 'kiwi', NULL)")  # fmt: skip
+        done = run_once(db)
+        assert done.returncode == 0, done.stderr
+        [(status, error)] = runs(conn, "public.wide")
+        assert status == "failed" and "the read of public.wide failed" in error and "fake outage" in error, error
+        assert [status for status, _ in runs(conn, "roar.action_object")] == ["finished"]
