@@ -8,12 +8,17 @@ another database just by building another ``Settings``.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Annotated
 
 import platformdirs
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+# The most observations one POST /v1/observations may carry, whatever ROAR_API_MAX_ROWS says: the request
+# schema's bound (documented in the OpenAPI schema), which the setting can only lower.
+MAX_OBSERVATIONS = 100_000
 
 
 def _default_data_dir() -> Path:
@@ -52,7 +57,11 @@ class Settings(BaseSettings):
         default_factory=_default_data_dir,
         description="Where the embedded PostgreSQL keeps its data directory.",
     )
-    database_name: str = Field(default="roar", description="Database created and used inside the embedded server.")
+    database_name: str = Field(
+        default="roar",
+        description="Database created and used inside the embedded server: 1 to 63 ASCII letters, digits, _ . or - "
+        "(checked before anything is created: the name also goes into connection URLs).",
+    )
     cache_dir: Path = Field(
         default_factory=_default_cache_dir,
         description="Where ROAR keeps what it can rebuild: a readable copy of WordNet's dict files.",
@@ -119,13 +128,33 @@ class Settings(BaseSettings):
     api_read_key_required: bool = Field(
         default=False, description="Also require an X-API-Key for reads (writes always need one)."
     )
-    api_max_rows: int = Field(ge=1, default=100_000, description="Most observations in one POST /v1/observations.")
+    api_max_rows: int = Field(
+        ge=1,
+        le=MAX_OBSERVATIONS,
+        default=MAX_OBSERVATIONS,
+        description=f"Most observations in one POST /v1/observations (at most {MAX_OBSERVATIONS:,}).",
+    )
     api_max_body_bytes: int = Field(ge=1, default=16 * 2**20, description="Largest request body accepted (413 beyond).")
     api_body_timeout: float = Field(
         gt=0,
         allow_inf_nan=False,
         default=30.0,
         description="Seconds a request body may take to arrive (408 beyond: slow clients hold workers).",
+    )
+    api_header_timeout: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        default=10.0,
+        description="Seconds a request's line and headers may take to arrive, from the connection's start or a "
+        "keep-alive connection's next request (408 and closed beyond: slow clients hold connections).",
+    )
+    api_keep_alive_timeout: int = Field(
+        ge=1, default=5, description="Seconds an idle keep-alive connection is kept open (uvicorn's timeout)."
+    )
+    api_max_connections: int = Field(
+        ge=1,
+        default=1000,
+        description="Open connections each API process accepts; one more gets 503 and is closed.",
     )
     api_page_limit: int = Field(ge=1, default=1000, description="Largest page a list endpoint returns.")
     api_pool_size: int = Field(ge=1, default=8, description="Database connections held by each API process.")
@@ -154,6 +183,16 @@ class Settings(BaseSettings):
         default=1.0,
         description="Seconds between checks of the primary's WAL position and of standbys out of use (to reinstate).",
     )
+
+    @field_validator("database_name")
+    @classmethod
+    def _plain_name(cls, value: str) -> str:
+        """A name PostgreSQL takes unquoted in spirit and a URL carries as it is: refused before anything is made."""
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,62}", value):
+            raise ValueError(
+                f"must be 1 to 63 ASCII letters, digits, _ . or - (not starting with . or -), got {value!r}"
+            )
+        return value
 
     @field_validator("read_urls", mode="before")
     @classmethod

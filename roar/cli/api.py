@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from roar import shutdown
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.cli.groups import FullHelpGroup
 from roar.db import connect as dbconnect
 
@@ -31,6 +31,7 @@ def api_command(
     """
     from roar.api import ports
     from roar.api import workers as api_workers
+    from roar.api.protocol import uvicorn_options
 
     settings = load_settings()
     host, port = host or settings.api_host, port or settings.api_port
@@ -48,7 +49,8 @@ def api_command(
         out.print(f"read-only endpoints from {len(settings.read_urls)} standby(s) of ROAR_READ_URLS, the primary "
                   "when none is usable (docs/api.md, Read replicas)")  # fmt: skip
     try:
-        api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log)
+        api_workers.serve(host, port, workers or settings.api_workers, access_log=settings.api_access_log,
+                          limits=uvicorn_options(settings))  # fmt: skip
     except OSError as exc:
         raise fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}", 1) from exc
     except ValueError as exc:
@@ -67,7 +69,7 @@ def apikey_create(name: Annotated[str, typer.Option("--name", help="Who or what 
             key = apikeys.create(conn, name)
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
-    err.print(f"created API key for '{name}'; send it as the X-API-Key header. It is not shown again:")
+    err.print(f"created API key for '{shown(name)}'; send it as the X-API-Key header. It is not shown again:")
     print(key)
 
 
@@ -82,7 +84,7 @@ def apikey_list() -> None:
         keys = apikeys.list_keys(conn)
     view = Table("id", "name", "created", "revoked", title="API keys")
     for key in keys:
-        view.add_row(key.id, key.name, f"{key.created_at:%Y-%m-%d %H:%M}", f"{key.revoked_at or ''}")
+        view.add_row(key.id, shown(key.name), f"{key.created_at:%Y-%m-%d %H:%M}", f"{key.revoked_at or ''}")
     out.print(view)
 
 

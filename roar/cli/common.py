@@ -31,8 +31,17 @@ def console(name: str) -> Console:
     if name not in globals():
         from rich.console import Console
 
-        globals()[name] = Console(stderr=name == "err", soft_wrap=True)
+        # No emoji codes: a file's `root:x:0` is not `root❌0`. Markup stays for ROAR's own words; text that
+        # comes from a user (file contents, names, paths) is printed with markup off, or escaped with `shown`.
+        globals()[name] = Console(stderr=name == "err", soft_wrap=True, emoji=False)
     return globals()[name]
+
+
+def shown(text: object) -> str:
+    """``text`` (a name, a path, a file's contents) escaped, to sit inside a message that has markup."""
+    from rich.markup import escape
+
+    return escape(str(text))
 
 
 def load_settings() -> Settings:
@@ -52,7 +61,9 @@ def load_settings() -> Settings:
 
 def fail(message: str, code: int = 1) -> typer.Exit:
     """Print ``message`` as an error and return the Exit to raise (1: failed, 2: bad usage, 3: no database)."""
-    console("err").print(f"[bold red]error:[/] {message}", highlight=False)
+    from rich.text import Text
+
+    console("err").print(Text.assemble(("error:", "bold red"), " ", message), highlight=False)  # never markup
     return typer.Exit(code)
 
 

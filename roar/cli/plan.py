@@ -14,7 +14,7 @@ from typing import Annotated, Any
 import typer
 from typer import _click as click  # typer vendors click: its groups take its own Context and HelpFormatter
 
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.cli.groups import FullHelpGroup
 
 
@@ -181,9 +181,9 @@ def _writable(pddl_out: Path | None) -> None:
 
 
 def show_plan(title: str, steps: list[Any]) -> None:
-    out.print(f"[bold]{title}[/]")
+    out.print(f"[bold]{shown(title)}[/]")
     for step in steps:
-        out.print(f"  {step}", highlight=False, markup=False)
+        out.print(f"  {step}", highlight=False, markup=False)  # a problem file's names
 
 
 __all__ = ["err", "plan_app", "show_plan"]

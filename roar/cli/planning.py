@@ -11,7 +11,7 @@ from difflib import get_close_matches
 from pathlib import Path
 from typing import Any
 
-from roar.cli.common import ensure_migrated, err, fail, load_settings, out
+from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.cli.plan import _writable, show_plan
 from roar.db import connect as dbconnect
 from roar.planning.model import Domain, Problem
@@ -127,7 +127,7 @@ def _pddl_and_validation(domain: Domain, task: Problem, steps: list, options: Pl
     if options.pddl_out:
         (options.pddl_out / "domain.pddl").write_text(pddl.domain_pddl(domain, task))
         (options.pddl_out / "problem.pddl").write_text(pddl.problem_pddl(task))
-        out.print(f"PDDL written to {options.pddl_out}/domain.pddl and problem.pddl")
+        out.print(f"PDDL written to {shown(options.pddl_out)}/domain.pddl and problem.pddl")
     if options.validate:
         check = pddl.check_with_unified_planning(domain, task, steps)
         verdict = "valid" if check.valid else f"INVALID ({check.reason})"
@@ -148,27 +148,27 @@ def show_report(report: Any) -> None:
     if not report.missing:
         out.print("every object of the plan is in the scene")
     for r in report.replacements:
-        out.print(f"[bold]{r.missing}[/] is missing; it must afford {', '.join(r.required)}")
-        out.print(f"  ROAR: [bold]{r.chosen}[/] replaces it (p = {r.probability:.2f})")
+        out.print(f"[bold]{shown(r.missing)}[/] is missing; it must afford {shown(', '.join(r.required))}")
+        out.print(f"  ROAR: [bold]{shown(r.chosen)}[/] replaces it (p = {r.probability:.2f})")
         for e in r.evidence:
             role = e["role"] or "null"
-            out.print(
-                f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})", highlight=False
-            )
+            out.print(f"    {e['action']}/{role}: p = {e['p_true']:.2f} ({e['provenance']}, {e['source']})",
+                      highlight=False, markup=False)  # fmt: skip
     if report.replacements:
         show_plan(f"updated plan ({len(report.updated)} steps)", report.updated)
     for repair in report.repairs:
-        out.print(f"[red]step {repair.step} ({repair.failed}) failed at execution: {repair.cause}[/]", highlight=False)
+        out.print(f"[red]step {repair.step} ({shown(repair.failed)}) failed at execution: {shown(repair.cause)}[/]",
+                  highlight=False)  # fmt: skip
         if repair.replacement is not None:
             r = repair.replacement
-            out.print(f"  ROAR: [bold]{r.chosen}[/] takes over from {r.missing} for {', '.join(r.required)} "
-                      f"(p = {r.probability:.2f})")  # fmt: skip
+            out.print(f"  ROAR: [bold]{shown(r.chosen)}[/] takes over from {shown(r.missing)} for "
+                      f"{shown(', '.join(r.required))} (p = {r.probability:.2f})")  # fmt: skip
         show_plan(f"  repaired from the current state ({len(repair.repaired)} steps)", repair.repaired)
     run = report.execution
     if run.ok:
         out.print(f"executed {len(run.done)} steps: every precondition held, goal reached")
     elif run.failed_at is not None:
         unmet = ", ".join(f"K({lit})" for lit in run.unmet)
-        out.print(f"[red]execution failed at step {run.failed_at + 1} ({run.failed}): {unmet}[/]")
+        out.print(f"[red]execution failed at step {run.failed_at + 1} ({shown(run.failed)}): {shown(unmet)}[/]")
     else:
         out.print("[red]the plan ran but the goal is not reached[/]")

@@ -15,7 +15,9 @@
   a write in progress finishes (it is one transaction), and the process exits
   0; a second signal ends it at once, leaving its claim to expire.
 * A run left ``running`` by a worker that died (kill -9, a lost connection)
-  is marked ``abandoned`` when its table is claimed again.
+  is marked ``abandoned`` when its table is claimed again, with what
+  happened: the worker died, this worker lost its connection, or the claim
+  expired (while the database was away, or not).
 * The worker never starts the embedded server on a reconnect: a `roar db
   stop` holds, and the worker waits with backoff until the server is back.
 """
@@ -34,7 +36,7 @@ from typing import Any
 import psycopg
 
 from roar.db import jobs, predictions, snapshots
-from roar.db.connect import DatabaseUnavailable, connect
+from roar.db.connect import DatabaseUnavailable, connect, isolated
 from roar.settings import Settings
 from roar.worker import engine, kinds, refit
 
@@ -171,7 +173,8 @@ class Worker:
             if claimed is None:
                 return
             if claimed.abandoned:
-                event("runs of a dead worker marked abandoned", table=claimed.table_name, runs=claimed.abandoned)
+                event("runs left running marked abandoned", table=claimed.table_name, runs=claimed.abandoned,
+                      reasons=list(dict.fromkeys(claimed.reasons)))  # fmt: skip
             beat = Heartbeat(self.settings, claimed.table_name, self.me)
             beat.start()
             try:
@@ -184,6 +187,14 @@ class Worker:
                     jobs.release(self.conn, claimed.table_name, self.me)
         jobs.prune_outbox(self.conn)
 
+    def _session(self, kind: kinds.TableKind, what: str) -> contextlib.AbstractContextManager[psycopg.Connection]:
+        """The worker's connection, or -- for a table whose reads and writes run its owner's code -- a session
+        of its own for this one transaction, closed after it, its errors that table's failure."""
+        if kind.runs_client_code:
+            return isolated(self.settings, what)
+        assert self.conn is not None
+        return contextlib.nullcontext(self.conn)
+
     def refit(self, claimed: jobs.Claim, beat: Heartbeat) -> None:
         conn = self.conn
         assert conn is not None
@@ -192,7 +203,8 @@ class Worker:
         run = jobs.start_run(conn, table, "to be chosen", self.me)
         snapshot = None
         try:
-            snapshot = snapshots.read(conn, table, kind.queries(conn, table))
+            with self._session(kind, f"read of {table}") as work:
+                snapshot = snapshots.read(work, table, kind.queries(work, table))
             read = time.perf_counter()
             fitted = kind.fit(snapshot, self.limits, self.models.get(table, {}), self.fitting)
             self.models[table] = fitted.model
@@ -206,14 +218,15 @@ class Worker:
                     jobs.end_run(conn, run, jobs.RunOutcome("abandoned", {"reason": reason}))
                 event("refit abandoned", table=table, run=run, reason=reason)
                 return
-            with conn.transaction():  # predictions, outbox marks and the run's record: all or nothing
-                written = kind.write(conn, run, fitted)
-                marked = predictions.finish_write(conn, snapshot, run, result.suggestions)
+            # predictions, outbox marks and the run's record: all or nothing
+            with self._session(kind, f"fill of {table}") as work, work.transaction():
+                written = kind.write(work, run, fitted)
+                marked = predictions.finish_write(work, snapshot, run, result.suggestions)
                 done = time.perf_counter()
                 timings = {"read": read - started, "fit": done_fitting - read, "write": done - done_fitting,
                            "total": done - started}  # fmt: skip
                 metrics = {**result.metrics, "timings": timings, "changes": marked, "cells_written": written}
-                jobs.end_run(conn, run, jobs.RunOutcome("finished", metrics, result.learner, result.params,
+                jobs.end_run(work, run, jobs.RunOutcome("finished", metrics, result.learner, result.params,
                                                         result.rows_trained, len(result.predictions)))  # fmt: skip
             self.refits += 1
             event(

@@ -9,6 +9,7 @@ request here is a valid request with one leaf replaced by a hostile value.
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -145,3 +146,104 @@ def test_concurrent_writes_of_the_same_cells_all_succeed(live):
     with ThreadPoolExecutor(6) as pool:
         codes = list(pool.map(post, range(36)))
     assert codes == [201] * 36
+
+
+ERROR_BODY_LIMIT = 64 * 1024  # bytes
+ANSWER_SECONDS = 10.0  # generous on a loaded 2-core machine: the attacks below took 30 s and 58 s
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "keyed"),
+    [
+        # issue 23: a 1 MB body, no key needed; 422 after 30 s with a 75.9 MB body
+        ("/v1/replacements", {"missing": "cucumber", "required": [1] * 500_000}, False),
+        ("/v1/replacements", {"missing": "cucumber", "candidates": [1] * 500_000}, False),
+        # issue 23: with a key, 1 M invalid items took 58 s and answered 156 MB
+        ("/v1/observations", {"observations": [{}] * 1_000_000}, True),
+        # as many rows as allowed, every one of them invalid (three problems each)
+        ("/v1/observations", {"observations": [{"kind": "action_object", "action": 1}] * 100_000}, True),
+    ],
+)
+def test_a_huge_invalid_array_answers_briefly_and_does_not_freeze_the_server(live, path, body, keyed):
+    """The request is refused with the first problems and their count, and /v1/health answers meanwhile."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    url, key = live
+    content = json.dumps(body).encode()
+    headers = {"Content-Type": "application/json", **({"X-API-Key": key} if keyed else {})}
+    with ThreadPoolExecutor(1) as pool, httpx.Client(base_url=url, timeout=60) as client:
+        started = time.monotonic()
+        attack = pool.submit(client.post, path, content=content, headers=headers)
+        health = []
+        while not attack.done():
+            asked = time.monotonic()
+            assert client.get("/v1/health").status_code == 200
+            health.append(time.monotonic() - asked)
+        response = attack.result()
+        took = time.monotonic() - started
+    assert response.status_code == 422, response.text[:500]
+    assert len(response.content) < ERROR_BODY_LIMIT
+    answer = response.json()
+    assert 1 <= len(answer["detail"]) <= 20 and answer["error_count"] >= len(answer["detail"])
+    assert took < ANSWER_SECONDS and max(health, default=0.0) < ANSWER_SECONDS / 2, (took, health)
+
+
+def read_until_closed(sock, deadline: float = 30.0) -> bytes:
+    """Everything the server sends until it closes the connection (a timeout here fails the test)."""
+    sock.settimeout(deadline)
+    received = b""
+    while chunk := sock.recv(65536):
+        received += chunk
+    return received
+
+
+def test_a_request_whose_headers_do_not_arrive_in_time_is_closed(db):
+    """Issue 23: 2,000 connections that sent a request line and one header were all open 120 s later."""
+    import socket
+
+    from roar.api.serve import serving
+
+    with serving(db.model_copy(update={"api_header_timeout": 1.0})) as url:
+        host, port = url.removeprefix("http://").split(":")
+        slow = [socket.create_connection((host, int(port)), timeout=10) for _ in range(200)]
+        for sock in slow[:100]:
+            sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n")  # and never the blank line
+        # the other 100 send nothing at all; a keep-alive client's second request stalls the same way
+        with socket.create_connection((host, int(port)), timeout=10) as kept:
+            kept.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n\r\n")
+            first = kept.recv(65536)
+            assert first.startswith(b"HTTP/1.1 200"), first
+            kept.sendall(b"GET /v1/health HTTP/1.1\r\nHo")
+            assert b"408 Request Timeout" in read_until_closed(kept)
+        answers = [read_until_closed(sock) for sock in slow]
+        for sock in slow:
+            sock.close()
+        assert all(a.startswith(b"HTTP/1.1 408") and b"did not arrive within 1 s" in a for a in answers)
+        assert httpx.get(f"{url}/v1/health", timeout=10).status_code == 200  # and the server serves on
+
+
+def test_connections_over_the_bound_are_refused_with_a_503(db):
+    import socket
+
+    from roar.api.serve import serving
+
+    with serving(db.model_copy(update={"api_max_connections": 5, "api_header_timeout": 60.0})) as url:
+        host, port = url.removeprefix("http://").split(":")
+        held = [socket.create_connection((host, int(port)), timeout=10) for _ in range(5)]
+        with socket.create_connection((host, int(port)), timeout=10) as extra:
+            refused = read_until_closed(extra)
+        assert refused.startswith(b"HTTP/1.1 503") and b"more than 5 connections are open" in refused
+        held.pop().close()
+        with httpx.Client(timeout=10) as client:
+
+            def served() -> bool:
+                try:
+                    return client.get(f"{url}/v1/health").status_code == 200
+                except httpx.RemoteProtocolError:  # the server had not seen the close yet
+                    return False
+
+            from tests.worker.test_worker import wait_until
+
+            wait_until(served, timeout=10)
+        for sock in held:
+            sock.close()

@@ -1,7 +1,7 @@
 """Confidence by evidence in the served view, an object taxonomy, and the categories of objects a role takes.
 
-Revision ID: 0017
-Revises: 0013
+Revision ID: 0015
+Revises: 0014
 Create Date: 2026-12-19
 
 Calibration (roar.learners.calibration.Calibrator, issue 22/24). A served
@@ -39,8 +39,8 @@ from __future__ import annotations
 
 from alembic import op
 
-revision = "0017"
-down_revision = "0013"
+revision = "0015"
+down_revision = "0014"
 branch_labels = None
 depends_on = None
 
