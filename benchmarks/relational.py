@@ -314,13 +314,18 @@ def demo_curves(repeats: int):
     return np.array(tried) / len(truth), curves
 
 
-def curve_table(fractions, curves, label: str) -> tuple[str, int, int]:
-    rows, wins = [], 0
+def curve_table(fractions, curves, label: str) -> tuple[str, str]:
+    """The curves as a table, and the verdict: mean accuracy after the first batch (which both share), ties
+    not counted as wins (roar.exploration.verdict)."""
+    from roar import exploration
+
+    rows = []
     for i, f in enumerate(fractions):
         gap = curves["active"][:, i].mean() - curves["random"][:, i].mean()
-        wins += i > 0 and gap >= 0
         rows.append([f"{f:.0%}", mean_std(curves["active"][:, i]), mean_std(curves["random"][:, i]), f"{gap:+.3f}"])
-    return table([label, "active", "random", "active − random"], rows), wins, len(fractions) - 1
+    mean = {name: exploration.Curve(name, [], list(curves[name].mean(axis=0))) for name in ("active", "random")}
+    return table([label, "active", "random", "active − random"], rows), str(
+        exploration.verdict(mean["active"], mean["random"]))
 
 
 def plot_curves(panels, path) -> None:
@@ -415,9 +420,9 @@ def main() -> None:
     speeds = speed()
     print(speeds + "\n", flush=True)
     fractions, curves = planted_curves(args.curve_repeats)
-    planted_curve, p_wins, p_points = curve_table(fractions, curves, "observed (83 × 83, fixed test set)")
+    planted_curve, p_verdict = curve_table(fractions, curves, "observed (83 × 83, fixed test set)")
     demo_fractions, demo = demo_curves(args.curve_repeats)
-    demo_curve, d_wins, d_points = curve_table(demo_fractions, demo, "tried (demo's 90 stack pairs, untried cells)")
+    demo_curve, d_verdict = curve_table(demo_fractions, demo, "tried (demo's 90 stack pairs, untried cells)")
     print(planted_curve + "\n\n" + demo_curve + "\n", flush=True)
 
     # targets
@@ -452,8 +457,8 @@ def main() -> None:
         f"calibration: worst mean ECE of the selected learner {worst:.3f} (≤ 0.05): "
         f"{'met' if worst <= 0.05 else 'NOT met'}"
     )
-    targets.append(f"active ≥ random, 83 × 83 from 5 %: {p_wins}/{p_points} points after the first")
-    targets.append(f"active ≥ random, demo stack set: {d_wins}/{d_points} points after the first")
+    targets.append(f"active vs random, 83 × 83 from 5 %: {p_verdict}")
+    targets.append(f"active vs random, demo stack set: {d_verdict}")
     print("\n".join(targets))
     if args.record:
         img = REPO / "docs" / "img"

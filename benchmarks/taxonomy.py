@@ -77,8 +77,8 @@ def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list
     rows = []
     for name, pairs in results.items():
         conf, right = np.array([p for p, _ in pairs]), np.array([r for _, r in pairs])
-        rows.append([name, len(pairs), f"{right.mean():.3f}", f"{conf.mean():.3f}",
-                     f"{abs(conf.mean() - right.mean()):.3f}", f"{expected_calibration_error(conf, right):.3f}"])  # fmt: skip
+        gap, ece = abs(conf.mean() - right.mean()), expected_calibration_error(conf, right)
+        rows.append([name, len(pairs), f"{right.mean():.3f}", f"{conf.mean():.3f}", f"{gap:.3f}", f"{ece:.3f}"])
     return rows
 
 

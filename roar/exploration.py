@@ -15,7 +15,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -28,6 +30,7 @@ from roar.learners.factorization import RelationalFactorization
 
 Pair = tuple[str, str]  # (object below, object released above), as in roar.interaction
 STRATEGIES = ("random", "active")
+Fitter = Callable[[Mapping[Pair, str], Mapping[str, Sequence[float]] | None, int], Any]
 
 
 @dataclass
@@ -49,8 +52,13 @@ def explore(
     seed: int = 0,
     features: Mapping[str, Sequence[float]] | None = None,
     on_step: Callable[[Curve, list[tuple[Pair, str]]], None] | None = None,
+    fit: Fitter | None = None,
 ) -> Curve:
-    """Spend ``budget`` simulated interactions (beyond ``initial`` random ones) choosing pairs by ``strategy``."""
+    """Spend ``budget`` simulated interactions (beyond ``initial`` random ones) choosing pairs by ``strategy``.
+
+    ``fit`` makes the learner of each step from the pairs tried so far (default: the relational factorisation;
+    ``roar demo`` passes the one its database chose for the stack matrix).
+    """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy '{strategy}' (choose {', '.join(STRATEGIES)})")
     if budget < 1:
@@ -71,7 +79,7 @@ def explore(
     spent = 0
     while True:
         untried = [p for p in pairs if p not in tried]
-        model = _fit(tried, features, seed)
+        model = (fit or _fit)(tried, features, seed)
         proba = model.predict_proba(np.array(untried, dtype=object)) if model else np.empty((len(untried), 0))
         predicted = model.classes_[proba.argmax(axis=1)] if model else [None] * len(untried)
         curve.tried.append(len(tried))
@@ -97,6 +105,39 @@ def _fit(tried: Mapping[Pair, str], features, seed: int) -> RelationalFactorizat
     return model.fit(
         np.array(list(tried), dtype=object), list(tried.values()), row_features=features, col_features=features
     )
+
+
+class Outcome(StrEnum):
+    ACTIVE = "active ahead"
+    RANDOM = "random ahead"
+    TIE = "a tie"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Active against random: the mean accuracy over the curve after the first batch (the first point is the
+    same initial random pairs for both, equal by construction, and must not count). A tie is not a win."""
+
+    active: float
+    random: float
+    points: int
+
+    @property
+    def outcome(self) -> Outcome:
+        if round(self.active, 3) == round(self.random, 3):
+            return Outcome.TIE
+        return Outcome.ACTIVE if self.active > self.random else Outcome.RANDOM
+
+    def __str__(self) -> str:
+        return (f"{self.outcome.value}: mean accuracy after the first batch {self.active:.3f} (active) vs "
+                f"{self.random:.3f} (random) over {self.points} points")  # fmt: skip
+
+
+def verdict(active: Curve, random: Curve) -> Verdict:
+    a, r = active.accuracy[1:], random.accuracy[1:]
+    if not a or len(a) != len(r):
+        raise ValueError("the curves need the same points, more than one each")
+    return Verdict(float(np.mean(a)), float(np.mean(r)), len(a))
 
 
 def plot(curves: Sequence[Curve], out: Path, title: str, cells: int) -> None:

@@ -24,8 +24,8 @@ ALLOWED: dict[str, set[str]] = {
     "roar.learners": set(),
     "roar.sim": set(),
     "roar.exploration": {"roar.learners"},
-    "roar.ranking": set(),
-    "roar.lexicon": {"roar.settings"},  # WordNet through nltk: pure, its maintainers' export reads the settings  # replacement as a service: pure, asked by the API and the planner's database adapter
+    "roar.ranking": set(),  # replacement as a service: pure, asked by the API and the planner's database adapter
+    "roar.lexicon": {"roar.settings"},  # WordNet through nltk: pure; its maintainers' export reads the settings
     "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
     "roar.db": {"roar.settings", "roar.vocabulary"},
     "roar.planning": {"roar.db", "roar.ranking"},  # only its database adapter, checked below

@@ -17,7 +17,7 @@ from the stored θ -- tests check it agrees with the Python.
 * ``roar.affordance_model.calibration``: θ per stratum (ordinary, unanimous column, unobserved object), each
   ``calibration_width`` long: [a, b, then one coefficient per covariate];
 * ``roar.affordance_object_factor.observations``, ``roar.affordance_column_factor.observations`` and
-  ``.unanimous``: each cell's stratum and covariates (log(1 + observed cells) of its object and its column);
+  ``.stratum``: each cell's stratum and covariates (log(1 + observed cells) of its object and its column);
 * ``roar.affordance_served``: the learner's answer with its calibrated confidence (at least one half: a
   calibrator that finds the learner wrong more often than not in some stratum says so with ½).
 
@@ -79,36 +79,49 @@ COMMENT ON FUNCTION roar.calibrate_top(double precision, double precision[], dou
     'roar.learners.calibration.Calibrator.top, evaluated in SQL for the served cells.';
 
 ALTER TABLE roar.affordance_model
-    ADD COLUMN calibration double precision[] NOT NULL DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0}',
+    ADD COLUMN calibration double precision[] NOT NULL DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0,1,0,0,0}',
     ADD COLUMN calibration_width smallint NOT NULL DEFAULT 4 CHECK (calibration_width >= 2);
 COMMENT ON COLUMN roar.affordance_model.calibration IS
-    'The calibrator''s θ per evidence stratum (ordinary, unanimous column, unobserved object), each '
+    'The calibrator''s θ per evidence stratum (ordinary, unanimous column, one-sided sources only, unobserved '
+    'object), each '
     'calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
 ALTER TABLE roar.affordance_object_factor ADD COLUMN observations integer NOT NULL DEFAULT 0;
 ALTER TABLE roar.affordance_column_factor ADD COLUMN observations integer NOT NULL DEFAULT 0,
-    ADD COLUMN unanimous boolean NOT NULL DEFAULT false;
+    ADD COLUMN stratum smallint NOT NULL DEFAULT 0 CHECK (stratum BETWEEN 0 AND 2),
+    ADD COLUMN one_sided_p_true real CHECK (one_sided_p_true BETWEEN 0 AND 1);
+COMMENT ON COLUMN roar.affordance_column_factor.one_sided_p_true IS
+    'For a column only one-sided sources observed (stratum 2): the probability of true in any of its cells, '
+    'from how common its value is in the columns where sources disagreed (roar.worker.evidence.value_shares).';
+COMMENT ON COLUMN roar.affordance_column_factor.stratum IS
+    'The evidence behind the column''s cells: 0 ordinary, 1 its observations all agree, 2 only one-sided '
+    'sources (web mining: what affords, never what does not) observed it.';
 
 CREATE OR REPLACE VIEW roar.affordance_served AS
 WITH scored AS (
     SELECT c.action, c.role, o.object, m.model_run, m.fitted_at,
            m.score_offset + o.bias + c.bias + (SELECT sum(x * y) FROM unnest(o.factor, c.factor) AS t (x, y)) AS score,
            m.temperature, m.knots_x, m.knots_y, m.calibration, m.calibration_width AS w,
-           CASE WHEN o.observations = 0 THEN 3 WHEN c.unanimous THEN 2 ELSE 1 END AS stratum,
+           CASE WHEN c.stratum = 2 THEN 3 WHEN o.observations = 0 THEN 4 ELSE c.stratum + 1 END AS stratum,
+           c.one_sided_p_true,
            ARRAY[ln(1 + o.observations), ln(1 + c.observations)] AS u
     FROM roar.affordance_model m
     CROSS JOIN roar.affordance_object_factor o
     CROSS JOIN roar.affordance_column_factor c
 ), calibrated AS (
-    -- the learner's answer stays the likelier one (Calibrator.transform): its confidence is at least one half
-    SELECT s.*, greatest(0.5 + 1e-6, roar.calibrate_top(abs(score) / temperature, u,
-                                                 calibration[(stratum - 1) * w + 1 : stratum * w], knots_x, knots_y)) AS q
+    SELECT s.*, roar.calibrate_top(abs(score) / temperature, u, calibration[(stratum - 1) * w + 1 : stratum * w],
+                                   knots_x, knots_y) AS raw_q
     FROM scored s
-), answered AS (
-    SELECT c.*, CASE WHEN score > 0 THEN q ELSE 1 - q END AS p
+), floored AS (
+    -- the learner's answer stays the likelier one (Calibrator.transform), but where only one-sided sources
+    -- spoke: that confidence is about the value, and below one half the other value is the answer
+    SELECT c.*, CASE WHEN stratum = 3 THEN raw_q ELSE greatest(0.5 + 1e-6, raw_q) END AS q
     FROM calibrated c
+), answered AS (
+    SELECT f.*, coalesce(one_sided_p_true, CASE WHEN score > 0 THEN q ELSE 1 - q END) AS p
+    FROM floored f
 )
 SELECT action, role, object,
-       score > 0 AS relation,
+       p > 0.5 AS relation,
        greatest(p, 1 - p)::real AS confidence,
        p::real AS p_true,
        model_run,

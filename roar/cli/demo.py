@@ -259,6 +259,25 @@ def _tower(settings, out_dir: Path) -> None:
     tower_figure(run, world.picture() if run.steps else None, out_dir / "tower.png")
 
 
+def _fitter(chosen: str):
+    """Each learning-curve step's learner: the candidate the database chose for the stack matrix, fitted on the
+    pairs tried so far (the stacked pool and the constant go through the whole selection, as the worker does)."""
+    from roar.worker import engine
+    from roar.worker.candidates import Cells, relation
+
+    entries = {e.candidate.name: e for e in relation()}  # of two entries of one name, the full table's
+
+    def fit(tried, features, seed):
+        if len(set(tried.values())) < 2:
+            return None
+        cells = Cells(np.array(list(tried), dtype=object), np.array(list(tried.values())), (features, features), True)
+        if chosen in entries:
+            return entries[chosen].candidate.fit(cells)
+        return engine.select(cells, seed)
+
+    return fit
+
+
 def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None:
     import matplotlib
 
@@ -307,16 +326,20 @@ def _figures(settings, truth: dict[tuple[str, str], str], out_dir: Path) -> None
     features = {name: list(v.values()) for name, v in dataset.observe_all(chosen, seed=0)}
     lookup = {pair: effect for pair, effect in truth.items()}
     # the pairs' effects were simulated in step 2 (same seed), so the curve reads them instead of re-running them
+    with dbconnect.connect(settings, "client") as conn:
+        chosen = demo.latest_metrics(conn, ["roar.interaction"]).get("roar.interaction", {}).get("stack", {}).get(
+            "chosen", "factorization")  # fmt: skip
+    fit = _fitter(chosen)
     curves = [
-        exploration.explore(lookup, s, 40, lambda pairs: [lookup[p] for p in pairs], 8, 10, 0, features)
+        exploration.explore(lookup, s, 40, lambda pairs: [lookup[p] for p in pairs], 8, 10, 0, features, fit=fit)
         for s in exploration.STRATEGIES
     ]
     active, chance = (next(c for c in curves if c.strategy == name) for name in ("active", "random"))
-    ahead = sum(a >= r for a, r in zip(active.accuracy, chance.accuracy, strict=True))
-    verdict = f"active >= random at {ahead} of {len(chance.accuracy)} points"
-    exploration.plot(curves, out_dir / "learning_curve.png", f"stack effects: {verdict}", len(truth))
+    verdict = exploration.verdict(active, chance)
+    exploration.plot(curves, out_dir / "learning_curve.png", f"stack effects ({chosen}): {verdict.outcome.value}",
+                     len(truth))  # fmt: skip
     render.render("stack", [objects.BY_NAME["ball-large"], objects.BY_NAME["cup-large"]],
                   out_dir / "simulator.png")  # fmt: skip
     out.print(f"[bold]7.[/] figures in {out_dir}/: relation_matrix.png, learning_curve.png, simulator.png, tower.png")
-    out.print(f"   learning_curve.png, active learning against random choice of the next pairs: {verdict} "
-              f"(mean accuracy {np.mean(active.accuracy):.2f} vs {np.mean(chance.accuracy):.2f})")  # fmt: skip
+    out.print(f"   learning_curve.png, active learning against random choice of the next pairs, with the learner "
+              f"ROAR chose for the stack matrix ({chosen}): {verdict}")  # fmt: skip

@@ -32,11 +32,12 @@ class AffordanceFactors:
     offset: float
     temperature: float  # the learner's own: the top probability of a cell is σ(|score| / temperature)
     calibration: Sequence[Sequence[float]]  # the calibrator's θ per evidence stratum (0: ordinary, 1: unanimous
-    # column, 2: an object without observations, predicted from its side features), all of one length
+    # column, 2: one-sided sources only, 3: an object without observations, from its side features), one length
     knots: tuple[list[float], list[float]] | None
     object_observations: Sequence[int]  # per object: its observed cells (0: stratum 2)
     column_observations: Sequence[int]  # per column
-    column_unanimous: Sequence[bool]  # per column: its observations all agree (stratum 1)
+    column_strata: Sequence[int]  # per column: 0 ordinary, 1 its observations agree, 2 one-sided sources only
+    column_p_true: Sequence[float | None]  # per column of stratum 2: p(true) of its cells, from the value shares
     rank: int
     generation: str
     updates: int
@@ -78,12 +79,13 @@ def write(conn: psycopg.Connection, run: int, model: AffordanceFactors) -> int:
         for i in rows[0]:
             copy.write_row((model.objects[i], model.object_factors[i].tolist(), float(model.object_bias[i]),
                             int(model.object_observations[i])))  # fmt: skip
-    columns = "action, role, factor, bias, observations, unanimous"
+    columns = "action, role, factor, bias, observations, stratum, one_sided_p_true"
     with conn.cursor().copy(f"COPY roar.affordance_column_factor ({columns}) FROM STDIN") as copy:
         for j in rows[1]:
             action, role = model.columns[j]
             copy.write_row((action, role, model.column_factors[j].tolist(), float(model.column_bias[j]),
-                            int(model.column_observations[j]), bool(model.column_unanimous[j])))  # fmt: skip
+                            int(model.column_observations[j]), int(model.column_strata[j]),
+                            model.column_p_true[j]))  # fmt: skip
     return len(rows[0]) + len(rows[1])
 
 

@@ -1532,7 +1532,10 @@ CREATE TABLE roar.affordance_column_factor (
     factor double precision[] NOT NULL,
     bias double precision NOT NULL,
     observations integer DEFAULT 0 NOT NULL,
-    unanimous boolean DEFAULT false NOT NULL
+    stratum smallint DEFAULT 0 NOT NULL,
+    one_sided_p_true real,
+    CONSTRAINT affordance_column_factor_one_sided_p_true_check CHECK (((one_sided_p_true >= (0)::double precision) AND (one_sided_p_true <= (1)::double precision))),
+    CONSTRAINT affordance_column_factor_stratum_check CHECK (((stratum >= 0) AND (stratum <= 2)))
 );
 
 ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
@@ -1542,6 +1545,18 @@ ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.affordance_column_factor IS 'Per (action, role): w (the factor) and b (its bias) of the served affordance model.';
+
+--
+-- Name: COLUMN affordance_column_factor.stratum; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_column_factor.stratum IS 'The evidence behind the column''s cells: 0 ordinary, 1 its observations all agree, 2 only one-sided sources (web mining: what affords, never what does not) observed it.';
+
+--
+-- Name: COLUMN affordance_column_factor.one_sided_p_true; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_column_factor.one_sided_p_true IS 'For a column only one-sided sources observed (stratum 2): the probability of true in any of its cells, from how common its value is in the columns where sources disagreed (roar.worker.evidence.value_shares).';
 
 --
 -- Name: affordance_model; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -1558,7 +1573,7 @@ CREATE TABLE roar.affordance_model (
     generation text NOT NULL,
     updates integer NOT NULL,
     fitted_at timestamp with time zone DEFAULT now() NOT NULL,
-    calibration double precision[] DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0}'::double precision[] NOT NULL,
+    calibration double precision[] DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0,1,0,0,0}'::double precision[] NOT NULL,
     calibration_width smallint DEFAULT 4 NOT NULL,
     CONSTRAINT affordance_model_calibration_width_check CHECK ((calibration_width >= 2)),
     CONSTRAINT affordance_model_knots_pair CHECK ((((knots_x IS NULL) = (knots_y IS NULL)) AND COALESCE((cardinality(knots_x) = cardinality(knots_y)), true))),
@@ -1581,7 +1596,7 @@ COMMENT ON TABLE roar.affordance_model IS 'The factorisation that answers afford
 -- Name: COLUMN affordance_model.calibration; Type: COMMENT; Schema: roar; Owner: roar_owner
 --
 
-COMMENT ON COLUMN roar.affordance_model.calibration IS 'The calibrator''s θ per evidence stratum (ordinary, unanimous column, unobserved object), each calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
+COMMENT ON COLUMN roar.affordance_model.calibration IS 'The calibrator''s θ per evidence stratum (ordinary, unanimous column, one-sided sources only, unobserved object), each calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
 
 --
 -- Name: affordance_object_factor; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -1621,10 +1636,11 @@ CREATE VIEW roar.affordance_served AS
             m.calibration,
             m.calibration_width AS w,
                 CASE
-                    WHEN (o.observations = 0) THEN 3
-                    WHEN c.unanimous THEN 2
-                    ELSE 1
+                    WHEN (c.stratum = 2) THEN 3
+                    WHEN (o.observations = 0) THEN 4
+                    ELSE (c.stratum + 1)
                 END AS stratum,
+            c.one_sided_p_true,
             ARRAY[ln(((1 + o.observations))::double precision), ln(((1 + c.observations))::double precision)] AS u
            FROM ((roar.affordance_model m
              CROSS JOIN roar.affordance_object_factor o)
@@ -1642,10 +1658,11 @@ CREATE VIEW roar.affordance_served AS
             s.calibration,
             s.w,
             s.stratum,
+            s.one_sided_p_true,
             s.u,
-            GREATEST(((0.5 + 0.000001))::double precision, roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y)) AS q
+            roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y) AS raw_q
            FROM scored s
-        ), answered AS (
+        ), floored AS (
          SELECT c.action,
             c.role,
             c.object,
@@ -1658,18 +1675,42 @@ CREATE VIEW roar.affordance_served AS
             c.calibration,
             c.w,
             c.stratum,
+            c.one_sided_p_true,
             c.u,
-            c.q,
+            c.raw_q,
                 CASE
-                    WHEN (c.score > (0)::double precision) THEN c.q
-                    ELSE ((1)::double precision - c.q)
-                END AS p
+                    WHEN (c.stratum = 3) THEN c.raw_q
+                    ELSE GREATEST(((0.5 + 0.000001))::double precision, c.raw_q)
+                END AS q
            FROM calibrated c
+        ), answered AS (
+         SELECT f.action,
+            f.role,
+            f.object,
+            f.model_run,
+            f.fitted_at,
+            f.score,
+            f.temperature,
+            f.knots_x,
+            f.knots_y,
+            f.calibration,
+            f.w,
+            f.stratum,
+            f.one_sided_p_true,
+            f.u,
+            f.raw_q,
+            f.q,
+            COALESCE((f.one_sided_p_true)::double precision,
+                CASE
+                    WHEN (f.score > (0)::double precision) THEN f.q
+                    ELSE ((1)::double precision - f.q)
+                END) AS p
+           FROM floored f
         )
  SELECT action,
     role,
     object,
-    (score > (0)::double precision) AS relation,
+    (p > (0.5)::double precision) AS relation,
     (GREATEST(p, ((1)::double precision - p)))::real AS confidence,
     (p)::real AS p_true,
     model_run,

@@ -59,7 +59,8 @@ ROLE_TYPES = (
 )
 
 ACTION_OBJECT = {  # the stored cells only: roar.affordance also answers every cell from the served factorisation
-    "observed": "SELECT object, action, role, relation FROM roar.affordance_stored WHERE provenance = 'observed'",
+    "observed": "SELECT object, action, role, relation, source FROM roar.affordance_stored "
+    "WHERE provenance = 'observed'",
     "requested": "SELECT DISTINCT object, action, role FROM roar.affordance_stored WHERE provenance <> 'observed'",
     "features": FEATURES,
     "categories": CATEGORIES,
@@ -69,8 +70,9 @@ ACTION_OBJECT = {  # the stored cells only: roar.affordance also answers every c
 INTERACTION = {
     # one effect per cell: the observation with the largest total confidence
     "observed": (
-        "SELECT DISTINCT ON (action, object, other_object) action, object, other_object, effect "
-        "FROM (SELECT action, object, other_object, effect, sum(coalesce(confidence, 1)) AS weight "
+        "SELECT DISTINCT ON (action, object, other_object) action, object, other_object, effect, source "
+        "FROM (SELECT action, object, other_object, effect, sum(coalesce(confidence, 1)) AS weight, "
+        "             CASE WHEN count(DISTINCT source) = 1 THEN min(source) ELSE 'mixed' END AS source "
         "      FROM roar.interaction WHERE source <> 'predicted' AND effect IS NOT NULL "
         "      GROUP BY 1, 2, 3, 4) v "
         "ORDER BY action, object, other_object, weight DESC, effect"

@@ -225,33 +225,44 @@ class Calibrator:
     cells_: dict[int, int] = field(default_factory=dict)
     shrinkage_: float = DEFAULT_SHRINKAGE
     width_: int = 2  # parameters per stratum: a, b and one per covariate
+    fixed_: set[int] = field(default_factory=set)  # strata given a confidence, not fitted (and not iso-mapped)
 
     # -------------------------------------------------------------- fitting
     def fit(self, proba: np.ndarray, labels: np.ndarray, strata: np.ndarray | None = None,
-            prior: np.ndarray | None = None, covariates: np.ndarray | None = None) -> Calibrator:  # fmt: skip
+            prior: np.ndarray | None = None, covariates: np.ndarray | None = None,
+            fixed: dict[int, float] | None = None) -> Calibrator:  # fmt: skip
         """Fit on held-out probabilities (n, k), their true category indices, each cell's stratum and covariates
         (numbers that say how much evidence stands behind the cell: they shift its confidence, in every stratum
-        alike)."""
+        alike). ``fixed`` gives strata whose confidence held-out cells cannot judge a confidence of their own,
+        estimated elsewhere: their cells fit nothing, and every prediction of theirs gets that confidence."""
         proba, labels = np.asarray(proba, dtype=np.float64), np.asarray(labels, dtype=np.int64)
         strata = np.zeros(len(labels), dtype=np.int64) if strata is None else np.asarray(strata, dtype=np.int64)
         top = proba.argmax(axis=1) if len(proba) else np.zeros(0, dtype=np.int64)
         right = top == labels
         x = _logit(proba[np.arange(len(proba)), top]) if len(proba) else np.zeros(0)
-        self.fit_top(x, right, strata, covariates)
+        self.fit_top(x, right, strata, covariates, fixed)
         k = proba.shape[1] if proba.ndim == 2 else 0
         self.prior_ = _frequencies(labels, k) if prior is None else np.asarray(prior, dtype=np.float64)
         self.eta_ = _fit_eta(proba, labels, top, self.prior_) if k > 2 else 0.0
         return self
 
     def fit_top(self, x: np.ndarray, right: np.ndarray, strata: np.ndarray,
-                covariates: np.ndarray | None = None) -> Calibrator:  # fmt: skip
+                covariates: np.ndarray | None = None, fixed: dict[int, float] | None = None) -> Calibrator:  # fmt: skip
         """Fit on logit(top probability) and whether the prediction was right (wide tables give only that)."""
         design = _design(x, covariates)
         right, strata = np.asarray(right, dtype=bool), np.asarray(strata)
         self.width_ = design.shape[1]
+        fixed = fixed or {}
+        judged = ~np.isin(strata, list(fixed))
+        design, right, strata = design[judged], right[judged], strata[judged]
         self.shrinkage_ = self.shrinkage if self.shrinkage is not None else _choose_shrinkage(design, right, strata,
                                                                                                self.seed)  # fmt: skip
         self._fit_params(design, right, strata, self.shrinkage_)
+        self.fixed_ = set(fixed)
+        for stratum, confidence in fixed.items():  # σ(0 · x + logit(q)) = q, whatever the learner says
+            theta = np.zeros(self.width_)
+            theta[1] = float(_logit(np.array([confidence]))[0])
+            self.strata_[int(stratum)], self.cells_[int(stratum)] = theta, 0
         self.knots_ = None
         if len(design) >= ISOTONIC_MIN_CELLS:
             from sklearn.isotonic import IsotonicRegression
@@ -290,7 +301,8 @@ class Calibrator:
                 [design, np.zeros((len(x), self.width_ - design.shape[1]))])  # fmt: skip
         q = self._platt_q(design, strata)
         if isotonic and self.knots_ is not None:
-            q = np.interp(q, *self.knots_)
+            mapped = ~np.isin(strata, list(self.fixed_))  # a fixed confidence is what it is, not re-mapped
+            q[mapped] = np.interp(q[mapped], *self.knots_)
         return q
 
     def transform(self, proba: np.ndarray, strata: np.ndarray | None = None,
@@ -304,10 +316,14 @@ class Calibrator:
         q = self.top(_logit(proba[rows, top]), strata, covariates)
         rest = _rest_shares(proba, top, self.prior_, self.eta_)
         # the learner's category stays the most likely: q ≥ (1 − q) · the largest other share (binary: q ≥ ½).
-        # A calibrator that finds the learner wrong more often than not in some stratum says so with ½, the least
-        # a coherent distribution over the same answer can say; it does not swap the answer for another.
+        # A calibrator that finds the learner wrong more often than not in some fitted stratum says so with ½,
+        # the least a coherent distribution over the same answer can say; it does not swap the answer.
         largest = rest.max(axis=1)
-        q = np.maximum(q, largest / (1.0 + largest) + 1e-6)  # strictly: a tie would let argmax pick another
+        floored = np.maximum(q, largest / (1.0 + largest) + 1e-6)  # strictly: a tie would let argmax pick another
+        # a fixed stratum's confidence is about the value, not about the learner: below the floor it is the other
+        # value that is likelier, and the answer changes
+        fixed = np.isin(np.zeros(len(q)) if strata is None else np.asarray(strata), list(self.fixed_))
+        q = np.where(fixed, q, floored)
         out = rest * (1.0 - q)[:, None]
         out[rows, top] = q
         return out
@@ -323,6 +339,7 @@ class Calibrator:
             "cells": {str(s): n for s, n in sorted(self.cells_.items())},
             "shrinkage": self.shrinkage_,
             "eta": round(float(self.eta_), 6),
+            "fixed": sorted(str(s) for s in self.fixed_),
             "isotonic_knots": knots,
         }
 

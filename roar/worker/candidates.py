@@ -36,9 +36,11 @@ class Cells:
     y: np.ndarray
     features: Features = (None, None)
     same_entities: bool = False  # rows and columns are the same objects (stack u on b)
+    sources: np.ndarray | None = None  # who observed each cell (roar.sources(); "mixed" for several)
 
     def subset(self, mask: np.ndarray) -> Cells:
-        return Cells(self.X[mask], self.y[mask], self.features, self.same_entities)
+        sources = None if self.sources is None else self.sources[mask]
+        return Cells(self.X[mask], self.y[mask], self.features, self.same_entities, sources)
 
     @property
     def has_features(self) -> bool:

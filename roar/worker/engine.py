@@ -43,7 +43,15 @@ from scipy.special import log_softmax, softmax
 from roar.learners.baselines import MarginalFrequency
 from roar.learners.calibration import Calibrator, calibration_report, reliability_bins
 from roar.worker.candidates import Candidate, Cells, Entry, Plain, listed
-from roar.worker.evidence import Context, Evidence, Note, Selection, Why, describe
+from roar.worker.evidence import (
+    Context,
+    Evidence,
+    Note,
+    Selection,
+    Why,
+    describe,
+    one_sided_sources,
+)
 
 TINY_TABLE = 12  # fewer observed cells: the smoothed marginals alone
 SMALL_TABLE = 40  # fewer: cheap candidates only; below it every table is cross-validated leave-one-out
@@ -54,7 +62,7 @@ LARGE_TABLE = 200_000  # more observed cells: one held-out split, the factorisat
 LARGE_HELD_OUT = 0.05  # the share of a large table's cells held out (10,000 at 200,000: plenty to compare two)
 COLD_START_ROWS = 10  # fewer row entities: no folds that hold whole rows out
 CALIBRATION_FOLDS = 20  # the winner's held-out predictions for its calibrator (see _refolded)
-CALIBRATION_CELLS = 20_000  # more observed cells: the selection's folds serve (five of 20,000 are close enough)
+CALIBRATION_CELLS = 200  # more observed cells: the selection's folds serve (measured: no gain at 5 % of 83 × 83)
 LOG_FLOOR = 1e-9
 
 
@@ -153,7 +161,7 @@ class SelectedModel:
 
     def fitted_on(self, cells: Cells) -> SelectedModel:
         """Remember what the cells say of any other cell's evidence, and fit the prior for unknown entities."""
-        self.context = Context.of(cells.X, cells.y, cells.features, cells.same_entities)
+        self.context = Context.of(cells.X, cells.y, cells.features, cells.same_entities, cells.sources)
         self.prior = MarginalFrequency().fit(cells.X, cells.y)
         return self
 
@@ -175,7 +183,10 @@ class SelectedModel:
             return np.full((len(X), 1), self.constant)
         proba, (strata, covariates) = self.raw(X)
         assert self.calibrator is not None
-        return self.calibrator.transform(proba, strata, covariates)
+        out = self.calibrator.transform(proba, strata, covariates)
+        mask, claimed = self.context.one_sided(np.asarray(X, dtype=object).reshape(-1, 2), self.classes_)
+        out[mask] = claimed
+        return out
 
     def start_selection(self, executor: Executor, cells: Cells, seed: int, reason: str,
                         stopping: threading.Event | None = None) -> None:  # fmt: skip
@@ -281,7 +292,7 @@ def _fold_evidence(cells: Cells, folds: np.ndarray) -> Ev:
     for f in np.unique(folds):
         test = folds == f
         train = cells.subset(~test)
-        context = Context.of(train.X, train.y, cells.features, cells.same_entities)
+        context = Context.of(train.X, train.y, cells.features, cells.same_entities, train.sources)
         strata[test], covariates[test] = context.evidence(cells.X[test])
     return strata, covariates
 
@@ -304,7 +315,16 @@ def _out_of_fold(candidate: Candidate, cells: Cells, classes: np.ndarray, folds:
     return oof
 
 
-def cross_fitted(logp: np.ndarray, z: np.ndarray, folds: np.ndarray, evidence: Ev) -> np.ndarray:
+def fixed_confidence(cells: Cells) -> dict[int, float]:
+    """The strata held-out folds cannot judge, which the calibrator must not learn from: the cells of columns
+    observed by one-sided sources only (they are answered from the value shares, roar.worker.evidence)."""
+    if cells.sources is None or not one_sided_sources(cells.y, cells.sources):
+        return {}
+    return {int(Evidence.ONE_SIDED_SOURCE): 0.5}
+
+
+def cross_fitted(logp: np.ndarray, z: np.ndarray, folds: np.ndarray, evidence: Ev,
+                 fixed: dict[int, float] | None = None) -> np.ndarray:  # fmt: skip
     """Calibrated out-of-fold probabilities: each fold mapped by a Calibrator fitted on the others."""
     proba = np.exp(logp)
     out = np.empty_like(proba)
@@ -314,7 +334,7 @@ def cross_fitted(logp: np.ndarray, z: np.ndarray, folds: np.ndarray, evidence: E
             out[test] = proba[test]
             continue
         strata, covariates = _subset(evidence, ~test)
-        calibrator = Calibrator().fit(proba[~test], z[~test], strata, covariates=covariates)
+        calibrator = Calibrator().fit(proba[~test], z[~test], strata, covariates=covariates, fixed=fixed)
         out[test] = calibrator.transform(proba[test], *_subset(evidence, test))
     return out
 
@@ -345,12 +365,13 @@ def _score(entry: Entry, cells: Cells, classes: np.ndarray, z: np.ndarray, folds
     except ValueError as exc:
         return None, {"error": str(exc)}
     seconds = round(time.perf_counter() - started, 3)
-    scored = _Scored(logp, {**metrics_of(cross_fitted(logp, z, folds, evidence), z), "cv_seconds": seconds})
+    calibrated = cross_fitted(logp, z, folds, evidence, fixed_confidence(cells))
+    scored = _Scored(logp, {**metrics_of(calibrated, z), "cv_seconds": seconds})
     return scored, scored.row
 
 
 def _pool(scored: dict[str, _Scored], pooled: list[str], z: np.ndarray, folds: np.ndarray,
-          evidence: Ev) -> _Scored | None:  # fmt: skip
+          evidence: Ev, fixed: dict[int, float]) -> _Scored | None:  # fmt: skip
     """The log-linear pool of the pooled candidates, cross-fitted fold by fold."""
     if len(pooled) < 2:
         return None
@@ -361,7 +382,7 @@ def _pool(scored: dict[str, _Scored], pooled: list[str], z: np.ndarray, folds: n
         w = pool_weights([m[~test] for m in members], z[~test])
         mixed[test] = sum(wm * m[test] for wm, m in zip(w, members, strict=True))
     logp = log_softmax(mixed, axis=1)
-    return _Scored(logp, {**metrics_of(cross_fitted(logp, z, folds, evidence), z), "members": list(pooled)})
+    return _Scored(logp, {**metrics_of(cross_fitted(logp, z, folds, evidence, fixed), z), "members": list(pooled)})
 
 
 def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None, categories: int = 2,
@@ -373,7 +394,7 @@ def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None,
     candidate list (tests, benchmarks).
     """
     X, y = np.asarray(cells.X, dtype=object), cells.y
-    cells = Cells(X, y, cells.features, cells.same_entities)
+    cells = Cells(X, y, cells.features, cells.same_entities, cells.sources)
     classes = np.unique(np.asarray(y))
     z, n = np.searchsorted(classes, y), len(y)
     if len(classes) < 2:
@@ -395,7 +416,7 @@ def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None,
         if result is not None:
             scored[entry.candidate.name] = result
     pool = _pool(scored, [e.candidate.name for e in candidates if e.pooled and e.candidate.name in scored], z,
-                 folds, evidence)  # fmt: skip
+                 folds, evidence, fixed_confidence(cells))  # fmt: skip
     if pool is not None:
         scored["stacked"], rows["stacked"] = pool, pool.row
     ranked = sorted(scored, key=lambda name: rows[name]["log_loss"])
@@ -445,12 +466,20 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
     selected = SelectedModel(chosen, estimator, None, classes, len(z), candidate, members, report).fitted_on(cells)
     held = _calibration_cells(fit_on, cells, classes, z, np.exp(scored[chosen].logp), folds, evidence, seed,
                               stopping)  # fmt: skip
+    fixed = fixed_confidence(cells)
     selected.calibrator = Calibrator(seed=seed).fit(held.proba, held.labels, held.evidence[0],
-                                                    covariates=held.evidence[1])  # fmt: skip
-    selected.calibrators = {name: Calibrator(seed=seed).fit(np.exp(s.logp), z, evidence[0], covariates=evidence[1])
+                                                    covariates=held.evidence[1], fixed=fixed)  # fmt: skip
+    selected.calibrators = {name: Calibrator(seed=seed).fit(np.exp(s.logp), z, evidence[0], covariates=evidence[1],
+                                                            fixed=fixed)
                             for name, s in scored.items()
                             if name in by_name and by_name[name].candidate.servable}  # fmt: skip
-    calibrated = cross_fitted(np.log(np.clip(held.proba, LOG_FLOOR, 1.0)), held.labels, held.folds, held.evidence)
+    calibrated = cross_fitted(np.log(np.clip(held.proba, LOG_FLOOR, 1.0)), held.labels, held.folds, held.evidence,
+                              fixed)  # fmt: skip
+    if fixed and cells.sources is not None:
+        context = selected.context
+        shares = {str(v): round(q, 4) for v, q in context.shares.items()}
+        report["one_sided_sources"] = {"sources": sorted(one_sided_sources(cells.y, cells.sources)),
+                                       "columns": len(context.claims), "value_shares": shares}  # fmt: skip
     mine = slice(0, len(z))
     report["calibration"] = selected.calibrator.export()
     report["reliability"] = reliability_bins(calibrated[mine].max(axis=1), calibrated[mine].argmax(axis=1) == z)
@@ -583,7 +612,8 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
     held = rng.random(len(z)) < LARGE_HELD_OUT
     halves = rng.integers(0, 2, int(held.sum()))
     train = cells.subset(~held)
-    evidence = Context.of(train.X, train.y, cells.features, cells.same_entities).evidence(cells.X[held])
+    evidence = Context.of(train.X, train.y, cells.features, cells.same_entities, train.sources).evidence(
+        cells.X[held])  # fmt: skip
     entries = listed(Why.LARGE, len(z), 0, cells.has_features, seed).entries
     logp, rows, fitted = {}, {}, {}
     for entry in entries:
@@ -593,16 +623,19 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
         model = SelectedModel(name, entry.candidate.fit(train), None, classes, len(train.y), entry.candidate)
         proba, _ = model.fitted_on(train).raw(cells.X[held])
         logp[name], fitted[name] = np.log(np.clip(proba, LOG_FLOOR, 1.0)), model.estimator
-        rows[name] = {**metrics_of(cross_fitted(logp[name], z[held], halves, evidence), z[held]),
+        rows[name] = {**metrics_of(cross_fitted(logp[name], z[held], halves, evidence, fixed_confidence(cells)),
+                                   z[held]),
                       "cv_seconds": round(time.perf_counter() - begun, 3)}  # fmt: skip
     chosen = min(rows, key=lambda name: rows[name]["log_loss"])
     winner = next(e.candidate for e in entries if e.candidate.name == chosen)
     estimator = winner.refit(fitted[chosen], cells)  # all cells, from the held-out fit (factors, λ)
     selected = SelectedModel(chosen, estimator, None, classes, len(z), winner).fitted_on(cells)
+    fixed = fixed_confidence(cells)
     selected.calibrator = Calibrator(seed=seed).fit(np.exp(logp[chosen]), z[held], evidence[0],
-                                                    covariates=evidence[1])  # fmt: skip
+                                                    covariates=evidence[1], fixed=fixed)  # fmt: skip
     selected.calibrators = {e.candidate.name: Calibrator(seed=seed).fit(np.exp(logp[e.candidate.name]), z[held],
-                                                                         evidence[0], covariates=evidence[1])
+                                                                         evidence[0], covariates=evidence[1],
+                                                                         fixed=fixed)
                             for e in entries if e.candidate.servable}  # fmt: skip
     calibrated = selected.calibrator.transform(np.exp(logp[chosen]), *evidence)
     facts = {"large": LARGE_TABLE}

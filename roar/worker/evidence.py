@@ -9,6 +9,12 @@ different things across it:
   how rare its value is among the cells nobody observed; the calibrator
   learns that from the cells whose column was unanimous *in a fold's
   training data* -- a leave-out estimate, not a constant;
+* ``ONE_SIDED_SOURCE``: every observation of the column comes from sources
+  that, in this table, only ever report one value (web mining reports what
+  affords an action, never what does not). Cross-validation cannot judge
+  such a column at all -- its held-out cells are that value by construction
+  -- so its answer is estimated across columns instead (:func:`value_shares`:
+  how common that value is in the columns where some source said otherwise);
 * ``UNSEEN_WITH_FEATURES``: an entity with no observation, predicted from its
   side features (numbers, categories);
 * ``UNSEEN``: an entity with neither, answered by the known side's marginals.
@@ -36,8 +42,9 @@ import numpy as np
 class Evidence(IntEnum):
     ORDINARY = 0
     UNANIMOUS_COLUMN = 1
-    UNSEEN_WITH_FEATURES = 2
-    UNSEEN = 3
+    ONE_SIDED_SOURCE = 2
+    UNSEEN_WITH_FEATURES = 3
+    UNSEEN = 4
 
 
 @dataclass
@@ -52,10 +59,12 @@ class Context:
     values: int = 0  # distinct values in the table
     row_counts: Counter = field(default_factory=Counter)  # observed cells per row entity
     col_counts: Counter = field(default_factory=Counter)  # per column entity (both sides counted: same entities)
+    claims: dict[Hashable, Any] = field(default_factory=dict)  # one-sided column → the value its sources claim
+    shares: dict[Any, float] = field(default_factory=dict)  # value → how common, where columns disagreed
 
     @classmethod
     def of(cls, X: np.ndarray, y: np.ndarray, features: tuple[Mapping | None, Mapping | None],
-           same_entities: bool = False) -> Context:  # fmt: skip
+           same_entities: bool = False, sources: np.ndarray | None = None) -> Context:  # fmt: skip
         """The context of cells ``X`` with values ``y``; with ``same_entities`` an entity seen on either side
         counts as seen on both (the object below in one cell is the one released in another)."""
         column_values: dict[Hashable, set] = {}
@@ -68,8 +77,23 @@ class Context:
             rows = cols = rows | cols
             rows_f = cols_f = rows_f | cols_f
             row_counts = col_counts = row_counts + col_counts
+        claims = one_sided_claims(X, y, sources) if sources is not None else {}
+        shares = value_shares(X, y) if claims else {}
         return cls(rows, cols, rows_f, cols_f, column_values, len(set(np.asarray(y).tolist())), row_counts,
-                   col_counts)  # fmt: skip
+                   col_counts, claims, shares)  # fmt: skip
+
+    def one_sided(self, X: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(which cells are of one-sided columns, their distribution over ``classes``): the claimed value at its
+        share, the rest spread evenly over the other values."""
+        mask = np.array([c in self.claims for c in X[:, 1].tolist()], dtype=bool) if len(X) else np.zeros(0, bool)
+        proba = np.zeros((int(mask.sum()), len(classes)))
+        index = {v: i for i, v in enumerate(classes.tolist())}
+        for row, c in enumerate(X[mask, 1].tolist()):
+            value = self.claims[c]
+            share = self.shares.get(value, 0.5)
+            proba[row] = (1.0 - share) / max(len(classes) - 1, 1)
+            proba[row, index[value]] = share
+        return mask, proba
 
     def covariates(self, X: np.ndarray) -> np.ndarray:
         """How much stands behind each cell: log(1 + observed cells of its row), the same of its column.
@@ -90,16 +114,64 @@ class Context:
         """(strata, covariates) of the cells: what the calibrator conditions on."""
         return self.strata(X), self.covariates(X)
 
+    def column_stratum(self, c: Hashable) -> Evidence:
+        """The stratum of a seen row's cell in column ``c``: what its column's observations say."""
+        if self.values >= 2 and c in self.claims:
+            return Evidence.ONE_SIDED_SOURCE
+        if self.values >= 2 and len(self.column_values.get(c, ())) == 1:
+            return Evidence.UNANIMOUS_COLUMN
+        return Evidence.ORDINARY
+
     def strata(self, X: np.ndarray) -> np.ndarray:
         out = np.empty(len(X), dtype=np.int64)
         for i, (r, c) in enumerate(X.tolist()):
-            if r not in self.rows or c not in self.cols:
+            if self.values >= 2 and c in self.claims:
+                # whoever the row is, a one-sided source is all that speaks of this column
+                out[i] = Evidence.ONE_SIDED_SOURCE
+            elif r not in self.rows or c not in self.cols:
                 out[i] = Evidence.UNSEEN_WITH_FEATURES if self.known(r, c) else Evidence.UNSEEN
-            elif self.values >= 2 and len(self.column_values.get(c, ())) == 1:
-                out[i] = Evidence.UNANIMOUS_COLUMN
             else:
-                out[i] = Evidence.ORDINARY
+                out[i] = self.column_stratum(c)
         return out
+
+
+def one_sided_sources(y: np.ndarray, sources: np.ndarray) -> set[str]:
+    """The sources that report one value only in this table (a source seen once is not judged one-sided)."""
+    values: dict[str, set] = {}
+    counts: Counter = Counter()
+    for source, value in zip(sources.tolist(), np.asarray(y).tolist(), strict=True):
+        values.setdefault(source, set()).add(value)
+        counts[source] += 1
+    return {s for s, v in values.items() if len(v) == 1 and counts[s] > 1 and s != "mixed"}
+
+
+def one_sided_claims(X: np.ndarray, y: np.ndarray, sources: np.ndarray) -> dict[Hashable, Any]:
+    """Column → its value, for the columns observed only by one-sided sources, all with that one value."""
+    biased = one_sided_sources(y, sources)
+    if not biased:
+        return {}
+    values: dict[Hashable, set] = {}
+    foreign: set[Hashable] = set()
+    for c, value, source in zip(X[:, 1].tolist(), np.asarray(y).tolist(), sources.tolist(), strict=True):
+        values.setdefault(c, set()).add(value)
+        if source not in biased:
+            foreign.add(c)
+    return {c: next(iter(v)) for c, v in values.items() if len(v) == 1 and c not in foreign}
+
+
+def value_shares(X: np.ndarray, y: np.ndarray) -> dict[Any, float]:
+    """How common each value is where a column was seen to take more than one: value → (cells + 1) / (n + k).
+
+    What a cell of a one-sided column earns: a source that only ever reports one value cannot say how rare that
+    value is, but the columns where some source said otherwise can (the rule of succession over their cells).
+    """
+    by_column: dict[Hashable, list] = {}
+    for c, value in zip(X[:, 1].tolist(), np.asarray(y).tolist(), strict=True):
+        by_column.setdefault(c, []).append(value)
+    cells = [v for values in by_column.values() if len(set(values)) > 1 for v in values]
+    kinds = sorted(set(np.asarray(y).tolist()), key=str)
+    counts = Counter(cells)
+    return {v: (counts[v] + 1) / (len(cells) + len(kinds)) for v in kinds}
 
 
 class Why(StrEnum):

@@ -88,7 +88,8 @@ class ActionObject:
 
     def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
         rows = snapshot.rows
-        observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel in rows["observed"]]
+        observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel, _ in rows["observed"]]
+        sources = [source for *_, source in rows["observed"]]
         requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in rows["requested"]]
         types = RoleTypes(rows.get("role_types", []))
 
@@ -96,7 +97,8 @@ class ActionObject:
             return types.admits(*_action_role(column), obj)
 
         fit = refit.fit_relation_matrix(observed, requested, _features(rows), False, limits, previous.get(None),
-                                        servable=True, categories=2, fitting=fitting, admit=admit)  # fmt: skip
+                                        servable=True, categories=2, fitting=fitting, admit=admit,
+                                        sources=sources)  # fmt: skip
         result = RefitResult(fit.learner, refit.params_of(fit.model), len(observed), fit.metrics)
         if fit.served is not None:
             result.served = _served(fit.served)
@@ -139,7 +141,8 @@ def _served(model: SelectedModel) -> factors.AffordanceFactors:
         knots=None if knots is None else (knots[0].tolist(), knots[1].tolist()),
         object_observations=[context.row_counts.get(o, 0) for o in scores.rows],
         column_observations=[context.col_counts.get(c, 0) for c in scores.cols],
-        column_unanimous=[context.values >= 2 and len(context.column_values.get(c, ())) == 1 for c in scores.cols],
+        column_strata=[int(context.column_stratum(c)) for c in scores.cols],
+        column_p_true=[_claimed_p_true(context, c) for c in scores.cols],
         rank=int(factorisation.rank),
         generation=factorisation.generation_,
         updates=factorisation.updates_,
@@ -148,7 +151,17 @@ def _served(model: SelectedModel) -> factors.AffordanceFactors:
     )
 
 
-SERVED_STRATA = (Evidence.ORDINARY, Evidence.UNANIMOUS_COLUMN, Evidence.UNSEEN_WITH_FEATURES)  # the view's 1, 2, 3
+def _claimed_p_true(context: Any, column: Hashable) -> float | None:
+    """p(true) of a one-sided column's cells (None for any other column): its value at that value's share."""
+    if column not in context.claims:
+        return None
+    value = context.claims[column]
+    share = float(context.shares.get(value, 0.5))
+    return share if bool(value) else 1.0 - share
+
+
+SERVED_STRATA = (Evidence.ORDINARY, Evidence.UNANIMOUS_COLUMN, Evidence.ONE_SIDED_SOURCE,
+                 Evidence.UNSEEN_WITH_FEATURES)  # the view's strata 1-4 (column stratum + 1; 4: an unobserved object)
 SERVED_WIDTH = 4  # a, b and the two covariates' coefficients (roar.affordance_model.calibration_width)
 
 
@@ -175,11 +188,12 @@ class Interaction:
         learners: dict[str, str] = {}
         features, types = _features(rows), RoleTypes(rows.get("role_types", []))
         for key in sorted(matrices, key=lambda k: (k is None, k or "")):
-            observed, requested = matrices[key]
+            m = matrices[key]
             label = key or "single-object actions"
-            fit = refit.fit_relation_matrix(observed, requested, features, _same_objects(observed, requested, key),
-                                            limits, previous.get(key), categories=_categories(actions, key),
-                                            fitting=fitting, admit=_admit(types, actions, key))  # fmt: skip
+            fit = refit.fit_relation_matrix(m.observed, m.requested, features,
+                                            _same_objects(m.observed, m.requested, key), limits, previous.get(key),
+                                            categories=_categories(actions, key), fitting=fitting,
+                                            admit=_admit(types, actions, key), sources=m.sources)  # fmt: skip
             fitted[key], learners[label] = fit.model, fit.learner
             result.metrics[label] = fit.metrics
             result.params.setdefault("per_matrix", {})[label] = refit.params_of(fit.model)
@@ -200,17 +214,26 @@ class Interaction:
 Actions = dict[str, tuple[int, int, list[str]]]  # name → (arity, number of effects, roles)
 
 
-def _matrices(rows: dict[str, list[tuple]], actions: Actions) -> dict[str | None, tuple[list[tuple], list[tuple]]]:
-    """(observed, requested) cells per pair action (object × other object), and of every single-object action
-    together (object × action) under the key None."""
-    matrices: dict[str | None, tuple[list[tuple], list[tuple]]] = {}
-    for action, obj, other, effect in rows["observed"]:
+@dataclass
+class _Matrix:
+    observed: list[tuple] = field(default_factory=list)
+    requested: list[tuple] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+
+
+def _matrices(rows: dict[str, list[tuple]], actions: Actions) -> dict[str | None, _Matrix]:
+    """Observed and requested cells (and who observed each) per pair action (object × other object), and of
+    every single-object action together (object × action) under the key None."""
+    matrices: dict[str | None, _Matrix] = {}
+    for action, obj, other, effect, source in rows["observed"]:
         pair = actions.get(action, (1, 0, []))[0] == 2
-        matrices.setdefault(action if pair else None, ([], []))[0].append(
-            (obj, other, effect) if pair else (obj, action, effect))  # fmt: skip
+        matrix = matrices.setdefault(action if pair else None, _Matrix())
+        matrix.observed.append((obj, other, effect) if pair else (obj, action, effect))
+        matrix.sources.append(source)
     for action, obj, other in rows["requested"]:
         pair = actions.get(action, (1, 0, []))[0] == 2
-        matrices.setdefault(action if pair else None, ([], []))[1].append((obj, other) if pair else (obj, action))
+        matrices.setdefault(action if pair else None, _Matrix()).requested.append(
+            (obj, other) if pair else (obj, action))  # fmt: skip
     return matrices
 
 

@@ -94,6 +94,7 @@ def fit_relation_matrix(
     fitting: Fitting = Fitting(),
     admit: Callable[[Hashable, Hashable], bool] | None = None,
     cold_start: bool = True,
+    sources: Sequence[str] | None = None,
 ) -> MatrixFit:
     """Choose (or refit) the learner on observed cells; predict requested cells and the untried cross product.
 
@@ -108,12 +109,13 @@ def fit_relation_matrix(
     cells may be predicted at all (a role that takes tools: only tools). With
     ``cold_start`` an entity known only by its side features (categories,
     numbers) is a row too: a courgette nobody observed is predicted from what
-    its categories earn.
+    its categories earn. ``sources`` (one per observed cell) let the calibrator
+    tell a column only a one-sided source observed (roar.worker.evidence).
     """
     if not observed:
         return MatrixFit([], [], {"observed": 0}, None)
     started = time.perf_counter()
-    cells = _cells(observed, features, same_entities)
+    cells = _cells(observed, features, same_entities, sources)
     model, chosen = _chosen_model(cells, previous, categories, fitting)
     fit_seconds = time.perf_counter() - started
     known = list(features or ()) if cold_start else []
@@ -147,7 +149,8 @@ def fit_relation_matrix(
     return MatrixFit(predictions, suggestions, metrics, model, served)
 
 
-def _cells(observed: Sequence[tuple[Hashable, Hashable, Any]], features: dict | None, same: bool) -> Cells:
+def _cells(observed: Sequence[tuple[Hashable, Hashable, Any]], features: dict | None, same: bool,
+           sources: Sequence[str] | None = None) -> Cells:  # fmt: skip
     X = np.array([(r, c) for r, c, _ in observed], dtype=object)
     y = np.array([v for _, _, v in observed], dtype=object)
     if len({type(v) for v in y}) == 1:
@@ -157,7 +160,7 @@ def _cells(observed: Sequence[tuple[Hashable, Hashable, Any]], features: dict | 
         entities = {*X[:, 0], *([*X[:, 1]] if same else [])}
         rows_f = {e: v for e, v in features.items() if e in entities or same}
         cols_f = rows_f if same else None
-    return Cells(X, y, (rows_f, cols_f), same)
+    return Cells(X, y, (rows_f, cols_f), same, None if sources is None else np.array(list(sources), dtype=object))
 
 
 def _chosen_model(cells: Cells, previous: SelectedModel | None, categories: int,

@@ -13,8 +13,8 @@ import pytest
 
 from roar.db.connect import connect
 from roar.db.importer import import_records
-from roar.worker.loop import Worker
 from roar.worker.candidates import relation
+from roar.worker.loop import Worker
 
 FEATURE_LEARNERS = {e.candidate.name for e in relation() if e.candidate.uses_features}
 
