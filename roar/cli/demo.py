@@ -78,12 +78,13 @@ def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
     from roar.sim import dataset, objects
 
     with dbconnect.connect(settings, "client") as conn, dbconnect.connect(settings, "owner") as owner:
-        table_3_1, mined, recipe, negatives = load_shipped_knowledge(conn)
+        table_3_1, mined, recipe, negatives, categories = load_shipped_knowledge(conn)
         out.print(
             f"[bold]2.[/] loaded the seed: Table 3.1 ({table_3_1.rows} rows), the web-mined sample "
             f"({mined.rows}), the salad recipe's {recipe.rows} affordance facts (source planner) and"
         )
-        out.print(f"   {negatives.rows} common-sense negatives (roar/data/salad_negatives.tsv: not from the seed)")
+        out.print(f"   {negatives.rows} common-sense negatives (roar/data/salad_negatives.tsv: not from the seed); "
+                  f"the WordNet categories of {categories.rows} objects (roar/data/categories.tsv)")  # fmt: skip
         requests = import_file(conn, DEMO_DATA / "requests.tsv", "action_object")
         demo.create_wide_table(owner, conn, DEMO_DATA / "object_object_feature.tsv")
         out.print(f"   {requests.rows} NULL cells to fill (roar/data/demo/requests.tsv), and the seed report's wide "
@@ -97,7 +98,10 @@ def _load_knowledge(settings, workers: int) -> dict[tuple[str, str], str]:
                 bar.advance(job)
         truth = {r.pair: r.effect for r in results if r.action == "stack"}
         pairs = sorted(truth)
-        tried = {pairs[i] for i in np.random.default_rng(0).permutation(len(pairs))[: int(TRIED_FRACTION * len(pairs))]}
+        # the tower's own pairs are never tried: its plan (step 6) rests on what ROAR predicts for them
+        triable = [p for p in pairs if not (p[0] in TOWER and p[1] in TOWER)]
+        order = np.random.default_rng(0).permutation(len(triable))
+        tried = {triable[i] for i in order[: int(TRIED_FRACTION * len(pairs))]}
         stored = [r.row() for r in results if r.action != "stack" or r.pair in tried]
         import_records(conn, stored, "interaction", "sim", label="interaction")
         features = [
@@ -203,7 +207,7 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
             scores = block["candidates"]
             chosen = block["chosen"]
             others = ", ".join(f"{name} {c['log_loss']:.3f} ({c['accuracy']:.2f})" for name, c in scores.items()
-                               if name != chosen and "log_loss" in c)  # fmt: skip
+                               if name != chosen and c.get("log_loss") is not None)  # fmt: skip
             out.print(f"   {table}{' (stack)' if matrix else ''}: ROAR chose {chosen}, the lowest held-out log loss "
                       f"{scores[chosen]['log_loss']:.3f} (accuracy {scores[chosen]['accuracy']:.2f}; "
                       f"{block['folds']['scheme']}); the others: {others}; always the most common observed value: "
@@ -242,7 +246,7 @@ def _plan_with_replacement(settings) -> None:
 
 def _tower(settings, out_dir: Path) -> None:
     """The lowest tower of TOWER on ROAR's knowledge, built in the simulator by the monitor, every step written back."""
-    from roar.cli.tower import LearningLoop, Narrator, show_summary, tower_figure
+    from roar.cli.tower import LearningLoop, Narrator, held_out_for, show_summary, tower_figure
     from roar.planning.adapters.database import DatabaseEffects, DatabaseFreshness, DatabaseWriteBack
     from roar.planning.tower_monitor import build_tower, knowledge_planner
     from roar.planning.towers import tower_domain
@@ -254,7 +258,8 @@ def _tower(settings, out_dir: Path) -> None:
         write_back = DatabaseWriteBack(conn)
         planner = knowledge_planner(tower_domain(), DatabaseEffects(conn), TOWER_THRESHOLD)
         with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
-            run = build_tower(TOWER, planner, world, write_back, freshness, 60.0, observer=Narrator())
+            run = build_tower(TOWER, planner, world, write_back, freshness, 60.0,
+                              observer=Narrator(held_out_for(conn)))  # fmt: skip
     show_summary(run, str(write_back.execution))
     tower_figure(run, world.picture() if run.steps else None, out_dir / "tower.png")
 

@@ -34,11 +34,15 @@ class PlanOptions:
 def _scenario(name: str, domain: Path | None, problem: Path | None) -> tuple[Domain, Problem]:
     from roar.planning.language import PlanningSyntaxError, load_domain, load_problem
 
+    shipped = sorted(p.stem for p in SCENARIOS.glob("*.problem"))
+    known = ", ".join(shipped)
+    # a name picks a shipped scenario, never a path: `roar plan ../../x` read files outside the planner's data
+    if (domain is None or problem is None) and name not in shipped:
+        raise fail(f"unknown scenario {name!r} (shipped: {known}; for files of your own, --domain and --problem)", 2)
     domain = domain or SCENARIOS / f"{name}.pks"
     problem = problem or SCENARIOS / f"{name}.problem"
     for path in (domain, problem):
         if not path.is_file():
-            known = ", ".join(sorted(p.stem for p in SCENARIOS.glob("*.problem")))
             raise fail(f"no such file: {path} (shipped scenarios: {known}; or pass --domain and --problem)", 2)
     try:
         return load_domain(domain), load_problem(problem)

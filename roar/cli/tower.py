@@ -11,6 +11,7 @@ in this process for its duration) and re-plans from the tower as it stands.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,12 +54,13 @@ def run_tower(
             plan = planner(names, Stack())
         except PlanningError as exc:
             raise fail(str(exc)) from exc
-        show_tower_plan(plan, "tower plan")
+        show_tower_plan(plan, "tower plan", held_out_for(conn))
         runs = [plan]
     else:
         write_back = DatabaseWriteBack(conn)
         with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
-            run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait, observer=Narrator())
+            run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait,
+                              observer=Narrator(held_out_for(conn)))  # fmt: skip
         show_summary(run, str(write_back.execution))
         runs = run.plans
     if (pddl_out or validate) and runs and runs[0].task is not None:
@@ -92,24 +94,39 @@ def _without_data(effects: Any, names: list[str], left_out: list[str]) -> str:
     )
 
 
-def show_tower_plan(plan: TowerPlan, title: str) -> None:
+HeldOut = Callable[[float], str | None]  # a predicted fact's confidence → how often held-out cells there were right
+
+
+def show_tower_plan(plan: TowerPlan, title: str, held_out: HeldOut | None = None) -> None:
     relaxed = f"; no plan at H = {', '.join(map(str, plan.relaxed))}" if plan.relaxed else ""
     out.print(f"[bold]{title}[/]: {len(plan.steps)} objects, {plan.levels} level(s) high{relaxed}")
     for k, step in enumerate(plan.steps, 1):
-        out.print(f"  {k}. {step.step}  {step.reliance()}  → {step.levels} level(s)", highlight=False)
+        rests = ""
+        if held_out is not None and step.fact is not None and step.fact.provenance == "predicted":
+            rests = f"  [{held_out(step.fact.confidence) or 'no held-out cells at that confidence'}]"
+        out.print(f"  {k}. {step.step}  {step.reliance()}{rests}  → {step.levels} level(s)", highlight=False,
+                  markup=False)  # fmt: skip
+
+
+def held_out_for(conn: psycopg.Connection) -> HeldOut:
+    """The held-out accuracy of the stack matrix's latest run at a confidence (roar.db.catalog.held_out_at)."""
+    from roar.db import catalog
+
+    return lambda confidence: catalog.held_out_at(conn, "roar.interaction", "stack", confidence)
 
 
 class Narrator:
     """Prints the monitor's plans and steps as they come (a refit between them may take seconds)."""
 
-    def __init__(self) -> None:
+    def __init__(self, held_out: HeldOut | None = None) -> None:
         self.plans = 0
+        self.held_out = held_out
 
     def __call__(self, event: TowerPlan | ExecutedStep) -> None:
         if isinstance(event, TowerPlan):
             self.plans += 1
             title = "plan" if self.plans == 1 else f"re-plan {self.plans - 1}, from the tower as it stands"
-            show_tower_plan(event, title)
+            show_tower_plan(event, title, self.held_out)
         else:
             show_step(event)
 

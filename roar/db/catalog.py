@@ -437,3 +437,23 @@ def recent_runs(conn: psycopg.Connection, table: str | None, limit: int) -> list
         "FROM roar.model_run WHERE %(table)s::text IS NULL OR table_name = %(table)s ORDER BY id DESC LIMIT %(n)s",
         {"table": table, "n": limit},
     ).fetchall()
+
+
+def held_out_at(conn: psycopg.Connection, table: str, block: str | None, confidence: float) -> str | None:
+    """How often the latest run's held-out cells near ``confidence`` were right, for a person reading a prediction.
+
+    From the reliability bins of the newest finished run of ``table`` (``block``: a matrix of it, e.g. "stack"):
+    "71 % right at 0.6–0.7 (n = 14)". None when the run recorded no such bin.
+    """
+    row = conn.execute(
+        "SELECT metrics FROM roar.model_run WHERE table_name = %s AND status = 'finished' ORDER BY id DESC LIMIT 1",
+        (table,),
+    ).fetchone()
+    conn.rollback()
+    if row is None:
+        return None
+    metrics = row[0].get(block, {}) if block else row[0]
+    for lower, cells, _, accuracy in metrics.get("reliability") or []:
+        if lower <= confidence < lower + 0.1 or (confidence >= 1.0 and lower >= 0.9):
+            return f"held-out: {100 * accuracy:.0f} % right at {lower:.1f}–{lower + 0.1:.1f} (n = {cells})"
+    return None

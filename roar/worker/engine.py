@@ -339,8 +339,17 @@ def cross_fitted(logp: np.ndarray, z: np.ndarray, folds: np.ndarray, evidence: E
     return out
 
 
-def metrics_of(proba: np.ndarray, z: np.ndarray) -> dict[str, Any]:
-    """Accuracy, log loss, ECE (with its bins, cells and noise floor) and mean confidence of held-out cells."""
+def metrics_of(proba: np.ndarray, z: np.ndarray, strata: np.ndarray | None = None) -> dict[str, Any]:
+    """Accuracy, log loss, ECE (with its bins, cells and noise floor) and mean confidence of held-out cells.
+
+    Cells of columns only one-sided sources observed are left out (``unjudged_cells`` counts them): their
+    held-out values are the one value by construction, so they would judge nothing but the source's bias.
+    """
+    judged = np.ones(len(z), dtype=bool) if strata is None else strata != Evidence.ONE_SIDED_SOURCE
+    unjudged = int((~judged).sum())
+    proba, z = proba[judged], z[judged]
+    if not len(z):
+        return {"accuracy": None, "log_loss": None, "ece": None, "held_out_cells": 0, "unjudged_cells": unjudged}
     top = proba.max(axis=1)
     right = proba.argmax(axis=1) == z
     report = calibration_report(top, right)
@@ -353,6 +362,7 @@ def metrics_of(proba: np.ndarray, z: np.ndarray) -> dict[str, Any]:
         "ece_noise_floor": report["noise_floor"],
         "ece_judgeable": report["judgeable"],
         "mean_confidence": round(float(top.mean()), 4),
+        "unjudged_cells": unjudged,
     }
 
 
@@ -366,7 +376,7 @@ def _score(entry: Entry, cells: Cells, classes: np.ndarray, z: np.ndarray, folds
         return None, {"error": str(exc)}
     seconds = round(time.perf_counter() - started, 3)
     calibrated = cross_fitted(logp, z, folds, evidence, fixed_confidence(cells))
-    scored = _Scored(logp, {**metrics_of(calibrated, z), "cv_seconds": seconds})
+    scored = _Scored(logp, {**metrics_of(calibrated, z, evidence[0]), "cv_seconds": seconds})
     return scored, scored.row
 
 
@@ -382,7 +392,8 @@ def _pool(scored: dict[str, _Scored], pooled: list[str], z: np.ndarray, folds: n
         w = pool_weights([m[~test] for m in members], z[~test])
         mixed[test] = sum(wm * m[test] for wm, m in zip(w, members, strict=True))
     logp = log_softmax(mixed, axis=1)
-    return _Scored(logp, {**metrics_of(cross_fitted(logp, z, folds, evidence, fixed), z), "members": list(pooled)})
+    calibrated = cross_fitted(logp, z, folds, evidence, fixed)
+    return _Scored(logp, {**metrics_of(calibrated, z, evidence[0]), "members": list(pooled)})
 
 
 def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None, categories: int = 2,
@@ -419,7 +430,7 @@ def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None,
                  folds, evidence, fixed_confidence(cells))  # fmt: skip
     if pool is not None:
         scored["stacked"], rows["stacked"] = pool, pool.row
-    ranked = sorted(scored, key=lambda name: rows[name]["log_loss"])
+    ranked = sorted(scored, key=lambda name: _loss(rows[name]))
     facts = {"tiny": TINY_TABLE, "small": SMALL_TABLE, "folds": k_folds, "count": len(candidates),
              "kp_cells": 0, "kp_entities": 0}  # fmt: skip
     report = _report(ranked, rows, why, chosen_list.notes if entries is None else [], facts)
@@ -428,13 +439,19 @@ def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None,
                   report, seed, stopping)  # fmt: skip
 
 
+def _loss(row: dict[str, Any]) -> float:
+    """A candidate's held-out log loss; infinite when none of its cells could be judged (or it failed)."""
+    loss = row.get("log_loss")
+    return float("inf") if loss is None else float(loss)
+
+
 def _report(ranked: list[str], rows: dict[str, dict], why: Why, notes: list[Note], facts: dict) -> dict[str, Any]:
     from roar.worker.candidates import KP_ENTITY_LIMIT, KP_LIMIT
 
     facts = {**facts, "kp_cells": KP_LIMIT, "kp_entities": KP_ENTITY_LIMIT}
     chosen = ranked[0]
-    why_text = f"lowest cross-validated log loss ({rows[chosen]['log_loss']:.3f}" + (
-        f"; next {ranked[1]} {rows[ranked[1]]['log_loss']:.3f}" if len(ranked) > 1 else "") + ")"  # fmt: skip
+    why_text = f"lowest cross-validated log loss ({_loss(rows[chosen]):.3f}" + (
+        f"; next {ranked[1]} {_loss(rows[ranked[1]]):.3f}" if len(ranked) > 1 else "") + ")"  # fmt: skip
     context = "; ".join([describe(why, **facts), *(describe(note, **facts) for note in notes)])
     return {"chosen": chosen, "reason": f"{why_text}; {context}", "reason_code": why.value,
             "notes": [note.value for note in notes], "candidates": rows}  # fmt: skip
@@ -485,7 +502,7 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
     report["reliability"] = reliability_bins(calibrated[mine].max(axis=1), calibrated[mine].argmax(axis=1) == z)
     report["by_evidence"] = _by_evidence(calibrated, held.labels, held.evidence[0])
     if held.cold_start:
-        report["cold_start"] = metrics_of(calibrated[len(z):], held.labels[len(z):])
+        report["cold_start"] = metrics_of(calibrated[len(z):], held.labels[len(z):], held.evidence[0][len(z):])
     report["refit_seconds"] = round(time.perf_counter() - started, 3)
     return selected
 
@@ -624,9 +641,9 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
         proba, _ = model.fitted_on(train).raw(cells.X[held])
         logp[name], fitted[name] = np.log(np.clip(proba, LOG_FLOOR, 1.0)), model.estimator
         rows[name] = {**metrics_of(cross_fitted(logp[name], z[held], halves, evidence, fixed_confidence(cells)),
-                                   z[held]),
+                                   z[held], evidence[0]),
                       "cv_seconds": round(time.perf_counter() - begun, 3)}  # fmt: skip
-    chosen = min(rows, key=lambda name: rows[name]["log_loss"])
+    chosen = min(rows, key=lambda name: _loss(rows[name]))
     winner = next(e.candidate for e in entries if e.candidate.name == chosen)
     estimator = winner.refit(fitted[chosen], cells)  # all cells, from the held-out fit (factors, λ)
     selected = SelectedModel(chosen, estimator, None, classes, len(z), winner).fitted_on(cells)
@@ -641,7 +658,7 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
     facts = {"large": LARGE_TABLE}
     selected.report = {
         "chosen": chosen, "reason_code": Why.LARGE.value, "notes": [], "candidates": rows,
-        "reason": f"lowest held-out log loss ({rows[chosen]['log_loss']:.3f}); {describe(Why.LARGE, **facts)}",
+        "reason": f"lowest held-out log loss ({_loss(rows[chosen]):.3f}); {describe(Why.LARGE, **facts)}",
         "folds": {"scheme": f"one held-out split ({LARGE_HELD_OUT:.0%} of the cells)", "k": 1, "seed": seed,
                   "cells": len(z)},
         "calibration": selected.calibrator.export(),
