@@ -37,7 +37,19 @@ from roar.learners import KGHA, JointSVM
 from roar.learners.arff import load_mulan
 from roar.learners.datasets import make_latent_class_table
 
-DATA = REPO.parent / "shared" / "data" / "multilabel"
+# the shared data folder beside the checkout (a worktree sits one level deeper: the nearest one up wins)
+DATA = next(
+    (p / "shared" / "data" / "multilabel" for p in REPO.parents if (p / "shared" / "data" / "multilabel").is_dir()),
+    REPO.parent / "shared" / "data" / "multilabel",
+)
+# a fit shorter than this is repeated (every method alike) and its median is reported: one fit of a few
+# tens of milliseconds on cores shared with other work measures the scheduler as much as the method
+REPEAT_BELOW = 2.0
+REPEATS = 5
+# issue 26: JointSVM must train this many times faster than OvR SVC on every set with at least MANY_LABELS
+# labels, with a micro-F1 no lower than the one recorded before that work (2026-12-15, docs/benchmarks.md)
+SPEEDUP_TARGET, MANY_LABELS = 15.0, 40
+RECORDED_MICRO = {"medical": 0.727, "enron": 0.602, "corel5k": 0.295}
 # name: (ARFF pattern for the split, XML label file, attributes that are not features)
 DATASETS = {
     "emotions": ("emotions/emotions-{}.arff", "emotions/emotions.xml", ()),
@@ -91,21 +103,29 @@ def scores(Y, predicted) -> dict[str, float]:
 
 
 def run(make, X_train, Y_train, X_test, Y_test) -> dict:
-    model = make()
-    started = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # OvR warns about labels always 0 in training, LinearSVC about iterations
-        model.fit(X_train, Y_train)
+    fits = []
+    while True:
+        model = make()
+        started = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # OvR warns about labels always 0 in training, LinearSVC about iterations
+            model.fit(X_train, Y_train)
+        fits.append(time.perf_counter() - started)
+        if fits[0] >= REPEAT_BELOW or len(fits) == REPEATS:
+            break
     fitted = time.perf_counter()
     predicted = model.predict(X_test)
-    result = dict(train=fitted - started, predict=time.perf_counter() - fitted, **scores(Y_test, predicted))
+    result = dict(
+        train=float(np.median(fits)), predict=time.perf_counter() - fitted, fits=len(fits), **scores(Y_test, predicted)
+    )
     if isinstance(model, JointSVM) and model.loss == "squared":
         width = f", γ = {model.gamma_:.2g}" if model.gamma_ else ""
         result["chosen"] = f"{model.kernel_}{width}, C = {model.C_:.2g}, at least one label: {model.at_least_one_}"
     return result
 
 
-def evaluate(name: str, skip: set[str], data: Path = DATA) -> dict[str, dict]:
+def evaluate(name: str, skip: set[str], data: Path = DATA) -> tuple[dict[str, dict], int]:
+    """Every method on one set, and the set's number of labels."""
     X_train, Y_train, X_test, Y_test = load(name, data)
     raw = {}
     for method, make in models().items():
@@ -114,7 +134,7 @@ def evaluate(name: str, skip: set[str], data: Path = DATA) -> dict[str, dict]:
         raw[method] = run(make, X_train, Y_train, X_test, Y_test)
         r = raw[method]
         print(f"  {name:9s} {method:34s} train {r['train']:8.2f} s  micro-F1 {r['micro']:.3f}", flush=True)
-    return raw
+    return raw, Y_train.shape[1]
 
 
 def results_table(all_raw: dict[str, dict[str, dict]]) -> str:
@@ -140,6 +160,27 @@ def results_table(all_raw: dict[str, dict[str, dict]]) -> str:
 def chosen_table(all_raw: dict[str, dict[str, dict]]) -> str:
     rows = [[name, raw[JOINT]["chosen"]] for name, raw in all_raw.items() if JOINT in raw]
     return table(["data set", "JointSVM: input kernel, RBF width, C and decoding chosen by leave-one-out"], rows)
+
+
+def speed_targets(all_raw: dict[str, dict[str, dict]], n_labels: dict[str, int]) -> tuple[str, list[str]]:
+    """JointSVM's training speed-up over OvR SVC per set, and issue 26's target on the sets with many labels."""
+    rows, lines = [], []
+    for name, raw in all_raw.items():
+        if JOINT not in raw or SVC_RBF not in raw:
+            continue
+        ratio = raw[SVC_RBF]["train"] / raw[JOINT]["train"]
+        rows.append([name, str(n_labels[name]), f"{raw[JOINT]['train']:.3f} s", f"{raw[SVC_RBF]['train']:.2f} s",
+                     f"{ratio:.1f}×", f"{raw[JOINT]['fits']} / {raw[SVC_RBF]['fits']}"])  # fmt: skip
+        if n_labels[name] >= MANY_LABELS:
+            floor = RECORDED_MICRO.get(name)
+            f1_ok = floor is None or round(raw[JOINT]["micro"], 3) >= floor
+            lines.append(
+                f"{name} ({n_labels[name]} labels): JointSVM trains {ratio:.1f}× faster than OvR SVC (target ≥ "
+                f"{SPEEDUP_TARGET:.0f}×): {'met' if ratio >= SPEEDUP_TARGET else 'NOT met'}; micro-F1 "
+                f"{raw[JOINT]['micro']:.3f} vs {floor} recorded before: {'met' if f1_ok else 'NOT met'}"
+            )
+    header = ["data set", "labels", "JointSVM train", "OvR SVC(RBF) train", "speed-up", "fits timed (JointSVM / SVC)"]
+    return table(header, rows), lines
 
 
 def micro_targets(all_raw: dict[str, dict[str, dict]]) -> list[str]:
@@ -385,12 +426,13 @@ def main() -> None:
         parser.error(f"MULAN files of {', '.join(missing)} not found in {args.data}: pass --data with the folder "
                      "that holds them (the public MULAN repository's train/test ARFF and XML files)")  # fmt: skip
     started, load_before = time.time(), os.getloadavg()
-    all_raw = {}
+    all_raw, n_labels = {}, {}
     for name in DATASETS:
         skip = {SVC_RBF} if args.quick and name == "tmc2007" else set()
-        all_raw[name] = evaluate(name, skip, args.data)
+        all_raw[name], n_labels[name] = evaluate(name, skip, args.data)
     results, chosen = results_table(all_raw), chosen_table(all_raw)
-    print("MULAN train/test splits\n" + results + "\n\n" + chosen + "\n", flush=True)
+    speeds, speed_lines = speed_targets(all_raw, n_labels)
+    print("MULAN train/test splits\n" + results + "\n\n" + chosen + "\n\n" + speeds + "\n", flush=True)
     corel, corel_targets = corel5k_section(all_raw["corel5k"])
     print("Corel5k beside the paper's Table 4\n" + corel + "\n", flush=True)
     counts = (10, 50, 150, 300)
@@ -400,7 +442,7 @@ def main() -> None:
     print("KGHA on planted latent-class tables (300 × 18)\n" + imputation + "\n", flush=True)
     wide, wide_summary = wide_table()
     print("Worker wide-table model choice\n" + wide + "\n" + wide_summary + "\n", flush=True)
-    targets = [*micro_targets(all_raw), *corel_targets, scaling_target]
+    targets = [*speed_lines, *micro_targets(all_raw), *corel_targets, scaling_target]
     for rate, acc_ok, rmse_ok, acc_gap, rmse_gap in wins:
         targets.append(
             f"KGHA best at {rate:.0%} missing: accuracy {'met' if acc_ok else 'NOT met'} ({acc_gap:+.3f} vs the best "
@@ -420,6 +462,8 @@ def main() -> None:
             f"The hinge row (issue 4's default) is skipped above {HINGE_MAX_SAMPLES:,} training samples, where its "
             "dense kernel does not fit in memory.\n\n"
             f"### MULAN train/test splits\n\n{results}\n\n{chosen}\n\n"
+            f"### Training speed-up over OvR SVC (issue 26)\n\nA fit shorter than {REPEAT_BELOW:.0f} s is repeated "
+            f"{REPEATS} times, for every method alike, and its median is shown (the fits column).\n\n{speeds}\n\n"
             "### Corel5k beside the paper's Table 4\n\nThe paper's Corel5k has 260 tags and its own image features "
             "(DenseSiftV3H1 + RgbV3H1, chosen on the data); MULAN's has 374 labels and 499 binary region-cluster "
             "features, so the numbers are not comparable one to one. Our P / R / F1 are micro-averaged; the paper "

@@ -47,13 +47,16 @@ samples with the largest weights w_j = Σ_i α_i K(x_i, x) K_ψ(y_i, y_j).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy.special import expit
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_array, check_is_fitted
+from threadpoolctl import ThreadpoolController
 
 from roar.learners.mmr import HadamardKernel, solve_dual
 
@@ -79,6 +82,23 @@ MAX_SCORED_ENTRIES = 500_000
 MIN_SCORED_ROWS = 1000
 EM_TOL = 1e-4
 EM_MAX_ITER = 100
+# BLAS threads during fit. The factorisations here are of matrices of at most a few thousand rows, where
+# OpenBLAS's second thread gains little on an idle machine; on cores shared with other work its spinning
+# threads wait for each other, and a fit took 3-10x longer with two threads than with one (medical, 5 fits
+# under a load of 8 on 2 cores: 139-1368 ms against 43-135 ms; enron: 4.2-9.6 s against 0.7-1.6 s)
+BLAS_THREADS = 1
+# a sparse input at least this dense is multiplied as a dense array: BLAS beats the sparse kernels long
+# before the matrix is full (enron, 8 % non-zero: Xᵀ X in 0.7 s sparse, a fraction of that dense)
+DENSE_ENOUGH = 0.02
+MAX_DENSIFIED = 30_000_000  # entries (240 MB): above this the sparse product is kept whatever the density
+# eigenvalues below this fraction of the largest are rounding noise of a single-precision decomposition
+SINGLE_RANK_TOL = 1e-6
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    """The process's thread pools, inspected once: a fresh inspection reads the loaded libraries (≈ 10 ms)."""
+    return ThreadpoolController()
 
 
 def _check_X(X: Any) -> np.ndarray | sp.csr_matrix:
@@ -102,8 +122,15 @@ def _check_Y(Y: Any, n: int) -> np.ndarray:
 
 def _gram(A, B) -> np.ndarray:
     """A Bᵀ as a dense array, for dense or sparse inputs."""
-    G = A @ B.T
+    G = _densified(A) @ _densified(B).T
     return G.toarray() if sp.issparse(G) else np.asarray(G)
+
+
+def _densified(A):
+    """A sparse matrix dense enough for BLAS to multiply it faster as a dense array, as one; else A itself."""
+    if sp.issparse(A) and A.nnz >= DENSE_ENOUGH * A.shape[0] * A.shape[1] and A.shape[0] * A.shape[1] <= MAX_DENSIFIED:
+        return A.toarray()
+    return A
 
 
 def _row_norms2(A) -> np.ndarray:
@@ -226,10 +253,11 @@ class JointSVM(BaseEstimator):
         counts = (~np.isnan(Y)).sum(axis=0)
         # a label never observed gets 0.5; one never seen positive, 0
         self._prior = np.divide(np.nansum(Y, axis=0), counts, out=np.full(Y.shape[1], 0.5), where=counts > 0)
-        if self.loss == "squared":
-            self._fit_squared(X, Y)
-        else:
-            self._fit_hinge(X, Y)
+        with _blas().limit(limits=BLAS_THREADS, user_api="blas"):
+            if self.loss == "squared":
+                self._fit_squared(X, Y)
+            else:
+                self._fit_hinge(X, Y)
         return self
 
     def _check_params(self) -> None:
@@ -266,17 +294,13 @@ class JointSVM(BaseEstimator):
         for kernel, gamma in self._candidate_kernels(X):
             self.kernel_, self.gamma_ = kernel, gamma
             basis, landmarks = self._basis(X, rng)
-            for C, fit in zip(grid, _ridge_path(basis, Y, [1.0 / C for C in grid], scored), strict=True):
-                if shared:
-                    f1 = _best_shared_threshold(fit.loo, truth, known)[1]
-                else:
-                    f1 = _micro_f1(fit.loo, Ys, _per_label_thresholds(fit.loo, Ys))
+            for C, (f1, fit) in _scan_C(basis, Y, scored, grid, shared, truth, known).items():
                 self.cv_scores_[(kernel, gamma, C)] = f1
                 if best is None or f1 > best[0] + 1e-9:  # ties: the smaller C, the simpler kernel (tried first)
                     best = (f1, kernel, gamma, C, basis, landmarks, fit)
         assert best is not None, "the grid is never empty"
         _, self.kernel_, self.gamma_, self.C_, basis, (self.landmarks_, self.nystrom_), fit = best
-        self._store_coefficients(basis, fit)
+        self._store_coefficients(basis, *_exact_fit(basis, Y, 1.0 / self.C_))
         self._fit_squared_decoding(fit.loo, Ys, shared)
 
     def _candidate_kernels(self, X) -> list[tuple[str, float | None]]:
@@ -343,14 +367,14 @@ class JointSVM(BaseEstimator):
             basis = _dual_basis(self._kernel(X, X))
         return basis, (self.landmarks_, self.nystrom_)
 
-    def _store_coefficients(self, basis: _Basis, fit: _RidgeFit) -> None:
-        """Keep what prediction needs: f(x) = m + (φ(x) − μ) W in the primal, m + k_c(x) A in the dual."""
-        self.label_offsets_ = fit.offsets
+    def _store_coefficients(self, basis: _Basis, coef: np.ndarray, offsets: np.ndarray) -> None:
+        """Keep what prediction needs: f(x) = m + (φ(x) − μ) W in the primal, m + k_c(x) A / scale in the dual."""
+        self.label_offsets_ = offsets
         self.primal_ = basis.primal
-        self.coef_ = basis.projection @ fit.coefficients
+        self.coef_ = coef
         self.center_ = basis.center
         self.kernel_col_mean_, self.kernel_mean_ = basis.col_mean, basis.total_mean
-        self.scale_ = basis.scale
+        self.scale_ = 1.0 if basis.primal else basis.scale
 
     def _fit_squared_decoding(self, loo: np.ndarray, Y: np.ndarray, shared: bool) -> None:
         T = Y.shape[1]
@@ -600,29 +624,47 @@ class JointSVM(BaseEstimator):
 
 # ---------------------------------------------------------------- least squares in an eigenbasis
 class _Basis:
-    """Centred training inputs Z = Φ_c V in the eigenbasis of their Gram matrix (ZᵀZ = diag(s)).
+    """The centred training inputs in the eigenbasis of their Gram matrix, for the leave-one-out path, and
+    that Gram matrix itself, for the one exact solve at the chosen C.
 
-    ``primal``: Φ has fewer columns than rows, V are the eigenvectors of Φ_cᵀΦ_c
-    and a new input maps to (φ(x) − μ) V / scale; ``projection`` = V / scale.
-    Dual: the centred kernel K_c = U S Uᵀ, Z = U S^½, a new input maps to
-    k_c(x) U S^-½ / scale; ``projection`` = U S^-½ (applied to k_c / scale).
+    ``Z`` (float32) has ZᵀZ = diag(s): Z = Φ_c V for the primal form (fewer
+    features than rows, V the eigenvectors of Φ_cᵀΦ_c / scale), Z = U S^½ for
+    the dual one (K_c / scale = U S Uᵀ). The eigendecomposition is the cost
+    of model selection, and it only ranks candidates and places thresholds,
+    so it is computed in single precision (1.7–1.8× faster than double);
+    ``gram`` (float64: Φ_cᵀΦ_c / scale, or K_c / scale) gives the
+    coefficients of the chosen model exactly, by one Cholesky factorisation.
     """
 
-    def __init__(self, Z, s, primal, projection, scale, center=None, col_mean=None, total_mean=0.0):
-        self.Z, self.s, self.primal, self.projection, self.scale = Z, s, primal, projection, scale
-        self.center, self.col_mean, self.total_mean = center, col_mean, total_mean
+    def __init__(self, Z, s, gram, scale, features=None, center=None, col_mean=None, total_mean=0.0):
+        self.Z, self.s, self.gram, self.scale = Z, s, gram, scale
+        self.features, self.center = features, center
+        self.col_mean, self.total_mean = col_mean, total_mean
+
+    @property
+    def primal(self) -> bool:
+        return self.features is not None
+
+
+def _eigenbasis(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenpairs of a symmetric PSD matrix in single precision, without the directions at rounding level."""
+    # scipy's LAPACK build: 12.7 ms against numpy's 17.7 ms for the same syevd at 333 × 333 (CPU time, 1 thread)
+    s, V = scipy.linalg.eigh(M.astype(np.float32), driver="evd", overwrite_a=True, check_finite=False)
+    keep = s > SINGLE_RANK_TOL * max(float(s.max(initial=0.0)), 1e-30)
+    return s[keep].astype(np.float64), V[:, keep]
 
 
 def _primal_basis(features) -> _Basis:
     n = features.shape[0]
+    features = _densified(features)
     mu = np.asarray(features.mean(axis=0)).ravel()
-    G = _gram(features.T, features.T) - n * np.outer(mu, mu)  # centred Φᵀ Φ without densifying Φ
+    G = _gram(features.T, features.T) - n * np.outer(mu, mu)  # centred Φᵀ Φ without densifying a sparse Φ
     scale = max(np.trace(G) / n, 1e-12)  # mean squared distance to the centroid → unit mean diagonal
-    s, V = np.linalg.eigh(G / scale)
-    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
-    V = V[:, keep] / np.sqrt(scale)
-    Z = features @ V - mu @ V
-    return _Basis(Z, s[keep], True, V, 1.0, center=mu)
+    G /= scale
+    s, V = _eigenbasis(G)
+    V /= np.float32(np.sqrt(scale))
+    Z = features @ V - (mu @ V).astype(np.float32)
+    return _Basis(np.asarray(Z, dtype=np.float32), s, G, scale, features=features, center=mu)
 
 
 def _dual_basis(K: np.ndarray) -> _Basis:
@@ -630,17 +672,22 @@ def _dual_basis(K: np.ndarray) -> _Basis:
     total = K.mean()
     Kc = K - col_mean[None, :] - col_mean[:, None] + total
     scale = max(np.trace(Kc) / len(K), 1e-12)
-    s, U = np.linalg.eigh(Kc / scale)
-    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
-    s, U = s[keep], U[:, keep]
-    return _Basis(U * np.sqrt(s), s, False, U / np.sqrt(s), scale, col_mean=col_mean, total_mean=total)
+    Kc /= scale
+    s, U = _eigenbasis(Kc)
+    return _Basis(U * np.sqrt(s).astype(np.float32), s, Kc, scale, col_mean=col_mean, total_mean=total)
 
 
 class _RidgeFit:
-    """Coefficients in the eigenbasis, label offsets, and leave-one-out predictions on the scored rows."""
+    """Label offsets and leave-one-out predictions on the scored rows of one ridge λ."""
 
-    def __init__(self, coefficients: np.ndarray, offsets: np.ndarray, loo: np.ndarray) -> None:
-        self.coefficients, self.offsets, self.loo = coefficients, offsets, loo
+    def __init__(self, offsets: np.ndarray, loo: np.ndarray) -> None:
+        self.offsets, self.loo = offsets, loo
+
+
+def _codes(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """±1 codes, 0 where unknown, and the mask of known entries."""
+    known = ~np.isnan(Y)
+    return np.where(known, 2.0 * np.nan_to_num(Y) - 1.0, 0.0), known
 
 
 def _ridge_path(basis: _Basis, Y: np.ndarray, lams: list[float], scored: np.ndarray):
@@ -651,50 +698,121 @@ def _ridge_path(basis: _Basis, Y: np.ndarray, lams: list[float], scored: np.ndar
     prediction is y_i − (y_i − ŷ_i) / (1 − H_ii). Zᵀ(y − m) does not depend
     on λ and is computed once; with unknown labels it changes with the EM fill.
     """
-    known = ~np.isnan(Y)
-    codes = np.where(known, 2.0 * np.nan_to_num(Y) - 1.0, 0.0)
+    codes, known = _codes(Y)
     Z, n = basis.Z, len(basis.Z)
     Zs = Z[scored]
-    Zs2 = Zs * Zs
-    Zs32 = Zs.astype(np.float32)  # only ranks and thresholds depend on these predictions
+    Zs2 = (Zs * Zs).astype(np.float64)
     complete = bool(known.all())
     if complete:
         offsets = codes.mean(axis=0)
-        projected = Z.T @ (codes - offsets)
+        projected = Z.T @ (codes - offsets).astype(np.float32)
     for lam in lams:
         D = 1.0 / (basis.s + lam)
+        D32 = D.astype(np.float32)[:, None]
         if complete:
-            coefficients, filled = D[:, None] * projected, codes
+            fitted, filled = Zs @ (D32 * projected), codes
         else:
-            coefficients, offsets, filled = _em_fit(Z, D, codes, known)
+            smooth, offsets, filled = _em_fit(lambda R, D32=D32: Z @ (D32 * (Z.T @ R.astype(np.float32))), codes, known)
+            fitted = smooth[scored]
         inflation = (1.0 / (1.0 - np.minimum(1.0 / n + Zs2 @ D, 1.0 - 1e-9))).astype(np.float32)
         target = filled[scored].astype(np.float32)
-        residual = target - offsets.astype(np.float32) - Zs32 @ coefficients.astype(np.float32)
+        residual = target - offsets.astype(np.float32) - fitted.astype(np.float32)
         loo = target - residual * inflation[:, None]
         if not complete:
             loo[~known[scored]] = np.nan
-        yield _RidgeFit(coefficients, offsets, loo)
+        yield _RidgeFit(offsets, loo)
 
 
-def _em_fit(Z: np.ndarray, D: np.ndarray, codes: np.ndarray, known: np.ndarray):
+def _scan_C(basis: _Basis, Y: np.ndarray, scored: np.ndarray, grid, shared: bool, truth, known):
+    """Leave-one-out micro-F1 along the C grid, coarse to fine: every other C, then the two beside the best.
+
+    The criterion rises to one peak along C and falls past it (ridge moves
+    from every label at its mean to interpolating the training set; the
+    curves of every MULAN set in docs/benchmarks.md are single-peaked), so
+    the half-decade steps are needed only next to the best decade: 7 of 10
+    evaluations. Returns {C: (F1, fit)} in increasing C.
+    """
+    Ys = Y[scored]
+    tried: dict[int, tuple[float, _RidgeFit]] = {}
+
+    def scan(indices) -> None:
+        todo = [i for i in indices if 0 <= i < len(grid) and i not in tried]
+        for i, fit in zip(todo, _ridge_path(basis, Y, [1.0 / grid[i] for i in todo], scored), strict=True):
+            if shared:
+                f1 = _best_shared_threshold(fit.loo, truth, known)[1]
+            else:
+                f1 = _micro_f1(fit.loo, Ys, _per_label_thresholds(fit.loo, Ys))
+            tried[i] = (f1, fit)
+
+    scan(range(0, len(grid), 2))
+    top = max(sorted(tried), key=lambda i: tried[i][0])  # the first of equal scores: the smaller C
+    scan((top - 1, top + 1))
+    return {grid[i]: tried[i] for i in sorted(tried)}
+
+
+def _exact_fit(basis: _Basis, Y: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients in input space and label offsets of the ridge at λ, in double precision.
+
+    Primal: W = (G + λ)⁻¹ Φ_cᵀ (y − m) / scale, f(x) = m + (φ(x) − μ) W.
+    Dual: A = (K_c / scale + λ)⁻¹ (y − m), f(x) = m + k_c(x) A / scale.
+    One Cholesky factorisation serves every label and every EM step.
+    """
+    M = basis.gram
+    try:
+        factor = scipy.linalg.cho_factor(M + lam * np.eye(len(M)), check_finite=False)
+    except np.linalg.LinAlgError:  # a λ at rounding level of the Gram matrix: the eigen-solve copes
+        s, V = np.linalg.eigh(M)
+        inverse = (V / np.maximum(s + lam, 1e-300)) @ V.T
+        factor = None
+
+    def solve(R: np.ndarray) -> np.ndarray:
+        return scipy.linalg.cho_solve(factor, R, check_finite=False) if factor else inverse @ R
+
+    if basis.primal:
+        Phi, mu = basis.features, basis.center
+
+        def coefficients(R: np.ndarray) -> np.ndarray:  # R is centred, so Φ_cᵀ R = Φᵀ R
+            return solve(np.asarray(Phi.T @ R)) / basis.scale
+
+        def fitted(W: np.ndarray) -> np.ndarray:
+            return np.asarray(Phi @ W) - mu @ W
+    else:
+
+        def coefficients(R: np.ndarray) -> np.ndarray:
+            return solve(R)
+
+        def fitted(W: np.ndarray) -> np.ndarray:
+            return M @ W
+
+    codes, known = _codes(Y)
+    if known.all():
+        offsets = codes.mean(axis=0)
+        return coefficients(codes - offsets), offsets
+    _, offsets, filled = _em_fit(lambda R: fitted(coefficients(R)), codes, known)
+    return coefficients(filled - offsets), offsets
+
+
+def _em_fit(smoother, codes: np.ndarray, known: np.ndarray):
     """Least squares on the known codes only: fill the unknown with the fit and refit until the fill settles.
 
-    Each step minimises a majoriser of the masked loss (EM for a Gaussian
-    model with missing responses), so the iteration converges to the fit on
-    the known entries alone; started from the label means.
+    ``smoother`` maps centred targets R to the fitted values of the ridge on
+    them (Z D Zᵀ R in the eigenbasis, the exact solve otherwise). Each step
+    minimises a majoriser of the masked loss (EM for a Gaussian model with
+    missing responses), so the iteration converges to the fit on the known
+    entries alone; started from the label means. Returns the last fitted
+    values, the offsets and the filled codes.
     """
     counts = np.maximum(known.sum(axis=0), 1)
     filled = np.where(known, codes, codes.sum(axis=0) / counts)
     for _ in range(EM_MAX_ITER):
         offsets = filled.mean(axis=0)
-        coefficients = D[:, None] * (Z.T @ (filled - offsets))
-        fitted = offsets + Z @ coefficients
+        fitted = offsets + smoother(filled - offsets)
         change = np.abs(fitted - filled)[~known].max(initial=0.0)
         filled = np.where(known, codes, fitted)
         if change < EM_TOL:
             break
     offsets = filled.mean(axis=0)
-    return D[:, None] * (Z.T @ (filled - offsets)), offsets, filled
+    return smoother(filled - offsets), offsets, filled
 
 
 # ---------------------------------------------------------------- thresholds and calibration
@@ -785,26 +903,35 @@ def _fit_platt(scores: np.ndarray, Y: np.ndarray, usable: np.ndarray, iterations
     a = np.ones(Y.shape[1])
     b = np.zeros(Y.shape[1])
     cols = np.flatnonzero(usable)
-    mask = ~np.isnan(Y[:, cols]) & np.isfinite(scores[:, cols])
-    s = np.where(mask, scores[:, cols], 0.0)
-    y = np.where(mask, Y[:, cols] == 1, 0.0)
-    w = mask.astype(np.float64)
+    # one row per label (contiguous), and only the labels whose Newton step has not yet settled
+    mask = (~np.isnan(Y[:, cols]) & np.isfinite(scores[:, cols])).T
+    s = np.where(mask, scores[:, cols].T, 0.0)
+    y = np.where(mask, Y[:, cols].T == 1, 0.0)
+    w = None if mask.all() else mask.astype(np.float64)
     ac, bc = a[cols], b[cols]
     ridge = 1e-3
+    active = np.arange(len(cols))
     for _ in range(iterations):
-        p = expit(ac * s + bc)
-        r = w * (p - y)
-        h = w * p * (1 - p)
-        ga, gb = (r * s).sum(0) + ridge * ac, r.sum(0)
-        haa, hab, hbb = (h * s * s).sum(0) + ridge, (h * s).sum(0), h.sum(0) + 1e-12
+        if not len(active):
+            break
+        sa, ya = s[active], y[active]
+        p = expit(ac[active, None] * sa + bc[active, None])
+        h = p * (1 - p)
+        r = p - ya
+        if w is not None:
+            h *= w[active]
+            r *= w[active]
+        hs = h * sa
+        ga = np.einsum("ij,ij->i", r, sa) + ridge * ac[active]
+        gb = r.sum(axis=1)
+        haa, hab, hbb = np.einsum("ij,ij->i", hs, sa) + ridge, hs.sum(axis=1), h.sum(axis=1) + 1e-12
         det = haa * hbb - hab * hab
         det = np.where(np.abs(det) > 1e-12, det, 1e-12)
         step_a = (hbb * ga - hab * gb) / det
         step_b = (haa * gb - hab * ga) / det
-        ac -= step_a
-        bc -= step_b
-        if max(np.abs(step_a).max(initial=0.0), np.abs(step_b).max(initial=0.0)) < 1e-6:
-            break
+        ac[active] -= step_a
+        bc[active] -= step_b
+        active = active[np.maximum(np.abs(step_a), np.abs(step_b)) >= 1e-6]
     a[cols], b[cols] = ac, bc
     return a, b, usable
 
