@@ -170,7 +170,7 @@ def plot_curves(fractions, curves, path) -> None:
 
 
 SPEED_SCRIPT = r"""
-import json, resource, sys, time
+import json, os, resource, sys, time
 import numpy as np
 from roar.learners import KnowledgePropagation
 from roar.learners.datasets import make_stacking_matrix
@@ -182,11 +182,11 @@ order = np.random.default_rng(0).permutation(len(pairs))
 n_train = int(fraction * len(pairs))
 train, missing = order[:n_train], order[n_train:]
 KnowledgePropagation(random_state=0).fit(pairs[:50], y[:50])  # compile (numba cache) outside the timing
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 model = KnowledgePropagation(random_state=0, warm_start=True).fit(pairs[train], y[train], features, features)
 t1 = time.perf_counter()
 predicted = model.predict(pairs[missing])
-t2 = time.perf_counter()
+t2, c2 = time.perf_counter(), time.process_time()
 cold_sweeps = model.n_sweeps_
 more = order[: n_train + int(0.01 * len(pairs))]
 t3 = time.perf_counter()
@@ -196,7 +196,8 @@ cold = KnowledgePropagation(random_state=0).fit(pairs[more], y[more], features, 
 t5 = time.perf_counter()
 print(json.dumps(dict(
     n=n, fraction=fraction, train=int(n_train), missing=int(len(missing)), coupling=model.coupling_,
-    fit=t1 - t0, predict=t2 - t1, accuracy=float((predicted == y[missing]).mean()),
+    fit=t1 - t0, predict=t2 - t1, cpu=c2 - c0, load=os.getloadavg()[0],
+    accuracy=float((predicted == y[missing]).mean()),
     sweeps=cold_sweeps, sweep_seconds=[s.seconds_per_sweep for s in model.solutions_],
     refit_warm=t4 - t3, refit_warm_sweeps=model.n_sweeps_, refit_cold=t5 - t4, refit_cold_sweeps=cold.n_sweeps_,
     peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -220,6 +221,8 @@ def speed() -> str:
                 f"{n}×{n}, {fraction:.0%} observed ({r['train']} cells)",
                 r["coupling"],
                 f"{r['fit'] + r['predict']:.2f} s",
+                f"{r['cpu']:.2f} s",
+                f"{r['load']:.1f}",
                 f"{r['predict']:.2f} s ({r['missing']} cells)",
                 f"{r['accuracy']:.3f}",
                 str(r["sweeps"]),
@@ -233,6 +236,8 @@ def speed() -> str:
         "problem",
         "coupling",
         "fit + predict all missing",
+        "of it on the CPU",
+        "load average at the end",
         "of which predict",
         "accuracy",
         "solver sweeps",

@@ -75,6 +75,7 @@ class _Fitted:
     offset: float
     solution: DualSolution
     transposed: bool = False
+    row_identity: bool = False  # poly coupling: K_B is the identity, so the product with it is skipped
 
     def alpha_in_input_order(self) -> np.ndarray:
         alpha = np.empty_like(self.alpha)
@@ -95,7 +96,10 @@ class _Fitted:
                 continue
             A = sp.csr_matrix((self.alpha[mask], (self.rows[mask], self.cols[mask])), shape=(n_rows, n_cols))
             # S[b̂, û] = Σ_b K_B[b̂, b] (A K_U)[b, û], only for the rows asked for
-            S = self.row_kernel[unique_rows] @ np.asarray(A @ self.col_kernel)
+            if self.row_identity:  # a dense n × n product with the identity cost 2 GFlop a category at n = 1000
+                S = np.asarray(A[unique_rows] @ self.col_kernel)
+            else:
+                S = self.row_kernel[unique_rows] @ np.asarray(A @ self.col_kernel)
             contribution = S[where, cols] + self.offset * self.alpha[mask].sum()
             out += contribution[:, None] * self.output_kernel[:, c][None, :]
         return out
@@ -406,6 +410,9 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         orientations = [self._solve_all(r, c, z, np.eye(len(K_rows)), K_cols, c, r, alpha0, transposed=False)]
         if self.symmetric:
             orientations.append(self._solve_all(c, r, z, np.eye(len(K_cols)), K_rows, r, c, None, transposed=True))
+        for orientation in orientations:
+            for fitted in orientation:
+                fitted.row_identity = True
         return orientations
 
     def _solve_all(self, r, c, z, K_rows, K_cols, groups, blocks, alpha0, transposed) -> list[_Fitted]:

@@ -40,6 +40,10 @@ import numba as nb
 import numpy as np
 
 MAX_FACTORS = 3
+# Q over the blocks (the whole of Q without blocks) is stored when it has at most this many entries (64 MB):
+# a column is then a contiguous row instead of three gathers per entry, which made Knowledge Propagation's
+# poly-coupled sweeps at 1000 x 1000, 5 % observed (2.5 M stored entries) several times faster
+MAX_STORED_ENTRIES = 8_000_000
 
 
 @dataclass(frozen=True)
@@ -104,18 +108,49 @@ class HadamardKernel:
 
 
 @nb.njit(cache=True, nogil=True)
-def _q(f1, f2, f3, a1, a2, a3, off, i, j):
+def _q_factors(f1, f2, f3, a1, a2, a3, off, i, j):
     return (f1[a1[i], a1[j]] * f2[a2[i], a2[j]] + off) * f3[a3[i], a3[j]]
 
 
 @nb.njit(cache=True, nogil=True)
-def _axpy_column(f1, f2, f3, a1, a2, a3, off, i, step, grad, lo, hi):
+def _q(f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, i, j):
+    """Q_ij: from the stored block rows when there are any (zero across blocks), else from the factors."""
+    if dense.shape[0] > 0:
+        if blo[i] <= j < bhi[i]:
+            return dense[start[i] + j - blo[i]]
+        return 0.0
+    return _q_factors(f1, f2, f3, a1, a2, a3, off, i, j)
+
+
+@nb.njit(cache=True, nogil=True)
+def _axpy_column(f1, f2, f3, a1, a2, a3, off, dense, start, i, step, grad, lo, hi):
     """grad[lo:hi] -= step * Q[lo:hi, i]"""
+    if dense.shape[0] > 0:  # a contiguous row: no gathers, and the compiler vectorises it
+        row = start[i] - lo
+        for j in range(lo, hi):
+            grad[j] -= step * dense[row + j]
+        return
     r1 = f1[a1[i]]
     r2 = f2[a2[i]]
     r3 = f3[a3[i]]
     for j in range(lo, hi):
         grad[j] -= step * (r1[a1[j]] * r2[a2[j]] + off) * r3[a3[j]]
+
+
+@nb.njit(cache=True, nogil=True)
+def _block_rows(f1, f2, f3, a1, a2, a3, off, blo, bhi):
+    """Every variable's row of Q over its own block, concatenated, and where each row starts."""
+    n = a1.shape[0]
+    start = np.empty(n, dtype=np.int64)
+    total = 0
+    for i in range(n):
+        start[i] = total
+        total += bhi[i] - blo[i]
+    dense = np.empty(total)
+    for i in range(n):
+        for j in range(blo[i], bhi[i]):
+            dense[start[i] + j - blo[i]] = _q_factors(f1, f2, f3, a1, a2, a3, off, i, j)
+    return dense, start
 
 
 EPS = 1e-12  # a multiplier this close to a bound counts as at the bound
@@ -152,7 +187,45 @@ def _violation(alpha, grad, ub, group, gcap, gsum, gptr, gidx, tight_tol):
 
 
 @nb.njit(cache=True, nogil=True)
-def _solve(f1, f2, f3, a1, a2, a3, off, blo, bhi, ub, group, gcap, gptr, gidx, alpha, grad, tol, max_sweeps, seed):
+def _smallest_gradient(lo, hi, gidx, alpha, grad, skip, below, tiny):
+    """The member gidx[lo:hi] (not ``skip``) with alpha > 0 and the smallest gradient under ``below``, or -1."""
+    best = -1
+    best_g = below
+    for p in range(lo, hi):
+        j = gidx[p]
+        if j != skip and alpha[j] > tiny and grad[j] < best_g:
+            best_g = grad[j]
+            best = j
+    return best
+
+
+@nb.njit(cache=True, nogil=True)
+def _sweep_order(blo, bhi):
+    """A random order of the variables that visits one block at a time (blocks in random order).
+
+    Any order of the coordinates converges; this one keeps a block's rows of
+    Q and its gradient entries in cache while they are used, instead of
+    jumping between blocks at every step. One block (no blocks given) is a
+    plain random permutation.
+    """
+    n = blo.shape[0]
+    if n == 0 or (blo[0] == 0 and bhi[0] == n):
+        return np.random.permutation(n)
+    firsts = np.flatnonzero(blo == np.arange(n))  # the first variable of every block
+    order = np.empty(n, dtype=np.int64)
+    k = 0
+    for b in np.random.permutation(firsts.shape[0]):
+        lo = firsts[b]
+        size = bhi[lo] - lo
+        order[k : k + size] = lo + np.random.permutation(size)
+        k += size
+    return order
+
+
+@nb.njit(cache=True, nogil=True)
+def _solve(
+    f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, ub, group, gcap, gptr, gidx, alpha, grad, tol, max_sweeps, seed
+):
     n = alpha.shape[0]
     np.random.seed(seed)
     gsum = np.zeros(gcap.shape[0])
@@ -162,12 +235,17 @@ def _solve(f1, f2, f3, a1, a2, a3, off, blo, bhi, ub, group, gcap, gptr, gidx, a
     tiny = EPS
     tight_tol = 1e-9 * (1.0 + np.max(gcap)) if gcap.shape[0] > 0 else 0.0
     sweeps = 0
+    partner = np.full(gcap.shape[0], -1, dtype=np.int64)
     viol = _violation(alpha, grad, ub, group, gcap, gsum, gptr, gidx, tight_tol)
     while viol > tol and sweeps < max_sweeps:
-        order = np.random.permutation(n)
+        order = _sweep_order(blo, bhi)
+        # each tight group's member with the smallest gradient, refreshed once a sweep: a pair step needs
+        # only a member below i's gradient, and one scan per group and sweep replaces one per blocked step
+        for g in range(gcap.shape[0]):
+            partner[g] = _smallest_gradient(gptr[g], gptr[g + 1], gidx, alpha, grad, -1, np.inf, tiny)
         for k in range(n):
             i = order[k]
-            qii = _q(f1, f2, f3, a1, a2, a3, off, i, i)
+            qii = _q(f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, i, i)
             if qii <= tiny:
                 continue
             gi = group[i]
@@ -186,19 +264,17 @@ def _solve(f1, f2, f3, a1, a2, a3, off, blo, bhi, ub, group, gcap, gptr, gidx, a
                 alpha[i] += step
                 if gi >= 0:
                     gsum[gi] += step
-                _axpy_column(f1, f2, f3, a1, a2, a3, off, i, step, grad, blo[i], bhi[i])
+                _axpy_column(f1, f2, f3, a1, a2, a3, off, dense, start, i, step, grad, blo[i], bhi[i])
             elif gi >= 0 and gcap[gi] - gsum[gi] <= tight_tol and alpha[i] < ub[i] - tiny and grad[i] > 0.0:
-                # tight group: move mass from the member with the smallest gradient to i
-                best = -1
-                best_g = grad[i]
-                for p in range(gptr[gi], gptr[gi + 1]):
-                    j = gidx[p]
-                    if j != i and alpha[j] > tiny and grad[j] < best_g:
-                        best_g = grad[j]
-                        best = j
+                # tight group: move mass to i from a member with a smaller gradient (this sweep's smallest)
+                best = partner[gi]
+                if best < 0 or best == i or alpha[best] <= tiny or grad[best] >= grad[i]:
+                    best = _smallest_gradient(gptr[gi], gptr[gi + 1], gidx, alpha, grad, i, grad[i], tiny)
+                    partner[gi] = best
                 if best >= 0:
                     j = best
-                    curv = qii + _q(f1, f2, f3, a1, a2, a3, off, j, j) - 2.0 * _q(f1, f2, f3, a1, a2, a3, off, i, j)
+                    qjj = _q(f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, j, j)
+                    curv = qii + qjj - 2.0 * _q(f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, i, j)
                     if curv > tiny:
                         t = (grad[i] - grad[j]) / curv
                         cap = alpha[j]
@@ -209,19 +285,19 @@ def _solve(f1, f2, f3, a1, a2, a3, off, blo, bhi, ub, group, gcap, gptr, gidx, a
                         if t > tiny:
                             alpha[i] += t
                             alpha[j] -= t
-                            _axpy_column(f1, f2, f3, a1, a2, a3, off, i, t, grad, blo[i], bhi[i])
-                            _axpy_column(f1, f2, f3, a1, a2, a3, off, j, -t, grad, blo[j], bhi[j])
+                            _axpy_column(f1, f2, f3, a1, a2, a3, off, dense, start, i, t, grad, blo[i], bhi[i])
+                            _axpy_column(f1, f2, f3, a1, a2, a3, off, dense, start, j, -t, grad, blo[j], bhi[j])
         sweeps += 1
         viol = _violation(alpha, grad, ub, group, gcap, gsum, gptr, gidx, tight_tol)
     return sweeps, viol
 
 
 @nb.njit(cache=True, nogil=True)
-def _initial_gradient(f1, f2, f3, a1, a2, a3, off, blo, bhi, q, alpha):
+def _initial_gradient(f1, f2, f3, a1, a2, a3, off, dense, start, blo, bhi, q, alpha):
     grad = q.copy()
     for j in range(alpha.shape[0]):
         if alpha[j] != 0.0:
-            _axpy_column(f1, f2, f3, a1, a2, a3, off, j, alpha[j], grad, blo[j], bhi[j])
+            _axpy_column(f1, f2, f3, a1, a2, a3, off, dense, start, j, alpha[j], grad, blo[j], bhi[j])
     return grad
 
 
@@ -288,7 +364,11 @@ def solve_dual(
         blo, bhi = starts.astype(np.int64), ends.astype(np.int64)
     alpha = np.zeros(n) if alpha0 is None else _feasible_start(alpha0, ub, group, caps)
     (f1, f2, f3), (a1, a2, a3), offset = kernel.padded()
-    grad = _initial_gradient(f1, f2, f3, a1, a2, a3, offset, blo, bhi, q_vec, alpha)
+    if int((bhi - blo).sum()) <= MAX_STORED_ENTRIES:
+        dense, start = _block_rows(f1, f2, f3, a1, a2, a3, offset, blo, bhi)
+    else:
+        dense, start = np.zeros(0), np.zeros(0, dtype=np.int64)
+    grad = _initial_gradient(f1, f2, f3, a1, a2, a3, offset, dense, start, blo, bhi, q_vec, alpha)
     started = time.perf_counter()
     sweeps, viol = _solve(
         f1,
@@ -298,6 +378,8 @@ def solve_dual(
         a2,
         a3,
         offset,
+        dense,
+        start,
         blo,
         bhi,
         ub,

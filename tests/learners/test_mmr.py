@@ -71,8 +71,10 @@ def test_block_diagonal_problem_equals_its_dense_solution():
     K = np.exp(-((X[:, None] - X[None]) ** 2).sum(-1))
     same_block = (blocks[:, None] == blocks[None, :]).astype(float)
     kernel = HadamardKernel((K, same_block), (np.arange(30), np.arange(30)))
-    dense = solve_dual(kernel, C=1.0, tol=1e-9)
-    blocked = solve_dual(kernel, C=1.0, tol=1e-9, blocks=blocks)
+    # the blocked solve visits one block at a time, so the two take different paths to the same optimum
+    dense = solve_dual(kernel, C=1.0, tol=1e-9, max_sweeps=20_000)
+    blocked = solve_dual(kernel, C=1.0, tol=1e-9, blocks=blocks, max_sweeps=20_000)
+    assert dense.converged and blocked.converged
     np.testing.assert_allclose(blocked.alpha, dense.alpha, atol=1e-6)
 
 
@@ -112,3 +114,21 @@ def test_offset_acts_as_a_constant_added_before_the_output_factor():
     np.testing.assert_allclose(Q, (K + 1.0) * np.outer(s, s))
     solution = solve_dual(kernel, C=1.0, tol=1e-8)
     assert kkt_violation(Q, np.ones(14), solution.alpha, 1.0) <= 1e-7
+
+
+def test_stored_rows_of_q_give_the_solution_of_the_factors(monkeypatch):
+    """Q stored block by block (small problems) and Q gathered from its factors on the fly are the same Q."""
+    import roar.learners.mmr as mmr
+
+    rng = np.random.default_rng(4)
+    blocks = np.sort(rng.integers(0, 6, size=60))
+    X = rng.normal(size=(60, 3))
+    same_block = (blocks[:, None] == blocks[None, :]).astype(float)
+    kernel = HadamardKernel((np.exp(-0.5 * ((X[:, None] - X[None]) ** 2).sum(-1)), same_block), (np.arange(60),) * 2)
+    q = rng.uniform(0.5, 1.5, size=60)
+    groups = rng.integers(0, 5, size=60)  # shared slack across blocks, as Knowledge Propagation's columns
+    stored = solve_dual(kernel, q=q, C=1.0, groups=groups, group_caps=2.0, blocks=blocks, tol=1e-8)
+    monkeypatch.setattr(mmr, "MAX_STORED_ENTRIES", 0)
+    gathered = solve_dual(kernel, q=q, C=1.0, groups=groups, group_caps=2.0, blocks=blocks, tol=1e-8)
+    assert stored.sweeps == gathered.sweeps
+    np.testing.assert_array_equal(stored.alpha, gathered.alpha)
