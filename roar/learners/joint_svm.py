@@ -48,14 +48,17 @@ samples with the largest weights w_j = Σ_i α_i K(x_i, x) K_ψ(y_i, y_j).
 from __future__ import annotations
 
 import functools
-from typing import Any
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 from scipy.special import expit
-from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_array, check_is_fitted
+from sklearn.base import BaseEstimator, _fit_context
+from sklearn.utils import ClassifierTags
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import ThreadpoolController
 
 from roar.learners.mmr import HadamardKernel, solve_dual
@@ -99,11 +102,6 @@ SINGLE_RANK_TOL = 1e-6
 def _blas() -> ThreadpoolController:
     """The process's thread pools, inspected once: a fresh inspection reads the loaded libraries (≈ 10 ms)."""
     return ThreadpoolController()
-
-
-def _check_X(X: Any) -> np.ndarray | sp.csr_matrix:
-    """Finite real floats, 2-D, dense or CSR (scikit-learn's own checks and messages)."""
-    return check_array(X, accept_sparse="csr", dtype=np.float64, ensure_min_samples=1)
 
 
 def _check_Y(Y: Any, n: int) -> np.ndarray:
@@ -151,48 +149,129 @@ def _scale_gamma(X) -> float:
 class JointSVM(BaseEstimator):
     """Multi-label classification with one optimisation for all labels.
 
+    The squared loss (default) learns every label from one shared linear
+    system, choosing the kernel, its width, C and the decoding by exact
+    leave-one-out on the training data; the hinge loss is the paper's joint
+    SVM. See the module docstring for the models and the decoding rules.
+
     Parameters
     ----------
-    loss : "squared" (default: the least-squares joint SVM, every label its own coefficients
-        from one shared system) or "hinge" (the paper's joint SVM, one multiplier per sample).
-    kernel : input kernel: "auto", "rbf", "linear", "polynomial" or "precomputed" (X is then
-        K(X, X_train)). "auto" with the squared loss: linear for sparse X (bag-of-words and
-        indicator data, where the linear kernel is the standard choice and an RBF would densify
-        them), linear or RBF chosen by leave-one-out for dense X; with the hinge loss: RBF.
-    C : regularisation (larger fits the training data more closely), or "auto": chosen by
-        leave-one-out from ``C_GRID`` with the squared loss; the paper's C = 1 with the hinge.
-    gamma : RBF width, or "auto" (squared loss: chosen by leave-one-out among ``GAMMA_FACTORS``
-        times "scale"; hinge: "scale") or "scale" (1 / (d · var X)).
-    degree, coef0 : polynomial kernel parameters.
-    output_kernel : hinge only: "linear", "odds_ratio" or "polynomial". The squared loss uses
-        the linear output kernel, which its operator learns implicitly (section 4.1 of the paper).
-    output_degree : degree of the polynomial output kernel.
-    odds_weight : hinge, odds-ratio output kernel: weight of the (max-normalised) log odds
-        ratios next to the identity (0 is the plain joint SVM), or "auto": chosen from 0, 0.5
-        and 1 by leave-one-out label transfer.
-    center_outputs : hinge: centre each label's ±1 code by its training mean, so rare and
+    loss : {"squared", "hinge"}, default="squared"
+        "squared": the least-squares joint SVM, every label its own
+        coefficients from one shared system. "hinge": the paper's joint SVM,
+        one multiplier per sample.
+    kernel : {"auto", "rbf", "linear", "polynomial", "precomputed"}, default="auto"
+        Input kernel; with "precomputed", X is K(X, X_train). "auto" with the
+        squared loss: linear for sparse X (bag-of-words and indicator data,
+        where an RBF would densify them), linear or RBF chosen by
+        leave-one-out for dense X; with the hinge loss: RBF.
+    C : float or "auto", default="auto"
+        Regularisation (larger fits the training data more closely). "auto":
+        chosen by leave-one-out from ``C_GRID`` with the squared loss; the
+        paper's C = 1 with the hinge.
+    gamma : float, "auto" or "scale", default="auto"
+        RBF width. "scale" is 1 / (d · var X); "auto" is chosen by
+        leave-one-out among ``GAMMA_FACTORS`` times "scale" with the squared
+        loss, and "scale" with the hinge.
+    degree : int, default=2
+        Degree of the polynomial input kernel.
+    coef0 : float, default=1.0
+        Constant of the polynomial input kernel.
+    output_kernel : {"linear", "odds_ratio", "polynomial"}, default="linear"
+        Hinge only. The squared loss uses the linear output kernel, which its
+        operator learns implicitly (section 4.1 of the paper).
+    output_degree : int, default=2
+        Degree of the polynomial output kernel.
+    odds_weight : float or "auto", default="auto"
+        Hinge with the odds-ratio output kernel: weight of the
+        (max-normalised) log odds ratios next to the identity (0 is the plain
+        joint SVM); "auto" chooses among 0, 0.5 and 1 by leave-one-out label
+        transfer.
+    center_outputs : bool, default=True
+        Hinge: centre each label's ±1 code by its training mean, so rare and
         frequent labels weigh alike in the output kernel.
-    bias : hinge: constant added to the input kernel (a regularised bias).
-    decoding : "auto" (squared: "shared"; hinge: "transfer"), "shared" (squared: one threshold
-        for all labels, and at least one label per sample when that helps, both chosen on
-        leave-one-out predictions), "per_label" (each label's F1-optimal threshold on held-out
-        values) or "transfer" (hinge: eq. 15 neighbour label transfer).
-    n_neighbors : K of eq. (15).
-    cv : hinge: None (default): thresholds and calibration on leave-one-out decision values
-        (the standard SVM approximation, free); an integer: on that many refitted folds.
-    tol, max_sweeps : hinge: stopping rule of the dual solver.
-    random_state : seeds the solver's coordinate order and the subsets used for model choice.
+    bias : float, default=1.0
+        Hinge: constant added to the input kernel (a regularised bias).
+    decoding : {"auto", "shared", "per_label", "transfer"}, default="auto"
+        "shared" (squared; what "auto" means there): one threshold for all
+        labels, and at least one label per sample when that helps, both
+        chosen on leave-one-out predictions. "per_label": each label's
+        F1-optimal threshold on held-out values. "transfer" (hinge; what
+        "auto" means there): eq. (15) neighbour label transfer.
+    n_neighbors : int, default=10
+        K of eq. (15).
+    cv : int or None, default=None
+        Hinge: None takes thresholds and calibration from leave-one-out
+        decision values (the standard SVM approximation, free); an integer
+        from that many refitted folds.
+    tol : float, default=1e-2
+        Hinge: the dual solver stops when the largest KKT violation is below.
+    max_sweeps : int, default=500
+        Hinge: the dual solver's limit on sweeps over all variables.
+    random_state : int or None, default=None
+        Seeds the solver's coordinate order and the subsets used for model
+        choice.
 
     Attributes
     ----------
-    n_features_in_ : number of input columns seen in ``fit``.
-    n_labels_ : number of labels T.
-    kernel_, gamma_, C_ : the input kernel, RBF width and C in use (chosen or given).
-    cv_scores_ : squared loss: leave-one-out micro-F1 of every (kernel, gamma, C) tried.
-    thresholds_ : per-label decision thresholds on ``decision_function``.
-    at_least_one_ : whether every sample is given at least its highest-scoring label.
-    alpha_ : hinge: the dual solution.
+    n_features_in_ : int
+        Number of input columns seen in ``fit``.
+    n_labels_ : int
+        Number of labels T (of classes, for a 1-D ``y``).
+    classes_ : ndarray of shape (n_classes,) or None
+        The classes of a 1-D ``y`` (one of them per sample, learnt as one
+        label each); None for a label matrix.
+    kernel_ : str
+        The input kernel in use (chosen or given).
+    gamma_ : float or None
+        The RBF width in use; None for other kernels.
+    C_ : float
+        The C in use (chosen or given).
+    cv_scores_ : dict
+        Squared loss: leave-one-out micro-F1 of every (kernel, gamma, C) tried.
+    thresholds_ : ndarray of shape (n_labels,)
+        Per-label decision thresholds on ``decision_function``.
+    at_least_one_ : bool
+        Whether every sample is given at least its highest-scoring label.
+    alpha_ : ndarray of shape (n_samples,)
+        Hinge: the dual solution.
+
+    See Also
+    --------
+    sklearn.multiclass.OneVsRestClassifier : one independent classifier per label.
+    sklearn.linear_model.RidgeClassifier : the squared loss with a linear kernel and a fixed C.
+
+    Examples
+    --------
+    >>> from sklearn.datasets import make_multilabel_classification
+    >>> from roar.learners import JointSVM
+    >>> X, Y = make_multilabel_classification(n_samples=120, n_classes=4, random_state=0)
+    >>> model = JointSVM(random_state=0).fit(X[:100], Y[:100])
+    >>> model.predict(X[100:]).shape
+    (20, 4)
+    >>> bool(((model.predict_proba(X[100:]) >= 0) & (model.predict_proba(X[100:]) <= 1)).all())
+    True
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "loss": [StrOptions({"squared", "hinge"})],
+        "kernel": [StrOptions({"auto", "rbf", "linear", "polynomial", "precomputed"})],
+        "C": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto"})],
+        "gamma": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto", "scale"})],
+        "degree": [Interval(Integral, 1, None, closed="left")],
+        "coef0": [Real],
+        "output_kernel": [StrOptions({"linear", "odds_ratio", "polynomial"})],
+        "output_degree": [Interval(Integral, 1, None, closed="left")],
+        "odds_weight": [Interval(Real, 0, None, closed="left"), StrOptions({"auto"})],
+        "center_outputs": ["boolean"],
+        "bias": [Interval(Real, 0, None, closed="left")],
+        "decoding": [StrOptions({"auto", "shared", "per_label", "transfer"})],
+        "n_neighbors": [Interval(Integral, 1, None, closed="left")],
+        "cv": [Interval(Integral, 2, None, closed="left"), None],
+        "tol": [Interval(Real, 0, None, closed="neither")],
+        "max_sweeps": [Interval(Integral, 1, None, closed="left")],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
 
     def __init__(
         self,
@@ -232,22 +311,30 @@ class JointSVM(BaseEstimator):
         self.max_sweeps = max_sweeps
         self.random_state = random_state
 
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.input_tags.sparse = True
-        tags.target_tags.required = True
-        tags.target_tags.multi_output = True
-        return tags
-
     # ------------------------------------------------------------------ fit
-    def fit(self, X: Any, Y: Any) -> JointSVM:
-        """Learn from X (n, d), dense or sparse, or a precomputed (n, n) kernel, and labels Y (n, T) of 0/1/NaN."""
-        self._check_params()
-        X = _check_X(X)
-        Y = _check_Y(Y, X.shape[0])
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X: Any, y: Any) -> JointSVM:
+        """Learn the labels ``y`` of the rows of ``X``.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, dense or sparse, or a precomputed (n_samples, n_samples)
+            kernel.
+        y : array-like of shape (n_samples, n_labels) or (n_samples,)
+            A label matrix of 0, 1 or NaN (unknown: left out of the loss), or
+            one class per sample (learnt as one 0/1 label per class).
+
+        Returns
+        -------
+        self : JointSVM
+            The fitted estimator.
+        """
+        self._check_combinations()
+        X = validate_data(self, X, accept_sparse="csr", dtype=np.float64, ensure_min_samples=1)
+        Y = self._label_matrix(y, X.shape[0])
         if self.kernel == "precomputed" and X.shape[0] != X.shape[1]:
             raise ValueError("a precomputed kernel must be square (n, n) at fit time")
-        self.n_features_in_ = X.shape[1]
         self.n_labels_ = Y.shape[1]
         self.X_fit_ = X
         counts = (~np.isnan(Y)).sum(axis=0)
@@ -260,24 +347,28 @@ class JointSVM(BaseEstimator):
                 self._fit_hinge(X, Y)
         return self
 
-    def _check_params(self) -> None:
-        if self.loss not in ("squared", "hinge"):
-            raise ValueError("loss must be 'squared' or 'hinge'")
-        if not (self.C == "auto" or (isinstance(self.C, int | float) and self.C > 0)):
-            raise ValueError("C must be positive or 'auto'")
-        if self.kernel not in ("auto", "rbf", "linear", "polynomial", "precomputed"):
-            raise ValueError("kernel must be 'auto', 'rbf', 'linear', 'polynomial' or 'precomputed'")
-        if not (self.gamma in ("auto", "scale") or (isinstance(self.gamma, int | float) and self.gamma > 0)):
-            raise ValueError("gamma must be positive, 'auto' or 'scale'")
-        if self.output_kernel not in ("linear", "odds_ratio", "polynomial"):
-            raise ValueError("output_kernel must be 'linear', 'odds_ratio' or 'polynomial'")
+    def _label_matrix(self, y: Any, n: int) -> np.ndarray:
+        """The (n, T) matrix of 0/1/NaN to learn; a 1-D y of classes becomes one indicator column per class."""
+        if y is None:
+            raise ValueError("JointSVM requires y to be passed, but the target y is None")
+        labels = np.asarray(y)
+        self.classes_ = None
+        if labels.ndim == 1:
+            if len(labels) != n:
+                raise ValueError(f"y must have n = {n} rows, got {len(labels)}")
+            if labels.dtype.kind == "f" and np.isnan(labels).any():
+                raise ValueError("a 1-D y holds one class per sample, not NaN; give unknown labels as NaN in a 2-D y")
+            self.classes_, index = np.unique(labels, return_inverse=True)
+            return np.eye(len(self.classes_))[index]
+        return _check_Y(labels, n)
+
+    def _check_combinations(self) -> None:
+        """The rules that tie parameters together (each parameter alone is checked by its constraint)."""
         if self.loss == "squared" and self.output_kernel != "linear":
-            raise ValueError("the squared loss uses the linear output kernel")
+            raise ValueError("the squared loss uses the linear output kernel: leave output_kernel='linear'")
         allowed = ("auto", "shared", "per_label") if self.loss == "squared" else ("auto", "per_label", "transfer")
         if self.decoding not in allowed:
             raise ValueError(f"decoding must be one of {allowed} with loss='{self.loss}'")
-        if self.bias < 0:
-            raise ValueError("bias must be non-negative")
 
     # ------------------------------------------------------------ squared loss
     def _fit_squared(self, X, Y: np.ndarray) -> None:
@@ -595,17 +686,40 @@ class JointSVM(BaseEstimator):
 
     # ------------------------------------------------------------------ predict
     def decision_function(self, X: Any) -> np.ndarray:
-        """Per-label scores (n, T): label t is predicted where the score exceeds ``thresholds_[t]``."""
+        """Per-label scores: label t is predicted where its score exceeds ``thresholds_[t]``.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, or the kernel K(X, X_train) with ``kernel="precomputed"``.
+
+        Returns
+        -------
+        scores : ndarray of shape (n_samples, n_labels)
+            The regression outputs (squared loss; estimates of 2 P(y=1|x) − 1)
+            or the decision values / label-transfer frequencies (hinge).
+        """
         check_is_fitted(self, "thresholds_")
-        X = _check_X(X)
-        expected = self.X_fit_.shape[0] if self.kernel_ == "precomputed" else self.n_features_in_
-        if X.shape[1] != expected:
-            raise ValueError(f"X has {X.shape[1]} columns, expected {expected}")
+        X = validate_data(self, X, accept_sparse="csr", dtype=np.float64, reset=False)
         return self._squared_scores(X) if self.loss == "squared" else self._hinge_scores(X)
 
     def predict(self, X: Any) -> np.ndarray:
-        """0/1 labels (n, T)."""
+        """The labels of each row of X.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, as for ``decision_function``.
+
+        Returns
+        -------
+        labels : ndarray of shape (n_samples, n_labels) or (n_samples,)
+            0/1 per label; for a 1-D ``y`` in fit, the class with the highest
+            score.
+        """
         scores = self.decision_function(X)
+        if self.classes_ is not None:
+            return self.classes_[np.argmax(scores - self.thresholds_, axis=1)]
         predicted = scores > self.thresholds_
         if self.at_least_one_:
             empty = np.flatnonzero(~predicted.any(axis=1))
@@ -613,13 +727,41 @@ class JointSVM(BaseEstimator):
         return predicted.astype(int)
 
     def predict_proba(self, X: Any) -> np.ndarray:
-        """P(label t = 1 | x), (n, T): Platt-scaled held-out scores, or the label-transfer frequency."""
+        """P(label t = 1 | x): Platt-scaled held-out scores, or the label-transfer frequency.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, as for ``decision_function``.
+
+        Returns
+        -------
+        proba : ndarray of shape (n_samples, n_labels)
+            One probability per label; for a 1-D ``y`` in fit, per class,
+            normalised to sum to one over the classes.
+        """
         scores = self.decision_function(X)
         if self.platt_ is None:  # label transfer: a weighted label frequency already
-            return np.clip(scores, 0.0, 1.0)
-        a, b, usable = self.platt_
-        proba = expit(a * scores + b)
-        return np.where(usable, proba, self._prior)
+            proba = np.clip(scores, 0.0, 1.0)
+        else:
+            a, b, usable = self.platt_
+            proba = np.where(usable, expit(a * scores + b), self._prior)
+        if self.classes_ is not None:
+            total = proba.sum(axis=1, keepdims=True)
+            proba = np.divide(proba, total, out=np.full_like(proba, 1.0 / proba.shape[1]), where=total > 0)
+        return proba
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.sparse = True
+        tags.input_tags.pairwise = self.kernel == "precomputed"
+        tags.target_tags.required = True
+        tags.target_tags.multi_output = True
+        # Not a ClassifierMixin: a 2-D y is a label matrix whose NaN entries are unknown labels, which
+        # scikit-learn's classifier checks (rightly, for a classifier) refuse. What it accepts is said here:
+        # one class per sample (a 1-D y, any number of classes) or several 0/1 labels per sample.
+        tags.classifier_tags = ClassifierTags(multi_class=True, multi_label=True)
+        return tags
 
 
 # ---------------------------------------------------------------- least squares in an eigenbasis

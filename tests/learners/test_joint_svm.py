@@ -9,14 +9,14 @@ import pytest
 import scipy.sparse as sp
 from scipy.optimize import minimize
 from sklearn.base import clone
-from sklearn.datasets import make_multilabel_classification
+from sklearn.datasets import make_classification, make_multilabel_classification
 from sklearn.exceptions import NotFittedError
 from sklearn.linear_model import Ridge
 from sklearn.metrics import f1_score
 from sklearn.multiclass import OneVsRestClassifier
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
-from sklearn.utils.estimator_checks import parametrize_with_checks
+from sklearn.utils.estimator_checks import check_param_validation, parametrize_with_checks
 
 from roar.learners import JointSVM
 from roar.learners.joint_svm import _best_shared_threshold
@@ -252,36 +252,28 @@ def test_large_rbf_problems_use_landmarks(monkeypatch):
 
 
 # ---------------------------------------------------------------- estimator contract
-# scikit-learn's generic checks feed a multiclass y (0, 1, 2); JointSVM takes a 0/1 label matrix, so those
-# that fit on such a y cannot apply: test_multilabel_contract checks the same properties with a 0/1 Y.
-NEEDS_MULTICLASS_Y = {
-    name: "fits on a multiclass y; JointSVM takes a 0/1 label matrix (see test_multilabel_contract)"
-    for name in (
-        "check_fit_score_takes_y",
-        "check_estimators_overwrite_params",
-        "check_dont_overwrite_parameters",
-        "check_estimators_fit_returns_self",
-        "check_readonly_memmap_input",
-        "check_n_features_in_after_fitting",
-        "check_positive_only_tag_during_fit",
-        "check_estimators_dtypes",
-        "check_dtype_object",
-        "check_estimator_sparse_tag",
-        "check_estimator_sparse_array",
-        "check_estimator_sparse_matrix",
-        "check_f_contiguous_array_estimator",
-        "check_methods_sample_order_invariance",
-        "check_methods_subset_invariance",
-        "check_fit2d_1feature",
-        "check_dict_unchanged",
-        "check_fit2d_predict1d",
-    )
-}
-
-
-@parametrize_with_checks([JointSVM(random_state=0)], expected_failed_checks=lambda _: NEEDS_MULTICLASS_Y)
+@parametrize_with_checks([JointSVM(random_state=0), JointSVM(loss="hinge", random_state=0)])
 def test_scikit_learn_checks(estimator, check):
+    """Every generic check, strict: none is expected to fail."""
     check(estimator)
+
+
+def test_every_parameter_is_validated_by_its_constraint():
+    check_param_validation("JointSVM", JointSVM(random_state=0))
+
+
+@pytest.mark.parametrize("loss", ["squared", "hinge"])
+def test_a_1d_y_is_one_class_per_sample(loss):
+    X, y = make_classification(n_samples=150, n_features=6, n_informative=4, n_classes=3, random_state=0)
+    names = np.array(["ball", "cup", "box"])[y]
+    model = JointSVM(loss=loss, random_state=0).fit(X[:100], names[:100])
+    assert list(model.classes_) == ["ball", "box", "cup"] and model.n_labels_ == 3
+    predicted = model.predict(X[100:])
+    assert predicted.shape == (50,) and set(predicted) <= set(names)
+    assert (predicted == names[100:]).mean() > 0.6  # three classes: chance is 1/3
+    np.testing.assert_allclose(model.predict_proba(X[100:]).sum(axis=1), 1.0)
+    with pytest.raises(ValueError, match="not NaN"):
+        JointSVM(loss=loss).fit(X[:10], np.array([0.0, 1.0, np.nan, 1, 0, 0, 1, 1, 0, 1]))
 
 
 def test_multilabel_contract():
@@ -304,7 +296,7 @@ def test_multilabel_contract():
     np.testing.assert_allclose(model.decision_function(np.asfortranarray(X)), model.decision_function(X))
     one_feature = JointSVM(random_state=0).fit(X[:, :1], Y)
     assert one_feature.predict(X[:, :1]).shape == Y.shape
-    with pytest.raises(ValueError, match="3 columns, expected 4"):
+    with pytest.raises(ValueError, match="X has 3 features, but JointSVM is expecting 4 features"):
         model.predict(X[:, :3])
 
 
