@@ -14,12 +14,14 @@ model selection's calibration.
 
 from __future__ import annotations
 
-from typing import Any
+from numbers import Real
+from typing import Any, ClassVar
 
 import numpy as np
-from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.base import BaseEstimator, ClassifierMixin, _fit_context
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from roar.learners.calibration import softmax_rows
@@ -33,22 +35,63 @@ class PairFeatureSVC(ClassifierMixin, BaseEstimator):
     ----------
     C : float, default=10.0
         The SVC's box bound (the benchmark's baseline setting).
-    gamma : str or float, default="scale"
+    gamma : {"scale", "auto"} or float, default="scale"
+        The RBF width, as scikit-learn's SVC takes it.
 
     Attributes
     ----------
     classes_ : ndarray of shape (k,)
+        The categories seen in ``fit``.
+    scaler_ : StandardScaler
+        Standardises the concatenated features.
     svc_ : SVC or None
         None when the training cells hold one category only.
+    n_features_in_ : int
+        Always 2: a pair (row entity, column entity).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from roar.learners.baselines import PairFeatureSVC
+    >>> size = {i: np.array([float(i % 2)]) for i in range(10)}  # small and large objects
+    >>> pairs = np.array([(a, b) for a in range(10) for b in range(10) if a != b])
+    >>> fits = np.where(pairs[:, 0] % 2 >= pairs[:, 1] % 2, "fits", "falls")
+    >>> model = PairFeatureSVC().fit(pairs[::2], fits[::2], size)
+    >>> bool((model.predict(pairs[1::2]) == fits[1::2]).all())
+    True
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "C": [Interval(Real, 0, None, closed="neither")],
+        "gamma": [StrOptions({"scale", "auto"}), Interval(Real, 0, None, closed="neither")],
+    }
 
     def __init__(self, *, C: float = 10.0, gamma: str | float = "scale") -> None:
         self.C = C
         self.gamma = gamma
 
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(
         self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
     ) -> PairFeatureSVC:
+        """Learn the categories ``y`` of the pairs ``X`` from the entities' side features.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_cells, 2)
+            (row entity, column entity) of each observed cell.
+        y : array-like of shape (n_cells,)
+            The category of each cell.
+        row_features : dict
+            Entity → numeric vector (required: this baseline has nothing else).
+        col_features : dict or None, default=None
+            The column entities' vectors; None: the row entities' map.
+
+        Returns
+        -------
+        self : PairFeatureSVC
+            The fitted estimator.
+        """
         pairs = check_pairs(X)
         self.classes_, z, _ = check_labels(y, len(pairs))
         self._rows = check_features(row_features, "row")
@@ -102,15 +145,51 @@ class MarginalFrequency(ClassifierMixin, BaseEstimator):
     Attributes
     ----------
     classes_ : ndarray of shape (k,)
+        The categories seen in ``fit``.
     class_prior_ : ndarray of shape (k,)
-    row_counts_, col_counts_ : ndarray
+        π, their frequencies among the observed cells.
+    row_space_, col_space_ : Space
+        The row and column entities seen in ``fit``.
+    row_counts_, col_counts_ : ndarray of shape (n_entities, k)
         Category counts per row / column entity.
+    n_features_in_ : int
+        Always 2: a pair (row entity, column entity).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from roar.learners.baselines import MarginalFrequency
+    >>> pairs = np.array([("ball", "cup"), ("ball", "box"), ("cup", "box")], dtype=object)
+    >>> model = MarginalFrequency().fit(pairs, ["tumbled", "tumbled", "stacked"])
+    >>> model.predict(np.array([("ball", "plate")], dtype=object)).tolist()  # the ball's row decides
+    ['tumbled']
     """
+
+    _parameter_constraints: ClassVar[dict] = {"smoothing": [Interval(Real, 0, None, closed="neither")]}
 
     def __init__(self, *, smoothing: float = 1.0) -> None:
         self.smoothing = smoothing
 
-    def fit(self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None):
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(
+        self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
+    ) -> MarginalFrequency:
+        """Count the categories of each row and column entity.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_cells, 2)
+            (row entity, column entity) of each observed cell.
+        y : array-like of shape (n_cells,)
+            The category of each cell.
+        row_features, col_features : dict or None, default=None
+            Ignored (the same signature as the other relation learners).
+
+        Returns
+        -------
+        self : MarginalFrequency
+            The fitted estimator.
+        """
         pairs = check_pairs(X)
         self.classes_, z, _ = check_labels(y, len(pairs))
         k = len(self.classes_)

@@ -40,11 +40,13 @@ import time
 import uuid
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.base import BaseEstimator, ClassifierMixin, _fit_context
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from roar.learners import als
@@ -113,32 +115,67 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
     Attributes
     ----------
     classes_ : ndarray of shape (k,)
+        The categories seen in ``fit``.
     class_prior_ : ndarray of shape (k,)
         π, the category frequencies of the observed cells.
+    same_entities_ : bool
+        Whether rows and columns share one entity space.
     row_space_, col_space_ : Space
         Entity names and their index (the same object when ``same_entities_``).
     row_factors_ : ndarray of shape (n_rows, d)
+        Row entities' factors.
     row_bias_ : ndarray of shape (n_rows, k)
+        Row entities' per-category offsets.
     col_factors_ : ndarray of shape (n_cols, k, d)
+        Column entities' factors, one per category.
     col_bias_ : ndarray of shape (n_cols, k)
+        Column entities' per-category offsets.
     ridge_, feature_ridge_ : float
         The λ and ρ used for the final fit.
     validation_brier_ : dict
         Held-out Brier score per candidate λ, or (λ, ρ) with side features (empty when no split was made).
     temperature_ : float
+        The softmax temperature of ``predict_proba``.
     objective_path_ : list of float
         The objective after every sweep of the final fit (non-increasing).
     n_sweeps_ : int
+        ALS sweeps of the final fit.
+    generation_ : str
+        Identifies this fit; ``refit_touched`` keeps it and counts ``updates_``.
+    n_features_in_ : int
+        Always 2: a pair (row entity, column entity).
+
+    See Also
+    --------
+    KnowledgePropagation : a max-margin learner on the same matrices.
 
     Examples
     --------
     >>> import numpy as np
-    >>> cells = np.array([(i, j) for i in range(6) for j in range(6)], dtype=object)
-    >>> labels = np.array(["a" if (i < 3) == (j < 3) else "b" for i, j in cells])
-    >>> model = RelationalFactorization(ridge=0.1, random_state=0).fit(cells[::2], labels[::2])
-    >>> bool((model.predict(cells) == labels).mean() > 0.9)
+    >>> from roar.learners.factorization import RelationalFactorization
+    >>> cells = np.array([(i, j) for i in range(12) for j in range(12)], dtype=object)
+    >>> labels = np.array(["a" if (i < 6) == (j < 6) else "b" for i, j in cells])
+    >>> seen = np.random.default_rng(0).random(len(cells)) < 0.5  # half the cells observed
+    >>> model = RelationalFactorization(random_state=0).fit(cells[seen], labels[seen])
+    >>> bool((model.predict(cells[~seen]) == labels[~seen]).mean() > 0.9)
     True
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "rank": [Interval(Integral, 1, None, closed="left")],
+        "ridge": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto"})],
+        "ridge_grid": ["array-like"],
+        "feature_ridge": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto"})],
+        "feature_ridge_grid": ["array-like"],
+        "use_features": ["boolean"],
+        "max_sweeps": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0, None, closed="left")],
+        "same_entities": [StrOptions({"auto"}), "boolean"],
+        "calibrate": ["boolean"],
+        "validation_fraction": [Interval(Real, 0, 1, closed="neither")],
+        "warm_start": ["boolean"],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
 
     def __init__(
         self,
@@ -172,15 +209,28 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ fit
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(
         self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
     ) -> RelationalFactorization:
         """Learn from observed cells ``X`` (pairs) with categories ``y``.
 
-        ``row_features`` / ``col_features`` map entities to numeric vectors;
-        entities that appear only there (no observation) are predicted from them.
+        Parameters
+        ----------
+        X : array-like of shape (n_cells, 2)
+            (row entity, column entity) of each observed cell.
+        y : array-like of shape (n_cells,)
+            The category of each cell.
+        row_features, col_features : dict or None, default=None
+            Entity → numeric vector; an entity that appears only here (no
+            observation) is predicted from its features.
+
+        Returns
+        -------
+        self : RelationalFactorization
+            The fitted estimator.
         """
-        self._check_params()
+        self._check_grids()
         previous = self._named_factors() if self.warm_start and hasattr(self, "classes_") else None
         pairs = check_pairs(X)
         classes, z, _ = check_labels(y, len(pairs))
@@ -216,19 +266,12 @@ class RelationalFactorization(ClassifierMixin, BaseEstimator):
         self.n_features_in_ = 2
         return self
 
-    def _check_params(self) -> None:
-        if int(self.rank) != self.rank or self.rank < 1:
-            raise ValueError("rank must be a positive integer")
-        if self.ridge != "auto" and not float(self.ridge) > 0:
-            raise ValueError("ridge must be positive or 'auto'")
-        if not self.ridge_grid or min(self.ridge_grid) <= 0:
-            raise ValueError("ridge_grid must hold positive values")
-        if self.feature_ridge != "auto" and not float(self.feature_ridge) > 0:
-            raise ValueError("feature_ridge must be positive or 'auto'")
-        if not self.feature_ridge_grid or min(self.feature_ridge_grid) <= 0:
-            raise ValueError("feature_ridge_grid must hold positive values")
-        if not 0 < self.validation_fraction < 1:
-            raise ValueError("validation_fraction must be in (0, 1)")
+    def _check_grids(self) -> None:
+        """The grids' values (their type is checked by the constraints): candidates of a ridge are positive."""
+        for name in ("ridge_grid", "feature_ridge_grid"):
+            grid = np.asarray(getattr(self, name), dtype=np.float64).ravel()
+            if not grid.size or grid.min() <= 0:
+                raise ValueError(f"{name} must hold positive values, got {getattr(self, name)!r}")
 
     def _hold_out(self, r, c, z, targets, start):
         """Choose λ, ρ (when "auto") and T on a held-out split; returns λ, ρ and the factors to start from.

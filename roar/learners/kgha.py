@@ -36,10 +36,12 @@ variable over the scores, with the variable's leave-one-out R² as confidence.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, _fit_context
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from roar.learners.kernels import kernel_matrix
@@ -61,15 +63,68 @@ def _is_number(value: Any) -> bool:
 class KGHA(BaseEstimator):
     """Fill the missing cells of a mixed categorical/continuous table.
 
+    ``fit`` learns low-rank object scores shared by every column from the
+    observed cells (see the module docstring); ``complete`` fills the holes,
+    each with a confidence.
+
     Parameters
     ----------
-    categorical : names (DataFrame) or indexes of the categorical columns; None:
-        every column holding anything but numbers (booleans count as categorical).
-    n_components : dimension p of the object scores, or "auto" to choose it by
-        masking a tenth of the observed cells and scoring their reconstruction.
-    max_components : upper bound for "auto".
-    ridge : λ, the regulariser of every block.
+    categorical : sequence of column names or indexes, or None, default=None
+        The categorical columns (names for a DataFrame, else indexes). None:
+        every column holding anything but numbers (booleans count as
+        categorical).
+    n_components : int or "auto", default="auto"
+        Dimension p of the object scores; "auto" chooses it by masking a
+        tenth of the observed cells and scoring their reconstruction.
+    max_components : int, default=10
+        Upper bound of p for "auto".
+    ridge : float, default=0.1
+        λ, the regulariser of every block.
+    random_state : int or None, default=None
+        Seeds the cells masked by "auto".
+
+    Attributes
+    ----------
+    columns_ : list
+        The table's column names (indexes for an array).
+    categorical_ : ndarray of shape (n_columns,) of bool
+        Which columns are categorical.
+    categories_ : dict
+        Column index → its observed categories, sorted.
+    n_features_in_ : int
+        Number of columns of the table.
+    n_components_ : int
+        The p in use (chosen or given).
+    object_scores_ : ndarray of shape (n_objects, n_components_)
+        The objects' scores X.
+    eigenvalues_ : ndarray of shape (n_components_,)
+        The generalised eigenvalues of the kept dimensions.
+    observed_ : ndarray of shape (n_objects, n_columns) of bool
+        Which cells were observed in ``fit``.
+    values_ : ndarray of shape (n_objects, n_columns)
+        The fitted table.
+
+    See Also
+    --------
+    sklearn.impute.KNNImputer : fills numeric holes from the nearest rows.
+    sklearn.impute.IterativeImputer : one regression per column, in turns.
+
+    Examples
+    --------
+    >>> from roar.learners import KGHA
+    >>> table = [["red", 1.0], ["red", 1.1], ["blue", 5.0], ["blue", 5.2], [None, 5.1], ["red", None]]
+    >>> filled, confidence = KGHA(n_components=1, random_state=0).fit(table).complete()
+    >>> filled[4, 0], round(float(filled[5, 1]))
+    ('blue', 1)
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "categorical": ["array-like", None],
+        "n_components": [Interval(Integral, 1, None, closed="left"), StrOptions({"auto"})],
+        "max_components": [Interval(Integral, 1, None, closed="left")],
+        "ridge": [Interval(Real, 0, None, closed="neither")],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
 
     def __init__(
         self,
@@ -122,10 +177,22 @@ class KGHA(BaseEstimator):
         return chosen
 
     # ------------------------------------------------------------------ fit
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, T: Any, y: Any = None) -> KGHA:
-        """Learn object scores and block quantifications from the observed cells of ``T``."""
-        if self.ridge <= 0:
-            raise ValueError("ridge must be positive")
+        """Learn object scores and block quantifications from the observed cells of ``T``.
+
+        Parameters
+        ----------
+        T : array-like or DataFrame of shape (n_objects, n_columns)
+            The table; a missing cell is None or NaN.
+        y : None
+            Ignored (scikit-learn's unsupervised signature).
+
+        Returns
+        -------
+        self : KGHA
+            The fitted estimator.
+        """
         values, columns = self._table(T)
         self.columns_ = columns
         self.categorical_ = self._kinds(values, columns)
@@ -143,8 +210,6 @@ class KGHA(BaseEstimator):
         if self.n_components == "auto":
             self.n_components_ = self._choose_components(values, observed)
         else:
-            if int(self.n_components) < 1:
-                raise ValueError("n_components must be a positive integer or 'auto'")
             self.n_components_ = int(self.n_components)
         p = min(self.n_components_, eigvecs.shape[1])
         self.object_scores_ = self._scores(eigvecs[:, :p], order[:p], scale)
@@ -321,6 +386,7 @@ class KGHA(BaseEstimator):
         return filled, confidence
 
     def fit_complete(self, T: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``fit(T).complete()``: the filled table and the confidence of every filled cell."""
         return self.fit(T).complete()
 
 

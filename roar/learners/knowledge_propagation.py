@@ -37,11 +37,13 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
-from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.base import BaseEstimator, ClassifierMixin, _fit_context
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from roar.learners.calibration import fit_temperature, softmax_rows
@@ -108,38 +110,139 @@ class _Fitted:
 class KnowledgePropagation(ClassifierMixin, BaseEstimator):
     """Predict the categories of the missing cells of a relation matrix.
 
+    ``X`` holds (row entity, column entity) pairs of observed cells and ``y``
+    their categories; entities are any hashable names. The model is the
+    max-margin regression of the module docstring.
+
     Parameters
     ----------
-    C : box bound of the dual (inverse regularisation).
-    coupling : "tensor" (eq. 2–4, product kernel over rows and columns),
-        "poly" (eq. 6, one learner per row with a per-column shared slack) or
+    C : float, default=3.0
+        Box bound of the dual (inverse regularisation).
+    coupling : {"auto", "tensor", "poly"}, default="auto"
+        "tensor" (eq. 2–4, product kernel over rows and columns), "poly"
+        (eq. 6, one learner per row with a per-column shared slack) or
         "auto" (tensor up to ``tensor_limit`` observations, poly beyond).
-    relation_kernel : kernel on relation profiles: "linear" (cosine), "rbf" or "polynomial".
-    side_kernel : kernel on side features: "rbf", "linear" or "polynomial".
-    identity_weight, relation_weight, side_weight : mixture weights of the entity kernel.
-    relation_shrinkage : pseudo-count λ of the relation kernel's cosine,
-        G_ij / sqrt((G_ii + λ)(G_jj + λ)): profiles built from few observations
-        count for little, so sparse data falls back on side features. "auto":
-        20 with side features, 0.5 without (there is nothing to fall back on).
-    marginal_weight : constant added to each entity kernel, so that
-        (K_B + m)(K_U + m) = K_B K_U + m K_B + m K_U + m² also contains
-        row-only, column-only and bias terms: an effect that depends on one
-        object alone (anything released over a ball tumbles) is learnt from
-        every pair that shares that object, not only from near-identical pairs.
-    output_kernel : for ``multiclass="joint"``: "centered" (one-hot minus 1/k:
-        votes for the observed category and against the others) or "identity".
-    multiclass : "ovr" (default): one dual per category with ±1 outputs, i.e.
-        the output kernel y_i y_j of a binary SVM; "joint": a single MMR dual
-        over all categories with the output kernel above (cheaper: one solve).
-    bias : constant β added to the pair kernel, (K_B K_U + β) K_Z: a regularised
+    relation_kernel : {"linear", "rbf", "polynomial"}, default="linear"
+        Kernel on relation profiles ("linear" is the cosine).
+    side_kernel : {"rbf", "linear", "polynomial"}, default="rbf"
+        Kernel on side features.
+    identity_weight : float, default=0.0
+        Weight of the identity in the entity kernel.
+    relation_weight : float, default=0.5
+        Weight of the relation-profile kernel.
+    side_weight : float, default=1.0
+        Weight of the side-feature kernel.
+    marginal_weight : float, default=0.0
+        Constant added to each entity kernel, so that (K_B + m)(K_U + m)
+        also contains row-only, column-only and bias terms: an effect that
+        depends on one object alone is learnt from every pair that shares it.
+    relation_shrinkage : float or "auto", default="auto"
+        Pseudo-count λ of the relation kernel's cosine,
+        G_ij / sqrt((G_ii + λ)(G_jj + λ)): profiles built from few
+        observations count for little. "auto": 20 with side features, 0.5
+        without (there is nothing to fall back on).
+    propagation_rounds : int, default=0
+        Refits on the matrix completed by the previous fit's scores.
+    output_kernel : {"centered", "identity"}, default="centered"
+        For ``multiclass="joint"``: one-hot minus 1/k (votes for the observed
+        category and against the others) or the identity.
+    multiclass : {"ovr", "joint"}, default="ovr"
+        "ovr": one dual per category with ±1 outputs; "joint": a single dual
+        over all categories with the output kernel above.
+    bias : float, default=1.0
+        Constant β added to the pair kernel, (K_B K_U + β) K_Z: a regularised
         bias, which matters when the categories are unbalanced.
-    shared_slack : None, "row" or "column": share one slack per row / column entity
-        (grouped bounds Σ α ≤ C). Poly coupling always shares per column.
-    symmetric : poly coupling only: also learn rows and columns swapped, average the scores.
-    same_entities : "auto" (rows and columns share entities if any appears on both sides), True or False.
-    calibrate : fit a softmax temperature on internal cross-validation (else T = 1).
-    warm_start : start the solver from the previous fit's multipliers (matched by cell).
+    shared_slack : {"row", "column"} or None, default=None
+        Share one slack per row / column entity (grouped bounds Σ α ≤ C).
+        Poly coupling always shares per column.
+    symmetric : bool, default=False
+        Poly coupling: also learn rows and columns swapped, average the scores.
+    same_entities : "auto" or bool, default="auto"
+        Whether rows and columns are one set of entities ("auto": if any
+        entity appears on both sides).
+    calibrate : bool, default=True
+        Fit a softmax temperature on internal cross-validation (else T = 1).
+    calibration_folds : int, default=3
+        Folds of that cross-validation.
+    tensor_limit : int, default=5000
+        Most observations for the tensor coupling under ``coupling="auto"``.
+    tol : float, default=1e-2
+        The dual solver stops when the largest KKT violation is below.
+    max_sweeps : int, default=300
+        The dual solver's limit on sweeps.
+    warm_start : bool, default=False
+        Start the solver from the previous fit's multipliers (matched by cell).
+    random_state : int or None, default=None
+        Seeds the solver's coordinate order and the calibration folds.
+
+    Attributes
+    ----------
+    classes_ : ndarray of shape (n_classes,)
+        The categories seen in ``fit``.
+    class_prior_ : ndarray of shape (n_classes,)
+        Their frequencies among the observed cells.
+    coupling_ : str
+        The coupling in use ("tensor" or "poly").
+    same_entities_ : bool
+        Whether rows and columns share one entity space.
+    row_space_, col_space_ : Space
+        The entities known to the model (observed or with side features).
+    output_kernel_ : ndarray of shape (n_classes, n_classes)
+        The output kernel K_Z.
+    solutions_ : list of DualSolution
+        Every solved dual, with its sweeps and KKT violation.
+    n_sweeps_ : int
+        Solver sweeps over all duals.
+    temperature_ : float
+        The softmax temperature of ``predict_proba``.
+    cv_accuracy_ : float or None
+        Accuracy of the calibration folds' held-out predictions.
+    n_features_in_ : int
+        Always 2: a pair (row entity, column entity).
+
+    See Also
+    --------
+    RelationalFactorization : a low-rank factorization of the same matrices.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from roar.learners import KnowledgePropagation
+    >>> rng = np.random.default_rng(0)
+    >>> kind = rng.integers(0, 2, size=20)  # two kinds of object: a cell is "same" when the kinds agree
+    >>> pairs = np.array([(a, b) for a in range(20) for b in range(20) if a != b])
+    >>> effect = np.where(kind[pairs[:, 0]] == kind[pairs[:, 1]], "same", "other")
+    >>> train = rng.random(len(pairs)) < 0.3
+    >>> model = KnowledgePropagation(random_state=0).fit(pairs[train], effect[train])
+    >>> bool((model.predict(pairs[~train]) == effect[~train]).mean() > 0.8)
+    True
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "C": [Interval(Real, 0, None, closed="neither")],
+        "coupling": [StrOptions({"auto", "tensor", "poly"})],
+        "relation_kernel": [StrOptions({"linear", "rbf", "polynomial"})],
+        "side_kernel": [StrOptions({"rbf", "linear", "polynomial"})],
+        "identity_weight": [Interval(Real, 0, None, closed="left")],
+        "relation_weight": [Interval(Real, 0, None, closed="left")],
+        "side_weight": [Interval(Real, 0, None, closed="left")],
+        "marginal_weight": [Interval(Real, 0, None, closed="left")],
+        "relation_shrinkage": [Interval(Real, 0, None, closed="left"), StrOptions({"auto"})],
+        "propagation_rounds": [Interval(Integral, 0, None, closed="left")],
+        "output_kernel": [StrOptions({"centered", "identity"})],
+        "multiclass": [StrOptions({"ovr", "joint"})],
+        "bias": [Interval(Real, 0, None, closed="left")],
+        "shared_slack": [StrOptions({"row", "column"}), None],
+        "symmetric": ["boolean"],
+        "same_entities": [StrOptions({"auto"}), "boolean"],
+        "calibrate": ["boolean"],
+        "calibration_folds": [Interval(Integral, 2, None, closed="left")],
+        "tensor_limit": [Interval(Integral, 0, None, closed="left")],
+        "tol": [Interval(Real, 0, None, closed="neither")],
+        "max_sweeps": [Interval(Integral, 1, None, closed="left")],
+        "warm_start": ["boolean"],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
 
     def __init__(
         self,
@@ -192,15 +295,27 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ fit
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(
         self, X: Any, y: Any, row_features: FeatureMap | None = None, col_features: FeatureMap | None = None
     ) -> KnowledgePropagation:
         """Learn from observed cells ``X`` (pairs) with categories ``y``.
 
-        ``row_features`` / ``col_features`` map entities to numeric vectors;
-        entities that appear only there (no observation) can still be predicted.
+        Parameters
+        ----------
+        X : array-like of shape (n_cells, 2)
+            (row entity, column entity) of each observed cell.
+        y : array-like of shape (n_cells,)
+            The category of each cell (no None or NaN: leave unknown cells out).
+        row_features, col_features : dict or None, default=None
+            Entity → numeric vector. An entity that appears only here (no
+            observation) can still be predicted (cold start).
+
+        Returns
+        -------
+        self : KnowledgePropagation
+            The fitted estimator.
         """
-        self._check_params()
         previous = self._previous_alphas() if self.warm_start else None
         pairs = _check_pairs(X)
         labels = np.asarray(y, dtype=object).ravel()
@@ -258,22 +373,6 @@ class KnowledgePropagation(ClassifierMixin, BaseEstimator):
             self.temperature_ = self._calibration_temperature(r, c, z)
         self.n_features_in_ = 2
         return self
-
-    def _check_params(self) -> None:
-        if not self.C > 0:
-            raise ValueError("C must be positive")
-        if self.coupling not in ("auto", "tensor", "poly"):
-            raise ValueError("coupling must be 'auto', 'tensor' or 'poly'")
-        if self.output_kernel not in ("centered", "identity"):
-            raise ValueError("output_kernel must be 'centered' or 'identity'")
-        if self.multiclass not in ("joint", "ovr"):
-            raise ValueError("multiclass must be 'joint' or 'ovr'")
-        if self.bias < 0:
-            raise ValueError("bias must be non-negative")
-        if self.shared_slack not in (None, "row", "column"):
-            raise ValueError("shared_slack must be None, 'row' or 'column'")
-        if min(self.identity_weight, self.relation_weight, self.side_weight) < 0:
-            raise ValueError("kernel weights must be non-negative")
 
     def _output_kernel(self, k: int) -> np.ndarray:
         if self.output_kernel == "identity" or k == 1:

@@ -11,7 +11,12 @@ from scipy.io import arff as scipy_arff
 
 from roar.learners.arff import load_mulan, read_arff, split_values
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "multilabel"
+# the shared data beside the checkout; a worktree sits one level deeper, so the nearest folder up wins
+REPO = Path(__file__).resolve().parents[2]
+DATA = next(
+    (p / "shared" / "data" / "multilabel" for p in REPO.parents if (p / "shared" / "data").is_dir()),
+    REPO.parent / "shared" / "data" / "multilabel",
+)
 ROWS = 25
 
 
