@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -249,11 +250,29 @@ def speed() -> str:
     return table(header, rows)
 
 
+def speed_alone(save: bool) -> None:
+    """The speed table re-measured alone (after a solver change), in section ``knowledge_propagation_speed``."""
+    load = os.getloadavg()[0]
+    result = speed()
+    print(result)
+    if save:
+        record(
+            "knowledge_propagation_speed",
+            "### Knowledge Propagation: speed and memory (2 cores), re-measured alone\n\n"
+            f"{stamp('python -m benchmarks.knowledge_propagation --only speed --record')} Load average at the start "
+            f"{load:.1f}. Supersedes the speed table of the section above; wall time is what the load leaves, the "
+            f"CPU column is the process's own time.\n\n{result}",
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
+    parser.add_argument("--only", choices=("speed",), help="run one part alone, recorded in a section of its own")
     args = parser.parse_args()
+    if args.only:
+        return speed_alone(args.record)
     started = time.time()
     accuracy, raw = accuracy_table(args.repeats)
     print("Accuracy on the unobserved cells\n" + accuracy + "\n", flush=True)
