@@ -413,13 +413,40 @@ def wide_table(seed: int = 0, missing: float = 0.2) -> tuple[str, str]:
     return table(["candidate", "worker's held-out score", "hidden boolean cells right", ""], rows), summary
 
 
+def speed_only(names: list[str], data: Path, save: bool) -> None:
+    """JointSVM against OvR SVC on the named sets alone, in one process: the speed-up of issue 26 and its F1 floor."""
+    started, load = time.time(), os.getloadavg()[0]
+    all_raw, n_labels = {}, {}
+    for name in names:
+        X_train, Y_train, X_test, Y_test = load(name, data)
+        n_labels[name] = Y_train.shape[1]
+        all_raw[name] = {method: run(models()[method], X_train, Y_train, X_test, Y_test) for method in (JOINT, SVC_RBF)}
+        for method, r in all_raw[name].items():
+            print(f"  {name:9s} {method:34s} train {r['train']:8.3f} s  micro-F1 {r['micro']:.3f}", flush=True)
+    speeds, lines = speed_targets(all_raw, n_labels)
+    print(speeds + "\n" + "\n".join(lines))
+    if save:
+        command = f"python -m benchmarks.multilabel --sets {','.join(names)} --record"
+        record(
+            "multilabel_speed",
+            f"### Training speed-up over OvR SVC on the sets with ≥ {MANY_LABELS} labels, measured alone (issue 26)\n\n"
+            f"{stamp(command)} Load average {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; run time "
+            f"{time.time() - started:.0f} s. A fit shorter than {REPEAT_BELOW:.0f} s is repeated {REPEATS} times, for "
+            "both methods alike, and its median is shown.\n\n" + speeds + "\n\n" + "\n".join(f"- {t}" for t in lines),
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
     parser.add_argument("--quick", action="store_true", help="skip the slowest baselines, fewer seeds")
     parser.add_argument("--data", type=Path, default=DATA,
                         help=f"the folder of MULAN's ARFF and XML files (default: {DATA})")  # fmt: skip
+    parser.add_argument("--sets", help="comma-separated MULAN sets: only their JointSVM and OvR SVC speed-up, "
+                        "recorded in a section of its own (multilabel_speed)")  # fmt: skip
     args = parser.parse_args()
+    if args.sets:
+        return speed_only(args.sets.split(","), args.data, args.record)
     missing = [name for name, (arff, xml, _) in DATASETS.items()
                if not (args.data / arff.format("train")).is_file() or not (args.data / xml).is_file()]  # fmt: skip
     if missing:
