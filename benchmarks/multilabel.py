@@ -415,7 +415,7 @@ def wide_table(seed: int = 0, missing: float = 0.2) -> tuple[str, str]:
 
 def speed_only(names: list[str], data: Path, save: bool) -> None:
     """JointSVM against OvR SVC on the named sets alone, in one process: the speed-up of issue 26 and its F1 floor."""
-    started, load = time.time(), os.getloadavg()[0]
+    started, load0 = time.time(), os.getloadavg()[0]
     all_raw, n_labels = {}, {}
     for name in names:
         X_train, Y_train, X_test, Y_test = load(name, data)
@@ -430,7 +430,7 @@ def speed_only(names: list[str], data: Path, save: bool) -> None:
         record(
             "multilabel_speed",
             f"### Training speed-up over OvR SVC on the sets with ≥ {MANY_LABELS} labels, measured alone (issue 26)\n\n"
-            f"{stamp(command)} Load average {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; run time "
+            f"{stamp(command)} Load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; run time "
             f"{time.time() - started:.0f} s. A fit shorter than {REPEAT_BELOW:.0f} s is repeated {REPEATS} times, for "
             "both methods alike, and its median is shown.\n\n" + speeds + "\n\n" + "\n".join(f"- {t}" for t in lines),
         )
