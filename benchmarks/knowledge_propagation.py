@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -170,7 +171,7 @@ def plot_curves(fractions, curves, path) -> None:
 
 
 SPEED_SCRIPT = r"""
-import json, resource, sys, time
+import json, os, resource, sys, time
 import numpy as np
 from roar.learners import KnowledgePropagation
 from roar.learners.datasets import make_stacking_matrix
@@ -182,11 +183,11 @@ order = np.random.default_rng(0).permutation(len(pairs))
 n_train = int(fraction * len(pairs))
 train, missing = order[:n_train], order[n_train:]
 KnowledgePropagation(random_state=0).fit(pairs[:50], y[:50])  # compile (numba cache) outside the timing
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 model = KnowledgePropagation(random_state=0, warm_start=True).fit(pairs[train], y[train], features, features)
 t1 = time.perf_counter()
 predicted = model.predict(pairs[missing])
-t2 = time.perf_counter()
+t2, c2 = time.perf_counter(), time.process_time()
 cold_sweeps = model.n_sweeps_
 more = order[: n_train + int(0.01 * len(pairs))]
 t3 = time.perf_counter()
@@ -196,7 +197,8 @@ cold = KnowledgePropagation(random_state=0).fit(pairs[more], y[more], features, 
 t5 = time.perf_counter()
 print(json.dumps(dict(
     n=n, fraction=fraction, train=int(n_train), missing=int(len(missing)), coupling=model.coupling_,
-    fit=t1 - t0, predict=t2 - t1, accuracy=float((predicted == y[missing]).mean()),
+    fit=t1 - t0, predict=t2 - t1, cpu=c2 - c0, load=os.getloadavg()[0],
+    accuracy=float((predicted == y[missing]).mean()),
     sweeps=cold_sweeps, sweep_seconds=[s.seconds_per_sweep for s in model.solutions_],
     refit_warm=t4 - t3, refit_warm_sweeps=model.n_sweeps_, refit_cold=t5 - t4, refit_cold_sweeps=cold.n_sweeps_,
     peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -220,6 +222,8 @@ def speed() -> str:
                 f"{n}×{n}, {fraction:.0%} observed ({r['train']} cells)",
                 r["coupling"],
                 f"{r['fit'] + r['predict']:.2f} s",
+                f"{r['cpu']:.2f} s",
+                f"{r['load']:.1f}",
                 f"{r['predict']:.2f} s ({r['missing']} cells)",
                 f"{r['accuracy']:.3f}",
                 str(r["sweeps"]),
@@ -233,6 +237,8 @@ def speed() -> str:
         "problem",
         "coupling",
         "fit + predict all missing",
+        "of it on the CPU",
+        "load average at the end",
         "of which predict",
         "accuracy",
         "solver sweeps",
@@ -244,11 +250,29 @@ def speed() -> str:
     return table(header, rows)
 
 
+def speed_alone(save: bool) -> None:
+    """The speed table re-measured alone (after a solver change), in section ``knowledge_propagation_speed``."""
+    load = os.getloadavg()[0]
+    result = speed()
+    print(result)
+    if save:
+        record(
+            "knowledge_propagation_speed",
+            "### Knowledge Propagation: speed and memory (2 cores), re-measured alone\n\n"
+            f"{stamp('python -m benchmarks.knowledge_propagation --only speed --record')} Load average at the start "
+            f"{load:.1f}. Supersedes the speed table of the section above; wall time is what the load leaves, the "
+            f"CPU column is the process's own time.\n\n{result}",
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--record", action="store_true", help="write the results into docs/benchmarks.md")
+    parser.add_argument("--only", choices=("speed",), help="run one part alone, recorded in a section of its own")
     args = parser.parse_args()
+    if args.only:
+        return speed_alone(args.record)
     started = time.time()
     accuracy, raw = accuracy_table(args.repeats)
     print("Accuracy on the unobserved cells\n" + accuracy + "\n", flush=True)

@@ -47,13 +47,19 @@ samples with the largest weights w_j = Σ_i α_i K(x_i, x) K_ψ(y_i, y_j).
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy.special import expit
-from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_array, check_is_fitted
+from sklearn.base import BaseEstimator, _fit_context
+from sklearn.utils import ClassifierTags
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import ThreadpoolController
 
 from roar.learners.mmr import HadamardKernel, solve_dual
 
@@ -79,11 +85,23 @@ MAX_SCORED_ENTRIES = 500_000
 MIN_SCORED_ROWS = 1000
 EM_TOL = 1e-4
 EM_MAX_ITER = 100
+# BLAS threads during fit. The factorisations here are of matrices of at most a few thousand rows, where
+# OpenBLAS's second thread gains little on an idle machine; on cores shared with other work its spinning
+# threads wait for each other, and a fit took 3-10x longer with two threads than with one (medical, 5 fits
+# under a load of 8 on 2 cores: 139-1368 ms against 43-135 ms; enron: 4.2-9.6 s against 0.7-1.6 s)
+BLAS_THREADS = 1
+# a sparse input at least this dense is multiplied as a dense array: BLAS beats the sparse kernels long
+# before the matrix is full (enron, 8 % non-zero: Xᵀ X in 0.7 s sparse, a fraction of that dense)
+DENSE_ENOUGH = 0.02
+MAX_DENSIFIED = 30_000_000  # entries (240 MB): above this the sparse product is kept whatever the density
+# eigenvalues below this fraction of the largest are rounding noise of a single-precision decomposition
+SINGLE_RANK_TOL = 1e-6
 
 
-def _check_X(X: Any) -> np.ndarray | sp.csr_matrix:
-    """Finite real floats, 2-D, dense or CSR (scikit-learn's own checks and messages)."""
-    return check_array(X, accept_sparse="csr", dtype=np.float64, ensure_min_samples=1)
+@functools.cache
+def _blas() -> ThreadpoolController:
+    """The process's thread pools, inspected once: a fresh inspection reads the loaded libraries (≈ 10 ms)."""
+    return ThreadpoolController()
 
 
 def _check_Y(Y: Any, n: int) -> np.ndarray:
@@ -102,8 +120,15 @@ def _check_Y(Y: Any, n: int) -> np.ndarray:
 
 def _gram(A, B) -> np.ndarray:
     """A Bᵀ as a dense array, for dense or sparse inputs."""
-    G = A @ B.T
+    G = _densified(A) @ _densified(B).T
     return G.toarray() if sp.issparse(G) else np.asarray(G)
+
+
+def _densified(A):
+    """A sparse matrix dense enough for BLAS to multiply it faster as a dense array, as one; else A itself."""
+    if sp.issparse(A) and A.nnz >= DENSE_ENOUGH * A.shape[0] * A.shape[1] and A.shape[0] * A.shape[1] <= MAX_DENSIFIED:
+        return A.toarray()
+    return A
 
 
 def _row_norms2(A) -> np.ndarray:
@@ -124,48 +149,129 @@ def _scale_gamma(X) -> float:
 class JointSVM(BaseEstimator):
     """Multi-label classification with one optimisation for all labels.
 
+    The squared loss (default) learns every label from one shared linear
+    system, choosing the kernel, its width, C and the decoding by exact
+    leave-one-out on the training data; the hinge loss is the paper's joint
+    SVM. See the module docstring for the models and the decoding rules.
+
     Parameters
     ----------
-    loss : "squared" (default: the least-squares joint SVM, every label its own coefficients
-        from one shared system) or "hinge" (the paper's joint SVM, one multiplier per sample).
-    kernel : input kernel: "auto", "rbf", "linear", "polynomial" or "precomputed" (X is then
-        K(X, X_train)). "auto" with the squared loss: linear for sparse X (bag-of-words and
-        indicator data, where the linear kernel is the standard choice and an RBF would densify
-        them), linear or RBF chosen by leave-one-out for dense X; with the hinge loss: RBF.
-    C : regularisation (larger fits the training data more closely), or "auto": chosen by
-        leave-one-out from ``C_GRID`` with the squared loss; the paper's C = 1 with the hinge.
-    gamma : RBF width, or "auto" (squared loss: chosen by leave-one-out among ``GAMMA_FACTORS``
-        times "scale"; hinge: "scale") or "scale" (1 / (d · var X)).
-    degree, coef0 : polynomial kernel parameters.
-    output_kernel : hinge only: "linear", "odds_ratio" or "polynomial". The squared loss uses
-        the linear output kernel, which its operator learns implicitly (section 4.1 of the paper).
-    output_degree : degree of the polynomial output kernel.
-    odds_weight : hinge, odds-ratio output kernel: weight of the (max-normalised) log odds
-        ratios next to the identity (0 is the plain joint SVM), or "auto": chosen from 0, 0.5
-        and 1 by leave-one-out label transfer.
-    center_outputs : hinge: centre each label's ±1 code by its training mean, so rare and
+    loss : {"squared", "hinge"}, default="squared"
+        "squared": the least-squares joint SVM, every label its own
+        coefficients from one shared system. "hinge": the paper's joint SVM,
+        one multiplier per sample.
+    kernel : {"auto", "rbf", "linear", "polynomial", "precomputed"}, default="auto"
+        Input kernel; with "precomputed", X is K(X, X_train). "auto" with the
+        squared loss: linear for sparse X (bag-of-words and indicator data,
+        where an RBF would densify them), linear or RBF chosen by
+        leave-one-out for dense X; with the hinge loss: RBF.
+    C : float or "auto", default="auto"
+        Regularisation (larger fits the training data more closely). "auto":
+        chosen by leave-one-out from ``C_GRID`` with the squared loss; the
+        paper's C = 1 with the hinge.
+    gamma : float, "auto" or "scale", default="auto"
+        RBF width. "scale" is 1 / (d · var X); "auto" is chosen by
+        leave-one-out among ``GAMMA_FACTORS`` times "scale" with the squared
+        loss, and "scale" with the hinge.
+    degree : int, default=2
+        Degree of the polynomial input kernel.
+    coef0 : float, default=1.0
+        Constant of the polynomial input kernel.
+    output_kernel : {"linear", "odds_ratio", "polynomial"}, default="linear"
+        Hinge only. The squared loss uses the linear output kernel, which its
+        operator learns implicitly (section 4.1 of the paper).
+    output_degree : int, default=2
+        Degree of the polynomial output kernel.
+    odds_weight : float or "auto", default="auto"
+        Hinge with the odds-ratio output kernel: weight of the
+        (max-normalised) log odds ratios next to the identity (0 is the plain
+        joint SVM); "auto" chooses among 0, 0.5 and 1 by leave-one-out label
+        transfer.
+    center_outputs : bool, default=True
+        Hinge: centre each label's ±1 code by its training mean, so rare and
         frequent labels weigh alike in the output kernel.
-    bias : hinge: constant added to the input kernel (a regularised bias).
-    decoding : "auto" (squared: "shared"; hinge: "transfer"), "shared" (squared: one threshold
-        for all labels, and at least one label per sample when that helps, both chosen on
-        leave-one-out predictions), "per_label" (each label's F1-optimal threshold on held-out
-        values) or "transfer" (hinge: eq. 15 neighbour label transfer).
-    n_neighbors : K of eq. (15).
-    cv : hinge: None (default): thresholds and calibration on leave-one-out decision values
-        (the standard SVM approximation, free); an integer: on that many refitted folds.
-    tol, max_sweeps : hinge: stopping rule of the dual solver.
-    random_state : seeds the solver's coordinate order and the subsets used for model choice.
+    bias : float, default=1.0
+        Hinge: constant added to the input kernel (a regularised bias).
+    decoding : {"auto", "shared", "per_label", "transfer"}, default="auto"
+        "shared" (squared; what "auto" means there): one threshold for all
+        labels, and at least one label per sample when that helps, both
+        chosen on leave-one-out predictions. "per_label": each label's
+        F1-optimal threshold on held-out values. "transfer" (hinge; what
+        "auto" means there): eq. (15) neighbour label transfer.
+    n_neighbors : int, default=10
+        K of eq. (15).
+    cv : int or None, default=None
+        Hinge: None takes thresholds and calibration from leave-one-out
+        decision values (the standard SVM approximation, free); an integer
+        from that many refitted folds.
+    tol : float, default=1e-2
+        Hinge: the dual solver stops when the largest KKT violation is below.
+    max_sweeps : int, default=500
+        Hinge: the dual solver's limit on sweeps over all variables.
+    random_state : int or None, default=None
+        Seeds the solver's coordinate order and the subsets used for model
+        choice.
 
     Attributes
     ----------
-    n_features_in_ : number of input columns seen in ``fit``.
-    n_labels_ : number of labels T.
-    kernel_, gamma_, C_ : the input kernel, RBF width and C in use (chosen or given).
-    cv_scores_ : squared loss: leave-one-out micro-F1 of every (kernel, gamma, C) tried.
-    thresholds_ : per-label decision thresholds on ``decision_function``.
-    at_least_one_ : whether every sample is given at least its highest-scoring label.
-    alpha_ : hinge: the dual solution.
+    n_features_in_ : int
+        Number of input columns seen in ``fit``.
+    n_labels_ : int
+        Number of labels T (of classes, for a 1-D ``y``).
+    classes_ : ndarray of shape (n_classes,) or None
+        The classes of a 1-D ``y`` (one of them per sample, learnt as one
+        label each); None for a label matrix.
+    kernel_ : str
+        The input kernel in use (chosen or given).
+    gamma_ : float or None
+        The RBF width in use; None for other kernels.
+    C_ : float
+        The C in use (chosen or given).
+    cv_scores_ : dict
+        Squared loss: leave-one-out micro-F1 of every (kernel, gamma, C) tried.
+    thresholds_ : ndarray of shape (n_labels,)
+        Per-label decision thresholds on ``decision_function``.
+    at_least_one_ : bool
+        Whether every sample is given at least its highest-scoring label.
+    alpha_ : ndarray of shape (n_samples,)
+        Hinge: the dual solution.
+
+    See Also
+    --------
+    sklearn.multiclass.OneVsRestClassifier : one independent classifier per label.
+    sklearn.linear_model.RidgeClassifier : the squared loss with a linear kernel and a fixed C.
+
+    Examples
+    --------
+    >>> from sklearn.datasets import make_multilabel_classification
+    >>> from roar.learners import JointSVM
+    >>> X, Y = make_multilabel_classification(n_samples=120, n_classes=4, random_state=0)
+    >>> model = JointSVM(random_state=0).fit(X[:100], Y[:100])
+    >>> model.predict(X[100:]).shape
+    (20, 4)
+    >>> bool(((model.predict_proba(X[100:]) >= 0) & (model.predict_proba(X[100:]) <= 1)).all())
+    True
     """
+
+    _parameter_constraints: ClassVar[dict] = {
+        "loss": [StrOptions({"squared", "hinge"})],
+        "kernel": [StrOptions({"auto", "rbf", "linear", "polynomial", "precomputed"})],
+        "C": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto"})],
+        "gamma": [Interval(Real, 0, None, closed="neither"), StrOptions({"auto", "scale"})],
+        "degree": [Interval(Integral, 1, None, closed="left")],
+        "coef0": [Real],
+        "output_kernel": [StrOptions({"linear", "odds_ratio", "polynomial"})],
+        "output_degree": [Interval(Integral, 1, None, closed="left")],
+        "odds_weight": [Interval(Real, 0, None, closed="left"), StrOptions({"auto"})],
+        "center_outputs": ["boolean"],
+        "bias": [Interval(Real, 0, None, closed="left")],
+        "decoding": [StrOptions({"auto", "shared", "per_label", "transfer"})],
+        "n_neighbors": [Interval(Integral, 1, None, closed="left")],
+        "cv": [Interval(Integral, 2, None, closed="left"), None],
+        "tol": [Interval(Real, 0, None, closed="neither")],
+        "max_sweeps": [Interval(Integral, 1, None, closed="left")],
+        "random_state": [Interval(Integral, 0, None, closed="left"), None],
+    }
 
     def __init__(
         self,
@@ -205,51 +311,64 @@ class JointSVM(BaseEstimator):
         self.max_sweeps = max_sweeps
         self.random_state = random_state
 
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.input_tags.sparse = True
-        tags.target_tags.required = True
-        tags.target_tags.multi_output = True
-        return tags
-
     # ------------------------------------------------------------------ fit
-    def fit(self, X: Any, Y: Any) -> JointSVM:
-        """Learn from X (n, d), dense or sparse, or a precomputed (n, n) kernel, and labels Y (n, T) of 0/1/NaN."""
-        self._check_params()
-        X = _check_X(X)
-        Y = _check_Y(Y, X.shape[0])
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X: Any, y: Any) -> JointSVM:
+        """Learn the labels ``y`` of the rows of ``X``.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, dense or sparse, or a precomputed (n_samples, n_samples)
+            kernel.
+        y : array-like of shape (n_samples, n_labels) or (n_samples,)
+            A label matrix of 0, 1 or NaN (unknown: left out of the loss), or
+            one class per sample (learnt as one 0/1 label per class).
+
+        Returns
+        -------
+        self : JointSVM
+            The fitted estimator.
+        """
+        self._check_combinations()
+        X = validate_data(self, X, accept_sparse="csr", dtype=np.float64, ensure_min_samples=1)
+        Y = self._label_matrix(y, X.shape[0])
         if self.kernel == "precomputed" and X.shape[0] != X.shape[1]:
             raise ValueError("a precomputed kernel must be square (n, n) at fit time")
-        self.n_features_in_ = X.shape[1]
         self.n_labels_ = Y.shape[1]
         self.X_fit_ = X
         counts = (~np.isnan(Y)).sum(axis=0)
         # a label never observed gets 0.5; one never seen positive, 0
         self._prior = np.divide(np.nansum(Y, axis=0), counts, out=np.full(Y.shape[1], 0.5), where=counts > 0)
-        if self.loss == "squared":
-            self._fit_squared(X, Y)
-        else:
-            self._fit_hinge(X, Y)
+        with _blas().limit(limits=BLAS_THREADS, user_api="blas"):
+            if self.loss == "squared":
+                self._fit_squared(X, Y)
+            else:
+                self._fit_hinge(X, Y)
         return self
 
-    def _check_params(self) -> None:
-        if self.loss not in ("squared", "hinge"):
-            raise ValueError("loss must be 'squared' or 'hinge'")
-        if not (self.C == "auto" or (isinstance(self.C, int | float) and self.C > 0)):
-            raise ValueError("C must be positive or 'auto'")
-        if self.kernel not in ("auto", "rbf", "linear", "polynomial", "precomputed"):
-            raise ValueError("kernel must be 'auto', 'rbf', 'linear', 'polynomial' or 'precomputed'")
-        if not (self.gamma in ("auto", "scale") or (isinstance(self.gamma, int | float) and self.gamma > 0)):
-            raise ValueError("gamma must be positive, 'auto' or 'scale'")
-        if self.output_kernel not in ("linear", "odds_ratio", "polynomial"):
-            raise ValueError("output_kernel must be 'linear', 'odds_ratio' or 'polynomial'")
+    def _label_matrix(self, y: Any, n: int) -> np.ndarray:
+        """The (n, T) matrix of 0/1/NaN to learn; a 1-D y of classes becomes one indicator column per class."""
+        if y is None:
+            raise ValueError("JointSVM requires y to be passed, but the target y is None")
+        labels = np.asarray(y)
+        self.classes_ = None
+        if labels.ndim == 1:
+            if len(labels) != n:
+                raise ValueError(f"y must have n = {n} rows, got {len(labels)}")
+            if labels.dtype.kind == "f" and np.isnan(labels).any():
+                raise ValueError("a 1-D y holds one class per sample, not NaN; give unknown labels as NaN in a 2-D y")
+            self.classes_, index = np.unique(labels, return_inverse=True)
+            return np.eye(len(self.classes_))[index]
+        return _check_Y(labels, n)
+
+    def _check_combinations(self) -> None:
+        """The rules that tie parameters together (each parameter alone is checked by its constraint)."""
         if self.loss == "squared" and self.output_kernel != "linear":
-            raise ValueError("the squared loss uses the linear output kernel")
+            raise ValueError("the squared loss uses the linear output kernel: leave output_kernel='linear'")
         allowed = ("auto", "shared", "per_label") if self.loss == "squared" else ("auto", "per_label", "transfer")
         if self.decoding not in allowed:
             raise ValueError(f"decoding must be one of {allowed} with loss='{self.loss}'")
-        if self.bias < 0:
-            raise ValueError("bias must be non-negative")
 
     # ------------------------------------------------------------ squared loss
     def _fit_squared(self, X, Y: np.ndarray) -> None:
@@ -266,17 +385,13 @@ class JointSVM(BaseEstimator):
         for kernel, gamma in self._candidate_kernels(X):
             self.kernel_, self.gamma_ = kernel, gamma
             basis, landmarks = self._basis(X, rng)
-            for C, fit in zip(grid, _ridge_path(basis, Y, [1.0 / C for C in grid], scored), strict=True):
-                if shared:
-                    f1 = _best_shared_threshold(fit.loo, truth, known)[1]
-                else:
-                    f1 = _micro_f1(fit.loo, Ys, _per_label_thresholds(fit.loo, Ys))
+            for C, (f1, fit) in _scan_C(basis, Y, scored, grid, shared, truth, known).items():
                 self.cv_scores_[(kernel, gamma, C)] = f1
                 if best is None or f1 > best[0] + 1e-9:  # ties: the smaller C, the simpler kernel (tried first)
                     best = (f1, kernel, gamma, C, basis, landmarks, fit)
         assert best is not None, "the grid is never empty"
         _, self.kernel_, self.gamma_, self.C_, basis, (self.landmarks_, self.nystrom_), fit = best
-        self._store_coefficients(basis, fit)
+        self._store_coefficients(basis, *_exact_fit(basis, Y, 1.0 / self.C_))
         self._fit_squared_decoding(fit.loo, Ys, shared)
 
     def _candidate_kernels(self, X) -> list[tuple[str, float | None]]:
@@ -343,14 +458,14 @@ class JointSVM(BaseEstimator):
             basis = _dual_basis(self._kernel(X, X))
         return basis, (self.landmarks_, self.nystrom_)
 
-    def _store_coefficients(self, basis: _Basis, fit: _RidgeFit) -> None:
-        """Keep what prediction needs: f(x) = m + (φ(x) − μ) W in the primal, m + k_c(x) A in the dual."""
-        self.label_offsets_ = fit.offsets
+    def _store_coefficients(self, basis: _Basis, coef: np.ndarray, offsets: np.ndarray) -> None:
+        """Keep what prediction needs: f(x) = m + (φ(x) − μ) W in the primal, m + k_c(x) A / scale in the dual."""
+        self.label_offsets_ = offsets
         self.primal_ = basis.primal
-        self.coef_ = basis.projection @ fit.coefficients
+        self.coef_ = coef
         self.center_ = basis.center
         self.kernel_col_mean_, self.kernel_mean_ = basis.col_mean, basis.total_mean
-        self.scale_ = basis.scale
+        self.scale_ = 1.0 if basis.primal else basis.scale
 
     def _fit_squared_decoding(self, loo: np.ndarray, Y: np.ndarray, shared: bool) -> None:
         T = Y.shape[1]
@@ -571,17 +686,40 @@ class JointSVM(BaseEstimator):
 
     # ------------------------------------------------------------------ predict
     def decision_function(self, X: Any) -> np.ndarray:
-        """Per-label scores (n, T): label t is predicted where the score exceeds ``thresholds_[t]``."""
+        """Per-label scores: label t is predicted where its score exceeds ``thresholds_[t]``.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, or the kernel K(X, X_train) with ``kernel="precomputed"``.
+
+        Returns
+        -------
+        scores : ndarray of shape (n_samples, n_labels)
+            The regression outputs (squared loss; estimates of 2 P(y=1|x) − 1)
+            or the decision values / label-transfer frequencies (hinge).
+        """
         check_is_fitted(self, "thresholds_")
-        X = _check_X(X)
-        expected = self.X_fit_.shape[0] if self.kernel_ == "precomputed" else self.n_features_in_
-        if X.shape[1] != expected:
-            raise ValueError(f"X has {X.shape[1]} columns, expected {expected}")
+        X = validate_data(self, X, accept_sparse="csr", dtype=np.float64, reset=False)
         return self._squared_scores(X) if self.loss == "squared" else self._hinge_scores(X)
 
     def predict(self, X: Any) -> np.ndarray:
-        """0/1 labels (n, T)."""
+        """The labels of each row of X.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, as for ``decision_function``.
+
+        Returns
+        -------
+        labels : ndarray of shape (n_samples, n_labels) or (n_samples,)
+            0/1 per label; for a 1-D ``y`` in fit, the class with the highest
+            score.
+        """
         scores = self.decision_function(X)
+        if self.classes_ is not None:
+            return self.classes_[np.argmax(scores - self.thresholds_, axis=1)]
         predicted = scores > self.thresholds_
         if self.at_least_one_:
             empty = np.flatnonzero(~predicted.any(axis=1))
@@ -589,40 +727,86 @@ class JointSVM(BaseEstimator):
         return predicted.astype(int)
 
     def predict_proba(self, X: Any) -> np.ndarray:
-        """P(label t = 1 | x), (n, T): Platt-scaled held-out scores, or the label-transfer frequency."""
+        """P(label t = 1 | x): Platt-scaled held-out scores, or the label-transfer frequency.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+            Inputs, as for ``decision_function``.
+
+        Returns
+        -------
+        proba : ndarray of shape (n_samples, n_labels)
+            One probability per label; for a 1-D ``y`` in fit, per class,
+            normalised to sum to one over the classes.
+        """
         scores = self.decision_function(X)
         if self.platt_ is None:  # label transfer: a weighted label frequency already
-            return np.clip(scores, 0.0, 1.0)
-        a, b, usable = self.platt_
-        proba = expit(a * scores + b)
-        return np.where(usable, proba, self._prior)
+            proba = np.clip(scores, 0.0, 1.0)
+        else:
+            a, b, usable = self.platt_
+            proba = np.where(usable, expit(a * scores + b), self._prior)
+        if self.classes_ is not None:
+            total = proba.sum(axis=1, keepdims=True)
+            proba = np.divide(proba, total, out=np.full_like(proba, 1.0 / proba.shape[1]), where=total > 0)
+        return proba
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.sparse = True
+        tags.input_tags.pairwise = self.kernel == "precomputed"
+        tags.target_tags.required = True
+        tags.target_tags.multi_output = True
+        # Not a ClassifierMixin: a 2-D y is a label matrix whose NaN entries are unknown labels, which
+        # scikit-learn's classifier checks (rightly, for a classifier) refuse. What it accepts is said here:
+        # one class per sample (a 1-D y, any number of classes) or several 0/1 labels per sample.
+        tags.classifier_tags = ClassifierTags(multi_class=True, multi_label=True)
+        return tags
 
 
 # ---------------------------------------------------------------- least squares in an eigenbasis
 class _Basis:
-    """Centred training inputs Z = Φ_c V in the eigenbasis of their Gram matrix (ZᵀZ = diag(s)).
+    """The centred training inputs in the eigenbasis of their Gram matrix, for the leave-one-out path, and
+    that Gram matrix itself, for the one exact solve at the chosen C.
 
-    ``primal``: Φ has fewer columns than rows, V are the eigenvectors of Φ_cᵀΦ_c
-    and a new input maps to (φ(x) − μ) V / scale; ``projection`` = V / scale.
-    Dual: the centred kernel K_c = U S Uᵀ, Z = U S^½, a new input maps to
-    k_c(x) U S^-½ / scale; ``projection`` = U S^-½ (applied to k_c / scale).
+    ``Z`` (float32) has ZᵀZ = diag(s): Z = Φ_c V for the primal form (fewer
+    features than rows, V the eigenvectors of Φ_cᵀΦ_c / scale), Z = U S^½ for
+    the dual one (K_c / scale = U S Uᵀ). The eigendecomposition is the cost
+    of model selection, and it only ranks candidates and places thresholds,
+    so it is computed in single precision (1.7–1.8× faster than double);
+    ``gram`` (float64: Φ_cᵀΦ_c / scale, or K_c / scale) gives the
+    coefficients of the chosen model exactly, by one Cholesky factorisation.
     """
 
-    def __init__(self, Z, s, primal, projection, scale, center=None, col_mean=None, total_mean=0.0):
-        self.Z, self.s, self.primal, self.projection, self.scale = Z, s, primal, projection, scale
-        self.center, self.col_mean, self.total_mean = center, col_mean, total_mean
+    def __init__(self, Z, s, gram, scale, features=None, center=None, col_mean=None, total_mean=0.0):
+        self.Z, self.s, self.gram, self.scale = Z, s, gram, scale
+        self.features, self.center = features, center
+        self.col_mean, self.total_mean = col_mean, total_mean
+
+    @property
+    def primal(self) -> bool:
+        return self.features is not None
+
+
+def _eigenbasis(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenpairs of a symmetric PSD matrix in single precision, without the directions at rounding level."""
+    # scipy's LAPACK build: 12.7 ms against numpy's 17.7 ms for the same syevd at 333 × 333 (CPU time, 1 thread)
+    s, V = scipy.linalg.eigh(M.astype(np.float32), driver="evd", overwrite_a=True, check_finite=False)
+    keep = s > SINGLE_RANK_TOL * max(float(s.max(initial=0.0)), 1e-30)
+    return s[keep].astype(np.float64), V[:, keep]
 
 
 def _primal_basis(features) -> _Basis:
     n = features.shape[0]
+    features = _densified(features)
     mu = np.asarray(features.mean(axis=0)).ravel()
-    G = _gram(features.T, features.T) - n * np.outer(mu, mu)  # centred Φᵀ Φ without densifying Φ
+    G = _gram(features.T, features.T) - n * np.outer(mu, mu)  # centred Φᵀ Φ without densifying a sparse Φ
     scale = max(np.trace(G) / n, 1e-12)  # mean squared distance to the centroid → unit mean diagonal
-    s, V = np.linalg.eigh(G / scale)
-    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
-    V = V[:, keep] / np.sqrt(scale)
-    Z = features @ V - mu @ V
-    return _Basis(Z, s[keep], True, V, 1.0, center=mu)
+    G /= scale
+    s, V = _eigenbasis(G)
+    V /= np.float32(np.sqrt(scale))
+    Z = features @ V - (mu @ V).astype(np.float32)
+    return _Basis(np.asarray(Z, dtype=np.float32), s, G, scale, features=features, center=mu)
 
 
 def _dual_basis(K: np.ndarray) -> _Basis:
@@ -630,17 +814,22 @@ def _dual_basis(K: np.ndarray) -> _Basis:
     total = K.mean()
     Kc = K - col_mean[None, :] - col_mean[:, None] + total
     scale = max(np.trace(Kc) / len(K), 1e-12)
-    s, U = np.linalg.eigh(Kc / scale)
-    keep = s > 1e-10 * max(s.max(initial=0.0), 1e-300)
-    s, U = s[keep], U[:, keep]
-    return _Basis(U * np.sqrt(s), s, False, U / np.sqrt(s), scale, col_mean=col_mean, total_mean=total)
+    Kc /= scale
+    s, U = _eigenbasis(Kc)
+    return _Basis(U * np.sqrt(s).astype(np.float32), s, Kc, scale, col_mean=col_mean, total_mean=total)
 
 
 class _RidgeFit:
-    """Coefficients in the eigenbasis, label offsets, and leave-one-out predictions on the scored rows."""
+    """Label offsets and leave-one-out predictions on the scored rows of one ridge λ."""
 
-    def __init__(self, coefficients: np.ndarray, offsets: np.ndarray, loo: np.ndarray) -> None:
-        self.coefficients, self.offsets, self.loo = coefficients, offsets, loo
+    def __init__(self, offsets: np.ndarray, loo: np.ndarray) -> None:
+        self.offsets, self.loo = offsets, loo
+
+
+def _codes(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """±1 codes, 0 where unknown, and the mask of known entries."""
+    known = ~np.isnan(Y)
+    return np.where(known, 2.0 * np.nan_to_num(Y) - 1.0, 0.0), known
 
 
 def _ridge_path(basis: _Basis, Y: np.ndarray, lams: list[float], scored: np.ndarray):
@@ -651,50 +840,121 @@ def _ridge_path(basis: _Basis, Y: np.ndarray, lams: list[float], scored: np.ndar
     prediction is y_i − (y_i − ŷ_i) / (1 − H_ii). Zᵀ(y − m) does not depend
     on λ and is computed once; with unknown labels it changes with the EM fill.
     """
-    known = ~np.isnan(Y)
-    codes = np.where(known, 2.0 * np.nan_to_num(Y) - 1.0, 0.0)
+    codes, known = _codes(Y)
     Z, n = basis.Z, len(basis.Z)
     Zs = Z[scored]
-    Zs2 = Zs * Zs
-    Zs32 = Zs.astype(np.float32)  # only ranks and thresholds depend on these predictions
+    Zs2 = (Zs * Zs).astype(np.float64)
     complete = bool(known.all())
     if complete:
         offsets = codes.mean(axis=0)
-        projected = Z.T @ (codes - offsets)
+        projected = Z.T @ (codes - offsets).astype(np.float32)
     for lam in lams:
         D = 1.0 / (basis.s + lam)
+        D32 = D.astype(np.float32)[:, None]
         if complete:
-            coefficients, filled = D[:, None] * projected, codes
+            fitted, filled = Zs @ (D32 * projected), codes
         else:
-            coefficients, offsets, filled = _em_fit(Z, D, codes, known)
+            smooth, offsets, filled = _em_fit(lambda R, D32=D32: Z @ (D32 * (Z.T @ R.astype(np.float32))), codes, known)
+            fitted = smooth[scored]
         inflation = (1.0 / (1.0 - np.minimum(1.0 / n + Zs2 @ D, 1.0 - 1e-9))).astype(np.float32)
         target = filled[scored].astype(np.float32)
-        residual = target - offsets.astype(np.float32) - Zs32 @ coefficients.astype(np.float32)
+        residual = target - offsets.astype(np.float32) - fitted.astype(np.float32)
         loo = target - residual * inflation[:, None]
         if not complete:
             loo[~known[scored]] = np.nan
-        yield _RidgeFit(coefficients, offsets, loo)
+        yield _RidgeFit(offsets, loo)
 
 
-def _em_fit(Z: np.ndarray, D: np.ndarray, codes: np.ndarray, known: np.ndarray):
+def _scan_C(basis: _Basis, Y: np.ndarray, scored: np.ndarray, grid, shared: bool, truth, known):
+    """Leave-one-out micro-F1 along the C grid, coarse to fine: every other C, then the two beside the best.
+
+    The criterion rises to one peak along C and falls past it (ridge moves
+    from every label at its mean to interpolating the training set; the
+    curves of every MULAN set in docs/benchmarks.md are single-peaked), so
+    the half-decade steps are needed only next to the best decade: 7 of 10
+    evaluations. Returns {C: (F1, fit)} in increasing C.
+    """
+    Ys = Y[scored]
+    tried: dict[int, tuple[float, _RidgeFit]] = {}
+
+    def scan(indices) -> None:
+        todo = [i for i in indices if 0 <= i < len(grid) and i not in tried]
+        for i, fit in zip(todo, _ridge_path(basis, Y, [1.0 / grid[i] for i in todo], scored), strict=True):
+            if shared:
+                f1 = _best_shared_threshold(fit.loo, truth, known)[1]
+            else:
+                f1 = _micro_f1(fit.loo, Ys, _per_label_thresholds(fit.loo, Ys))
+            tried[i] = (f1, fit)
+
+    scan(range(0, len(grid), 2))
+    top = max(sorted(tried), key=lambda i: tried[i][0])  # the first of equal scores: the smaller C
+    scan((top - 1, top + 1))
+    return {grid[i]: tried[i] for i in sorted(tried)}
+
+
+def _exact_fit(basis: _Basis, Y: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients in input space and label offsets of the ridge at λ, in double precision.
+
+    Primal: W = (G + λ)⁻¹ Φ_cᵀ (y − m) / scale, f(x) = m + (φ(x) − μ) W.
+    Dual: A = (K_c / scale + λ)⁻¹ (y − m), f(x) = m + k_c(x) A / scale.
+    One Cholesky factorisation serves every label and every EM step.
+    """
+    M = basis.gram
+    try:
+        factor = scipy.linalg.cho_factor(M + lam * np.eye(len(M)), check_finite=False)
+    except np.linalg.LinAlgError:  # a λ at rounding level of the Gram matrix: the eigen-solve copes
+        s, V = np.linalg.eigh(M)
+        inverse = (V / np.maximum(s + lam, 1e-300)) @ V.T
+        factor = None
+
+    def solve(R: np.ndarray) -> np.ndarray:
+        return scipy.linalg.cho_solve(factor, R, check_finite=False) if factor else inverse @ R
+
+    if basis.primal:
+        Phi, mu = basis.features, basis.center
+
+        def coefficients(R: np.ndarray) -> np.ndarray:  # R is centred, so Φ_cᵀ R = Φᵀ R
+            return solve(np.asarray(Phi.T @ R)) / basis.scale
+
+        def fitted(W: np.ndarray) -> np.ndarray:
+            return np.asarray(Phi @ W) - mu @ W
+    else:
+
+        def coefficients(R: np.ndarray) -> np.ndarray:
+            return solve(R)
+
+        def fitted(W: np.ndarray) -> np.ndarray:
+            return M @ W
+
+    codes, known = _codes(Y)
+    if known.all():
+        offsets = codes.mean(axis=0)
+        return coefficients(codes - offsets), offsets
+    _, offsets, filled = _em_fit(lambda R: fitted(coefficients(R)), codes, known)
+    return coefficients(filled - offsets), offsets
+
+
+def _em_fit(smoother, codes: np.ndarray, known: np.ndarray):
     """Least squares on the known codes only: fill the unknown with the fit and refit until the fill settles.
 
-    Each step minimises a majoriser of the masked loss (EM for a Gaussian
-    model with missing responses), so the iteration converges to the fit on
-    the known entries alone; started from the label means.
+    ``smoother`` maps centred targets R to the fitted values of the ridge on
+    them (Z D Zᵀ R in the eigenbasis, the exact solve otherwise). Each step
+    minimises a majoriser of the masked loss (EM for a Gaussian model with
+    missing responses), so the iteration converges to the fit on the known
+    entries alone; started from the label means. Returns the last fitted
+    values, the offsets and the filled codes.
     """
     counts = np.maximum(known.sum(axis=0), 1)
     filled = np.where(known, codes, codes.sum(axis=0) / counts)
     for _ in range(EM_MAX_ITER):
         offsets = filled.mean(axis=0)
-        coefficients = D[:, None] * (Z.T @ (filled - offsets))
-        fitted = offsets + Z @ coefficients
+        fitted = offsets + smoother(filled - offsets)
         change = np.abs(fitted - filled)[~known].max(initial=0.0)
         filled = np.where(known, codes, fitted)
         if change < EM_TOL:
             break
     offsets = filled.mean(axis=0)
-    return D[:, None] * (Z.T @ (filled - offsets)), offsets, filled
+    return smoother(filled - offsets), offsets, filled
 
 
 # ---------------------------------------------------------------- thresholds and calibration
@@ -785,26 +1045,35 @@ def _fit_platt(scores: np.ndarray, Y: np.ndarray, usable: np.ndarray, iterations
     a = np.ones(Y.shape[1])
     b = np.zeros(Y.shape[1])
     cols = np.flatnonzero(usable)
-    mask = ~np.isnan(Y[:, cols]) & np.isfinite(scores[:, cols])
-    s = np.where(mask, scores[:, cols], 0.0)
-    y = np.where(mask, Y[:, cols] == 1, 0.0)
-    w = mask.astype(np.float64)
+    # one row per label (contiguous), and only the labels whose Newton step has not yet settled
+    mask = (~np.isnan(Y[:, cols]) & np.isfinite(scores[:, cols])).T
+    s = np.where(mask, scores[:, cols].T, 0.0)
+    y = np.where(mask, Y[:, cols].T == 1, 0.0)
+    w = None if mask.all() else mask.astype(np.float64)
     ac, bc = a[cols], b[cols]
     ridge = 1e-3
+    active = np.arange(len(cols))
     for _ in range(iterations):
-        p = expit(ac * s + bc)
-        r = w * (p - y)
-        h = w * p * (1 - p)
-        ga, gb = (r * s).sum(0) + ridge * ac, r.sum(0)
-        haa, hab, hbb = (h * s * s).sum(0) + ridge, (h * s).sum(0), h.sum(0) + 1e-12
+        if not len(active):
+            break
+        sa, ya = s[active], y[active]
+        p = expit(ac[active, None] * sa + bc[active, None])
+        h = p * (1 - p)
+        r = p - ya
+        if w is not None:
+            h *= w[active]
+            r *= w[active]
+        hs = h * sa
+        ga = np.einsum("ij,ij->i", r, sa) + ridge * ac[active]
+        gb = r.sum(axis=1)
+        haa, hab, hbb = np.einsum("ij,ij->i", hs, sa) + ridge, hs.sum(axis=1), h.sum(axis=1) + 1e-12
         det = haa * hbb - hab * hab
         det = np.where(np.abs(det) > 1e-12, det, 1e-12)
         step_a = (hbb * ga - hab * gb) / det
         step_b = (haa * gb - hab * ga) / det
-        ac -= step_a
-        bc -= step_b
-        if max(np.abs(step_a).max(initial=0.0), np.abs(step_b).max(initial=0.0)) < 1e-6:
-            break
+        ac[active] -= step_a
+        bc[active] -= step_b
+        active = active[np.maximum(np.abs(step_a), np.abs(step_b)) >= 1e-6]
     a[cols], b[cols] = ac, bc
     return a, b, usable
 
