@@ -131,8 +131,8 @@ FROM answered;
 
 TAXONOMY = """
 CREATE TABLE roar.object_category (
-    id bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    object text NOT NULL REFERENCES roar.object (name) ON UPDATE CASCADE ON DELETE CASCADE,
+    id bigint GENERATED ALWAYS AS IDENTITY,
+    object text NOT NULL REFERENCES roar.object (name),
     category text NOT NULL,
     source text NOT NULL DEFAULT 'observed',
     confidence real,
@@ -142,7 +142,8 @@ CREATE TABLE roar.object_category (
     CONSTRAINT object_category_source_known CHECK (source = ANY (roar.observation_sources())),
     CONSTRAINT object_category_confidence_in_range CHECK (roar.valid_confidence(confidence)),
     CONSTRAINT object_category_not_itself CHECK (object <> category),
-    CONSTRAINT object_category_once UNIQUE (object, category, source)
+    CONSTRAINT object_category_once UNIQUE (object, category, source),
+    PRIMARY KEY (object, id)  -- the object first: distributed by object on Citus, the key stays shard-local
 );
 COMMENT ON TABLE roar.object_category IS
     'Object is-a category, with provenance (source, confidence, created_at); sense: how a lexicon read the '
@@ -237,6 +238,51 @@ GRANT SELECT ON roar.object_category_closure TO roar_client;
 """
 
 
+OLD_SERVED_VIEW = """
+CREATE OR REPLACE VIEW roar.affordance_served AS
+WITH scored AS (
+    SELECT c.action, c.role, o.object, m.model_run, m.fitted_at, m.knots_x, m.knots_y,
+           (m.score_offset + o.bias + c.bias + (SELECT sum(x * y) FROM unnest(o.factor, c.factor) AS t (x, y))) / m.temperature AS score
+    FROM roar.affordance_model m
+    CROSS JOIN roar.affordance_object_factor o
+    CROSS JOIN roar.affordance_column_factor c
+), topped AS (
+    -- the softmax of two categories is σ(score): the predicted one's probability is σ(|score|)
+    SELECT s.*, 1 / (1 + exp(-least(abs(score), 700))) AS top
+    FROM scored s
+), mapped AS (
+    SELECT t.*, width_bucket(top, knots_x) AS bucket FROM topped t
+), calibrated AS (
+    -- the isotonic map of the predicted category's probability (numpy.interp of the knots), kept above 1/2
+    SELECT m.*,
+           CASE WHEN knots_x IS NULL THEN top
+                ELSE greatest(0.5 + 1e-9, CASE
+                    WHEN bucket = 0 THEN knots_y[1]
+                    WHEN bucket >= cardinality(knots_x) THEN knots_y[cardinality(knots_y)]
+                    ELSE knots_y[bucket] + coalesce((top - knots_x[bucket]) * (knots_y[bucket + 1] - knots_y[bucket])
+                                                    / nullif(knots_x[bucket + 1] - knots_x[bucket], 0), 0)
+                END) END AS confidence
+    FROM mapped m
+)
+SELECT action, role, object,
+       score > 0 AS relation,
+       confidence::real AS confidence,
+       (CASE WHEN score > 0 THEN confidence ELSE 1 - confidence END)::real AS p_true,
+       model_run,
+       fitted_at
+FROM calibrated;
+COMMENT ON VIEW roar.affordance_served IS
+    'What the served factorisation (roar.affordance_model) answers for every known object × (action, role), '
+    'with or without a row: relation, calibrated confidence, p_true, model_run.';
+"""
+OLD_SOURCES = """
+CREATE OR REPLACE FUNCTION roar.sources() RETURNS text[]
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE SET search_path = pg_catalog, pg_temp AS $$
+    SELECT '{observed,mined,planner,sim,predicted}'::text[]
+$$;
+"""
+
+
 def _execute(sql: str) -> None:
     op.get_bind().connection.driver_connection.execute(f"SET LOCAL ROLE roar_owner;{sql}RESET ROLE;")
 
@@ -249,5 +295,12 @@ def downgrade() -> None:
     _execute(
         "DROP VIEW roar.object_category_closure; DROP TABLE roar.role_category, roar.category_parent, "
         "roar.object_category; DROP FUNCTION roar.categories_changed(), roar.normalize_category();"
-        "ALTER TABLE roar.affordance_model DROP COLUMN calibration, DROP COLUMN calibration_width;"
+        + OLD_SERVED_VIEW
+        + "ALTER TABLE roar.affordance_model DROP COLUMN calibration, DROP COLUMN calibration_width;"
+        "ALTER TABLE roar.affordance_object_factor DROP COLUMN observations;"
+        "ALTER TABLE roar.affordance_column_factor DROP COLUMN observations, DROP COLUMN stratum, "
+        "DROP COLUMN one_sided_p_true;"
+        "DROP FUNCTION roar.calibrate_top(double precision, double precision[], double precision[], "
+        "double precision[], double precision[]);"
+        + OLD_SOURCES
     )

@@ -181,7 +181,6 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
                 for obj, column, value, confidence in demo.predicted_wide_cells(conn)]  # fmt: skip
         stack = [(b, a, e, c) for b, a, e, source, c in demo.stack_cells(conn, DEMO_OBJECTS) if source == "predicted"]
         metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
-        majority = demo.majority_shares(conn)
         common = demo.most_common_stack_effect(conn)
     view = Table(
         "object",
@@ -208,18 +207,20 @@ def _show_predictions(settings, truth: dict[tuple[str, str], str]) -> None:
             chosen = block["chosen"]
             others = ", ".join(f"{name} {c['log_loss']:.3f} ({c['accuracy']:.2f})" for name, c in scores.items()
                                if name != chosen and c.get("log_loss") is not None)  # fmt: skip
+            baseline = block.get("majority", {}).get("accuracy")
+            plain = f"{baseline:.2f}" if baseline is not None else "n/a"
             out.print(f"   {table}{' (stack)' if matrix else ''}: ROAR chose {chosen}, the lowest held-out log loss "
                       f"{scores[chosen]['log_loss']:.3f} (accuracy {scores[chosen]['accuracy']:.2f}; "
-                      f"{block['folds']['scheme']}); the others: {others}; always the most common observed value: "
-                      f"accuracy {majority.get(table, 0.0):.2f}")  # fmt: skip
+                      f"{block['folds']['scheme']}); the others: {others}; always the most common value, on the "
+                      f"same held-out cells: accuracy {plain}")  # fmt: skip
     out.print(
         "   (log loss, a proper score, judges the confidence too: a right answer given at 0.55 is worth less "
         "than one given at 0.95, and a confident wrong one costs most)"
     )
     if stack:
         right = np.mean([truth.get((b, a)) == e for b, a, e, _ in stack])
-        plain = np.mean([truth.get((b, a)) == common for b, a, _, _ in stack]) if common else 0.0
-        baseline = f"always '{common}', the most common tried effect: {100 * plain:.0f} %" if common else ""
+        always = float(np.mean([truth.get((b, a)) == common for b, a, _, _ in stack])) if common else 0.0
+        baseline = f"always '{common}', the most common tried effect: {100 * always:.0f} %" if common else ""
         out.print(f"   {len(stack)} untried stack pairs predicted: {100 * right:.0f} % agree with the simulator "
                   f"({baseline})")  # fmt: skip
 

@@ -85,6 +85,11 @@ PLAN: dict[str, Place] = {
     "roar.affordance_model": REFERENCE,
     # the execution log (migration 0011): written by clients through the coordinator, read by roar status
     "roar.execution_step": LOCAL,
+    # the taxonomy (migration 0015): an object's categories beside its knowledge rows; the is-a edges between
+    # categories and the categories a role takes are small and read by every refit, so on every node
+    "roar.object_category": DISTRIBUTED_BY_OBJECT,
+    "roar.category_parent": REFERENCE,
+    "roar.role_category": REFERENCE,
 }
 """The placement docs/scaling.md proposes. A new table of the schema must be added here (the test says so)."""
 

@@ -96,18 +96,6 @@ def latest_metrics(conn: psycopg.Connection, tables: Sequence[str]) -> dict[str,
     return dict(rows)
 
 
-def majority_shares(conn: psycopg.Connection) -> dict[str, float]:
-    """Per table, the share of its observed cells holding the most common value (the always-say-that baseline)."""
-    return dict(
-        conn.execute(
-            "SELECT 'roar.action_object', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.affordance "
-            "WHERE provenance = 'observed' GROUP BY relation) v UNION ALL "
-            "SELECT 'roar.interaction', max(n)::float / sum(n) FROM (SELECT count(*) AS n FROM roar.interaction "
-            "WHERE action = 'stack' AND source <> 'predicted' AND effect IS NOT NULL GROUP BY effect) w"
-        ).fetchall()
-    )
-
-
 def most_common_stack_effect(conn: psycopg.Connection) -> str | None:
     row = conn.execute(
         "SELECT effect FROM roar.interaction WHERE action = 'stack' AND source <> 'predicted' "

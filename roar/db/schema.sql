@@ -2585,7 +2585,7 @@ ALTER TABLE ONLY roar.object_category
 --
 
 ALTER TABLE ONLY roar.object_category
-    ADD CONSTRAINT object_category_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT object_category_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: object_feature object_feature_one_per_source; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -3021,7 +3021,7 @@ ALTER TABLE ONLY roar.interaction
 --
 
 ALTER TABLE ONLY roar.object_category
-    ADD CONSTRAINT object_category_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name) ON UPDATE CASCADE ON DELETE CASCADE;
+    ADD CONSTRAINT object_category_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name);
 
 --
 -- Name: object_feature object_feature_feature_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner

@@ -434,9 +434,23 @@ def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None,
     facts = {"tiny": TINY_TABLE, "small": SMALL_TABLE, "folds": k_folds, "count": len(candidates),
              "kp_cells": 0, "kp_entities": 0}  # fmt: skip
     report = _report(ranked, rows, why, chosen_list.notes if entries is None else [], facts)
+    report["majority"] = _majority(z, folds, evidence[0])
     report["folds"] = {"scheme": f"{k_folds}-fold, random over observed cells", "k": k_folds, "seed": seed, "cells": n}
     return _final(cells, classes, z, ranked[0], scored, {e.candidate.name: e for e in candidates}, folds, evidence,
                   report, seed, stopping)  # fmt: skip
+
+
+def _majority(z: np.ndarray, folds: np.ndarray, strata: np.ndarray) -> dict[str, Any]:
+    """The plain baseline on the same judged held-out cells: always the training folds' most common value."""
+    judged = strata != Evidence.ONE_SIDED_SOURCE
+    right = np.zeros(len(z), dtype=bool)
+    for f in np.unique(folds):
+        test = folds == f
+        train = z[~test]
+        if len(train):
+            right[test] = z[test] == np.bincount(train).argmax()
+    cells = int(judged.sum())
+    return {"accuracy": round(float(right[judged].mean()), 4) if cells else None, "held_out_cells": cells}
 
 
 def _loss(row: dict[str, Any]) -> float:

@@ -29,7 +29,9 @@ EXPECTED = {
 }
 TRIGGERS_ON_DISTRIBUTED = 8  # per knowledge table: validate on insert and on update, two prediction guards,
 # keep-on-request, three outbox ones
-TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 2, "roar.object": 1, "roar.predicate": 1}
+TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 2, "roar.object": 1, "roar.predicate": 1,
+                         "roar.category_parent": 2, "roar.role_category": 2}  # fmt: skip
+TRIGGERS_ON_TAXONOMY = {"roar.object_category": 2}  # names cleaned, the relation tables' outbox (migration 0015)
 
 
 def test_the_schema_under_the_documented_plan(db):
@@ -43,7 +45,8 @@ def test_the_schema_under_the_documented_plan(db):
         if f.rule == "trigger":
             table = f.where.split()[0]
             triggers[table] = triggers.get(table, 0) + 1
-    assert triggers == {**dict.fromkeys(KNOWLEDGE, TRIGGERS_ON_DISTRIBUTED), **TRIGGERS_ON_REFERENCE}
+    assert triggers == {**dict.fromkeys(KNOWLEDGE, TRIGGERS_ON_DISTRIBUTED), **TRIGGERS_ON_REFERENCE,
+                        **TRIGGERS_ON_TAXONOMY}  # fmt: skip
     outbox = [f for f in found if f.where.endswith("_change_insert")]
     assert len(outbox) == 3 and all("once per shard" in f.detail and "NOTIFY" in f.detail for f in outbox)
 
