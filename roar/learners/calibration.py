@@ -56,6 +56,7 @@ SHRINKAGE_GRID = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0)  # λ in pseudo-cells, chose
 DEFAULT_SHRINKAGE = 10.0  # too few cells to cross-validate λ: the middle of the grid
 CV_MIN_CELLS = 200  # fewer held-out cells: λ is not cross-validated (five folds of fewer cells choose noise)
 EPS = 1e-6
+LOGIT_CAP = float(np.log((1 - EPS) / EPS))  # |logit(top)| beyond this is the same certainty (SQL caps it too)
 
 
 def softmax_rows(scores: np.ndarray, temperature: float) -> np.ndarray:
@@ -293,7 +294,7 @@ class Calibrator:
     def top(self, x: np.ndarray, strata: np.ndarray | None = None, covariates: np.ndarray | None = None,
             isotonic: bool = True) -> np.ndarray:  # fmt: skip
         """P(the prediction is right) from logit(top probability), per cell's stratum and covariates."""
-        x = np.asarray(x, dtype=np.float64)
+        x = np.clip(np.asarray(x, dtype=np.float64), -LOGIT_CAP, LOGIT_CAP)
         strata = np.zeros(len(x), dtype=np.int64) if strata is None else np.asarray(strata)
         design = _design(x, covariates)
         if design.shape[1] != self.width_:  # fitted without covariates, or with others: those it was fitted on

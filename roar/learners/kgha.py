@@ -237,7 +237,8 @@ class KGHA(BaseEstimator):
             else:
                 v = np.full(len(values), np.nan)
                 v[rows] = values[rows, j].astype(np.float64)
-                mean, std = float(np.nanmean(v)), float(np.nanstd(v)) or 1.0
+                # a column whose cells are all hidden (a fold held out its only one) has no moments: it predicts 0
+                mean, std = (float(np.nanmean(v)), float(np.nanstd(v)) or 1.0) if rows.any() else (0.0, 1.0)
                 self._moments[j] = (mean, std)
                 self._numbers[j] = (v - mean) / std
 

@@ -98,7 +98,7 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED,
     usable = {k: v["score"] for k, v in rows.items() if "score" in v}
     chosen = max(usable, key=lambda name: usable[name]) if usable else candidates[0].name
     fill = next(c.fill for c in candidates if c.name == chosen)
-    filled, confidence = fill(table.values, table.categorical)
+    filled, confidence = _fill_present(fill, table.values, table.categorical)
     calibrators = _calibrators(held.get(chosen), table)
     result.learner = chosen
     result.metrics = {"chosen": chosen, "reason": reason, "reason_code": why.value, "candidates": rows,
@@ -117,12 +117,23 @@ def _held_out(fill: Fill, table: WideTable, cells: np.ndarray, folds: np.ndarray
         held = cells[folds == f]
         masked = table.values.copy()
         masked[held[:, 0], held[:, 1]] = None
-        filled, conf = fill(masked, table.categorical)
+        filled, conf = _fill_present(fill, masked, table.categorical)
         values.append(filled[held[:, 0], held[:, 1]])
         confidence.append(np.asarray(conf[held[:, 0], held[:, 1]], dtype=np.float64))
         strata.append(_strata(masked, held[:, 1]))
         order.append(held)
     return _Held(np.concatenate(values), np.concatenate(confidence), np.concatenate(order), np.concatenate(strata))
+
+
+def _fill_present(fill: Fill, values: np.ndarray, categorical: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``fill`` on the columns that hold an observation; the others (a fold hid a column's only cell) stay empty:
+    no learner can say anything of them, and none should be asked to."""
+    keep = _present(values).any(axis=0)
+    filled, confidence = values.copy(), np.full(values.shape, np.nan)
+    if keep.any():
+        part_filled, part_confidence = fill(values[:, keep], categorical[keep])
+        filled[:, keep], confidence[:, keep] = part_filled, part_confidence
+    return filled, confidence
 
 
 def _strata(values: np.ndarray, columns: np.ndarray) -> np.ndarray:
