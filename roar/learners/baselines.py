@@ -85,7 +85,8 @@ class PairFeatureSVC(ClassifierMixin, BaseEstimator):
         row_features : dict
             Entity → numeric vector (required: this baseline has nothing else).
         col_features : dict or None, default=None
-            The column entities' vectors; None: the row entities' map.
+            The column entities' vectors; None: the row entities' map. A side none of whose entities has a
+            vector is encoded by identity (one indicator per entity).
 
         Returns
         -------
@@ -98,6 +99,13 @@ class PairFeatureSVC(ClassifierMixin, BaseEstimator):
         self._cols = check_features(col_features, "column") if col_features is not None else self._rows
         if not self._rows and not self._cols:
             raise ValueError("PairFeatureSVC needs side features")
+        # a side none of whose entities has features (the (action, role) columns of roar.action_object) is
+        # encoded by identity: without it "cut" and "stir with" would look the same to the SVC
+        self._identity = {
+            column: {e: i for i, e in enumerate(dict.fromkeys(pairs[:, column].tolist()))}
+            for side, column in ((self._rows, 0), (self._cols, 1))
+            if not any(e in side for e in pairs[:, column].tolist())
+        }
         design = self._design(pairs)
         self.scaler_ = StandardScaler().fit(design)
         self.svc_ = None
@@ -109,7 +117,14 @@ class PairFeatureSVC(ClassifierMixin, BaseEstimator):
     def _design(self, pairs: np.ndarray) -> np.ndarray:
         parts = []
         for side, column in ((self._rows, 0), (self._cols, 1)):
-            if side:
+            if column in self._identity:
+                index = self._identity[column]
+                onehot = np.zeros((len(pairs), len(index)))
+                for row, entity in enumerate(pairs[:, column].tolist()):
+                    if entity in index:
+                        onehot[row, index[entity]] = 1.0
+                parts.append(onehot)
+            elif side:
                 mean = np.mean(list(side.values()), axis=0)
                 parts.append(np.array([side.get(e, mean) for e in pairs[:, column]]))
         return np.hstack(parts)

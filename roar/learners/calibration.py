@@ -345,8 +345,12 @@ class Calibrator:
         }
 
     def params_for(self, stratum: int) -> list[float]:
-        """θ of a stratum (the pool's when it was not seen in fitting): [a, b, covariate coefficients...]."""
-        return [float(v) for v in self.strata_.get(stratum, self.pooled_)]
+        """θ of a stratum: [a, b, covariate coefficients...]. A stratum no held-out cell was of keeps the learner's
+        own probabilities (a = 1, b = 0): the pool's map was learnt on other evidence, and carrying it over made
+        an unknown object's coin-flip prior 0.98 sure."""
+        if stratum in self.strata_:
+            return [float(v) for v in self.strata_[stratum]]
+        return [1.0, 0.0, *([0.0] * (self.width_ - 2))]
 
 
 def _frequencies(labels: np.ndarray, k: int) -> np.ndarray:

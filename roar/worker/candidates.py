@@ -167,6 +167,7 @@ def relation(seed: int = 0) -> tuple[Entry, ...]:
         Entry(Factorization("factorization", False, seed, ridge=1.0), frozenset({small})),
         Entry(Factorization("factorization", False, seed), frozenset({full, large}), large_only_with_features=False),
         Entry(Propagation("KP", False, seed), frozenset({full}), max_cells=KP_LIMIT, max_entities=KP_ENTITY_LIMIT),
+        Entry(Factorization("factorization+features", True, seed, ridge=1.0), frozenset({small}), needs_features=True),
         Entry(Factorization("factorization+features", True, seed), frozenset({full, large}), needs_features=True,
               large_only_with_features=True),
         Entry(Propagation("KP+features", True, seed), frozenset({full}), needs_features=True, max_cells=KP_LIMIT,

@@ -62,6 +62,7 @@ LARGE_TABLE = 200_000  # more observed cells: one held-out split, the factorisat
 LARGE_HELD_OUT = 0.05  # the share of a large table's cells held out (10,000 at 200,000: plenty to compare two)
 COLD_START_ROWS = 10  # fewer row entities: no folds that hold whole rows out
 CALIBRATION_FOLDS = 20  # the winner's held-out predictions for its calibrator (see _refolded)
+COLD_CHOICE_CELLS = 5_000  # more observed cells: the winner answers unobserved entities too (no extra folds)
 CALIBRATION_CELLS = 200  # more observed cells: the selection's folds serve (measured: no gain at 5 % of 83 × 83)
 LOG_FLOOR = 1e-9
 
@@ -158,6 +159,7 @@ class SelectedModel:
     calibrators: dict[str, Calibrator] = field(default_factory=dict)  # of the servable candidates
     served: SelectedModel | None = None  # the factorisation fitted beside a chosen learner that is not one
     constant: float | None = None  # one value observed: every cell gets it at this confidence
+    cold: tuple[Candidate, Any] | None = None  # the learner for entities known only by features, when not the chosen
 
     def fitted_on(self, cells: Cells) -> SelectedModel:
         """Remember what the cells say of any other cell's evidence, and fit the prior for unknown entities."""
@@ -171,8 +173,11 @@ class SelectedModel:
         strata, covariates = self.context.evidence(X)
         out = np.zeros((len(X), len(self.classes_)))
         known = strata != Evidence.UNSEEN
-        if known.any():
-            out[known] = np.exp(log_proba(self.estimator, X[known], self.classes_))
+        featured = (strata == Evidence.UNSEEN_WITH_FEATURES) if self.cold is not None else np.zeros(len(X), bool)
+        if (known & ~featured).any():
+            out[known & ~featured] = np.exp(log_proba(self.estimator, X[known & ~featured], self.classes_))
+        if featured.any() and self.cold is not None:
+            out[featured] = np.exp(log_proba(self.cold[1], X[featured], self.classes_))
         if (~known).any() and self.prior is not None:
             out[~known] = np.exp(log_proba(self.prior, X[~known], self.classes_))
         return out, (strata, covariates)
@@ -252,6 +257,8 @@ class SelectedModel:
         if self.served is not None and self.served.candidate is not None:
             self.served.estimator = self.served.candidate.refit(self.served.estimator, cells)
             self.served.fitted_on(cells)
+        if self.cold is not None:
+            self.cold = (self.cold[0], self.cold[0].refit(self.cold[1], cells))
         return self.fitted_on(cells)
 
 
@@ -471,11 +478,9 @@ def _report(ranked: list[str], rows: dict[str, dict], why: Why, notes: list[Note
             "notes": [note.value for note in notes], "candidates": rows}  # fmt: skip
 
 
-def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored: dict[str, _Scored],
-           by_name: dict[str, Entry], folds: np.ndarray, evidence: Ev, report: dict[str, Any], seed: int,
-           stopping: threading.Event | None) -> SelectedModel:  # fmt: skip
-    """Fit the winner on every cell and calibrate it on its held-out predictions (and a cold start's)."""
-    started = time.perf_counter()
+def _fit_winner(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored: dict[str, _Scored],
+                by_name: dict[str, Entry], report: dict[str, Any]) -> tuple[SelectedModel, Callable[[Cells], Any]]:
+    """The winner fitted on every cell, and how to fit it on a subset (for its calibration's folds)."""
     fit_on: Callable[[Cells], Any]
     if chosen == "stacked":
         names = report["candidates"]["stacked"]["members"]
@@ -495,8 +500,53 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
         candidate, members = by_name[chosen].candidate, []
         estimator, fit_on = candidate.fit(cells), candidate.fit
     selected = SelectedModel(chosen, estimator, None, classes, len(z), candidate, members, report).fitted_on(cells)
+    return selected, fit_on
+
+
+def _cold_learner(selected: SelectedModel, fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray,
+                  by_name: dict[str, Entry], seed: int, stopping: threading.Event | None) -> _Held | None:  # fmt: skip
+    """Which learner answers entities known only by their side features: the folds that hold whole rows out
+    judge the winner and the feature learners on exactly those cells, and the best answers them.
+
+    Random folds rank learners on cells whose entities are seen; a courgette nobody observed is another
+    question, which the marginals (say) cannot answer at all. Returns the chosen route's held-out cells.
+    """
+    options: dict[str, Callable[[Cells], Any]] = {selected.name: fit_on}
+    if cells.has_features and len(cells.y) <= COLD_CHOICE_CELLS:
+        options.update({name: e.candidate.fit for name, e in by_name.items() if e.candidate.uses_features})
+    fixed = fixed_confidence(cells)
+    judged: dict[str, tuple[_Held, float, dict[str, Any]]] = {}
+    for name, fit in options.items():
+        held = _cold_start(fit, cells, classes, seed, stopping)
+        if held is None:
+            continue
+        calibrated = cross_fitted(np.log(np.clip(held.proba, LOG_FLOOR, 1.0)), held.labels, held.folds, held.evidence,
+                                  fixed)  # fmt: skip
+        featured = held.evidence[0] == Evidence.UNSEEN_WITH_FEATURES
+        row = metrics_of(calibrated[featured], held.labels[featured]) if featured.any() else {}
+        judged[name] = (held, _loss(row) if featured.any() else float("inf"), row)
+    if not judged:
+        return None
+    best = min(judged, key=lambda name: (judged[name][1], name != selected.name))  # a tie keeps the winner
+    if best != selected.name and np.isfinite(judged[best][1]):
+        candidate = by_name[best].candidate
+        selected.cold = (candidate, candidate.fit(cells))
+    else:
+        best = selected.name
+    selected.report["cold_start_learner"] = {"chosen": best,
+                                             "candidates": {n: j[2] for n, j in judged.items()}}  # fmt: skip
+    return judged[best][0]
+
+
+def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored: dict[str, _Scored],
+           by_name: dict[str, Entry], folds: np.ndarray, evidence: Ev, report: dict[str, Any], seed: int,
+           stopping: threading.Event | None) -> SelectedModel:  # fmt: skip
+    """Fit the winner on every cell and calibrate it on its held-out predictions (and a cold start's)."""
+    started = time.perf_counter()
+    selected, fit_on = _fit_winner(cells, classes, z, chosen, scored, by_name, report)
+    cold = _cold_learner(selected, fit_on, cells, classes, by_name, seed, stopping)
     held = _calibration_cells(fit_on, cells, classes, z, np.exp(scored[chosen].logp), folds, evidence, seed,
-                              stopping)  # fmt: skip
+                              stopping, cold)  # fmt: skip
     fixed = fixed_confidence(cells)
     selected.calibrator = Calibrator(seed=seed).fit(held.proba, held.labels, held.evidence[0],
                                                     covariates=held.evidence[1], fixed=fixed)  # fmt: skip
@@ -534,13 +584,12 @@ class _Held:
 
 def _calibration_cells(fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray, z: np.ndarray,
                        proba: np.ndarray, folds: np.ndarray, evidence: Ev, seed: int,
-                       stopping: threading.Event | None) -> _Held:  # fmt: skip
+                       stopping: threading.Event | None, cold: _Held | None) -> _Held:  # fmt: skip
     """The winner's held-out predictions over finer folds (small tables), and a cold start's beside them."""
     held = _Held(proba, z, evidence, folds)
     if int(folds.max()) + 1 < CALIBRATION_FOLDS and len(z) <= CALIBRATION_CELLS:
         refolds = fold_ids(len(z), CALIBRATION_FOLDS, seed + 2)
         held = _Held(_refolded(fit_on, cells, classes, refolds, stopping), z, _fold_evidence(cells, refolds), refolds)
-    cold = _cold_start(fit_on, cells, classes, seed, stopping)
     if cold is None:
         return held
     return _Held(np.vstack([held.proba, cold.proba]), np.concatenate([held.labels, cold.labels]),

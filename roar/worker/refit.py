@@ -157,8 +157,8 @@ def _cells(observed: Sequence[tuple[Hashable, Hashable, Any]], features: dict | 
         y = np.array(y.tolist())
     rows_f = cols_f = None
     if features:
-        entities = {*X[:, 0], *([*X[:, 1]] if same else [])}
-        rows_f = {e: v for e, v in features.items() if e in entities or same}
+        # every entity with features, the observed and the ones known only by them (predicted from them)
+        rows_f = dict(features)
         cols_f = rows_f if same else None
     return Cells(X, y, (rows_f, cols_f), same, None if sources is None else np.array(list(sources), dtype=object))
 
