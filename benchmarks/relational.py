@@ -325,7 +325,8 @@ def curve_table(fractions, curves, label: str) -> tuple[str, str]:
         rows.append([f"{f:.0%}", mean_std(curves["active"][:, i]), mean_std(curves["random"][:, i]), f"{gap:+.3f}"])
     mean = {name: exploration.Curve(name, [], list(curves[name].mean(axis=0))) for name in ("active", "random")}
     return table([label, "active", "random", "active − random"], rows), str(
-        exploration.verdict(mean["active"], mean["random"]))
+        exploration.verdict(mean["active"], mean["random"])
+    )
 
 
 def plot_curves(panels, path) -> None:

@@ -58,5 +58,5 @@ def test_dict_files_without_lexnames_are_prepared_once(tmp_path):
     assert len((root / "lexnames").read_text().splitlines()) == 45
     assert lexicon.prepared(root, tmp_path / "elsewhere") == root  # a folder with lexnames is read as it is
     (tmp_path / "empty").mkdir()
-    with pytest.raises(lexicon.WordNetMissing, match="data.noun"):
+    with pytest.raises(lexicon.WordNetMissing, match=r"data\.noun"):
         lexicon.prepared(tmp_path / "empty", tmp_path / "cache2")

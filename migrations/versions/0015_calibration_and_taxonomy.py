@@ -301,6 +301,5 @@ def downgrade() -> None:
         "ALTER TABLE roar.affordance_column_factor DROP COLUMN observations, DROP COLUMN stratum, "
         "DROP COLUMN one_sided_p_true;"
         "DROP FUNCTION roar.calibrate_top(double precision, double precision[], double precision[], "
-        "double precision[], double precision[]);"
-        + OLD_SOURCES
+        "double precision[], double precision[]);" + OLD_SOURCES
     )

@@ -162,16 +162,28 @@ def relation(seed: int = 0) -> tuple[Entry, ...]:
     """Every relation-matrix candidate, in the order the runs list them."""
     small, full, large = Why.SMALL, Why.FULL, Why.LARGE
     return (
-        Entry(Plain("marginal", MarginalFrequency, cached_in_pool=False), frozenset({Why.TINY, small, full, large}),
-              pooled=False),
+        Entry(
+            Plain("marginal", MarginalFrequency, cached_in_pool=False),
+            frozenset({Why.TINY, small, full, large}),
+            pooled=False,
+        ),
         Entry(Factorization("factorization", False, seed, ridge=1.0), frozenset({small})),
         Entry(Factorization("factorization", False, seed), frozenset({full, large}), large_only_with_features=False),
         Entry(Propagation("KP", False, seed), frozenset({full}), max_cells=KP_LIMIT, max_entities=KP_ENTITY_LIMIT),
         Entry(Factorization("factorization+features", True, seed, ridge=1.0), frozenset({small}), needs_features=True),
-        Entry(Factorization("factorization+features", True, seed), frozenset({full, large}), needs_features=True,
-              large_only_with_features=True),
-        Entry(Propagation("KP+features", True, seed), frozenset({full}), needs_features=True, max_cells=KP_LIMIT,
-              max_entities=KP_ENTITY_LIMIT),
+        Entry(
+            Factorization("factorization+features", True, seed),
+            frozenset({full, large}),
+            needs_features=True,
+            large_only_with_features=True,
+        ),
+        Entry(
+            Propagation("KP+features", True, seed),
+            frozenset({full}),
+            needs_features=True,
+            max_cells=KP_LIMIT,
+            max_entities=KP_ENTITY_LIMIT,
+        ),
         Entry(Plain("feature SVC", PairFeatureSVC, uses_features=True), frozenset({small, full}), needs_features=True),
     )
 

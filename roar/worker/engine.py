@@ -478,8 +478,15 @@ def _report(ranked: list[str], rows: dict[str, dict], why: Why, notes: list[Note
             "notes": [note.value for note in notes], "candidates": rows}  # fmt: skip
 
 
-def _fit_winner(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored: dict[str, _Scored],
-                by_name: dict[str, Entry], report: dict[str, Any]) -> tuple[SelectedModel, Callable[[Cells], Any]]:
+def _fit_winner(
+    cells: Cells,
+    classes: np.ndarray,
+    z: np.ndarray,
+    chosen: str,
+    scored: dict[str, _Scored],
+    by_name: dict[str, Entry],
+    report: dict[str, Any],
+) -> tuple[SelectedModel, Callable[[Cells], Any]]:
     """The winner fitted on every cell, and how to fit it on a subset (for its calibration's folds)."""
     fit_on: Callable[[Cells], Any]
     if chosen == "stacked":
@@ -566,7 +573,7 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
     report["reliability"] = reliability_bins(calibrated[mine].max(axis=1), calibrated[mine].argmax(axis=1) == z)
     report["by_evidence"] = _by_evidence(calibrated, held.labels, held.evidence[0])
     if held.cold_start:
-        report["cold_start"] = metrics_of(calibrated[len(z):], held.labels[len(z):], held.evidence[0][len(z):])
+        report["cold_start"] = metrics_of(calibrated[len(z) :], held.labels[len(z) :], held.evidence[0][len(z) :])
     report["refit_seconds"] = round(time.perf_counter() - started, 3)
     return selected
 

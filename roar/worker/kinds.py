@@ -160,8 +160,12 @@ def _claimed_p_true(context: Any, column: Hashable) -> float | None:
     return share if bool(value) else 1.0 - share
 
 
-SERVED_STRATA = (Evidence.ORDINARY, Evidence.UNANIMOUS_COLUMN, Evidence.ONE_SIDED_SOURCE,
-                 Evidence.UNSEEN_WITH_FEATURES)  # the view's strata 1-4 (column stratum + 1; 4: an unobserved object)
+SERVED_STRATA = (
+    Evidence.ORDINARY,
+    Evidence.UNANIMOUS_COLUMN,
+    Evidence.ONE_SIDED_SOURCE,
+    Evidence.UNSEEN_WITH_FEATURES,
+)  # the view's strata 1-4 (column stratum + 1; 4: an unobserved object)
 SERVED_WIDTH = 4  # a, b and the two covariates' coefficients (roar.affordance_model.calibration_width)
 
 
@@ -376,4 +380,3 @@ def registry() -> dict[str, TableKind]:
     """One instance of every kind, by the name ``roar.refit_job.kind`` uses (a worker's own registry)."""
     kinds: list[TableKind] = [ActionObject(), Interaction(), ObjectFeature(), Watched()]
     return {kind.name: kind for kind in kinds}
-

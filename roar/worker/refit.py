@@ -181,8 +181,10 @@ def _chosen_model(cells: Cells, previous: SelectedModel | None, categories: int,
                                            "selection_code": Selection.ADOPTED.value}  # fmt: skip
     reason = engine.needs_selection(previous, len(cells.y), classes)
     text = None if reason is None else engine.selection_text(reason, previous, len(cells.y))
-    if previous is None or reason in (Selection.FIRST_FIT, Selection.CATEGORIES_CHANGED) or (
-        reason is not None and fitting.executor is None
+    if (
+        previous is None
+        or reason in (Selection.FIRST_FIT, Selection.CATEGORIES_CHANGED)
+        or (reason is not None and fitting.executor is None)
     ):
         model = engine.select(cells, SELECTION_SEED, fitting.stopping, categories)
         return model, {**model.report, "selection": text, "selection_code": reason.value if reason else None}

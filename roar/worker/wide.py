@@ -381,6 +381,8 @@ CANDIDATES: tuple[WideCandidate, ...] = (
                   and bool((~table.categorical).any()) and bool(_booleans(table.values, table.categorical))),
 )  # fmt: skip
 """The wide-table learners, in the order a run lists them: a new one is one entry here."""
+
+
 def _present(values: np.ndarray) -> np.ndarray:
     """Which cells of an object array hold a value (a boolean array of the same shape, also when empty)."""
     return np.array([[v is not None for v in row] for row in values], dtype=bool).reshape(values.shape)

@@ -22,7 +22,12 @@ def test_an_objects_categories_nearest_first_with_their_provenance(api):
 
 
 def test_is_a_facts_are_written_with_a_key_and_teach_the_relation_tables(api):
-    body = {"facts": [{"object": "Courgette ", "category": "vegetable.n.01"}, {"object": "cleaver", "category": "tool"}]}
+    body = {
+        "facts": [
+            {"object": "Courgette ", "category": "vegetable.n.01"},
+            {"object": "cleaver", "category": "tool"},
+        ]
+    }
     with api.client() as anonymous:
         assert anonymous.post("/v1/categories", json=body).status_code == 401
     with api.client(api.key) as client:

@@ -26,8 +26,15 @@ def test_demo_runs_and_its_claims_hold(db, env_for, tmp_path, monkeypatch):
     with connect(db, "client") as conn:
         metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
     # each "ROAR chose X ... (accuracy A ...) ... same held-out cells: accuracy B" is the run's own record
-    claims = re.findall(r"(roar\.\w+)(?: \(stack\))?: ROAR chose ([\w+ ]+?), the lowest held-out log loss " + NUMBER
-                        + r" \(accuracy " + NUMBER + r";.*?on the same held-out cells: accuracy " + NUMBER, text)
+    claims = re.findall(
+        r"(roar\.\w+)(?: \(stack\))?: ROAR chose ([\w+ ]+?), the lowest held-out log loss "
+        + NUMBER
+        + r" \(accuracy "
+        + NUMBER
+        + r";.*?on the same held-out cells: accuracy "
+        + NUMBER,
+        text,
+    )
     assert len(claims) == 2, text
     for table, chosen, loss, accuracy, baseline in claims:
         block = metrics[table] if table == "roar.action_object" else metrics[table]["stack"]

@@ -137,5 +137,3 @@ def test_no_features_and_no_observations_refit_to_nothing():
         ).predictions
         == []
     )
-
-

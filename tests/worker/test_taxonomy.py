@@ -47,8 +47,14 @@ def test_a_role_that_takes_tools_is_predicted_for_tools_only(db):
         conn.commit()
     assert Worker(db, once=True).run() == 0
     with connect(db, "client") as conn:
-        with_cells = {o for (o,) in conn.execute(
-            "SELECT object FROM roar.action_object WHERE action = 'cut' AND role = 'with' AND source = 'predicted'")}  # fmt: skip
-        suggested = conn.execute("SELECT count(*) FROM roar.suggestion s WHERE s.cell->>'role' = 'with' "
-                                 "AND s.cell->>'object' = ANY(%s)", (list(VEGETABLES),)).fetchone()[0]  # fmt: skip
+        with_cells = {
+            o
+            for (o,) in conn.execute(
+                "SELECT object FROM roar.action_object WHERE action = 'cut' AND role = 'with' AND source = 'predicted'"
+            )
+        }
+        suggested = conn.execute(
+            "SELECT count(*) FROM roar.suggestion s WHERE s.cell->>'role' = 'with' AND s.cell->>'object' = ANY(%s)",
+            (list(VEGETABLES),),
+        ).fetchone()[0]
     assert not with_cells & set(VEGETABLES) and suggested == 0  # no carrot-with cell, predicted or suggested
