@@ -57,7 +57,7 @@ def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
                 view.add_row(name, *["" for _ in first], "", "", "", "", f"failed: {scores['error']}")
                 continue
             view.add_row(name, *first, _number(scores.get("accuracy")), _number(scores.get("log_loss")),
-                         _number(scores.get("ece")), _number(scores.get("mean_confidence")),
+                         calibration_error(scores), _number(scores.get("mean_confidence")),
                          "◀ chosen" if name == chosen else "")  # fmt: skip
         tables.append(view)
     return tables
@@ -74,6 +74,19 @@ def run_notes(metrics: Mapping[str, Any]) -> list[str]:
         notes.append(f"skipped {sum(skipped.values())} cell(s) the learner cannot use (NaN, infinite, beyond double "
                      f"precision): {per_column}")  # fmt: skip
     return notes
+
+
+def calibration_error(scores: Mapping[str, Any]) -> str:
+    """The ECE with what it rests on: a perfectly calibrated predictor shows an ECE of about its noise floor
+    on this many held-out cells, so an ECE is only news when the floor is small -- "too few to judge" says
+    when it is not (the worker records ``held_out_cells``, ``ece_bins`` and ``ece_noise_floor`` beside it)."""
+    ece, cells, floor = scores.get("ece"), scores.get("held_out_cells"), scores.get("ece_noise_floor")
+    if ece is None or cells is None or floor is None:
+        return _number(ece)
+    bins = scores.get("ece_bins", 10)
+    if not scores.get("ece_judgeable", True):
+        return f"{float(ece):.3f}: too few to judge ({cells} cells, {bins} bins, floor {float(floor):.3f})"
+    return f"{float(ece):.3f} ({cells} cells, {bins} bins, floor {float(floor):.3f})"
 
 
 def _number(value: Any) -> str:
