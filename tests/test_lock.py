@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+import os
 import shutil
 import subprocess
 import sys
@@ -48,3 +50,27 @@ def test_the_tools_that_judge_the_code_are_pinned_exactly():
     pinned = {req.split("==")[0]: req for req in extras["test"] + extras["dev"] if not req.startswith("roar")}
     for tool in ("ruff", "mypy", "pytest", "pytest-xdist", "schemathesis", "uv"):
         assert tool in pinned and "==" in pinned[tool], f"{tool} must be pinned exactly: {pinned.get(tool)}"
+
+
+def test_the_lock_holds_what_the_editable_install_builds_with():
+    """The README installs with `--no-build-isolation`, so the build backend and whatever it asks for an
+    editable build (hatchling asks for `editables`) must come from the lock, or a fresh venv cannot build."""
+    from packaging.requirements import Requirement
+
+    pins = {}
+    for line in (REPO / "requirements.lock").read_text().splitlines():
+        if "==" in line and not line.startswith((" ", "#")):
+            name, version = line.split()[0].split("==")
+            pins[name.lower()] = version
+    system = tomllib.loads((REPO / "pyproject.toml").read_text())["build-system"]
+    backend = importlib.import_module(system["build-backend"])
+    cwd = os.getcwd()
+    try:
+        os.chdir(REPO)
+        wanted = [*system["requires"], *backend.get_requires_for_build_editable()]
+    finally:
+        os.chdir(cwd)
+    for text in wanted:
+        req = Requirement(text)
+        assert req.name.lower() in pins, f"{req.name} is needed to build the editable install but not in the lock"
+        assert req.specifier.contains(pins[req.name.lower()]), f"the lock's {req.name} {pins[req.name.lower()]} ∉ {req}"
