@@ -1,4 +1,4 @@
-"""SQL of the object taxonomy (migration 0017): is-a facts in, categories and their closure out.
+"""SQL of the object taxonomy (migration 0015): is-a facts in, categories and their closure out.
 
 ``roar.object_category`` (object is-a category, with provenance),
 ``roar.category_parent`` (category is-a parent) and their closure

@@ -87,3 +87,24 @@ def test_file_contents_in_an_error_are_shown_as_they_are(db, env_for, wide, tmp_
     weird = tmp_path / "[/]:x:.csv"
     result = imported(str(weird), "--into", "action_object")
     assert result.exit_code == 2 and "no such file: " + str(weird) in result.output, result.output
+
+
+def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(db, env_for, wide, tmp_path,
+                                                                                monkeypatch):  # fmt: skip
+    """docs/taxonomy.md's first command, on a database that holds nothing yet."""
+    from roar import lexicon
+
+    monkeypatch.setenv("ROAR_CACHE_DIR", str(tmp_path / "cache"))
+    try:
+        lexicon.locate(None, tmp_path / "cache")
+    except lexicon.WordNetMissing as exc:
+        pytest.skip(f"{exc} (.ci/run installs wordnet-base)")
+    env_for(db)
+    result = imported("wordnet", "--objects", "courgette, blorf")
+    assert result.exit_code == 0, result.output
+    assert "courgette: zucchini.n.02" in result.output and "not in WordNet as nouns: blorf" in result.output
+    with connect(db, "client") as conn:
+        above = {c for (c,) in conn.execute(
+            "SELECT category FROM roar.object_category_closure WHERE object = 'courgette'")}  # fmt: skip
+    assert {"zucchini.n.02", "vegetable.n.01", "produce.n.01", "food.n.02"} <= above
+    assert imported("wordnet", "--objects", " , ").exit_code == 2
