@@ -104,10 +104,10 @@ def _environment(url: str, **settings: str) -> dict[str, str]:
     return {**env, "ROAR_DATABASE_URL": url, **settings}
 
 
-def start_api(url: str, port: int, workers: int, app: str = "roar.api:create_app") -> subprocess.Popen:
+def start_api(url: str, port: int, workers: int, app: str = "roar.api.app:serving_app") -> subprocess.Popen:
     """``app`` (the ROAR API, or the minimal ASGI floor) served as `roar api` serves it, once it answers."""
     env = _environment(url, ROAR_API_POOL_SIZE="16")
-    factory = app.endswith("create_app")
+    factory = app.startswith("roar.api")
     run = (f"from roar.api.workers import serve; serve('127.0.0.1', {port}, {workers}, app={app!r}, "
            f"factory={factory}, log_level='warning', access_log=False)")  # fmt: skip
     proc = subprocess.Popen([sys.executable, "-c", run], env=env, cwd=REPO)

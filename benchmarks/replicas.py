@@ -63,7 +63,7 @@ def _reads(n: int = 512) -> list[bytes]:
 def api(url: str, workers: int, **env: str) -> Iterator[int]:
     """`roar api`'s serving, as benchmarks.api starts it, with extra ROAR_* settings; yields the port."""
     port = free_port()
-    run = (f"from roar.api.workers import serve; serve('127.0.0.1', {port}, {workers}, app='roar.api:create_app', "
+    run = (f"from roar.api.workers import serve; serve('127.0.0.1', {port}, {workers}, app='roar.api.app:serving_app', "
            "factory=True, log_level='warning', access_log=False)")  # fmt: skip
     proc = subprocess.Popen([sys.executable, "-c", run], env=_environment(url, ROAR_API_POOL_SIZE="16", **env),
                             cwd=REPO)  # fmt: skip

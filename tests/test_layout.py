@@ -104,3 +104,17 @@ def test_sql_is_executed_only_in_roar_db() -> None:
         if executes.search(line)
     ]
     assert not offenders, offenders
+
+
+MAX_FUNCTION_LINES = 80  # the brief's bound: a function longer than a screen hides its second idea
+
+
+def test_no_function_runs_past_80_lines() -> None:
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = (node.end_lineno or node.lineno) - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines} lines)")
+    assert not long, "split these: " + "; ".join(long)

@@ -120,15 +120,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 return await catalog.health(conn)
 
         app.state.health = SharedCheck(read_health)
-        # The ~100,000 objects of the imported modules live as long as the process; a full garbage
-        # collection that traverses them stalls every request in flight for tens of milliseconds.
-        # Freezing them leaves the collector only the objects created from here on. With the default
-        # threshold (700) the objects of 64 requests in flight alone set off ~140 young collections a
-        # second, which promote them and lead to full ones (measured: 18 in 10 s, up to 220 ms); at
-        # 10,000 a loaded worker ran 10 s without a single collection.
-        gc.collect()
-        gc.freeze()
-        gc.set_threshold(10_000, 20, 20)
         try:
             yield
         finally:
@@ -150,6 +141,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in (objects.router, replacements.router, learning.router):
         app.include_router(router, prefix="/v1", dependencies=reads)
 
+    _answer_errors(app)
+    app.add_middleware(BodyLimit, limit=settings.api_max_body_bytes, timeout=settings.api_body_timeout)
+    return app
+
+
+def _answer_errors(app: FastAPI) -> None:
+    """Every failure a client can cause or meet is an answer with a status, never a 500 with a traceback."""
+
     @app.exception_handler(PoolTimeout)
     @app.exception_handler(psycopg.OperationalError)
     @app.exception_handler(DatabaseUnavailable)
@@ -170,5 +169,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         message = exc.diag.message_primary if exc.diag.message_primary else str(exc).splitlines()[0]
         return JSONResponse({"detail": f"invalid value: {message}"}, status_code=422)
 
-    app.add_middleware(BodyLimit, limit=settings.api_max_body_bytes, timeout=settings.api_body_timeout)
+
+def serving_app() -> FastAPI:
+    """The app as ``roar api`` serves it, in a process of its own (uvicorn's factory).
+
+    The ~100,000 objects of the imported modules live as long as the process; a full garbage collection
+    that traverses them stalls every request in flight for tens of milliseconds. Freezing them leaves the
+    collector only the objects created from here on. With the default threshold (700) the objects of 64
+    requests in flight alone set off ~140 young collections a second, which promote them and lead to full
+    ones (measured: 18 in 10 s, up to 220 ms); at 10,000 a loaded worker ran 10 s without a single
+    collection. This is the server process's own setting, so it is made here and not by
+    :func:`create_app`, which the demo and tests call inside processes of their own.
+    """
+    app = create_app()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(10_000, 20, 20)
     return app

@@ -31,7 +31,7 @@ import uvicorn
 
 from roar import shutdown
 
-APP = "roar.api:create_app"
+APP = "roar.api.app:serving_app"
 log = logging.getLogger("roar.api")
 
 

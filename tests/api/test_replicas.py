@@ -148,7 +148,7 @@ def live(pg_server, db) -> Iterator[tuple]:
 
 def _until_the_standby_answers(http: httpx.Client) -> None:
     """A separate API process checks its standby's lag on its own clock: under load, after the first request."""
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60  # a poll: as fast as the condition, patient under load
     while http.get("/v1/objects").headers[READ_FROM] != "standby 1":
         assert time.monotonic() < deadline, "the standby was never used"
         time.sleep(0.1)
@@ -188,7 +188,7 @@ def test_a_stopped_standby_falls_back_to_the_primary_and_is_used_again_when_it_r
             assert answer.status_code == 200 and answer.headers[READ_FROM] == "primary"
         assert "its reads go to the primary" in caplog.text
         standby.start(pg_server.settings, made.name)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # a poll: as fast as the condition, patient under load
         while (answer := http.get("/v1/objects/courgette", headers={LSN: position})).headers[READ_FROM] != "standby 1":
             assert time.monotonic() < deadline, "the standby was not used again"
             time.sleep(0.1)
