@@ -7,13 +7,13 @@ reads without importing the planner, the database driver or an HTTP client.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from difflib import get_close_matches
 from pathlib import Path
 from typing import Any
 
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out, shown
 from roar.cli.plan import _writable, show_plan
 from roar.db import connect as dbconnect
+from roar.lexicon import close_names as lexicon_close_names
 from roar.planning.model import Domain, Problem
 from roar.seeding import SCENARIOS
 
@@ -76,7 +76,7 @@ def plan_scenario(name: str, options: PlanOptions) -> None:
                 show_plan(f"plan for {problem.name} ({len(steps)} steps)", steps)
             else:
                 assert conn is not None
-                present = _scene(options.scene, conn)
+                present = _scene(options.scene, conn, settings)
                 report = monitor.monitor(domain, problem, present, knowledge, _replacements(conn, options.api),
                                          options.threshold, options.min_confidence)  # fmt: skip
                 show_report(report)
@@ -90,20 +90,33 @@ def plan_scenario(name: str, options: PlanOptions) -> None:
     _pddl_and_validation(domain, task, steps, options)
 
 
-def _scene(spec: str, conn: Any) -> list[str]:
-    """The scene's objects, cleaned; a name ROAR does not know gets a did-you-mean from the names it does."""
+def _scene(spec: str, conn: Any, settings: Any) -> list[str]:
+    """The scene's objects, cleaned; a name ROAR does not know gets a did-you-mean: the stored names that are
+    its WordNet synonyms (a courgette is a zucchini), then the stored names spelled alike."""
     from roar.db import catalog
 
     present = [s.strip().lower() for s in spec.split(",") if s.strip()]
-    known = catalog.ReplacementReads(conn).known_objects()
-    for name in present:
-        if name not in known:
-            close = get_close_matches(name, sorted(known), n=3, cutoff=0.75)
+    known = sorted(catalog.ReplacementReads(conn).known_objects())
+    conn.rollback()
+    unknown = [name for name in present if name not in set(known)]
+    if unknown:
+        words = _lexicon(settings)
+        for name in unknown:
+            close = lexicon_close_names(name, known, words)
             if close:
                 err.print(f"note: ROAR knows nothing of {name!r} in --scene; did you mean {' or '.join(close)}?",
                           markup=False, highlight=False)  # fmt: skip
-    conn.rollback()
     return present
+
+
+def _lexicon(settings: Any) -> Any:
+    """WordNet, if this machine has it: a did-you-mean without it still offers the names spelled alike."""
+    from roar import lexicon
+
+    try:
+        return lexicon.Lexicon(lexicon.locate(settings.wordnet_dir, settings.cache_dir))
+    except lexicon.WordNetMissing:
+        return None
 
 
 def _replacements(conn: Any, api: str | None) -> Any:
