@@ -92,6 +92,21 @@ def env_for(monkeypatch: pytest.MonkeyPatch):
     return apply
 
 
+
+@pytest.fixture
+def wordnet_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """WordNet's dict files as a CLI test's ROAR finds them (a cache of its own); skips, saying why, without
+    them: Debian's wordnet-base (which .ci/run installs), nltk's data, or ROAR_WORDNET_DIR."""
+    from roar import lexicon
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("ROAR_CACHE_DIR", str(cache))
+    try:
+        return lexicon.locate(None, cache)
+    except lexicon.WordNetMissing as exc:
+        pytest.skip(f"{exc} (.ci/run installs wordnet-base)")
+
+
 REPO = Path(__file__).resolve().parent.parent
 
 

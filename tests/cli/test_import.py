@@ -89,16 +89,8 @@ def test_file_contents_in_an_error_are_shown_as_they_are(db, env_for, wide, tmp_
     assert result.exit_code == 2 and "no such file: " + str(weird) in result.output, result.output
 
 
-def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(db, env_for, wide, tmp_path,
-                                                                                monkeypatch):  # fmt: skip
+def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(db, env_for, wordnet_cache):
     """docs/taxonomy.md's first command, on a database that holds nothing yet."""
-    from roar import lexicon
-
-    monkeypatch.setenv("ROAR_CACHE_DIR", str(tmp_path / "cache"))
-    try:
-        lexicon.locate(None, tmp_path / "cache")
-    except lexicon.WordNetMissing as exc:
-        pytest.skip(f"{exc} (.ci/run installs wordnet-base)")
     env_for(db)
     result = imported("wordnet", "--objects", "courgette, blorf")
     assert result.exit_code == 0, result.output

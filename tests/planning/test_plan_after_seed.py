@@ -110,16 +110,8 @@ def test_a_misspelt_scene_object_gets_a_did_you_mean(seeded):
     assert "ROAR knows nothing of 'bananna' in --scene; did you mean banana?" in text
 
 
-def test_an_unknown_scene_object_gets_a_did_you_mean_from_the_taxonomy_and_the_spelling(seeded, tmp_path,
-                                                                                       monkeypatch):  # fmt: skip
+def test_an_unknown_scene_object_gets_a_did_you_mean_from_the_taxonomy_and_the_spelling(seeded, wordnet_cache):
     """A courgette is WordNet's zucchini, which the seed knows; 'bananna' is spelled like banana."""
-    from roar import lexicon
-
-    monkeypatch.setenv("ROAR_CACHE_DIR", str(tmp_path / "cache"))
-    try:
-        lexicon.locate(None, tmp_path / "cache")
-    except lexicon.WordNetMissing as exc:
-        pytest.skip(f"{exc} (.ci/run installs wordnet-base)")
     result = runner.invoke(app, ["plan", "salad", "--scene", "courgette,bananna,knife,board,bowl"])
     text = " ".join(result.output.split())
     assert "ROAR knows nothing of 'courgette' in --scene; did you mean zucchini?" in text, text
