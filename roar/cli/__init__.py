@@ -15,15 +15,23 @@ docstring.
 
 from __future__ import annotations
 
-import importlib
 import sys
+
+from roar import shutdown
+
+# `python -m roar.cli` imports this package before roar/cli/__main__.py can install the handlers, and the
+# imports below take seconds under load: a SIGTERM then killed the process (-15). While -m locates its
+# module, sys.argv[0] is "-m" (documented), so this is `python -m roar.cli`, and the handlers go in first.
+if sys.argv[:1] == ["-m"] and "roar.cli" in sys.orig_argv:
+    shutdown.install()
+
+import importlib
 import threading
 from typing import Annotated, Any
 
 import typer
 from typer import _click as click  # typer vendors click: its groups take its own Context and HelpFormatter
 
-from roar import shutdown
 from roar.cli.groups import FullHelpGroup
 
 # name -> ("module:attribute", one-line summary); the attribute is a command function or a typer app

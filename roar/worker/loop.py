@@ -31,7 +31,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, Protocol
 
 import psycopg
 
@@ -70,6 +70,16 @@ def event(name: str, **fields: Any) -> None:
     log.info(name, extra={"fields": fields})
 
 
+class StopRequest(Protocol):
+    """What the loop watches to stop: ``roar.shutdown.requested`` (set by SIGTERM/SIGINT) or a ``threading.Event``."""
+
+    def is_set(self) -> bool: ...
+
+    def set(self) -> None: ...
+
+    def wait(self, timeout: float | None = None) -> bool: ...
+
+
 class Heartbeat(threading.Thread):
     """Keeps a claim alive from its own connection; notices when the claim was lost."""
 
@@ -91,11 +101,11 @@ class Heartbeat(threading.Thread):
 
 
 class Worker:
-    def __init__(self, settings: Settings, once: bool = False, stopping: threading.Event | None = None) -> None:
+    def __init__(self, settings: Settings, once: bool = False, stopping: StopRequest | None = None) -> None:
         self.settings = settings
         self.once = once
         self.me = jobs.worker_id()
-        self.stopping = stopping or threading.Event()
+        self.stopping: StopRequest = stopping or threading.Event()
         self.listener: psycopg.Connection | None = None
         self.conn: psycopg.Connection | None = None
         self.models: dict[str, kinds.TableModel] = {}  # the chosen learner per table, refitted warm next time
