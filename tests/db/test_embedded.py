@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import psycopg
 import pytest
@@ -133,3 +136,35 @@ def test_a_data_directory_of_another_major_is_refused_clearly_and_can_be_upgrade
             assert conn.execute("SELECT x FROM kept").fetchone() == (42,)
     finally:
         embedded.stop(settings)
+
+
+def helper_running(pid: int, name: str) -> bool:
+    """Whether a child of process ``pid`` runs the server's helper ``name`` (initdb, pg_ctl)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            try:
+                if Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")[0].endswith(name.encode()):
+                    return True
+            except OSError:
+                continue  # it has just exited
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the helper processes in /proc (Linux)")
+def test_a_sigterm_to_the_group_while_the_server_starts_leaves_its_helpers_to_finish(own_server):
+    """initdb and pg_ctl are children in the worker's process group: a supervisor's SIGTERM to the group killed
+    them half-way, and `roar worker` failed with a CalledProcessError traceback instead of stopping with 0."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
+    env["ROAR_DATA_DIR"] = str(own_server.data_dir)
+    for helper in ("initdb", "pg_ctl"):  # a fresh data directory first; then the same one, its server stopped
+        worker = subprocess.Popen([sys.executable, "-m", "roar", "worker"], env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not helper_running(worker.pid, helper):
+            assert worker.poll() is None and time.monotonic() < deadline, f"{helper} never ran"
+            time.sleep(0.001)
+        os.killpg(worker.pid, signal.SIGTERM)
+        _, stderr = worker.communicate(timeout=120)
+        assert worker.returncode == 0 and "Traceback" not in stderr, stderr
+        assert '"worker stopped"' in stderr and embedded.status(own_server).running  # the start completed
+        assert embedded.stop(own_server)
