@@ -6,9 +6,11 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import psycopg
 import pytest
@@ -372,21 +374,137 @@ def roar_entry(*args: str) -> list[str]:
     return [sys.executable, "-m", "roar", *args]
 
 
-@pytest.mark.parametrize("delay", [0.2, 0.7, 1.5, None], ids=["importing", "connecting", "migrating", "listening"])
-def test_sigterm_to_the_process_group_at_any_moment_stops_cleanly(db, delay):
-    """systemd and most supervisors signal the whole group, often while the service is still starting."""
-    worker = subprocess.Popen(roar_entry("worker"), env=worker_env(db), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
-    if delay is None:
-        for line in iter(worker.stderr.readline, ""):
-            if '"listening"' in line:
-                break
+# Every way to start `roar`: the console script as installed, and the two -m forms.
+ENTRIES = {
+    "script": [str(Path(sys.executable).with_name("roar"))],
+    "m-roar": [sys.executable, "-m", "roar"],
+    "m-roar.cli": [sys.executable, "-m", "roar.cli"],
+}
+# Moments of a restart after kill -9, with pending cells: a milestone the test waits for, then a small offset.
+# Start-up is where the entry points differ, so each of them meets the early moments; the later ones rotate.
+EARLY = [("handler", 0.0), ("importing", 0.0), ("importing", 0.05)]  # handler installed; a library is loading
+LATER = [
+    ("connected", 0.0), ("connected", 0.01),  # its first connection: checking the schema's revision
+    ("started", 0.0), ("started", 0.02),
+    ("listening", 0.0), ("listening", 0.02),
+    ("claimed", 0.0), ("claimed", 0.01),  # it took over the dead worker's claim and marked its run abandoned
+    ("fitting", 0.0), ("fitting", 0.02), ("fitting", 0.1),  # its own run is running: the learner is fitting
+    ("written", 0.0), ("written", 0.02),  # its refit finished: predictions written, waiting for more
+]  # fmt: skip
+MOMENTS = [(entry, *moment) for entry in ENTRIES for moment in EARLY] + [
+    (list(ENTRIES)[i % len(ENTRIES)], *moment) for i, moment in enumerate(LATER)
+]
+OBJECTS = ("cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b")
+REFILLED = [(below, above) for above in ("cup-b", "cup-c") for below in OBJECTS if below != above][:10]  # untried
+
+
+class Log:
+    """A process's stderr lines as they come, read by a thread: wait for one, or take them all at the end."""
+
+    def __init__(self, stream) -> None:
+        self.lines: list[str] = []
+        self.closed = False
+        self._changed = threading.Condition()
+        self._reader = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream) -> None:
+        for line in iter(stream.readline, ""):
+            with self._changed:
+                self.lines.append(line)
+                self._changed.notify_all()
+        with self._changed:
+            self.closed = True
+            self._changed.notify_all()
+
+    def wait_for(self, text: str, timeout: float = 120) -> None:
+        with self._changed:
+            found = self._changed.wait_for(lambda: self.closed or any(text in line for line in self.lines), timeout)
+            assert found and any(text in line for line in self.lines), f"no {text} line in {''.join(self.lines)}"
+
+    def text(self) -> str:
+        self._reader.join(timeout=30)
+        return "".join(self.lines)
+
+
+def sigterm_caught(pid: int) -> bool:
+    """Whether process ``pid`` has a handler for SIGTERM: bit 15 of SigCgt in /proc/PID/status (Linux)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    return False
+
+
+def loads_a_library(pid: int) -> bool:
+    """Whether a compiled extension of an installed library is mapped into process ``pid`` (/proc/PID/maps)."""
+    return any("site-packages" in line and ".so" in line for line in Path(f"/proc/{pid}/maps").read_text().splitlines())
+
+
+def reach(milestone: str, worker: subprocess.Popen, log: Log, admin: psycopg.Connection, since) -> None:
+    """Wait (on /proc, the log or the database, never on time) until the restarted worker is at ``milestone``."""
+    mine = f"%:{worker.pid}"
+    if milestone == "handler":
+        wait_until(lambda: worker.poll() is not None or sigterm_caught(worker.pid), every=0.001)
+    elif milestone == "importing":
+        wait_until(lambda: worker.poll() is not None or loads_a_library(worker.pid), every=0.001)
+    elif milestone == "connected":
+        connected = ("SELECT 1 FROM pg_stat_activity WHERE datname = current_database() AND pid <> pg_backend_pid() "
+                     "AND backend_type = 'client backend' AND backend_start > %s")  # fmt: skip
+        wait_until(lambda: admin.execute(connected, (since,)).fetchone(), every=0.005)
+    elif milestone == "fitting":
+        wait_until(lambda: admin.execute(
+            "SELECT 1 FROM roar.model_run WHERE status = 'running' AND worker LIKE %s", (mine,)).fetchone(),
+            every=0.005)  # fmt: skip
     else:
-        time.sleep(delay)
-    os.killpg(worker.pid, signal.SIGTERM)
-    assert worker.wait(timeout=30) == 0
-    log = worker.stderr.read()
-    assert log.count('"worker stopped"') <= 1 and "Traceback" not in log
+        log.wait_for({"started": '"worker started"', "listening": '"listening"', "written": '"refit finished"',
+                      "claimed": '"runs of a dead worker marked abandoned"'}[milestone])  # fmt: skip
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads signal masks from /proc (Linux)")
+@pytest.mark.parametrize(("entry", "milestone", "offset"), MOMENTS, ids=[f"{e}-{m}+{o}" for e, m, o in MOMENTS])
+def test_sigterm_to_the_group_at_any_moment_of_a_restart_and_refill_stops_cleanly(db, entry, milestone, offset):
+    """kill -9 mid-fit, 10 cells left to fill, a restart: a SIGTERM to its group at any moment ends it with 0.
+
+    Supervisors signal the whole group, often while the service is still starting. What comes before the
+    handler is only the interpreter's own start (tests/test_shutdown.py); from there on every moment is covered.
+    """
+    if not Path(ENTRIES[entry][0]).exists():
+        pytest.skip("the console script is installed with the package (pip install -e .)")
+    with connect(db, "client") as conn, psycopg.connect(db.database_url, autocommit=True) as admin:
+        seed_stack(conn)
+        dead = subprocess.Popen(roar_entry("worker"), env=worker_env(db, ROAR_WORKER_FIT_DELAY="60"),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        wait_until(lambda: admin.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone(),
+                   timeout=120, every=0.05)  # fmt: skip
+        dead.kill()  # mid-fit
+        dead.wait()
+        with conn.cursor() as cur:
+            cur.executemany("INSERT INTO roar.interaction (action, object, other_object, effect) "
+                            "VALUES ('stack', %s, %s, NULL)", REFILLED)  # fmt: skip
+        conn.commit()
+        since = admin.execute("SELECT clock_timestamp()").fetchone()[0]
+        worker = subprocess.Popen([*ENTRIES[entry], "worker"], env=worker_env(db), stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+        log = Log(worker.stderr)
+        try:
+            reach(milestone, worker, log, admin, since)
+            if offset:
+                time.sleep(offset)  # a fixed step past the milestone, to spread the moments
+            os.killpg(worker.pid, signal.SIGTERM)
+            code = worker.wait(timeout=60)
+        finally:
+            if worker.poll() is None:
+                worker.kill()
+        text = log.text()
+        assert code == 0 and "Traceback" not in text and text.count('"worker stopped"') == 1, (code, text)
+        runs = dict(admin.execute("SELECT status, count(*) FROM roar.model_run WHERE worker LIKE %s GROUP BY status",
+                                  (f"%:{worker.pid}",)).fetchall())  # fmt: skip
+        assert "running" not in runs, runs  # a refit it was fitting is marked abandoned, not left running
+        filled = admin.execute(
+            "SELECT count(*) FROM roar.interaction i JOIN unnest(%s::text[], %s::text[]) AS c(below, above) "
+            "ON i.object = c.below AND i.other_object = c.above WHERE i.effect IS NOT NULL",
+            ([b for b, _ in REFILLED], [a for _, a in REFILLED])).fetchone()[0]  # fmt: skip
+        assert filled == (len(REFILLED) if runs.get("finished") else 0), (filled, runs)  # all or nothing
 
 
 @pytest.mark.slow  # own server or processes
