@@ -55,28 +55,67 @@ def children(pid: int) -> list[int]:
     return [int(c) for task in tasks.iterdir() for c in (task / "children").read_text().split()]
 
 
+def accepted_by(workers: list[int], port: int, client_port: int) -> int | None:
+    """The worker holding the server side of the connection from ``client_port``; None until one accepted it.
+
+    Until accept(), the kernel's socket has no file (inode 0 in /proc/net/tcp) and no process holds it.
+    """
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        local, remote, inode = int(fields[1].split(":")[1], 16), int(fields[2].split(":")[1], 16), int(fields[9])
+        if local == port and remote == client_port and inode:
+            return next((pid for pid in workers if inode in socket_inodes(pid)), None)
+    return None
+
+
+def health(sock: socket.socket) -> bytes:
+    """GET /v1/health over an open connection (HTTP/1.1, kept alive); the response's status line."""
+    sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+    response = b""
+    while b"\r\n\r\n" not in response:
+        chunk = sock.recv(65536)
+        assert chunk, f"connection closed after {response!r}"
+        response += chunk
+    head, _, body = response.partition(b"\r\n\r\n")
+    headers = dict(line.split(b":", 1) for line in head.split(b"\r\n")[1:])
+    length = int(next(value for name, value in headers.items() if name.lower() == b"content-length"))
+    while len(body) < length:
+        body += sock.recv(65536)
+    return head.split(b"\r\n")[0]
+
+
 def test_two_workers_each_listen_and_share_the_connections(db):
+    """Each worker has its own listening socket, and the kernel spreads new connections over both.
+
+    Each connection is traced to the worker that accepted it as it is made (its server side, in /proc), then
+    served over HTTP by that worker. Counting them all at the end instead counted 39 of 40 on a loaded machine:
+    opening 40 clients took longer than uvicorn's 5 s keep-alive, which had closed the first ones.
+    """
     port = free_port()
     server = subprocess.Popen(roar_api(port), env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    clients: list[httpx.Client] = []
+    connections: list[socket.socket] = []
     try:
         deadline = time.monotonic() + 60
         while len(tcp_sockets(port, "0A")) < 2:
             assert server.poll() is None, server.stderr.read().decode()
             assert time.monotonic() < deadline, "the workers did not start"
             time.sleep(0.2)
-        for _ in range(40):  # keep-alive connections, as a load generator opens them
-            client = httpx.Client(base_url=f"http://127.0.0.1:{port}")
-            assert client.get("/v1/health").status_code == 200
-            clients.append(client)
-        established = tcp_sockets(port, "01")
         workers = [pid for pid in children(server.pid) if socket_inodes(pid) & tcp_sockets(port, "0A")]
-        assert len(workers) == 2
-        per_worker = [len(socket_inodes(pid) & established) for pid in workers]
-        assert sum(per_worker) == 40 and min(per_worker) > 0, per_worker  # all on one: chance 2^-39
+        assert len(workers) == 2  # two processes, each with a listening socket of its own
+        accepted = {pid: 0 for pid in workers}
+        for _ in range(40):  # new connections, as a load generator opens them
+            sock = socket.create_connection(("127.0.0.1", port), timeout=30)
+            connections.append(sock)
+            deadline = time.monotonic() + 60
+            while (worker := accepted_by(workers, port, sock.getsockname()[1])) is None:
+                assert time.monotonic() < deadline, "no worker accepted the connection"
+                time.sleep(0.01)
+            accepted[worker] += 1
+            assert health(sock) == b"HTTP/1.1 200 OK"  # and that worker serves it
+        assert min(accepted.values()) > 0, accepted  # all 40 on one worker: chance 2^-39
     finally:
-        for client in clients:
-            client.close()
+        for sock in connections:
+            sock.close()
         server.send_signal(signal.SIGTERM)
         assert server.wait(timeout=30) == 0
     with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port), timeout=1):
