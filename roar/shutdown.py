@@ -85,9 +85,17 @@ def _handle(signum: int, frame: FrameType | None) -> None:
 
 
 def install() -> None:
-    """Route SIGTERM and SIGINT here (main thread only, as Python requires)."""
+    """Route SIGTERM and SIGINT here (main thread only, as Python requires), then unblock them.
+
+    Nothing in a process can act before its interpreter has started, but its
+    launcher can: a process started with the signals blocked (the mask is
+    inherited across exec) keeps one that comes early pending, and it is
+    delivered here, to the handler, once that is in place.
+    """
     for signum in (_signal.SIGTERM, _signal.SIGINT):
         _signal.signal(signum, _handle)
+    if hasattr(_signal, "pthread_sigmask"):  # POSIX
+        _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGTERM, _signal.SIGINT})
 
 
 def on_force(action: Callable[[], None]) -> None:

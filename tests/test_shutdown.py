@@ -82,3 +82,19 @@ def test_a_signal_while_the_main_thread_waits_on_the_request_never_hangs():
         finally:
             child.kill()
             child.wait()
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="signal masks are POSIX")
+@pytest.mark.parametrize("entry", ENTRIES, ids=list(ENTRIES))
+def test_a_launcher_that_blocks_sigterm_closes_even_the_interpreters_start(db, entry):
+    """SIGTERM sent as the process is created, before its interpreter runs: pending until the handler is in."""
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}, "ROAR_DATABASE_URL": db.database_url}
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    try:  # the child inherits the mask across fork and exec
+        worker = subprocess.Popen([*ENTRIES[entry], "worker"], env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    os.killpg(worker.pid, signal.SIGTERM)  # deterministic: it is blocked in the child, whatever the child is doing
+    _, stderr = worker.communicate(timeout=120)
+    assert worker.returncode == 0 and "Traceback" not in stderr and stderr.count('"worker stopped"') == 1, stderr
