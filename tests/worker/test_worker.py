@@ -452,9 +452,9 @@ def reach(milestone: str, worker: subprocess.Popen, log: Log, admin: psycopg.Con
                      "AND backend_type = 'client backend' AND backend_start > %s")  # fmt: skip
         wait_until(lambda: admin.execute(connected, (since,)).fetchone(), every=0.005)
     elif milestone == "fitting":
-        wait_until(lambda: admin.execute(
-            "SELECT 1 FROM roar.model_run WHERE status = 'running' AND worker LIKE %s", (mine,)).fetchone(),
-            every=0.005)  # fmt: skip
+        # its run has started (running while the learner fits; finished already, should the poll come late)
+        wait_until(lambda: admin.execute("SELECT 1 FROM roar.model_run WHERE worker LIKE %s", (mine,)).fetchone(),
+                   every=0.005)  # fmt: skip
     else:
         log.wait_for({"started": '"worker started"', "listening": '"listening"', "written": '"refit finished"',
                       "claimed": '"runs of a dead worker marked abandoned"'}[milestone])  # fmt: skip
