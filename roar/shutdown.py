@@ -12,6 +12,12 @@ Python process whose handlers are not installed yet dies of the signal
   (``_signal`` rather than ``signal``, whose enums alone cost 20 ms under
   load; ``_thread`` rather than ``threading``). What is left unprotected is
   the interpreter's own start: docs/worker.md, *Stopping*, gives its length.
+* Once the process exits by itself (``worker --once``, an error, the stop
+  after a first signal), Python puts SIGTERM back to its default before it
+  tears the interpreter down, which took 1 to 3 s after ``worker --once`` at
+  a load of 14: a signal then turned its exit status 0 into −15. The last
+  exit handler therefore ignores both signals (Python leaves an ignored one
+  alone): the process is ending anyway, with its own status.
 * The handler takes no lock. :data:`requested` is not a ``threading.Event``:
   ``Event.set`` takes the event's lock, which the main thread holds for a few
   bytecodes inside ``Event.wait`` -- a signal handled there (it runs in the
@@ -26,6 +32,7 @@ behaviour and honours a signal that came during start-up.
 from __future__ import annotations
 
 import _thread
+import atexit
 import os
 import sys
 
@@ -70,6 +77,7 @@ class Request:
 requested = Request()
 _signals: list[int] = []
 _on_force: list[Callable[[], None]] = []
+_exit_handler: list[Callable[[], None]] = []
 _NAMES: dict[int, str] = {_signal.SIGTERM: "SIGTERM", _signal.SIGINT: "SIGINT"}
 
 
@@ -84,6 +92,12 @@ def _handle(signum: int, frame: FrameType | None) -> None:
     os._exit(128 + signum)
 
 
+def _exiting() -> None:
+    """The last exit handler: what follows only tears the interpreter down, and no signal may change the status."""
+    for signum in (_signal.SIGTERM, _signal.SIGINT):
+        _signal.signal(signum, _signal.SIG_IGN)
+
+
 def install() -> None:
     """Route SIGTERM and SIGINT here (main thread only, as Python requires), then unblock them.
 
@@ -96,6 +110,9 @@ def install() -> None:
         _signal.signal(signum, _handle)
     if hasattr(_signal, "pthread_sigmask"):  # POSIX
         _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGTERM, _signal.SIGINT})
+    if not _exit_handler:  # registered once, and first: exit handlers run last registered first
+        atexit.register(_exiting)
+        _exit_handler.append(_exiting)
 
 
 def on_force(action: Callable[[], None]) -> None:

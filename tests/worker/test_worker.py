@@ -390,10 +390,13 @@ LATER = [
     ("claimed", 0.0), ("claimed", 0.01),  # it took over the dead worker's claim and marked its run abandoned
     ("fitting", 0.0), ("fitting", 0.02), ("fitting", 0.1),  # its own run is running: the learner is fitting
     ("written", 0.0), ("written", 0.02),  # its refit finished: predictions written, waiting for more
+    ("exiting", 0.0), ("exiting", 0.1), ("exiting", 0.5),  # `worker --once` done: the interpreter is tearing down
 ]  # fmt: skip
 MOMENTS = [(entry, *moment) for entry in ENTRIES for moment in EARLY] + [
     (list(ENTRIES)[i % len(ENTRIES)], *moment) for i, moment in enumerate(LATER)
 ]
+LOGGED = {"started": '"worker started"', "listening": '"listening"', "written": '"refit finished"',
+          "claimed": '"runs of a dead worker marked abandoned"', "exiting": '"worker stopped"'}  # fmt: skip
 OBJECTS = ("cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b")
 REFILLED = [(below, above) for above in ("cup-b", "cup-c") for below in OBJECTS if below != above][:10]  # untried
 
@@ -456,8 +459,7 @@ def reach(milestone: str, worker: subprocess.Popen, log: Log, admin: psycopg.Con
         wait_until(lambda: admin.execute("SELECT 1 FROM roar.model_run WHERE worker LIKE %s", (mine,)).fetchone(),
                    every=0.005)  # fmt: skip
     else:
-        log.wait_for({"started": '"worker started"', "listening": '"listening"', "written": '"refit finished"',
-                      "claimed": '"runs of a dead worker marked abandoned"'}[milestone])  # fmt: skip
+        log.wait_for(LOGGED[milestone])
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads signal masks from /proc (Linux)")
@@ -483,7 +485,8 @@ def test_sigterm_to_the_group_at_any_moment_of_a_restart_and_refill_stops_cleanl
                             "VALUES ('stack', %s, %s, NULL)", REFILLED)  # fmt: skip
         conn.commit()
         since = admin.execute("SELECT clock_timestamp()").fetchone()[0]
-        worker = subprocess.Popen([*ENTRIES[entry], "worker"], env=worker_env(db), stdout=subprocess.DEVNULL,
+        once = ["--once"] if milestone == "exiting" else []  # it exits by itself, as a restart by a script does
+        worker = subprocess.Popen([*ENTRIES[entry], "worker", *once], env=worker_env(db), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
         log = Log(worker.stderr)
         try:
