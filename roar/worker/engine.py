@@ -29,12 +29,11 @@ grown by a quarter (:func:`needs_selection`).
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.optimize import minimize
@@ -71,7 +70,13 @@ class Interrupted(Exception):
     """The worker was told to stop; raised between folds and candidates."""
 
 
-def _check(stopping: threading.Event | None) -> None:
+class Stop(Protocol):
+    """What a selection polls to stop early: ``roar.shutdown.requested`` in the worker, or a ``threading.Event``."""
+
+    def is_set(self) -> bool: ...
+
+
+def _check(stopping: Stop | None) -> None:
     if stopping is not None and stopping.is_set():
         raise Interrupted("shutting down")
 
@@ -194,7 +199,7 @@ class SelectedModel:
         return out
 
     def start_selection(self, executor: Executor, cells: Cells, seed: int, reason: str,
-                        stopping: threading.Event | None = None) -> None:  # fmt: skip
+                        stopping: Stop | None = None) -> None:  # fmt: skip
         """Run ``select`` on these cells on the worker's executor (one at a time per table)."""
         if self.pending is None:
             self.pending = executor.submit(select, cells, seed, stopping)
@@ -309,7 +314,7 @@ def _subset(evidence: Ev, mask: np.ndarray) -> Ev:
 
 
 def _out_of_fold(candidate: Candidate, cells: Cells, classes: np.ndarray, folds: np.ndarray,
-                 stopping: threading.Event | None) -> np.ndarray:  # fmt: skip
+                 stopping: Stop | None) -> np.ndarray:  # fmt: skip
     """log p of every cell from the model fitted without its fold; the prior where the fold knows the entity not."""
     oof = np.empty((len(folds), len(classes)))
     for f in np.unique(folds):
@@ -374,7 +379,7 @@ def metrics_of(proba: np.ndarray, z: np.ndarray, strata: np.ndarray | None = Non
 
 
 def _score(entry: Entry, cells: Cells, classes: np.ndarray, z: np.ndarray, folds: np.ndarray,
-           evidence: Ev, stopping: threading.Event | None) -> tuple[_Scored | None, dict[str, Any]]:  # fmt: skip
+           evidence: Ev, stopping: Stop | None) -> tuple[_Scored | None, dict[str, Any]]:  # fmt: skip
     """(the out-of-fold scores, the candidate's row in the run's table); no scores when it could not fit."""
     started = time.perf_counter()
     try:
@@ -403,7 +408,7 @@ def _pool(scored: dict[str, _Scored], pooled: list[str], z: np.ndarray, folds: n
     return _Scored(logp, {**metrics_of(calibrated, z, evidence[0]), "members": list(pooled)})
 
 
-def select(cells: Cells, seed: int = 0, stopping: threading.Event | None = None, categories: int = 2,
+def select(cells: Cells, seed: int = 0, stopping: Stop | None = None, categories: int = 2,
            entries: list[Entry] | None = None) -> SelectedModel:  # fmt: skip
     """Cross-validate the candidates on the observed cells; refit and calibrate the winner.
 
@@ -511,7 +516,7 @@ def _fit_winner(
 
 
 def _cold_learner(selected: SelectedModel, fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray,
-                  by_name: dict[str, Entry], seed: int, stopping: threading.Event | None) -> _Held | None:  # fmt: skip
+                  by_name: dict[str, Entry], seed: int, stopping: Stop | None) -> _Held | None:  # fmt: skip
     """Which learner answers entities known only by their side features: the folds that hold whole rows out
     judge the winner and the feature learners on exactly those cells, and the best answers them.
 
@@ -547,7 +552,7 @@ def _cold_learner(selected: SelectedModel, fit_on: Callable[[Cells], Any], cells
 
 def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored: dict[str, _Scored],
            by_name: dict[str, Entry], folds: np.ndarray, evidence: Ev, report: dict[str, Any], seed: int,
-           stopping: threading.Event | None) -> SelectedModel:  # fmt: skip
+           stopping: Stop | None) -> SelectedModel:  # fmt: skip
     """Fit the winner on every cell and calibrate it on its held-out predictions (and a cold start's)."""
     started = time.perf_counter()
     selected, fit_on = _fit_winner(cells, classes, z, chosen, scored, by_name, report)
@@ -591,7 +596,7 @@ class _Held:
 
 def _calibration_cells(fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray, z: np.ndarray,
                        proba: np.ndarray, folds: np.ndarray, evidence: Ev, seed: int,
-                       stopping: threading.Event | None, cold: _Held | None) -> _Held:  # fmt: skip
+                       stopping: Stop | None, cold: _Held | None) -> _Held:  # fmt: skip
     """The winner's held-out predictions over finer folds (small tables), and a cold start's beside them."""
     held = _Held(proba, z, evidence, folds)
     if int(folds.max()) + 1 < CALIBRATION_FOLDS and len(z) <= CALIBRATION_CELLS:
@@ -606,7 +611,7 @@ def _calibration_cells(fit_on: Callable[[Cells], Any], cells: Cells, classes: np
 
 
 def _refolded(fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray, folds: np.ndarray,
-              stopping: threading.Event | None) -> np.ndarray:  # fmt: skip
+              stopping: Stop | None) -> np.ndarray:  # fmt: skip
     """The winner's held-out probabilities over finer folds: what its calibrator is fitted on.
 
     A fold's model sees (K − 1)/K of the cells, the final model all of them: at 2–10 % of a matrix observed a
@@ -639,7 +644,7 @@ def _by_evidence(proba: np.ndarray, z: np.ndarray, strata: np.ndarray) -> dict[s
 
 
 def _cold_start(fit_on: Callable[[Cells], Any], cells: Cells, classes: np.ndarray, seed: int,
-                stopping: threading.Event | None) -> _Held | None:  # fmt: skip
+                stopping: Stop | None) -> _Held | None:  # fmt: skip
     """Held-out predictions of folds that hold whole rows out: what an object nobody observed gets.
 
     Random folds over cells almost never leave an entity without a training
@@ -685,7 +690,7 @@ def _one_value(cells: Cells, classes: np.ndarray, categories: int) -> SelectedMo
 
 
 def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
-                  stopping: threading.Event | None) -> SelectedModel:  # fmt: skip
+                  stopping: Stop | None) -> SelectedModel:  # fmt: skip
     """Above LARGE_TABLE cells: the factorisation against the marginals on one held-out split, then all cells.
 
     Five folds of every candidate would take an hour at 10⁶ cells; a held-out

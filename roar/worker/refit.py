@@ -17,7 +17,6 @@ tables (objects × features, watched tables) are :mod:`roar.worker.wide`'s.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Hashable, Sequence
@@ -63,7 +62,7 @@ class Fitting:
     """What a refit runs with besides its data: the worker's executor for background selections, its stop."""
 
     executor: Executor | None = None
-    stopping: threading.Event | None = None
+    stopping: engine.Stop | None = None
 
 
 SUGGESTION_POOL = 20_000  # above the cap: untried cells drawn at random to choose the suggestions from

@@ -19,7 +19,6 @@ small, so this runs on every refit.
 
 from __future__ import annotations
 
-import threading
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -67,7 +66,7 @@ class _Held:
 
 
 def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED,
-               stopping: threading.Event | None = None) -> RefitResult:  # fmt: skip
+               stopping: engine.Stop | None = None) -> RefitResult:  # fmt: skip
     """Choose the learner by K-fold cross-validation on observed cells, refit it on all, fill the missing cells."""
     observed = ~table.missing & _present(table.values)
     n_observed = int(observed.sum())
@@ -110,7 +109,7 @@ def refit_wide(table: WideTable, limits: Limits, seed: int = SELECTION_SEED,
 
 
 def _held_out(fill: Fill, table: WideTable, cells: np.ndarray, folds: np.ndarray,
-              stopping: threading.Event | None) -> _Held:  # fmt: skip
+              stopping: engine.Stop | None) -> _Held:  # fmt: skip
     values, confidence, order, strata = [], [], [], []
     for f in range(int(folds.max()) + 1):
         engine._check(stopping)
