@@ -98,3 +98,45 @@ def test_a_launcher_that_blocks_sigterm_closes_even_the_interpreters_start(db, e
     os.killpg(worker.pid, signal.SIGTERM)  # deterministic: it is blocked in the child, whatever the child is doing
     _, stderr = worker.communicate(timeout=120)
     assert worker.returncode == 0 and "Traceback" not in stderr and stderr.count('"worker stopped"') == 1, stderr
+
+
+# A finaliser of a module global runs after Python has put its handled signals back to their defaults (it does
+# so before it destroys the modules): it announces that moment, then holds the process there until stdin closes.
+TEARDOWN = """
+import os
+from roar import shutdown
+shutdown.install()
+
+class Teardown:
+    def __del__(self, write=os.write, read=os.read):
+        write(1, b"tearing down\\n")
+        read(0, 1)
+
+teardown = Teardown()
+"""
+
+
+def signal_bits(pid: int, field: str) -> int:
+    """A signal-set field of /proc/<pid>/status (SigCgt: the signals a handler catches) as a bit mask."""
+    [line] = [line for line in Path(f"/proc/{pid}/status").read_text().splitlines() if line.startswith(f"{field}:")]
+    return int(line.split()[1], 16)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads signal masks from /proc (Linux)")
+def test_a_signal_to_the_group_while_the_interpreter_tears_down_leaves_the_exit_status_alone():
+    """A SIGTERM after the exit handlers, in the 1 to 3 s a loaded machine spends tearing the interpreter down,
+    turned `roar worker --once`'s status 0 into -15 (issue 21): without the exit handler that ignores it, so here."""
+    child = subprocess.Popen([sys.executable, "-c", TEARDOWN], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             start_new_session=True)  # fmt: skip
+    try:
+        assert child.stdout is not None and child.stdout.readline() == b"tearing down\n"
+        term, intr = 1 << (signal.SIGTERM - 1), 1 << (signal.SIGINT - 1)
+        assert not signal_bits(child.pid, "SigCgt") & (term | intr)  # Python's handler is gone: the window is open
+        os.killpg(child.pid, signal.SIGTERM)
+        os.killpg(child.pid, signal.SIGINT)
+        assert child.stdin is not None
+        child.stdin.close()
+        assert child.wait(timeout=60) == 0
+    finally:
+        child.kill()
+        child.wait()
