@@ -396,7 +396,7 @@ MOMENTS = [(entry, *moment) for entry in ENTRIES for moment in EARLY] + [
     (list(ENTRIES)[i % len(ENTRIES)], *moment) for i, moment in enumerate(LATER)
 ]
 LOGGED = {"started": '"worker started"', "listening": '"listening"', "written": '"refit finished"',
-          "claimed": '"runs of a dead worker marked abandoned"', "exiting": '"worker stopped"'}  # fmt: skip
+          "claimed": '"runs left running marked abandoned"', "exiting": '"worker stopped"'}  # fmt: skip
 OBJECTS = ("cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b")
 REFILLED = [(below, above) for above in ("cup-b", "cup-c") for below in OBJECTS if below != above][:10]  # untried
 
