@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,10 +25,14 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def own_server(tmp_path):
-    settings = Settings(data_dir=tmp_path / "data", database_url=None)
+def own_server():
+    """A data directory outside pytest's basetemp (as for tests/conftest.py's server): as root the server runs as
+    user pgserver, and another pytest session of the same user resets /tmp/pytest-of-<user> to 0700 meanwhile."""
+    data_dir = Path(tempfile.mkdtemp(prefix="roar-embedded-"))
+    settings = Settings(data_dir=data_dir / "data", database_url=None)
     yield settings
     embedded.stop(settings)
+    shutil.rmtree(data_dir, ignore_errors=True)
 
 
 def roar(args, data_dir, **kwargs):
