@@ -147,7 +147,11 @@ def test_a_data_directory_of_another_major_is_refused_clearly_and_can_be_upgrade
 def helper_running(pid: int, name: str) -> bool:
     """Whether a child of process ``pid`` runs the server's helper ``name`` (initdb, pg_ctl)."""
     for task in Path(f"/proc/{pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
+        try:
+            children = (task / "children").read_text().split()
+        except OSError:
+            continue  # a thread that has just ended
+        for child in children:
             try:
                 if Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")[0].endswith(name.encode()):
                     return True
