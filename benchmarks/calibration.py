@@ -110,21 +110,21 @@ def evaluate(observed: list[tuple], hidden: list[tuple], features: dict,
     return confidence, raw, right
 
 
-def families(tables: int) -> Iterator[tuple[str, str, Table, bool]]:
+def families(tables: int, planted_seeds: int = 3) -> Iterator[tuple[str, str, Table, bool]]:
     for seed in range(tables):
         yield "small multi-class", "20–60 cells", small_tool_table(7000 + seed), False
     for seed in range(tables):
         yield "one-sided columns", "8–15 % of 40 × 12", one_sided_table(8000 + seed), False
     for fraction in (0.02, 0.05, 0.10, 0.20, 0.50):
         for features in (False, True):
-            for seed in (11, 12, 13):
+            for seed in (11, 12, 13)[:planted_seeds]:
                 label = f"{fraction:.0%} observed" + (", features" if features else "")
                 yield "planted 83 × 83", label, planted_table(seed, fraction, features), True
 
 
-def run(tables: int) -> tuple[list[list], dict]:
+def run(tables: int, planted_seeds: int = 3) -> tuple[list[list], dict]:
     pooled: dict[tuple[str, str], list] = defaultdict(list)
-    for family, setting, (observed, hidden, features), same in families(tables):
+    for family, setting, (observed, hidden, features), same in families(tables, planted_seeds):
         pooled[(family, setting)].append(evaluate(observed, hidden, features, same))
         print(f"{family}, {setting}: {len(pooled[(family, setting)])} table(s)", flush=True)
     rows, by_family = [], defaultdict(list)
@@ -168,9 +168,11 @@ def plot(by_family: dict) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tables", type=int, default=40, help="tables per small family")
+    parser.add_argument("--planted-seeds", type=int, default=3, choices=(1, 2, 3),
+                        help="data seeds per planted setting (11, 12, 13; each 83 x 83 fit takes minutes)")
     parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     args = parser.parse_args()
-    rows, by_family = run(args.tables)
+    rows, by_family = run(args.tables, args.planted_seeds)
     header = ["family", "setting", "tables", "hidden cells", "accuracy", "mean confidence", "gap", "ECE",
               "ECE raw (baseline)", "mean confidence raw", "ECE ≤ 0.05 and gap ≤ 0.05"]  # fmt: skip
     text = table(header, rows)
@@ -178,7 +180,8 @@ def main() -> None:
     if args.record:
         figures = plot(by_family)
         pictures = "\n".join(f"![{name}](img/{name})" for name in figures)
-        command = f"python -m benchmarks.calibration --tables {args.tables} --record"
+        command = (f"python -m benchmarks.calibration --tables {args.tables} --planted-seeds {args.planted_seeds} "
+                   "--record")
         record("calibration", f"## Calibration at every table size (issue 22)\n\n{stamp(command)}\n\n{text}\n\n"
                               f"{pictures}")  # fmt: skip
 
