@@ -149,8 +149,10 @@ def test_sigterm_to_the_process_group_stops_every_api_process_cleanly(db):
         time.sleep(0.2)
     os.killpg(server.pid, signal.SIGTERM)
     assert server.wait(timeout=30) == 0, server.stderr.read()
-    time.sleep(0.5)
-    assert live_processes_of_group(server.pid) == []  # no worker process is left behind
+    deadline = time.monotonic() + 30
+    while left := live_processes_of_group(server.pid):  # the workers exit after their parent has reaped them
+        assert time.monotonic() < deadline, f"worker processes left behind: {left}"
+        time.sleep(0.05)
 
 
 def live_processes_of_group(pgid: int) -> list[str]:
@@ -166,13 +168,34 @@ def live_processes_of_group(pgid: int) -> list[str]:
     return found
 
 
+def started_workers(server: subprocess.Popen, count: int = 2) -> list[int]:
+    """The API's worker processes, once ``count`` of them exist (spawned: they may still be importing)."""
+
+    def workers_of(pid: int) -> list[int]:
+        found = []
+        for child in children(pid):
+            try:
+                if "spawn_main" in Path(f"/proc/{child}/cmdline").read_text():
+                    found.append(child)
+            except OSError:
+                continue  # it has just exited
+        return found
+
+    deadline = time.monotonic() + 60
+    while len(workers := workers_of(server.pid)) < count:
+        assert server.poll() is None, "the API exited before its workers started"
+        assert time.monotonic() < deadline, "the workers did not start"
+        time.sleep(0.05)
+    return workers
+
+
 def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db):
     """A terminal's Ctrl-C is a SIGINT to the whole group, workers included, even while they are still starting."""
     port = free_port()
     command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
     server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               text=True, start_new_session=True)  # fmt: skip
-    time.sleep(3)  # the workers are importing
+    started_workers(server)  # they exist and are still importing: the moment Ctrl-C most often comes
     os.killpg(server.pid, signal.SIGINT)
     assert server.wait(timeout=30) == 0
     assert "Traceback" not in server.stderr.read()
@@ -184,14 +207,7 @@ def test_the_workers_die_with_their_parent(db):
     command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
     server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)  # fmt: skip
-    deadline = time.monotonic() + 60
-
-    def workers_of(pid: int) -> list[int]:
-        return [c for c in children(pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
-
-    while len(workers := workers_of(server.pid)) < 2:
-        assert time.monotonic() < deadline, "the workers did not start"
-        time.sleep(0.2)
+    workers = started_workers(server)
     server.kill()
     server.wait()
     deadline = time.monotonic() + 15
