@@ -1,11 +1,18 @@
 """Bulk import of CSV/TSV files and in-memory records into ROAR's knowledge tables, all or nothing.
 
 The file is streamed with COPY into a temporary staging table (every column as
-text, plus the line number; names normalised once), validated there with one
-set-based query, and only then handed to the table's merge function
+text, plus the line number), in chunks of about a MiB that go to the server as
+they are read: a chunk PostgreSQL's CSV parser reads exactly as Python's csv
+module would (no quotes, no carriage returns, no NUL, UTF-8, the header's
+number of fields on every line) is sent as bytes; from the first chunk that is
+not, the rows are parsed in Python, which names the line of any problem. One
+statement then trims every cell, undoes the export's spreadsheet guard and
+cleans every name. The staged rows go to the table's merge function
 (``roar.merge_*``, migration 0004), which applies the database's rules to the
-whole batch and upserts it -- all in one transaction. A file with any bad row
-is rejected whole, with line numbers and reasons, and nothing is written.
+whole batch and upserts it -- all in one transaction. Only when the database
+refuses the batch does the importer ask, set-wise, which lines broke which
+rule, so a file with any bad row is rejected whole, with line numbers and
+reasons, and nothing is written.
 Re-importing a file is idempotent: a (cell, source) pair is one row, so a
 second import updates the values instead of duplicating them.
 
@@ -18,12 +25,13 @@ the database refused.
 from __future__ import annotations
 
 import csv
+import io
 import re
 import stat
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import psycopg
 from psycopg import sql
@@ -36,6 +44,12 @@ from roar.vocabulary import OBSERVATION_SOURCES
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
 NAME_COLUMNS = ("action", "role", "object", "other_object", "feature", "effect")  # normalised when staged
 MAX_REPORTED_ERRORS = 20
+# what Python's str.strip() takes off a cell (every character for which str.isspace() holds)
+WHITESPACE = (
+    "\t\n\x0b\x0c\r\x1c\x1d\x1e\x1f \x85\xa0\u1680\u2000\u2001\u2002\u2003\u2004\u2005\u2006"
+    "\u2007\u2008\u2009\u200a\u2028\u2029\u202f\u205f\u3000"
+)
+CHUNK = 2**20  # bytes a COPY of the file sends at once (at most a line limit: see _chunks)
 
 
 @dataclass(frozen=True)
@@ -123,9 +137,9 @@ def _header(path: Path, raw: list[str], target: Target) -> tuple[list[str], list
     return names, extras
 
 
-def _records(reader: Iterator[list[str]], path: Path) -> Iterator[list[str]]:
+def _records(reader: Iterator[list[str]], path: Path, first: int = 2) -> Iterator[list[str]]:
     """The csv module's records, its errors (an over-long field, a stray quote) refused with their line."""
-    number = 1
+    number = first - 1
     while True:
         number += 1
         try:
@@ -136,16 +150,17 @@ def _records(reader: Iterator[list[str]], path: Path) -> Iterator[list[str]]:
             raise ImportRejected(path, [(number, f"not readable as CSV/TSV: {exc}")]) from None
 
 
-def _rows(reader: Iterator[list[str]], width: int, path: Path) -> Iterator[list[str | None]]:
-    for number, record in enumerate(_records(reader, path), start=2):
+def _rows(reader: Iterator[list[str]], width: int, path: Path, first: int = 2) -> Iterator[list[str | None]]:
+    """The rows of a file, each with its line number first, as the csv module reads them (raw cells: the
+    staging trims them, in SQL, as it does the cells COPY parsed)."""
+    for number, record in enumerate(_records(reader, path, first), start=first):
         if not record or all(not cell.strip() for cell in record):
             continue
         if len(record) != width:
             raise ImportRejected(path, [(number, f"expected {width} fields, found {len(record)}")])
         if any("\x00" in cell for cell in record):
             raise ImportRejected(path, [(number, "a field contains a NUL character")])
-        # a cell `roar export` guarded against spreadsheets (roar.db.spreadsheet) is read back as it was
-        yield [str(number), *[(unguarded(cell.strip()) or None) for cell in record]]
+        yield [str(number), *record]
 
 
 def import_file(
@@ -178,7 +193,8 @@ def import_file(
             except csv.Error as exc:  # a header too long, or lines ended by a lone CR
                 raise ImportRejected(path, [(1, f"the header is not readable as CSV/TSV: {exc}")]) from None
             names, extras = _header(path, raw_header, target)
-            rows = _load(conn, target, names, extras, source, _rows(reader, len(names), path), path)
+            feed = _FileFeed(handle, lines, reader, path, delimiter=_delimiter(path, first), width=len(names))
+            rows = _load(conn, target, names, extras, source, feed, path)
     except OSError as exc:  # e.g. /proc/self/mem, a regular file whose every read fails
         raise ImportRejected(path, [(0, f"cannot be read ({exc.strerror or exc})")]) from exc
     return ImportResult(table=f"roar.{target.table}", rows=rows)
@@ -202,13 +218,13 @@ def import_records(
         return ImportResult(table=f"roar.{target.table}", rows=0)
     raw = list(dict.fromkeys(key for record in records for key in record))
     names, extras = _header(where, raw, target)
-    staged = []
+    staged: list[list[str | None]] = []
     for number, record in enumerate(records, 1):
         try:
             staged.append([str(number), *(_text(record.get(key)) for key in raw)])
         except ValueError as exc:
             raise ImportRejected(where, [(number, str(exc))]) from None
-    rows = _load(conn, target, names, extras, source, iter(staged), where)
+    rows = _load(conn, target, names, extras, source, _RowFeed(staged), where)
     return ImportResult(table=f"roar.{target.table}", rows=rows)
 
 
@@ -302,13 +318,28 @@ def _load(
     names: list[str],
     extras: list[str],
     source: str,
-    rows: Iterator[list[str | None]],
+    feed: _Feed,
     where: Path,
 ) -> int:
-    """Stage, validate and upsert in one transaction; raise ImportRejected (nothing written) on any problem."""
+    """Stage and upsert in one transaction; raise ImportRejected (nothing written) on any problem.
+
+    The staged rows go to the merge first, with strict casts: a valid file (the usual case) is checked once,
+    by the database's own rules inside the merge. Only a refused batch is diagnosed, set-wise, line by line
+    (:func:`_validate`); columns the merge cannot check strictly (details, extra measurements, predicates)
+    are diagnosed before the merge.
+    """
     with conn.transaction():
-        conn.execute("DROP TABLE IF EXISTS pg_temp.roar_import_stage, pg_temp.roar_import_problem")
-        _stage(conn, names, rows)
+        conn.execute(
+            "DROP TABLE IF EXISTS pg_temp.roar_import_raw, pg_temp.roar_import_stage, pg_temp.roar_import_problem"
+        )
+        _stage(conn, names, feed)
+        optimistic = not extras and not {"details", "predicate"} & set(names)
+        if optimistic:
+            try:
+                with conn.transaction():
+                    return _insert(conn, target, names, extras, source, strict=True)
+            except psycopg.Error:
+                pass  # refused: the diagnosis below names the lines
         errors = _validate(conn, target, names, extras, source)
         if errors:
             total = scalar(conn, "SELECT count(*) FROM roar_import_problem")
@@ -347,6 +378,10 @@ def unreadable(path: Path) -> str | None:
     return f"is {next((name for test, name in kinds.items() if test(mode)), 'not a regular file')}, not a file"
 
 
+class _LineSource(Protocol):
+    def readline(self, limit: int, /) -> bytes: ...
+
+
 class _TextLines:
     """The lines of a file as text, for the csv module: UTF-8 checked line by line, a BOM dropped, bytes counted.
 
@@ -355,10 +390,26 @@ class _TextLines:
     """
 
     def __init__(self, handle: BinaryIO, path: Path, progress: Callable[[int], None] | None) -> None:
-        self._handle, self._path, self._progress = handle, path, progress
+        self._handle: _LineSource = handle
+        self._path, self._progress = path, progress
         self._read = 0
         self._number = 0
         self._pending: str | None = None
+
+    def at_line_start(self, number: int) -> bool:
+        """Whether the next byte of the file is the first of line ``number`` (nothing read ahead)."""
+        return self._pending is None and self._number == number - 1
+
+    def resume(self, read_ahead: BinaryIO, lines_done: int) -> None:
+        """Go on reading lines from ``read_ahead`` (bytes already taken from the file), then from the file."""
+        self._handle = _Chain(read_ahead, self._handle)
+        self._number = lines_done
+
+    def count(self, size: int) -> None:
+        """``size`` more bytes of the file were read elsewhere (sent to COPY as they are)."""
+        self._read += size
+        if self._progress is not None:
+            self._progress(self._read)
 
     def peek(self) -> str:
         """The first line ("" for an empty file), which the next iteration still returns."""
@@ -389,25 +440,137 @@ class _TextLines:
             raise ImportRejected(self._path, [(self._number, reason)]) from None
 
 
-def _stage(conn: psycopg.Connection, names: list[str], rows: Iterator[list[str | None]]) -> None:
-    columns = [sql.Identifier(n) for n in ["line", *names]]
-    conn.execute(
-        sql.SQL("CREATE TEMP TABLE roar_import_stage ({}) ON COMMIT DROP").format(
-            sql.SQL(", ").join(sql.SQL("{} text").format(c) for c in columns)
-        )
-    )
-    with conn.cursor().copy(
-        sql.SQL("COPY roar_import_stage ({}) FROM STDIN").format(sql.SQL(", ").join(columns))
-    ) as copy:
+class _Feed:
+    """What a staging COPY reads: rows (line number first) or, from a file, chunks of CSV bytes."""
+
+    guarded = False  # cells of a file `roar export` wrote carry its spreadsheet guard
+
+    def write(self, conn: psycopg.Connection, columns: sql.Composable) -> None:
+        raise NotImplementedError
+
+
+class _RowFeed(_Feed):
+    def __init__(self, rows: Iterable[list[str | None]]) -> None:
+        self._rows = rows
+
+    def write(self, conn: psycopg.Connection, columns: sql.Composable) -> None:
+        _copy_rows(conn, columns, self._rows)
+
+
+def _copy_rows(conn: psycopg.Connection, columns: sql.Composable, rows: Iterable[list[str | None]]) -> None:
+    with conn.cursor().copy(sql.SQL("COPY roar_import_raw (line, {}) FROM STDIN").format(columns)) as copy:
         for row in rows:
             copy.write_row(row)
-    # one rewrite types the line number and cleans every name once (roar.clean_name, the database's rule)
-    changes = [sql.SQL("ALTER COLUMN line TYPE integer USING line::integer")] + [
-        sql.SQL("ALTER COLUMN {0} TYPE text USING roar.clean_name({0})").format(sql.Identifier(n))
-        for n in names
-        if n in NAME_COLUMNS
-    ]
-    conn.execute(sql.SQL("ALTER TABLE roar_import_stage {}").format(sql.SQL(", ").join(changes)))
+
+
+class _FileFeed(_Feed):
+    """A file after its header: chunks PostgreSQL parses as Python would go as bytes, the rest through csv.
+
+    A chunk is sent as it is when it has no quote, carriage return or NUL, is UTF-8, has no blank line and
+    holds ``width - 1`` delimiters per line: then a line is a record, and COPY's CSV parser splits it exactly
+    as the csv module would. The first chunk that is not so, and everything after it, is read by the csv
+    module (the path that names a bad line), its line numbers continuing.
+    """
+
+    guarded = True
+
+    def __init__(self, handle: BinaryIO, lines: _TextLines, reader: Iterator[list[str]], path: Path,
+                 delimiter: str, width: int) -> None:  # fmt: skip
+        self._handle, self._lines, self._reader, self._path = handle, lines, reader, path
+        self._delimiter, self._width = delimiter.encode(), width
+
+    def write(self, conn: psycopg.Connection, columns: sql.Composable) -> None:
+        if not self._lines.at_line_start(2):  # a header spread over lines, or a line already read ahead
+            _copy_rows(conn, columns, _rows(self._reader, self._width, self._path))
+            return
+        number = 2  # the line the next chunk starts at
+        copy_chunk = sql.SQL("COPY roar_import_raw ({}) FROM STDIN (FORMAT csv, DELIMITER {})").format(
+            columns, sql.Literal(self._delimiter.decode())
+        )
+        while chunk := self._handle.read(CHUNK):
+            chunk += b"" if chunk.endswith(b"\n") else self._handle.readline(LINE_LIMIT + 1)
+            count = chunk.count(b"\n") + (not chunk.endswith(b"\n"))
+            if not self._plain(chunk, count):
+                self._lines.resume(io.BytesIO(chunk), number - 1)
+                _copy_rows(conn, columns, _rows(self._reader_from_here(), self._width, self._path, number))
+                return
+            conn.execute("SELECT setval('pg_temp.roar_import_line', %s, false)", (number,))
+            with conn.cursor().copy(copy_chunk) as copy:
+                copy.write(chunk)
+            number += count
+            self._lines.count(len(chunk))
+
+    def _reader_from_here(self) -> Iterator[list[str]]:
+        return csv.reader(self._lines, delimiter=self._delimiter.decode())
+
+    def _plain(self, chunk: bytes, count: int) -> bool:
+        """Whether PostgreSQL's CSV parser reads ``chunk`` line by line as the csv module would, and no line
+        is too long (the last one may have been completed by a readline)."""
+        tail = len(chunk) - (chunk.rfind(b"\n", 0, len(chunk) - 1) + 1)
+        if tail > LINE_LIMIT or any(mark in chunk for mark in (b'"', b"\r", b"\x00", b"\n\n")) or chunk[:1] == b"\n":
+            return False
+        if chunk.count(self._delimiter) != count * (self._width - 1):
+            return False
+        if max(map(len, chunk.split(b"\n"))) > csv.field_size_limit():  # the csv module refuses such a field
+            return False
+        try:
+            chunk.decode("utf-8")
+        except UnicodeDecodeError:
+            return False
+        return True
+
+
+class _Chain:
+    """Two binary streams read as one, line by line (a line may begin in the first and end in the second)."""
+
+    def __init__(self, first: BinaryIO, second: BinaryIO) -> None:
+        self._first, self._second = first, second
+
+    def readline(self, limit: int) -> bytes:
+        line = self._first.readline(limit)
+        if not line.endswith(b"\n") and len(line) < limit:
+            line += self._second.readline(limit - len(line))
+        return line
+
+
+def _stage(conn: psycopg.Connection, names: list[str], feed: _Feed) -> None:
+    """COPY the rows into a temporary table, then trim, unguard and clean every cell in one statement into
+    ``roar_import_stage``, the table the checks and the merge read.
+
+    Every cell is trimmed as str.strip() would and an empty one is NULL; names are cleaned by
+    ``roar.clean_name`` (the database's rule); a file's cells lose the export's spreadsheet guard first; a line
+    of empty fields is no row (the csv path skips it too).
+    """
+    columns = [sql.Identifier(n) for n in names]
+    conn.execute("CREATE TEMP SEQUENCE roar_import_line")  # dropped with its table
+    conn.execute(
+        sql.SQL(
+            "CREATE TEMP TABLE roar_import_raw (line integer DEFAULT nextval('pg_temp.roar_import_line'), {}) "
+            "ON COMMIT DROP"
+        ).format(sql.SQL(", ").join(sql.SQL("{} text").format(c) for c in columns))
+    )
+    conn.execute("ALTER SEQUENCE roar_import_line OWNED BY roar_import_raw.line")
+    feed.write(conn, sql.SQL(", ").join(columns))
+
+    def cleaned(name: str) -> sql.Composable:
+        value = sql.Identifier("t", name).as_string(conn)
+        if feed.guarded:
+            value = unguarded(value)
+        return sql.SQL(f"roar.clean_name({value})" if name in NAME_COLUMNS else value)
+
+    conn.execute(
+        sql.SQL(
+            "CREATE TEMP TABLE roar_import_stage ON COMMIT DROP AS SELECT t.line, {} "
+            "FROM (SELECT r.line, {} FROM roar_import_raw r OFFSET 0) t WHERE num_nonnulls({}) > 0"
+        ).format(  # OFFSET 0: each cell trimmed once, not once per use
+            sql.SQL(", ").join(sql.SQL("{} AS {}").format(cleaned(n), sql.Identifier(n)) for n in names),
+            sql.SQL(", ").join(
+                sql.SQL("nullif(btrim(r.{0}, {1}), '') AS {0}").format(c, sql.Literal(WHITESPACE)) for c in columns
+            ),
+            sql.SQL(", ").join(sql.Identifier("t", n) for n in names),
+        )
+    )
+    conn.execute("DROP TABLE roar_import_raw")
 
 
 def _col(names: list[str], name: str) -> str:
@@ -514,10 +677,16 @@ def _validate(
     return [(int(line), str(reason)) for line, reason in found]
 
 
-def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str) -> int:
-    """Hand the staged rows, typed, to the table's set-based merge function (migration 0004) in one call."""
+def _insert(
+    conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str, strict: bool = False
+) -> int:
+    """Hand the staged rows, typed, to the table's set-based merge function (migration 0004) in one call.
+
+    ``strict``: a relation that is no boolean fails the cast (the batch is then diagnosed) rather than
+    staying to be checked by :func:`_validate`.
+    """
     c = {name: _col(names, name) for name in ("relation", "confidence", "score", "value", "source")}
-    relation = _boolean(c["relation"])
+    relation = f"{c['relation']}::boolean" if strict else _boolean(c["relation"])
     confidence = f"{c['confidence']}::real"
     if "score" in names:
         relation = f"({c['score']}::double precision >= 0.5)"

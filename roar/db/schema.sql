@@ -204,6 +204,19 @@ ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_
 
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    AS $_$
+    SELECT CASE WHEN raw OPERATOR(pg_catalog.~) '^[!-@[-~]+( [!-@[-~]+)*$'::pg_catalog.text THEN raw
+                ELSE roar.clean_name_unicode(raw) END
+$_$;
+
+ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
+
+--
+-- Name: clean_name_unicode(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.clean_name_unicode(raw text) RETURNS text
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     SELECT nullif(btrim(normalize(regexp_replace(lower(normalize(
@@ -211,7 +224,13 @@ CREATE FUNCTION roar.clean_name(raw text) RETURNS text
         '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]+', ' ', 'g'), NFKC)), '')
 $$;
 
-ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
+ALTER FUNCTION roar.clean_name_unicode(raw text) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION clean_name_unicode(raw text); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.clean_name_unicode(raw text) IS 'The whole name rule (white space, invisible characters, NFKC, case, spaces); roar.clean_name calls it for every name that is not plain lower-case ASCII.';
 
 --
 -- Name: confidence_range(); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -219,9 +238,8 @@ ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 
 CREATE FUNCTION roar.confidence_range() RETURNS numrange
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT '[0, 1]'::numrange
+    SELECT '[0, 1]'::pg_catalog.numrange
 $$;
 
 ALTER FUNCTION roar.confidence_range() OWNER TO roar_owner;
@@ -375,9 +393,9 @@ ALTER FUNCTION roar.fill_watched(target regclass, predictions jsonb) OWNER TO ro
 
 CREATE FUNCTION roar.finite(value double precision) RETURNS boolean
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT value IS NULL OR value NOT IN ('NaN', 'Infinity', '-Infinity')
+    SELECT value IS NULL
+        OR NOT value OPERATOR(pg_catalog.=) ANY ('{NaN,Infinity,-Infinity}'::pg_catalog.float8[])
 $$;
 
 ALTER FUNCTION roar.finite(value double precision) OWNER TO roar_owner;
@@ -846,9 +864,8 @@ ALTER FUNCTION roar.object_feature_problems(objects text[], features text[], rel
 
 CREATE FUNCTION roar.observation_sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT array_remove(roar.sources(), 'predicted')
+    SELECT pg_catalog.array_remove(roar.sources(), 'predicted'::pg_catalog.text)
 $$;
 
 ALTER FUNCTION roar.observation_sources() OWNER TO roar_owner;
@@ -1166,9 +1183,8 @@ ALTER FUNCTION roar.skip_row() OWNER TO roar_owner;
 
 CREATE FUNCTION roar.sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT '{observed,mined,planner,sim,wordnet,predicted}'::text[]
+    SELECT '{observed,mined,planner,sim,wordnet,predicted}'::pg_catalog.text[]
 $$;
 
 ALTER FUNCTION roar.sources() OWNER TO roar_owner;
@@ -1276,9 +1292,9 @@ COMMENT ON FUNCTION roar.unwatch(target text) IS 'Remove everything roar.watch a
 
 CREATE FUNCTION roar.valid_confidence(confidence double precision) RETURNS boolean
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT confidence IS NULL OR (confidence::numeric <@ roar.confidence_range())  -- 'NaN' is in no range
+    SELECT confidence IS NULL
+        OR (confidence::pg_catalog.numeric OPERATOR(pg_catalog.<@) roar.confidence_range())  -- 'NaN' is in no range
 $$;
 
 ALTER FUNCTION roar.valid_confidence(confidence double precision) OWNER TO roar_owner;

@@ -14,12 +14,9 @@ written as they are: a number is never a formula.
 
 from __future__ import annotations
 
-import re
-
 from psycopg import sql
 
 FORMULA_START = "=+-@\t\r"
-_GUARDED = re.compile(r"'+[=+\-@\t\r]")
 
 
 def guarded(column: str) -> sql.Composed:
@@ -29,6 +26,9 @@ def guarded(column: str) -> sql.Composed:
     )
 
 
-def unguarded(cell: str) -> str:
-    """A cell of an imported file as it was before the export guarded it (one leading ``'`` fewer)."""
-    return cell[1:] if _GUARDED.match(cell) else cell
+def unguarded(expression: str) -> str:
+    """SQL: the text ``expression`` (a cell of an imported file) as it was before the export guarded it: one
+    leading ``'`` fewer where quotes stand before what could start a formula. The import stages a file's cells
+    as text and applies this to all of them in one statement."""
+    return (f"CASE WHEN {expression} LIKE '''%' AND {expression} ~ '^''+[=+@\\t\\r-]' "
+            f"THEN substr({expression}, 2) ELSE {expression} END")  # fmt: skip
