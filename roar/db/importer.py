@@ -400,7 +400,7 @@ class _TextLines:
         """Whether the next byte of the file is the first of line ``number`` (nothing read ahead)."""
         return self._pending is None and self._number == number - 1
 
-    def resume(self, read_ahead: BinaryIO, lines_done: int) -> None:
+    def resume(self, read_ahead: _LineSource, lines_done: int) -> None:
         """Go on reading lines from ``read_ahead`` (bytes already taken from the file), then from the file."""
         self._handle = _Chain(read_ahead, self._handle)
         self._number = lines_done
@@ -523,7 +523,7 @@ class _FileFeed(_Feed):
 class _Chain:
     """Two binary streams read as one, line by line (a line may begin in the first and end in the second)."""
 
-    def __init__(self, first: BinaryIO, second: BinaryIO) -> None:
+    def __init__(self, first: _LineSource, second: _LineSource) -> None:
         self._first, self._second = first, second
 
     def readline(self, limit: int) -> bytes:
