@@ -27,7 +27,8 @@ ALLOWED: dict[str, set[str]] = {
     "roar.ranking": set(),  # replacement as a service: pure, asked by the API and the planner's database adapter
     "roar.lexicon": {"roar.settings"},  # WordNet through nltk: pure; its maintainers' export reads the settings
     "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
-    "roar.db": {"roar.settings", "roar.vocabulary"},
+    "roar.tables": set(),  # one description per kind of knowledge table: pure, read by the db layer
+    "roar.db": {"roar.settings", "roar.tables", "roar.vocabulary"},
     "roar.planning": {"roar.db", "roar.ranking"},  # only its database adapter, checked below
     "roar.seeding": {"roar.db", "roar.lexicon", "roar.planning"},
     "roar.worker": {"roar.db", "roar.learners", "roar.settings"},

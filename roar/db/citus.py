@@ -42,6 +42,8 @@ from typing import Literal
 
 import psycopg
 
+from roar.tables import SPECS
+
 Placement = Literal["distributed", "reference", "local"]
 
 
@@ -58,10 +60,9 @@ REFERENCE = Place("reference")
 LOCAL = Place("local")
 
 PLAN: dict[str, Place] = {
-    # the knowledge tables: every row is about one object, and a refit or a read of one object stays on one shard
-    "roar.action_object": DISTRIBUTED_BY_OBJECT,
-    "roar.object_feature": DISTRIBUTED_BY_OBJECT,
-    "roar.interaction": DISTRIBUTED_BY_OBJECT,
+    # the knowledge tables (roar.tables): every row is about one object, and a refit or a read of one object
+    # stays on one shard
+    **{spec.table: Place("distributed", spec.distribution) for spec in SPECS.values()},
     # registries: small, read by every write's checks, joined with every knowledge row
     "roar.object": REFERENCE,
     "roar.action": REFERENCE,

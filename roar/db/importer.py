@@ -39,6 +39,7 @@ from psycopg.types.json import Jsonb
 
 from roar.db.connect import scalar
 from roar.db.spreadsheet import unguarded
+from roar.tables import SPECS
 from roar.vocabulary import OBSERVATION_SOURCES
 
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
@@ -69,20 +70,20 @@ TARGETS: dict[str, Target] = {
         table="action_object",
         columns=("action", "role", "object", "relation", "confidence", "score", "predicate"),
         required=("action", "object"),
-        key=("action", "role", "object"),
+        key=SPECS["action_object"].key_names,
         aliases={"preposition": "role"},
     ),
     "object_feature": Target(
         table="object_feature",
         columns=("object", "feature", "relation", "value", "confidence"),
         required=("object", "feature"),
-        key=("object", "feature"),
+        key=SPECS["object_feature"].key_names,
     ),
     "interaction": Target(
         table="interaction",
         columns=("action", "object", "other_object", "effect", "confidence", "details"),
         required=("action", "object"),
-        key=("action", "object", "other_object"),
+        key=SPECS["interaction"].key_names,
         extras_to_details=True,
     ),
 }
@@ -230,13 +231,8 @@ def import_records(
 
 # the merge functions' arguments (migration 0004), per table: (record key, SQL array type)
 MERGE_COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
-    "action_object": (("action", "text"), ("role", "text"), ("object", "text"), ("relation", "boolean"),
-                      ("confidence", "real"), ("source", "text")),
-    "object_feature": (("object", "text"), ("feature", "text"), ("relation", "boolean"),
-                       ("value", "double precision"), ("confidence", "real"), ("source", "text")),
-    "interaction": (("action", "text"), ("object", "text"), ("other_object", "text"), ("effect", "text"),
-                    ("confidence", "real"), ("source", "text"), ("details", "jsonb")),
-}  # fmt: skip
+    kind: tuple((c.name, c.sql) for c in spec.merge_columns) for kind, spec in SPECS.items()
+}
 
 
 def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, object]], into: str) -> ImportResult:

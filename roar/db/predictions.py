@@ -25,8 +25,10 @@ from typing import Any
 
 import psycopg
 
+from roar import tables
 from roar.db.connect import reset_settings, scalar
 from roar.db.snapshots import Snapshot, WatchedTable
+from roar.tables import TableSpec
 
 # A prediction whose value is unchanged and whose confidence moved less than this is left as it is:
 # rewriting it would cost two row-trigger calls per cell per refit for no visible difference.
@@ -56,12 +58,15 @@ class CellTable:
     def has_value(self, alias: str) -> str:
         return "(" + " OR ".join(f"{alias}.{column} IS NOT NULL" for column, _ in self.values) + ")"
 
+    @classmethod
+    def of(cls, spec: TableSpec) -> CellTable:
+        """The cells of a kind of knowledge table, as its :class:`~roar.tables.TableSpec` describes them."""
+        return cls(spec.table, spec.key_names, tuple((c.name, c.sql) for c in spec.values))
 
-ACTION_OBJECT = CellTable("roar.action_object", ("action", "role", "object"), (("relation", "boolean"),))
-INTERACTION = CellTable("roar.interaction", ("action", "object", "other_object"), (("effect", "text"),))
-OBJECT_FEATURE = CellTable(
-    "roar.object_feature", ("object", "feature"), (("relation", "boolean"), ("value", "double precision"))
-)
+
+ACTION_OBJECT = CellTable.of(tables.ACTION_OBJECT)
+INTERACTION = CellTable.of(tables.INTERACTION)
+OBJECT_FEATURE = CellTable.of(tables.OBJECT_FEATURE)
 
 
 @contextmanager
