@@ -8,6 +8,7 @@ another database just by building another ``Settings``.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 from typing import Annotated
@@ -27,6 +28,23 @@ def _default_data_dir() -> Path:
 
 def _default_cache_dir() -> Path:
     return Path(platformdirs.user_cache_dir("roar", appauthor=False))
+
+
+def _default_vendor_dir() -> Path | None:
+    """The nearest ``shared/vendor`` beside the clone or one of its parents (a clone at /work/x has /work/shared)."""
+    clone = Path(__file__).resolve().parent.parent
+    for folder in clone.parents:
+        if (folder / "shared" / "vendor").is_dir():
+            return folder / "shared" / "vendor"
+    return None
+
+
+def _default_citus_cache_dir() -> Path:
+    """The user's cache; as root the machine's (/var/cache/roar): the servers then run as another user, who
+    cannot reach into root's home."""
+    if os.name == "posix" and os.geteuid() == 0:
+        return Path(platformdirs.site_cache_dir("roar", appauthor=False)) / "citus"
+    return Path(platformdirs.user_cache_dir("roar", appauthor=False)) / "citus"
 
 
 class Settings(BaseSettings):
@@ -70,6 +88,18 @@ class Settings(BaseSettings):
         default=None,
         description="A folder with WordNet 3.0's dict files (data.noun, index.noun ...). Unset: nltk's downloaded "
         "WordNet, else Debian's wordnet-base in /usr/share/wordnet.",
+    )
+
+    citus_vendor_dir: Path | None = Field(
+        default_factory=_default_vendor_dir,
+        description=(
+            "Folder holding Citus's source tarball (citus-<version>.tar.gz) that `roar db cluster start` builds; "
+            "default: the nearest shared/vendor beside the clone or one of its parents."
+        ),
+    )
+    citus_cache_dir: Path = Field(
+        default_factory=_default_citus_cache_dir,
+        description="Where Citus builds are cached (one per source tarball and PostgreSQL build); outside the clone.",
     )
 
     worker_poll_interval: float = Field(

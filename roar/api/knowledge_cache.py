@@ -7,7 +7,8 @@ answering, a request learns that version (:func:`catalog.knowledge_version`,
 which also catches a transaction that commits its outbox rows after a later
 one) and answers from memory when it has not moved; any change empties the
 cache. Transactions that change no knowledge -- the worker's heartbeats,
-autovacuum -- leave it alone.
+autovacuum -- leave it alone. On a Citus coordinator no such version can be
+read (:func:`catalog.knowledge_version` says why): every check empties it.
 
 The version check is *shared*: requests that arrive while a check is in
 flight wait for the next one, and one query then serves all of them
@@ -107,7 +108,7 @@ class KnowledgeCache:
         """Read the version (one run at a time, through the shared check); forget everything if it moved."""
         async with self.pool.connection() as conn:
             version = await catalog.knowledge_version(conn, self.running)
-        if version.committed != self.version or version.late:
+        if not version.cacheable or version.committed != self.version or version.late:
             # new containers, not clear(): a request still holding the old ones stays consistent
             self.knowledge, self.objects, self.roles = OrderedDict(), None, None
         self.version, self.running = version.committed, version.running

@@ -229,6 +229,7 @@ class KnowledgeVersion:
     committed: tuple[Any, ...]  # (newest outbox id, newest finished refit)
     running: tuple[str, ...]  # transactions in progress at this check
     late: bool  # one of the transactions in progress at the previous check has committed outbox rows since
+    cacheable: bool = True  # False on a Citus coordinator: nothing read there proves that nothing changed
 
 
 async def knowledge_version(conn: DictConnection, running_before: Sequence[str]) -> KnowledgeVersion:
@@ -240,16 +241,23 @@ async def knowledge_version(conn: DictConnection, running_before: Sequence[str])
     That transaction was in progress at the previous check, so ``late`` catches
     it. Transactions that touch no knowledge (heartbeats, autovacuum) move
     neither. One statement, one snapshot.
+
+    Under Citus this proves nothing: the outbox is distributed, its ids come
+    from each worker's own range and its transaction ids are each worker's,
+    unrelated to the coordinator's snapshot. There the version is never
+    cacheable, and every answer is read (one shard per object).
     """
     row = await _one(
         conn,
         "SELECT (SELECT max(id) FROM roar.change) AS change, (SELECT max(last_run) FROM roar.refit_job) AS run, "
         "ARRAY(SELECT x::text FROM pg_snapshot_xip(pg_current_snapshot()) AS x) AS running, "
-        "EXISTS (SELECT 1 FROM roar.change WHERE txid = ANY(%s::text[]::xid8[])) AS late",
+        "EXISTS (SELECT 1 FROM roar.change WHERE txid = ANY(%s::text[]::xid8[])) AS late, "
+        "NOT EXISTS (SELECT 1 FROM pg_extension WHERE extname = 'citus') AS cacheable",
         (list(running_before),),
     )
     assert row is not None
-    return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"])
+    return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"],
+                            cacheable=row["cacheable"])  # fmt: skip
 
 
 CELLS_OF_OBJECTS = f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND p_true IS NOT NULL"

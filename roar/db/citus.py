@@ -72,7 +72,8 @@ PLAN: dict[str, Place] = {
     "roar.suggestion_entry": REFERENCE,
     # the learning loop's own bookkeeping and the API's keys: one writer (the coordinator), claimed with
     # FOR UPDATE SKIP LOCKED, compared with coordinator snapshots
-    "roar.change": LOCAL,
+    # the outbox beside the knowledge it records: a shard's trigger can write only shards of its own worker
+    "roar.change": DISTRIBUTED_BY_OBJECT,
     "roar.refit_job": LOCAL,
     "roar.api_key": LOCAL,
     "roar.watched_table": LOCAL,

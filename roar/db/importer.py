@@ -243,8 +243,16 @@ def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, objec
 
     arrays = [column(key, kind) for key, kind in columns]
     casts = ", ".join(f"%s::{kind}[]" for _, kind in columns)
-    conn.execute(f"SELECT roar.merge_{target.table}({casts})", arrays)
+    _announce(conn, target.table, scalar(conn, f"SELECT roar.merge_{target.table}({casts})", arrays))
     return ImportResult(table=f"roar.{target.table}", rows=len(records))
+
+
+def _announce(conn: psycopg.Connection, table: str, written: int | None) -> None:
+    """Wake the workers from the coordinator: under Citus the outbox trigger runs on a worker's shard, where a
+    NOTIFY would reach nobody (and would keep a write to several workers from committing; migration 0015). On one
+    node the trigger has notified already, and PostgreSQL folds the two identical notifications into one."""
+    if written:
+        conn.execute("SELECT pg_notify('roar_change', %s)", (f"roar.{table}",))
 
 
 def diagnose_records(
@@ -542,12 +550,12 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
         return 0  # a header alone (an export of an empty table) imports nothing; the merge takes no empty batch
     # unchanged rows are left alone by the merge, so re-importing a file records no changes
     aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
-    conn.execute(f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s")
+    _announce(conn, table, scalar(conn, f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s"))
     if "predicate" in names and "predicate" in target.columns:
+        # as the merge's own role (migration 0015): under Citus the merge's writes would be out of the client's reach
+        role = _col(names, "role")
         conn.execute(
-            "INSERT INTO roar.predicate (name, action, role) "
-            f"SELECT DISTINCT btrim(s.predicate), s.action, {_col(names, 'role')} FROM roar_import_stage s "
-            "WHERE s.predicate IS NOT NULL "
-            "ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role"
+            f"SELECT roar.merge_predicates(array_agg(s.predicate), array_agg(s.action), array_agg({role})) "
+            "FROM roar_import_stage s WHERE s.predicate IS NOT NULL HAVING count(*) > 0"
         )
     return written

@@ -68,28 +68,32 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
     """
     with conn.transaction():
         dead = _dead_local_workers(conn)
+        # the pending work first, then the claim: under Citus the outbox is distributed and a query correlating
+        # it with the coordinator's refit_job is not planned; the oldest pending entry decides the order
+        pending = conn.execute(
+            "SELECT table_name, count(*) FROM roar.change WHERE processed_run IS NULL AND NOT table_name = ANY(%s) "
+            "GROUP BY table_name ORDER BY min(created_at), table_name",
+            (list(resting),),
+        ).fetchall()
+        if not pending:
+            return None
+        order = [table for table, _ in pending]
         row = conn.execute(
             """
-            SELECT j.table_name, j.kind,
-                   (SELECT count(*) FROM roar.change c
-                     WHERE c.table_name = j.table_name AND c.processed_run IS NULL) AS pending,
-                   j.heartbeat_at < pg_postmaster_start_time() AS away
+            SELECT j.table_name, j.kind, j.heartbeat_at < pg_postmaster_start_time() AS away
             FROM roar.refit_job j
             WHERE (j.worker IS NULL OR j.worker = %(me)s OR j.worker = ANY(%(dead)s)
                    OR j.heartbeat_at < now() - make_interval(secs => %(timeout)s))
-              AND NOT j.table_name = ANY(%(resting)s)
-              AND EXISTS (SELECT 1 FROM roar.change c
-                          WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
-            ORDER BY (SELECT min(c.id) FROM roar.change c
-                      WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+              AND j.table_name = ANY(%(order)s)
+            ORDER BY array_position(%(order)s, j.table_name)
             LIMIT 1
             FOR UPDATE OF j SKIP LOCKED
             """,
-            {"me": me, "dead": dead, "timeout": claim_timeout, "resting": list(resting)},
+            {"me": me, "dead": dead, "timeout": claim_timeout, "order": order},
         ).fetchone()
         if row is None:
             return None
-        table, kind, pending, away = row
+        table, kind, away = row
         conn.execute(
             "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
             (me, table),
@@ -116,7 +120,7 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
                 {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
             )
         ]
-    return Claim(table, kind, int(pending), len(reasons), tuple(reasons))
+    return Claim(table, kind, int(dict(pending)[table]), len(reasons), tuple(reasons))
 
 
 def heartbeat(conn: psycopg.Connection, table_name: str, me: str) -> bool:

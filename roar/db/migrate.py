@@ -58,14 +58,43 @@ def current_revision(url: str) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
-def upgrade(url: str, revision: str = "head") -> None:
-    """Bring the database at ``url`` up to ``revision``; a no-op when it is already there."""
+def upgrade(url: str, revision: str = "head", distribute: bool = True) -> list[str]:
+    """Bring the database at ``url`` up to ``revision``; a no-op when it is already there.
+
+    On a Citus coordinator the nodes are prepared first and, with ``distribute``, the tables are placed after
+    (:mod:`roar.db.distribution`); the steps taken there are returned (none on one PostgreSQL).
+    """
+    from roar.db import distribution
+
+    with _connect(url, autocommit=True) as conn:
+        citus = distribution.is_citus(conn)
+        if citus:
+            distribution.prepare(conn)
     config = _config()
     with _engine(url).begin() as conn:
         # serialise concurrent `roar migrate` runs against the same database
         conn.exec_driver_sql("SELECT pg_advisory_xact_lock(hashtext('roar.migrate'))")
+        if citus:
+            # a migration switches roles between statements, and what one role's connection to a worker created is
+            # invisible to the next role's until commit: objects are created on the coordinator only, and reach
+            # the workers with distribute() (roar.db.distribution explains)
+            conn.exec_driver_sql("SET LOCAL citus.create_object_propagation = deferred")
+            conn.exec_driver_sql("SET LOCAL citus.enable_unsafe_triggers = on")
         config.attributes["connection"] = conn
         command.upgrade(config, revision)
+    if not (citus and distribute):
+        return []
+    with _connect(url) as conn:
+        done = distribution.distribute(conn)
+        conn.commit()
+    return done
+
+
+def _connect(url: str, autocommit: bool = False) -> psycopg.Connection:
+    try:
+        return psycopg.connect(url, autocommit=autocommit)
+    except psycopg.OperationalError as exc:
+        raise DatabaseUnavailable(f"cannot connect to PostgreSQL: {exc}") from exc
 
 
 def is_current(url: str) -> bool:

@@ -39,6 +39,7 @@ CONFIDENCE_RESOLUTION = 0.01
 PREDICTIONS = "pg_temp.roar_learner_prediction"
 FILL = "pg_temp.roar_learner_fill"
 NEW = "pg_temp.roar_learner_new"
+KNOWN = "pg_temp.roar_learner_known"
 
 
 @dataclass(frozen=True)
@@ -50,8 +51,15 @@ class CellTable:
     values: tuple[tuple[str, str], ...]
 
     def match(self, left: str, right: str) -> str:
-        """Join on the cell key; NULL-able keys compare through coalesce so the join can hash."""
-        return " AND ".join(f"coalesce({left}.{k}, '') = coalesce({right}.{k}, '')" for k in self.keys)
+        """Join on the cell key; NULL-able keys compare through coalesce so the join can hash.
+
+        ``object`` is never NULL and compares as it is: under Citus it is the distribution column, and a join of
+        two shards of the table is planned only on the plain column.
+        """
+        return " AND ".join(
+            f"{left}.{k} = {right}.{k}" if k == "object" else f"coalesce({left}.{k}, '') = coalesce({right}.{k}, '')"
+            for k in self.keys
+        )
 
     def has_value(self, alias: str) -> str:
         return "(" + " OR ".join(f"{alias}.{column} IS NOT NULL" for column, _ in self.values) + ")"
@@ -80,6 +88,16 @@ def _hash_joins(conn: psycopg.Connection) -> Iterator[None]:
 
 def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Iterable[Sequence[Any]]) -> int:
     """Write (key..., value..., confidence) predictions; return how many cells were written. The caller commits."""
+    _stage(conn, cells, predictions)
+    _observations_win(conn, cells)
+    filled = _fill_requests(conn, cells, run)
+    updated = _update_changed(conn, cells, run)
+    inserted = _insert_new(conn, cells, run)
+    conn.execute(f"DROP TABLE {PREDICTIONS}, {FILL}, {NEW}")
+    return filled + updated + inserted
+
+
+def _stage(conn: psycopg.Connection, cells: CellTable, predictions: Iterable[Sequence[Any]]) -> None:
     keys = ", ".join(cells.keys)
     values = ", ".join(column for column, _ in cells.values)
     conn.execute(
@@ -92,16 +110,23 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     # a temporary table has no statistics until analysed: without them the joins below against a table of a
     # million rows were planned as nested loops (5.8 s for 50,000 predictions instead of a fraction of it)
     conn.execute(f"ANALYZE {PREDICTIONS}")
+
+
+def _observations_win(conn: psycopg.Connection, cells: CellTable) -> None:
+    """1. Drop predictions for observed cells, and stale predicted rows of those cells."""
     table = cells.table
     observed = f"o.source <> 'predicted' AND {cells.has_value('o')}"
-    # 1. observations win: drop predictions for observed cells, and stale predicted rows of those cells
     with _hash_joins(conn):
         conn.execute(f"DELETE FROM {PREDICTIONS} p USING {table} o WHERE {cells.match('o', 'p')} AND {observed}")
         conn.execute(
             f"DELETE FROM {table} t USING {table} o WHERE t.source = 'predicted' AND {cells.match('t', 'o')} "
             f"AND {observed}"
         )
-    # 2. NULL request rows: the first of each cell takes the prediction in place
+
+
+def _fill_requests(conn: psycopg.Connection, cells: CellTable, run: int) -> int:
+    """2. NULL request rows: the first of each cell takes the prediction in place; its cell is then done."""
+    table = cells.table
     conn.execute(
         f"CREATE TEMP TABLE {FILL} ON COMMIT DROP AS "
         f"SELECT DISTINCT ON ({', '.join(f'o.{k}' for k in cells.keys)}) o.id, "
@@ -119,33 +144,56 @@ def write(conn: psycopg.Connection, cells: CellTable, run: int, predictions: Ite
     assignments = ", ".join(f"{column} = f.{column}" for column, _ in cells.values)
     filled = conn.execute(
         f"UPDATE {table} t SET {assignments}, confidence = f.confidence, source = 'predicted', model_run = %s "
-        f"FROM {FILL} f WHERE t.id = f.id AND NOT {cells.has_value('t')}",
+        f"FROM {FILL} f WHERE t.object = f.object AND t.id = f.id AND NOT {cells.has_value('t')}",
         (run,),
     ).rowcount
-    # 3. every other cell: its predicted row, updated only where it changed, or inserted; such an in-place
-    #    update skips the row validation (migration 0012), so it sets updated_at itself
-    pending = f"NOT EXISTS (SELECT 1 FROM {FILL} f WHERE {cells.match('f', 'p')})"
+    # the filled cells leave the staged predictions (local tables both: under Citus a distributed statement may
+    # not correlate a subquery with a coordinator table)
+    conn.execute(f"DELETE FROM {PREDICTIONS} p USING {FILL} f WHERE {cells.match('f', 'p')}")
+    return int(filled)
+
+
+def _update_changed(conn: psycopg.Connection, cells: CellTable, run: int) -> int:
+    """3a. Every other cell's predicted row, updated only where it changed; such an in-place update skips the row
+    validation (migration 0012), so it sets updated_at itself."""
     changed = " OR ".join(f"t.{column} IS DISTINCT FROM p.{column}" for column, _ in cells.values)
     assignments = ", ".join(f"{column} = p.{column}" for column, _ in cells.values)
     with _hash_joins(conn):
-        updated = conn.execute(
-            f"UPDATE {table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
-            f"FROM {PREDICTIONS} p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} AND {pending} "
+        return int(conn.execute(
+            f"UPDATE {cells.table} t SET {assignments}, confidence = p.confidence, model_run = %s, updated_at = now() "
+            f"FROM {PREDICTIONS} p WHERE t.source = 'predicted' AND {cells.match('t', 'p')} "
             f"AND ({changed} OR t.confidence IS NULL OR abs(t.confidence - p.confidence) >= %s)",
             (run, CONFIDENCE_RESOLUTION),
-        ).rowcount
-        conn.execute(
-            f"CREATE TEMP TABLE {NEW} ON COMMIT DROP AS SELECT p.* FROM {PREDICTIONS} p WHERE {pending} "
-            f"AND NOT EXISTS (SELECT 1 FROM {table} t WHERE t.source = 'predicted' AND {cells.match('t', 'p')})"
-        )
-    # the new rows go through the row validation, whose own lookups are planned as usual
-    inserted = conn.execute(
+        ).rowcount)  # fmt: skip
+
+
+def _insert_new(conn: psycopg.Connection, cells: CellTable, run: int) -> int:
+    """3b. The cells with no predicted row yet: inserted, through the row validation (planned as usual).
+
+    One path per engine for finding them. On one PostgreSQL, an anti-join of the staged predictions with the
+    table. Under Citus a coordinator table cannot be correlated with a distributed one, so the cells that have a
+    predicted row are fetched first (a join, which Citus runs on the shards with the staged rows sent along) and
+    the rest is computed on the coordinator.
+    """
+    table = cells.table
+    with _hash_joins(conn):
+        if scalar(conn, "SELECT EXISTS (SELECT 1 FROM pg_extension WHERE extname = 'citus')"):
+            conn.execute(
+                f"CREATE TEMP TABLE {KNOWN} ON COMMIT DROP AS SELECT {', '.join(f'p.{k}' for k in cells.keys)} "
+                f"FROM {PREDICTIONS} p JOIN {table} t ON {cells.match('t', 'p')} WHERE t.source = 'predicted'"
+            )
+            existing = f"SELECT 1 FROM {KNOWN} t WHERE {cells.match('t', 'p')}"
+        else:
+            existing = f"SELECT 1 FROM {table} t WHERE t.source = 'predicted' AND {cells.match('t', 'p')}"
+        conn.execute(f"CREATE TEMP TABLE {NEW} ON COMMIT DROP AS SELECT p.* FROM {PREDICTIONS} p "
+                     f"WHERE NOT EXISTS ({existing})")  # fmt: skip
+    keys = ", ".join(cells.keys)
+    values = ", ".join(column for column, _ in cells.values)
+    return int(conn.execute(
         f"INSERT INTO {table} ({keys}, {values}, confidence, source, model_run) "
         f"SELECT {keys}, {values}, confidence, 'predicted', %s FROM {NEW} ON CONFLICT DO NOTHING",
         (run,),
-    ).rowcount
-    conn.execute(f"DROP TABLE {PREDICTIONS}, {FILL}, {NEW}")
-    return filled + updated + inserted
+    ).rowcount)  # fmt: skip
 
 
 def write_watched(
@@ -204,7 +252,7 @@ def finish_write(
 
     Returns how many outbox entries were marked. The caller commits.
     """
-    marked = mark_processed(conn, snapshot.table_name, snapshot.pg_snapshot, run)
+    marked = mark_processed(conn, snapshot.table_name, snapshot.changes, run)
     if suggestions:
         with conn.cursor().copy(
             "COPY roar.suggestion_entry (table_name, model_run, rank, cell, predicted, confidence) FROM STDIN"
@@ -216,11 +264,11 @@ def finish_write(
     return marked
 
 
-def mark_processed(conn: psycopg.Connection, table_name: str, pg_snapshot: str | None, run: int) -> int:
-    """Mark exactly the outbox entries the snapshot could see (a late commit stays pending); every committed
-    one when there is no snapshot."""
+def mark_processed(conn: psycopg.Connection, table_name: str, changes: Sequence[int] | None, run: int) -> int:
+    """Mark exactly the outbox entries the snapshot saw (a late commit stays pending); every committed one when
+    there is no snapshot (``changes`` None)."""
     return conn.execute(
         "UPDATE roar.change SET processed_run = %s WHERE table_name = %s AND processed_run IS NULL "
-        "AND (%s::pg_snapshot IS NULL OR pg_visible_in_snapshot(txid, %s::pg_snapshot))",
-        (run, table_name, pg_snapshot, pg_snapshot),
+        "AND (%s::bigint[] IS NULL OR id = ANY(%s::bigint[]))",
+        (run, table_name, None if changes is None else list(changes), None if changes is None else list(changes)),
     ).rowcount

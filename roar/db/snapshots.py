@@ -1,9 +1,16 @@
 """SQL of training snapshots: what one refit trains on, read in a single REPEATABLE READ transaction.
 
-The snapshot also remembers that transaction's ``pg_current_snapshot()``, so
-the guarded write can mark exactly the outbox entries the training saw
-(:func:`roar.db.predictions.finish_write`): an entry committed during
-training stays pending and triggers the next refit.
+The snapshot also reads, first and in the same transaction, the ids of the
+table's pending outbox entries, so the guarded write can mark exactly the
+entries the training saw (:func:`roar.db.predictions.finish_write`): an entry
+committed during training stays pending and triggers the next refit.
+
+Ids, not PostgreSQL's transaction ids: under Citus every node has its own
+transaction ids and snapshots, and the outbox is distributed beside the
+knowledge. Citus reads co-located shards of one transaction over one
+connection, so each shard's outbox entries and knowledge rows come from that
+worker's one snapshot; "seen" stays exact per shard, which is all the marking
+needs. On one node it is the same set ``pg_visible_in_snapshot`` gave.
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ from dataclasses import dataclass, field
 import psycopg
 from psycopg import sql
 
-from roar.db.connect import reset_settings, scalar
+from roar.db.connect import reset_settings
 
 
 @dataclass
@@ -21,18 +28,20 @@ class Snapshot:
     """What one refit trains on, read in a single REPEATABLE READ transaction."""
 
     table_name: str
-    pg_snapshot: str
+    changes: list[int]  # the pending outbox entries the read saw (roar.change.id)
     rows: dict[str, list[tuple]] = field(default_factory=dict)
 
 
 def read(conn: psycopg.Connection, table_name: str, queries: dict[str, str]) -> Snapshot:
-    """Run ``queries`` (name → SQL) in one REPEATABLE READ transaction, with its pg_snapshot."""
+    """Run ``queries`` (name → SQL) in one REPEATABLE READ transaction, after reading the pending outbox entries."""
     conn.rollback()
     conn.isolation_level = psycopg.IsolationLevel.REPEATABLE_READ
     try:
         with conn.transaction():
-            snap = scalar(conn, "SELECT pg_current_snapshot()::text")
-            result = Snapshot(table_name, snap)
+            pending = conn.execute(
+                "SELECT id FROM roar.change WHERE table_name = %s AND processed_run IS NULL", (table_name,)
+            ).fetchall()
+            result = Snapshot(table_name, [int(i) for (i,) in pending])
             for name, query in queries.items():
                 result.rows[name] = conn.execute(query).fetchall()
                 reset_settings(conn)  # a watched table's policies are its owner's code

@@ -262,4 +262,4 @@ class Worker:
                 jobs.end_run(conn, run, jobs.RunOutcome("failed", {"error": f"{type(exc).__name__}: {exc}"}))
                 # a table the learner cannot handle must not spin: the changes it has seen -- all that are
                 # committed, when it could not even read its snapshot -- are covered by the failed run
-                predictions.mark_processed(conn, table, snapshot.pg_snapshot if snapshot else None, run)
+                predictions.mark_processed(conn, table, snapshot.changes if snapshot else None, run)
