@@ -6,13 +6,15 @@ import os
 import shutil
 from typing import Annotated
 
+import psycopg
 import typer
 
+from roar.cli.cluster import cluster_app
 from roar.cli.common import ensure_migrated, err, fail, load_settings, out
 from roar.cli.groups import FullHelpGroup
 from roar.cli.replica import replica_app
 from roar.db import connect as dbconnect
-from roar.db import embedded, migrate
+from roar.db import distribution, embedded, migrate
 
 db_app = typer.Typer(
     cls=FullHelpGroup,
@@ -22,6 +24,7 @@ db_app = typer.Typer(
 )
 
 db_app.add_typer(replica_app, name="replica")
+db_app.add_typer(cluster_app, name="cluster")
 
 RoleOption = Annotated[
     str,
@@ -97,6 +100,13 @@ def db_status() -> None:
     except Exception as exc:
         raise fail(f"cannot reach the database: {exc}", 3) from exc
     out.print(f"schema revision: {current or 'none'} (latest {head})")
+    with psycopg.connect(url) as conn:
+        if distribution.is_citus(conn):
+            pending = distribution.pending(conn)
+            nodes = len(distribution.workers(conn))
+            placed = "tables placed as planned" if not pending else f"not placed yet: {', '.join(pending)}"
+            out.print(f"Citus coordinator with {nodes} worker(s); {placed}"
+                      + ("" if not pending else " (`roar db distribute`)"))  # fmt: skip
 
 
 def _url_of(role: str) -> str:
@@ -135,5 +145,34 @@ def migrate_command(
             raise fail(f"database is at revision {current or 'none'}, latest is {head}")
         out.print(f"database is current (revision {head})")
         return
-    migrate.upgrade(url)
+    placed = migrate.upgrade(url)
     out.print(f"already at revision {head}" if current == head else f"migrated from {current or 'nothing'} to {head}")
+    if placed:
+        out.print(f"Citus: {len(placed)} step(s) placing the schema on the cluster (docs/scaling.md)")
+
+
+def _coordinator() -> psycopg.Connection:
+    url = dbconnect.owner_url(load_settings())
+    conn = psycopg.connect(url, autocommit=True)
+    if not distribution.is_citus(conn):
+        conn.close()
+        raise fail("this database has no Citus extension: point ROAR_DATABASE_URL at a Citus coordinator "
+                   "(`roar db cluster start` runs one here)", 2)  # fmt: skip
+    return conn
+
+
+@db_app.command("distribute")
+def db_distribute() -> None:
+    """On a Citus coordinator: place the tables as docs/scaling.md plans (idempotent; `roar migrate` does it too)."""
+    with _coordinator() as conn, conn.transaction():
+        done = distribution.distribute(conn)
+    out.print("\n".join(done) if done else "already placed as planned")
+
+
+@db_app.command("rebalance")
+def db_rebalance() -> None:
+    """On a Citus coordinator: spread the shards over every worker (after adding one); reads and writes go on."""
+    with _coordinator() as conn:
+        result = distribution.rebalance(conn)
+    out.print("the shards were balanced already" if result.job is None
+              else f"rebalanced: {result.moves} shard move(s), job {result.job} {result.state}")  # fmt: skip

@@ -146,7 +146,7 @@ def distribute(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, repor
     conn.execute("SET LOCAL citus.enable_unsafe_triggers = on")
     conn.execute("SET LOCAL citus.multi_shard_modify_mode = 'sequential'")
     done: list[str] = []
-    views = _views(conn)
+    relations = _relations(conn)
     late = _distribute_functions(conn, done)
     to_distribute = [t for t, place in plan.items() if place.kind == "distributed" and now.get(t, _NONE).kind == "none"]
     keys = _take_off_foreign_keys(conn, to_distribute)
@@ -171,7 +171,7 @@ def distribute(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, repor
             conn.execute("SELECT citus_add_local_table_to_metadata(%s)", (table,))
             done.append(f"coordinator-local {table}")
     _put_back_foreign_keys(conn, keys, plan)
-    _restore_views(conn, views, done)
+    _restore(conn, relations, done)
     late = _distribute_functions(conn, done)
     if late:
         raise DistributionError(f"these functions could not be created on the workers: {late}")
@@ -279,22 +279,25 @@ def _revoke_on_workers(conn: psycopg.Connection) -> None:
 
 
 @dataclass(frozen=True)
-class View:
-    """What Citus loses when it recreates a view over a table it converts: privileges, comments, triggers."""
+class Relation:
+    """What Citus loses converting a table: the views over it are recreated bare (no privileges, comments or
+    INSTEAD OF triggers), and a converted table forgets its comments."""
 
     name: str
+    kind: str  # TABLE or VIEW
     grants: tuple[tuple[str, str, bool], ...]  # (grantee, privilege, grantable)
     comment: str | None
     column_comments: tuple[tuple[str, str], ...]
     triggers: tuple[tuple[str, str], ...]  # (name, pg_get_triggerdef)
 
 
-def _views(conn: psycopg.Connection) -> list[View]:
-    """ROAR's views as they are: converting a table drops and recreates the views over it, bare."""
+def _relations(conn: psycopg.Connection) -> list[Relation]:
+    """ROAR's tables and views as they are, before Citus converts the tables (and recreates the views over them)."""
     found = []
-    for oid, name, comment in conn.execute(
-        "SELECT c.oid, format('%%I.%%I', n.nspname, c.relname), obj_description(c.oid, 'pg_class') FROM pg_class c "
-        "JOIN pg_namespace n ON n.oid = c.relnamespace WHERE c.relkind = 'v' AND n.nspname = ANY(%s) "
+    for oid, name, kind, comment in conn.execute(
+        "SELECT c.oid, format('%%I.%%I', n.nspname, c.relname), c.relkind, obj_description(c.oid, 'pg_class') "
+        "FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+        "WHERE c.relkind IN ('r', 'v') AND NOT c.relispartition AND n.nspname = ANY(%s) "
         "AND NOT EXISTS (SELECT 1 FROM pg_depend d WHERE d.objid = c.oid AND d.deptype = 'e') ORDER BY 2",
         ([*SCHEMAS, "public"],),
     ).fetchall():
@@ -312,13 +315,14 @@ def _views(conn: psycopg.Connection) -> list[View]:
         triggers = conn.execute(
             "SELECT tgname, pg_get_triggerdef(oid) FROM pg_trigger WHERE tgrelid = %s AND NOT tgisinternal", (oid,)
         ).fetchall()
-        found.append(View(name, tuple(grants), comment, tuple(columns), tuple(triggers)))
+        found.append(Relation(name, "VIEW" if kind == "v" else "TABLE", tuple(grants), comment, tuple(columns),
+                              tuple(triggers)))  # fmt: skip
     return found
 
 
-def _restore_views(conn: psycopg.Connection, views: list[View], done: list[str]) -> None:
-    """Give every recreated view back its privileges, comments and INSTEAD OF triggers."""
-    now = {v.name: v for v in _views(conn)}
+def _restore(conn: psycopg.Connection, views: list[Relation], done: list[str]) -> None:
+    """Give every recreated view and converted table back its privileges, comments and triggers."""
+    now = {v.name: v for v in _relations(conn)}
     for view in views:
         current = now.get(view.name)
         if current is None or current == view:
@@ -328,11 +332,45 @@ def _restore_views(conn: psycopg.Connection, views: list[View], done: list[str])
             option = " WITH GRANT OPTION" if grantable else ""
             conn.execute(sql.SQL(f"GRANT {privilege} ON {{}} TO {grantee}{option}").format(name))
         if view.comment != current.comment:
-            conn.execute(sql.SQL("COMMENT ON VIEW {} IS {}").format(name, sql.Literal(view.comment)))
+            conn.execute(sql.SQL(f"COMMENT ON {view.kind} {{}} IS {{}}").format(name, sql.Literal(view.comment)))
         for column, comment in set(view.column_comments) - set(current.column_comments):
             conn.execute(sql.SQL("COMMENT ON COLUMN {}.{} IS {}").format(name, sql.SQL(column), sql.Literal(comment)))
         missing = {n for n, _ in view.triggers} - {n for n, _ in current.triggers}
         for trigger, definition in view.triggers:
             if trigger in missing:
                 conn.execute(definition)
-        done.append(f"restored view {view.name}")
+        done.append(f"restored what Citus dropped of {view.name}")
+
+
+@dataclass(frozen=True)
+class Rebalance:
+    job: int | None  # the background job, None when the shards were balanced already
+    moves: int  # shard moves it made
+    state: str
+
+
+def rebalance(conn: psycopg.Connection, wait: bool = True) -> Rebalance:
+    """Spread the shards over every worker (``citus_rebalance_start``); wait for it unless ``wait`` is False.
+
+    The moves copy each shard group by logical replication and switch over with a short write lock, so reads and
+    writes go on meanwhile. ``conn`` must be in autocommit mode (the job runs in the background).
+    """
+    assert conn.autocommit, "rebalance needs an autocommit connection"
+    row = conn.execute("SELECT citus_rebalance_start()").fetchone()
+    job = None if row is None or row[0] is None else int(row[0])
+    if job is None:
+        return Rebalance(None, 0, "balanced")
+    if not wait:
+        return Rebalance(job, 0, "running")
+    conn.execute("SELECT citus_rebalance_wait()")
+    state, moves = conn.execute(
+        "SELECT j.state::text, (SELECT count(*) FROM pg_dist_background_task t WHERE t.job_id = j.job_id "
+        "AND t.command LIKE '%%citus_move_shard_placement%%') FROM pg_dist_background_job j WHERE j.job_id = %s",
+        (job,),
+    ).fetchone() or ("unknown", 0)
+    return Rebalance(job, int(moves), str(state))
+
+
+def workers(conn: psycopg.Connection) -> list[tuple[str, int]]:
+    """The active worker nodes the coordinator knows (host, port)."""
+    return [(str(h), int(p)) for h, p in conn.execute("SELECT * FROM citus_get_active_worker_nodes() ORDER BY 2")]
