@@ -24,7 +24,8 @@ schema:
   trigger made every write to more than one worker fail (Citus commits those
   in two phases). ROAR's own write paths notify on the coordinator instead
   (``roar.db.importer``); on one node the trigger notifies as before;
-* ``roar.ensure_object`` registers a new object only where it can: a shard's
+* ``roar.ensure_object`` (and the new ``roar.ensure_feature``, which
+  ``roar.validate_object_feature`` now calls) registers a new object only where it can: a shard's
   trigger cannot write the reference table ``roar.object`` (that is a write to
   every node), so there an unknown object is refused with what to do;
 * the merges set ``updated_at = EXCLUDED.updated_at`` (the proposed row's
@@ -36,11 +37,16 @@ schema:
   locks every copy of a reference table exclusively for an ``INSERT ... SELECT``
   that reads it (or a multi-row ``VALUES ... ON CONFLICT``), and that lock needs
   ``UPDATE`` rights, which the merges' role ``roar_bulk_writer`` has not;
-* the importer registers planning predicates through ``roar.merge_predicates``,
-  as ``roar_bulk_writer`` like the merges: in one transaction Citus refuses to
-  let a second role touch the workers' copies of what another role modified
-  ("modified in this transaction by a different user"), and the merges modify
-  ``roar.object``;
+* ROAR registers planning predicates through ``roar.merge_predicates``, as
+  ``roar_bulk_writer`` like the merges: in one transaction Citus refuses to let
+  a second role touch the workers' copies of what another role modified
+  ("modified in this transaction by a different user"), and where it does not
+  refuse, the second role's connection waits for the first one's locks until
+  Citus reports a distributed deadlock; the merges modify ``roar.object``;
+* ``roar.fill_watched`` reads ROAR's last values of the cells it fills into a
+  temporary table before updating the watched table: Citus refuses an UPDATE
+  that reads a Citus table (``roar.cell_prediction``) and calls a ``STABLE``
+  function (``to_jsonb``) on the updated table's columns;
 * ``roar.guard_action_update`` (a trigger of the reference table
   ``roar.action``, which fires on every node's copy) checks the knowledge only
   on the coordinator, which reads every shard; a worker's copy could read only
@@ -200,6 +206,104 @@ BEGIN
     RETURN NEW;
 END
 $$;
+CREATE FUNCTION roar.ensure_feature(feature_name text, feature_kind text) RETURNS void
+LANGUAGE plpgsql SET search_path = pg_catalog, pg_temp AS $$
+BEGIN
+    IF EXISTS (SELECT 1 FROM roar.feature WHERE name = feature_name) THEN
+        RETURN;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RAISE EXCEPTION 'unknown feature "%"', feature_name
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = 'on a Citus cluster register features before values of them: '
+                         'INSERT INTO roar.feature (name, kind) VALUES (...); roar import, the API and '
+                         'roar.merge_object_feature do it';
+    END IF;
+    INSERT INTO roar.feature (name, kind) VALUES (feature_name, feature_kind) ON CONFLICT (name) DO NOTHING;
+END
+$$;
+
+CREATE OR REPLACE FUNCTION roar.validate_object_feature() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    decided roar.provenance;
+    updating boolean := TG_OP = 'UPDATE';
+BEGIN
+    NEW.object := roar.normalize_name(NEW.object, 'object');
+    NEW.feature := roar.normalize_name(NEW.feature, 'feature');
+    PERFORM roar.check_confidence(NEW.confidence);
+    IF NOT roar.finite(NEW.value) THEN
+        PERFORM roar.raise_problem('not_finite', ARRAY['feature value', NEW.value::text]);
+    END IF;
+    PERFORM roar.raise_problem(p.code, p.args)
+    FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value],
+                                      ARRAY[NEW.source]) p
+    LIMIT 1;
+    PERFORM roar.ensure_feature(NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END);
+    decided := roar.decide_provenance(
+        TG_OP, format('%s/%s', NEW.object, NEW.feature),
+        CASE WHEN updating THEN (NEW.relation, NEW.value) IS DISTINCT FROM (OLD.relation, OLD.value) END,
+        NEW.source, NEW.model_run, NEW.confidence,
+        CASE WHEN updating THEN OLD.source END, CASE WHEN updating THEN OLD.model_run END,
+        CASE WHEN updating THEN OLD.confidence END);
+    NEW.source := decided.source;
+    NEW.model_run := decided.model_run;
+    NEW.confidence := decided.confidence;
+    PERFORM roar.ensure_object(NEW.object);
+    NEW.updated_at := now();
+    RETURN NEW;
+END
+$$;
+"""
+
+# the watched tables' filler, as 0009 left it, but with ROAR's last values read before its updates
+FILLER = r"""
+CREATE OR REPLACE FUNCTION roar.fill_watched(target regclass, predictions jsonb) RETURNS bigint
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'public', 'pg_temp'
+    AS $_$
+DECLARE
+    watched roar.watched_table;
+    match text;
+    col text;
+    kind text;
+    n bigint;
+    written bigint := 0;
+BEGIN
+    SELECT * INTO watched FROM roar.watched_table WHERE relation = target;
+    IF NOT FOUND THEN
+        RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    SELECT string_agg(format('t.%I = (p.row_key ->> %L)::%s', a.attname, a.attname,
+                             format_type(a.atttypid, a.atttypmod)), ' AND ')
+    INTO match FROM pg_attribute a WHERE a.attrelid = target AND a.attname = ANY (watched.key_columns);
+    -- ROAR's last values of the cells about to be written, read before the updates: under Citus an UPDATE that
+    -- reads a Citus table (roar.cell_prediction) may not call a STABLE function (to_jsonb) on the updated columns
+    DROP TABLE IF EXISTS pg_temp.roar_filled_before;
+    CREATE TEMP TABLE roar_filled_before ON COMMIT DROP AS
+    SELECT c.row_key, c.column_name, c.value FROM roar.cell_prediction c
+      JOIN jsonb_to_recordset(predictions) AS p(row_key jsonb, column_name text) ON c.row_key = p.row_key
+       AND c.column_name = p.column_name
+     WHERE c.table_name = watched.table_name;
+    ANALYZE roar_filled_before;
+    FOREACH col IN ARRAY watched.value_columns LOOP
+        SELECT format_type(a.atttypid, a.atttypmod) INTO kind FROM pg_attribute a
+        WHERE a.attrelid = target AND a.attname = col;
+        EXECUTE format(
+            'UPDATE %s t SET %I = (p.value #>> ''{}'')::%s '
+            'FROM jsonb_to_recordset($1) AS p(row_key jsonb, column_name text, value jsonb) '
+            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar_filled_before c '
+            'WHERE c.row_key = p.row_key AND c.column_name = p.column_name AND c.value = to_jsonb(t.%I)))',
+            target, col, kind, col, match, col, col) USING predictions;
+        GET DIAGNOSTICS n = ROW_COUNT;
+        written := written + n;
+    END LOOP;
+    DROP TABLE roar_filled_before;
+    RETURN written;
+END
+$_$;
 """
 
 # the merges as migration 0007 left them, but for the time of an update: the proposed row's, where now() was
@@ -319,22 +423,30 @@ $$;
 # modified cannot be touched by another role afterwards ("modified in this transaction by a different user"), and
 # the merges write roar.object as roar_bulk_writer
 PREDICATES = r"""
-CREATE FUNCTION roar.merge_predicates(names text[], actions text[], roles text[]) RETURNS bigint
+CREATE FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean DEFAULT true)
+RETURNS bigint
 LANGUAGE plpgsql SECURITY DEFINER SET search_path = pg_catalog, pg_temp AS $$
 DECLARE
     written bigint;
 BEGIN
-    INSERT INTO roar.predicate (name, action, role)
-    SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
-    ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role;
+    IF remap THEN
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role;
+    ELSE
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT DO NOTHING;
+    END IF;
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
 END
 $$;
-COMMENT ON FUNCTION roar.merge_predicates(text[], text[], text[]) IS
-    'Register planning predicates (name -> action, role) as the merges write; an existing name is remapped.';
-REVOKE ALL ON FUNCTION roar.merge_predicates(text[], text[], text[]) FROM PUBLIC;
-GRANT EXECUTE ON FUNCTION roar.merge_predicates(text[], text[], text[]) TO roar_client;
+COMMENT ON FUNCTION roar.merge_predicates(text[], text[], text[], boolean) IS
+    'Register planning predicates (name -> action, role) as the merges write; with remap, an existing name is '
+    'mapped anew, without, a name or cell already mapped is left as it is.';
+REVOKE ALL ON FUNCTION roar.merge_predicates(text[], text[], text[], boolean) FROM PUBLIC;
+GRANT EXECUTE ON FUNCTION roar.merge_predicates(text[], text[], text[], boolean) TO roar_client;
 """
 
 # what 0015 replaced, for the downgrade (0007's and 0012's definitions)
@@ -413,11 +525,85 @@ CREATE OR REPLACE FUNCTION roar.register_objects(names text[]) RETURNS void
     SELECT n FROM unnest(names) AS n WHERE NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n)
     ON CONFLICT (name) DO NOTHING
 $$;
+CREATE OR REPLACE FUNCTION roar.validate_object_feature() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    decided roar.provenance;
+    updating boolean := TG_OP = 'UPDATE';
+BEGIN
+    NEW.object := roar.normalize_name(NEW.object, 'object');
+    NEW.feature := roar.normalize_name(NEW.feature, 'feature');
+    PERFORM roar.check_confidence(NEW.confidence);
+    IF NOT roar.finite(NEW.value) THEN
+        PERFORM roar.raise_problem('not_finite', ARRAY['feature value', NEW.value::text]);
+    END IF;
+    PERFORM roar.raise_problem(p.code, p.args)
+    FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value],
+                                      ARRAY[NEW.source]) p
+    LIMIT 1;
+    INSERT INTO roar.feature (name, kind)
+    VALUES (NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END)
+    ON CONFLICT (name) DO NOTHING;
+    decided := roar.decide_provenance(
+        TG_OP, format('%s/%s', NEW.object, NEW.feature),
+        CASE WHEN updating THEN (NEW.relation, NEW.value) IS DISTINCT FROM (OLD.relation, OLD.value) END,
+        NEW.source, NEW.model_run, NEW.confidence,
+        CASE WHEN updating THEN OLD.source END, CASE WHEN updating THEN OLD.model_run END,
+        CASE WHEN updating THEN OLD.confidence END);
+    NEW.source := decided.source;
+    NEW.model_run := decided.model_run;
+    NEW.confidence := decided.confidence;
+    PERFORM roar.ensure_object(NEW.object);
+    NEW.updated_at := now();
+    RETURN NEW;
+END
+$$;
+DROP FUNCTION roar.ensure_feature(text, text);
 DROP FUNCTION roar.citus_shard_of(oid);
 DROP FUNCTION roar.on_citus_worker();
 ALTER TABLE roar.change DROP CONSTRAINT change_pkey;
 ALTER TABLE roar.change ADD PRIMARY KEY (id);
 ALTER TABLE roar.change DROP COLUMN object;
+"""
+
+PREVIOUS_FILLER = r"""
+CREATE OR REPLACE FUNCTION roar.fill_watched(target regclass, predictions jsonb) RETURNS bigint
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'public', 'pg_temp'
+    AS $_$
+DECLARE
+    watched roar.watched_table;
+    match text;
+    col text;
+    kind text;
+    n bigint;
+    written bigint := 0;
+BEGIN
+    SELECT * INTO watched FROM roar.watched_table WHERE relation = target;
+    IF NOT FOUND THEN
+        RAISE EXCEPTION '% is not watched', target USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    SELECT string_agg(format('t.%I = (p.row_key ->> %L)::%s', a.attname, a.attname,
+                             format_type(a.atttypid, a.atttypmod)), ' AND ')
+    INTO match FROM pg_attribute a WHERE a.attrelid = target AND a.attname = ANY (watched.key_columns);
+    FOREACH col IN ARRAY watched.value_columns LOOP
+        SELECT format_type(a.atttypid, a.atttypmod) INTO kind FROM pg_attribute a
+        WHERE a.attrelid = target AND a.attname = col;
+        EXECUTE format(
+            'UPDATE %s t SET %I = (p.value #>> ''{}'')::%s '
+            'FROM jsonb_to_recordset($1) AS p(row_key jsonb, column_name text, value jsonb) '
+            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar.cell_prediction c '
+            'WHERE c.table_name = %L AND c.row_key = p.row_key AND c.column_name = p.column_name '
+            'AND c.value = to_jsonb(t.%I)))',
+            target, col, kind, col, match, col, watched.table_name, col) USING predictions;
+        GET DIAGNOSTICS n = ROW_COUNT;
+        written := written + n;
+    END LOOP;
+    RETURN written;
+END
+$_$;
 """
 
 PREVIOUS_MERGES = r"""
@@ -544,9 +730,18 @@ def _primary_keys(columns: str) -> str:
     )
 
 
+def _as_filler(sql: str) -> None:
+    """Replace roar_filler's functions as roar_filler, which may create in roar only meanwhile (0009)."""
+    _execute(f"GRANT roar_filler TO CURRENT_USER; SET LOCAL ROLE roar_owner; GRANT CREATE ON SCHEMA roar TO roar_filler; "
+             f"SET LOCAL ROLE roar_filler; {sql} SET LOCAL ROLE roar_owner; REVOKE CREATE ON SCHEMA roar FROM roar_filler; "
+             "RESET ROLE; REVOKE roar_filler FROM CURRENT_USER;")  # fmt: skip
+
+
 def upgrade() -> None:
     _execute(f"SET LOCAL ROLE roar_owner; {_primary_keys('object, id')} {HELPERS} {OUTBOX} {OBJECTS_AND_ACTIONS} "
              "RESET ROLE;")  # fmt: skip
+    _execute("DO $$ BEGIN EXECUTE format('GRANT TEMPORARY ON DATABASE %I TO roar_filler', current_database()); END $$;")
+    _as_filler(FILLER)
     # INSERT on roar.action only for Citus's lock: a write to roar.predicate locks the copies of the reference table
     # its foreign key names, and taking that lock needs a write right on it (the merges never write actions)
     _execute("SET LOCAL ROLE roar_owner; GRANT SELECT, INSERT, UPDATE ON roar.predicate TO roar_bulk_writer; "
@@ -557,8 +752,9 @@ def upgrade() -> None:
 
 def downgrade() -> None:
     _execute(f"GRANT roar_bulk_writer TO CURRENT_USER; SET LOCAL ROLE roar_bulk_writer; {PREVIOUS_MERGES} "
-             "DROP FUNCTION roar.merge_predicates(text[], text[], text[]); RESET ROLE; "
+             "DROP FUNCTION roar.merge_predicates(text[], text[], text[], boolean); RESET ROLE; "
              "REVOKE roar_bulk_writer FROM CURRENT_USER;")  # fmt: skip
     _execute("SET LOCAL ROLE roar_owner; REVOKE SELECT, INSERT, UPDATE ON roar.predicate FROM roar_bulk_writer; "
              "REVOKE INSERT ON roar.action FROM roar_bulk_writer; RESET ROLE;")  # fmt: skip
+    _as_filler(PREVIOUS_FILLER)
     _execute(f"SET LOCAL ROLE roar_owner; {PREVIOUS} {_primary_keys('id')} RESET ROLE;")

@@ -85,12 +85,17 @@ async def health(conn: DictConnection) -> Row:
 
 async def list_objects(conn: DictConnection, limit: int, offset: int) -> tuple[int, list[Row]]:
     total = await _one(conn, "SELECT count(*) AS n FROM roar.object")
+    # the page first, then the counts of its objects: under Citus a subquery correlated with roar.object per row
+    # is not planned, while a join on the page's names is (and stays one index range per table on one node)
     rows = await _all(
         conn,
-        "SELECT o.name, o.description, "
-        "(SELECT count(*) FROM roar.affordance a WHERE a.object = o.name AND a.relation IS NOT NULL) AS affordances, "
-        "(SELECT count(DISTINCT f.feature) FROM roar.object_feature f WHERE f.object = o.name) AS features "
-        "FROM roar.object o ORDER BY o.name LIMIT %s OFFSET %s",
+        "WITH page AS (SELECT name, description FROM roar.object ORDER BY name LIMIT %s OFFSET %s) "
+        "SELECT p.name, p.description, coalesce(a.n, 0) AS affordances, coalesce(f.n, 0) AS features FROM page p "
+        "LEFT JOIN (SELECT object, count(*) AS n FROM roar.affordance WHERE object IN (SELECT name FROM page) "
+        "           AND relation IS NOT NULL GROUP BY object) a ON a.object = p.name "
+        "LEFT JOIN (SELECT object, count(DISTINCT feature) AS n FROM roar.object_feature "
+        "           WHERE object IN (SELECT name FROM page) GROUP BY object) f ON f.object = p.name "
+        "ORDER BY p.name",
         (limit, offset),
     )
     return (total or {"n": 0})["n"], rows

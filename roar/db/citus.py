@@ -1,16 +1,20 @@
-"""Which constructs of ROAR's schema Citus would refuse, for a placement of its tables (docs/scaling.md).
+"""Which constructs of ROAR's schema Citus refuses, for a placement of its tables (docs/scaling.md).
 
-Citus cannot be installed on the development machines, so this is a check
-of the catalogue against the rules Citus enforces when a table is
-distributed, written down from its documentation and its source (Citus 12/13,
-``src/backend/distributed/commands/foreign_constraint.c`` and
-``commands/trigger.c``):
+A check of the catalogue of one PostgreSQL (no Citus needed) against the
+rules Citus enforces once a table is distributed, so that a new table,
+constraint or trigger meets them before it meets a cluster. Every rule was
+first written from Citus's documentation and source
+(``src/backend/distributed/commands/foreign_constraint.c``,
+``commands/trigger.c``); each finding it reports is now one a real Citus 14
+refuses (``tests/citus/test_static_check.py`` shows each of them refused by
+the engine, and the same tables accepted once they are gone):
 
 * a PRIMARY KEY, UNIQUE or EXCLUDE constraint, or a unique index, of a
   distributed table must include the distribution column ("Distributed
   relations cannot have UNIQUE, EXCLUDE, or PRIMARY KEY constraints that do
   not include the partition column");
-* the distribution column must be NOT NULL (an INSERT of NULL there fails);
+* the distribution column must be NOT NULL ("cannot perform an INSERT with
+  NULL in the partition column");
 * foreign keys: a distributed table may reference a reference table, or a
   co-located distributed table on the distribution column at the same
   position; a reference table or a coordinator-local table may not
@@ -20,16 +24,16 @@ distributed, written down from its documentation and its source (Citus 12/13,
   DEFAULT are refused; a reference table may reference a coordinator-local
   (citus local) table only with NO ACTION or RESTRICT;
 * triggers on distributed and on reference tables are refused unless
-  ``citus.enable_unsafe_triggers`` is on (triggers on citus local tables are
-  always allowed);
-* identity and serial columns of distributed tables should be bigint (Citus
-  gives every node its own range of a bigint sequence);
-* "modifying views when the query contains Citus tables is not supported":
-  a view with INSTEAD OF triggers over a distributed or reference table.
+  ``citus.enable_unsafe_triggers`` is on (ROAR's distribution turns it on;
+  triggers on citus local tables are always allowed);
+* a view with INSTEAD OF triggers over a distributed or reference table
+  takes INSERTs, but Citus cannot run an UPDATE or DELETE through it.
 
-What it does not check (documented in docs/scaling.md): volatile functions
-inside UPDATEs of distributed tables, multi-shard INSERT ... SELECT ... ON
-CONFLICT in the merge functions, and anything only a running Citus shows.
+What it cannot see is what only a running cluster shows (docs/scaling.md
+lists what ``tests/citus`` found: roles, propagation, the outbox on the
+shards, two-phase commits and NOTIFY, ...). An earlier rule, "identity and
+serial columns must be bigint", is gone: Citus accepted integer ones for
+writes through the coordinator.
 
     python -m roar.db.citus     # the findings for the configured database
 """
@@ -99,7 +103,7 @@ SCHEMAS = ("roar", "public")
 
 @dataclass(frozen=True)
 class Finding:
-    rule: str  # unplaced, unique, not-null, foreign-key, trigger, identity, view
+    rule: str  # unplaced, unique, not-null, foreign-key, trigger, view
     where: str  # the table, constraint, trigger or view
     detail: str
 
@@ -120,7 +124,7 @@ def _tables(conn: psycopg.Connection, schemas: tuple[str, ...]) -> list[str]:
 def findings(
     conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, schemas: tuple[str, ...] = SCHEMAS
 ) -> list[Finding]:
-    """Every construct of the tables in ``schemas`` that Citus would refuse under ``plan``."""
+    """Every construct of the tables in ``schemas`` that Citus refuses under ``plan``."""
     found: list[Finding] = []
     tables = _tables(conn, schemas)
     for table in tables:
@@ -160,14 +164,6 @@ def _distributed(conn: psycopg.Connection, table: str, place: Place) -> list[Fin
         if not covers:
             what = {"p": "PRIMARY KEY", "u": "UNIQUE", "x": "EXCLUDE"}.get(kind, kind)
             out.append(Finding("unique", f"{table} {name}", f"{what} without the distribution column {place.column}"))
-    for name, type_name in conn.execute(
-        "SELECT a.attname, format_type(a.atttypid, a.atttypmod) FROM pg_attribute a "
-        "LEFT JOIN pg_attrdef d ON d.adrelid = a.attrelid AND d.adnum = a.attnum "
-        "WHERE a.attrelid = %s::regclass AND a.attnum > 0 AND NOT a.attisdropped AND a.atttypid <> 'bigint'::regtype "
-        "AND (a.attidentity <> '' OR pg_get_expr(d.adbin, d.adrelid) LIKE 'nextval(%%')",
-        (table,),
-    ).fetchall():
-        out.append(Finding("identity", f"{table}.{name}", f"a {type_name} sequence: Citus needs bigint"))
     return out
 
 
@@ -183,9 +179,10 @@ def _triggers(conn: psycopg.Connection, table: str, place: Place) -> list[Findin
     for name, function, transition, notifies in rows:
         notes = [f"runs {function}()"]
         if transition:
-            notes.append("statement-level with a transition table: it would fire once per shard touched")
+            notes.append("statement-level with a transition table: it fires once per shard touched, on its worker")
         if notifies:
-            notes.append("NOTIFY from a worker reaches only that node's listeners")
+            notes.append("NOTIFY on a shard reaches only that worker's listeners, and PostgreSQL refuses to "
+                         "PREPARE the two-phase commit of a write to several workers after it")
         detail = f"triggers on {place.kind} tables need citus.enable_unsafe_triggers ({'; '.join(notes)})"
         out.append(Finding("trigger", f"{table} {name}", detail))
     return out
@@ -264,9 +261,9 @@ def _views(conn: psycopg.Connection, placed: Mapping[str, Place], schemas: tuple
     out = []
     for view, table in rows:
         if placed.get(table, LOCAL).kind != "local":
-            out.append(Finding("view", f"{view} (reads {table})", "has INSTEAD OF triggers; Citus documents "
-                               "'modifying views when the query contains Citus tables is not supported' (whether "
-                               "that covers INSTEAD OF triggers was not verified)"))  # fmt: skip
+            detail = ("has INSTEAD OF triggers: Citus runs INSERTs through it, but no UPDATE or DELETE (its query "
+                      "over Citus tables cannot be modified)")  # fmt: skip
+            out.append(Finding("view", f"{view} (reads {table})", detail))
     return out
 
 
@@ -278,7 +275,7 @@ def main() -> None:
         found = findings(conn)
     for finding in found:
         print(finding)
-    print(f"{len(found)} construct(s) Citus would refuse under the plan of docs/scaling.md")
+    print(f"{len(found)} construct(s) Citus refuses under the plan of docs/scaling.md")
 
 
 if __name__ == "__main__":

@@ -446,12 +446,17 @@ def report(settings: Settings) -> tuple[Cluster, str | None, list[NodeReport]] |
     try:
         with psycopg.connect(cluster.url(settings.database_name), autocommit=True, connect_timeout=5) as conn:
             version = conn.execute("SELECT citus_version()").fetchone()
-            rows = dict(conn.execute(
-                "SELECT n.nodeport, count(p.shardid) FROM pg_dist_node n "
-                "LEFT JOIN pg_dist_placement p ON p.groupid = n.groupid GROUP BY n.nodeport"
-            ).fetchall())  # fmt: skip
+            rows: dict[int, int] = {
+                int(port): int(shards)
+                for port, shards in conn.execute(
+                    "SELECT n.nodeport, count(p.shardid) FROM pg_dist_node n "
+                    "LEFT JOIN pg_dist_placement p ON p.groupid = n.groupid GROUP BY n.nodeport"
+                )
+            }
     except psycopg.Error:
         return cluster, None, [NodeReport(n, None, None) for n in cluster.nodes]
-    return cluster, version[0] if version else None, [
-        NodeReport(n, n.port in rows, rows.get(n.port)) for n in cluster.nodes
-    ]
+    return (
+        cluster,
+        version[0] if version else None,
+        [NodeReport(n, n.port in rows, rows.get(n.port)) for n in cluster.nodes],
+    )

@@ -90,7 +90,8 @@ def prepare(conn: psycopg.Connection) -> None:
         sql.Identifier(database[0])))  # fmt: skip
     conn.execute(sql.SQL("GRANT CONNECT, TEMPORARY ON DATABASE {} TO roar_client, roar_learner").format(
         sql.Identifier(database[0])))  # fmt: skip
-    conn.execute(sql.SQL("GRANT TEMPORARY ON DATABASE {} TO roar_bulk_writer").format(sql.Identifier(database[0])))
+    conn.execute(sql.SQL("GRANT TEMPORARY ON DATABASE {} TO roar_bulk_writer, roar_filler").format(
+        sql.Identifier(database[0])))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,7 @@ class Placed:
     colocation: int | None
 
 
-def state(conn: psycopg.Connection) -> dict[str, Placed]:
+def state(conn: psycopg.Connection, schemas: tuple[str, ...] = SCHEMAS) -> dict[str, Placed]:
     """Where each of ROAR's tables is now, from Citus's catalogue."""
     rows = conn.execute(
         """
@@ -114,14 +115,16 @@ def state(conn: psycopg.Connection) -> dict[str, Placed]:
           LEFT JOIN pg_dist_partition p ON p.logicalrelid = c.oid
          WHERE c.relkind IN ('r', 'p') AND NOT c.relispartition AND n.nspname = ANY(%s)
         """,
-        (list(SCHEMAS),),
+        (list(schemas),),
     ).fetchall()
     return {table: Placed(table, kind, column, colocation) for table, kind, column, colocation in rows}
 
 
-def pending(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN) -> list[str]:
+def pending(
+    conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, schemas: tuple[str, ...] = SCHEMAS
+) -> list[str]:
     """The tables not (yet) where the plan puts them; empty when the schema is distributed as planned."""
-    now = state(conn)
+    now = state(conn, schemas)
     return sorted(t for t, placed in now.items() if t in plan and (placed.kind, placed.column) != (
         plan[t].kind, plan[t].column))  # fmt: skip
 
@@ -130,12 +133,17 @@ class DistributionError(RuntimeError):
     """The schema cannot be placed as planned; the message says what to do."""
 
 
-def distribute(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, report: Report = _quiet) -> list[str]:
-    """Place every table of ROAR's schema as ``plan`` says, in one transaction; return what was done.
+def distribute(
+    conn: psycopg.Connection,
+    plan: Mapping[str, Place] = PLAN,
+    report: Report = _quiet,
+    schemas: tuple[str, ...] = SCHEMAS,
+) -> list[str]:
+    """Place every table of ``schemas`` (ROAR's) as ``plan`` says, in one transaction; return what was done.
 
     Idempotent: tables already placed are left alone. The caller commits (``conn`` not in autocommit).
     """
-    now = state(conn)
+    now = state(conn, schemas)
     unplaced = sorted(t for t in now if t not in plan)
     if unplaced:
         raise DistributionError(f"these tables have no place in roar/db/citus.py PLAN (docs/scaling.md): {unplaced}")
@@ -146,8 +154,8 @@ def distribute(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, repor
     conn.execute("SET LOCAL citus.enable_unsafe_triggers = on")
     conn.execute("SET LOCAL citus.multi_shard_modify_mode = 'sequential'")
     done: list[str] = []
-    relations = _relations(conn)
-    late = _distribute_functions(conn, done)
+    relations = _relations(conn, schemas)
+    late = _distribute_functions(conn, done, schemas)
     to_distribute = [t for t, place in plan.items() if place.kind == "distributed" and now.get(t, _NONE).kind == "none"]
     keys = _take_off_foreign_keys(conn, to_distribute)
     for table, place in plan.items():
@@ -167,15 +175,15 @@ def distribute(conn: psycopg.Connection, plan: Mapping[str, Place] = PLAN, repor
             done.append(f"distributed {table} by {place.column}")
         anchors.setdefault(kind, table)
     for table in plan:
-        if plan[table].kind == "local" and state(conn)[table].kind == "none":
+        if plan[table].kind == "local" and state(conn, schemas)[table].kind == "none":
             conn.execute("SELECT citus_add_local_table_to_metadata(%s)", (table,))
             done.append(f"coordinator-local {table}")
     _put_back_foreign_keys(conn, keys, plan)
-    _restore(conn, relations, done)
-    late = _distribute_functions(conn, done)
+    _restore(conn, relations, done, schemas)
+    late = _distribute_functions(conn, done, schemas)
     if late:
         raise DistributionError(f"these functions could not be created on the workers: {late}")
-    _revoke_on_workers(conn)
+    _revoke_on_workers(conn, schemas)
     _sequential_sessions(conn, done)
     return done
 
@@ -195,6 +203,8 @@ def _sequential_sessions(conn: psycopg.Connection, done: list[str]) -> None:
     database = conn.execute("SELECT current_database()").fetchone()
     assert database is not None
     for role in SESSION_ROLES:
+        if conn.execute("SELECT 1 FROM pg_roles WHERE rolname = %s", (role,)).fetchone() is None:
+            continue  # no ROAR schema here (a database distributed by a test)
         current = conn.execute(
             "SELECT 1 FROM pg_db_role_setting s JOIN pg_database d ON d.oid = s.setdatabase "
             "WHERE d.datname = %s AND s.setrole = %s::regrole "
@@ -220,12 +230,12 @@ def _column_type(conn: psycopg.Connection, table: str, place: Place) -> str:
     return str(row[0])
 
 
-def _distribute_functions(conn: psycopg.Connection, done: list[str]) -> list[str]:
+def _distribute_functions(conn: psycopg.Connection, done: list[str], schemas: tuple[str, ...]) -> list[str]:
     """Create on the workers every function of ROAR's schemas not there yet; those that cannot be yet, returned."""
     missing = [name for (name,) in conn.execute(
         "SELECT p.oid::regprocedure::text FROM pg_proc p JOIN pg_namespace n ON n.oid = p.pronamespace "
         "WHERE n.nspname = ANY(%s) AND NOT EXISTS (SELECT 1 FROM pg_dist_object d WHERE d.classid = "
-        "'pg_proc'::regclass AND d.objid = p.oid) ORDER BY p.oid", (list(SCHEMAS),))]  # fmt: skip
+        "'pg_proc'::regclass AND d.objid = p.oid) ORDER BY p.oid", (list(schemas),))]  # fmt: skip
     late = []
     for name in missing:
         try:
@@ -266,13 +276,13 @@ def _put_back_foreign_keys(conn: psycopg.Connection, keys: list[ForeignKey], pla
             sql.SQL(key.table), sql.Identifier(key.name)))  # fmt: skip
 
 
-def _revoke_on_workers(conn: psycopg.Connection) -> None:
+def _revoke_on_workers(conn: psycopg.Connection, schemas: tuple[str, ...]) -> None:
     """Revoke PUBLIC's EXECUTE on the workers' copies of functions where the coordinator revoked it."""
     for (name,) in conn.execute(
         "SELECT p.oid::regprocedure::text FROM pg_proc p JOIN pg_namespace n ON n.oid = p.pronamespace "
         "WHERE n.nspname = ANY(%s) AND p.proacl IS NOT NULL AND NOT EXISTS "
         "(SELECT 1 FROM aclexplode(p.proacl) a WHERE a.grantee = 0 AND a.privilege_type = 'EXECUTE')",
-        (list(SCHEMAS),),
+        (list(schemas),),
     ).fetchall():
         # a no-op on the coordinator; Citus sends it to the workers' copies, in this transaction
         conn.execute(sql.SQL("REVOKE EXECUTE ON FUNCTION {} FROM PUBLIC").format(sql.SQL(name)))
@@ -291,7 +301,7 @@ class Relation:
     triggers: tuple[tuple[str, str], ...]  # (name, pg_get_triggerdef)
 
 
-def _relations(conn: psycopg.Connection) -> list[Relation]:
+def _relations(conn: psycopg.Connection, schemas: tuple[str, ...]) -> list[Relation]:
     """ROAR's tables and views as they are, before Citus converts the tables (and recreates the views over them)."""
     found = []
     for oid, name, kind, comment in conn.execute(
@@ -299,7 +309,7 @@ def _relations(conn: psycopg.Connection) -> list[Relation]:
         "FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
         "WHERE c.relkind IN ('r', 'v') AND NOT c.relispartition AND n.nspname = ANY(%s) "
         "AND NOT EXISTS (SELECT 1 FROM pg_depend d WHERE d.objid = c.oid AND d.deptype = 'e') ORDER BY 2",
-        ([*SCHEMAS, "public"],),
+        ([*schemas, "public"],),
     ).fetchall():
         grants = conn.execute(
             "SELECT CASE WHEN a.grantee = 0 THEN 'PUBLIC' ELSE quote_ident(a.grantee::regrole::text) END, "
@@ -320,9 +330,9 @@ def _relations(conn: psycopg.Connection) -> list[Relation]:
     return found
 
 
-def _restore(conn: psycopg.Connection, views: list[Relation], done: list[str]) -> None:
+def _restore(conn: psycopg.Connection, views: list[Relation], done: list[str], schemas: tuple[str, ...]) -> None:
     """Give every recreated view and converted table back its privileges, comments and triggers."""
-    now = {v.name: v for v in _relations(conn)}
+    now = {v.name: v for v in _relations(conn, schemas)}
     for view in views:
         current = now.get(view.name)
         if current is None or current == view:

@@ -9,6 +9,8 @@ from typing import NamedTuple
 
 import psycopg
 
+from roar.db.connect import scalar
+
 
 class Predicate(NamedTuple):
     name: str
@@ -31,13 +33,13 @@ def load_predicates(conn: psycopg.Connection, path: Path) -> int:
     with Path(path).open(encoding="utf-8", newline="") as handle:
         reader = csv.DictReader(handle, delimiter="\t")
         rows = [(r["predicate"].strip(), r["action"], r["role"] or None) for r in reader]
+    # as the merges' role (migration 0015): under Citus two roles writing registries in one transaction deadlock
     with conn.transaction():
-        added = 0
-        for name, action, role in rows:
-            added += conn.execute(
-                "INSERT INTO roar.predicate (name, action, role) VALUES (%s, %s, %s) ON CONFLICT DO NOTHING",
-                (name, action, role),
-            ).rowcount
+        added = scalar(
+            conn,
+            "SELECT roar.merge_predicates(%s::text[], %s::text[], %s::text[], remap => false)",
+            ([n for n, _, _ in rows], [a for _, a, _ in rows], [r for _, _, r in rows]),
+        )
     return added
 
 

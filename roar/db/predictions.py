@@ -226,10 +226,11 @@ def write_watched(
     )
     reset_settings(conn)  # the table owner's code ran inside: a plain SET there outlives the function
     conn.execute(
+        # EXCLUDED.written_at (the default, now()) rather than now(): Citus wants DO UPDATE SET free of STABLE calls
         "INSERT INTO roar.cell_prediction (table_name, row_key, column_name, value, confidence, model_run) "
         f"SELECT %s, row_key, column_name, value, confidence, %s FROM {PREDICTIONS} "
         "ON CONFLICT (table_name, row_key, column_name) DO UPDATE SET value = EXCLUDED.value, "
-        "confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = now()",
+        "confidence = EXCLUDED.confidence, model_run = EXCLUDED.model_run, written_at = EXCLUDED.written_at",
         (table.name, run),
     )
     conn.execute(f"DROP TABLE {PREDICTIONS}")

@@ -18,7 +18,8 @@ from tests.citus.conftest import LocalCluster, new_database
 pytestmark = [pytest.mark.citus, pytest.mark.slow, pytest.mark.xdist_group("citus")]
 
 FUNCTIONS = (
-    "SELECT p.oid::regprocedure::text, p.proowner::regrole::text, ARRAY(SELECT a::text FROM unnest(p.proacl) a ORDER BY 1), p.prosecdef "
+    "SELECT p.oid::regprocedure::text, p.proowner::regrole::text, "
+    "ARRAY(SELECT a::text FROM unnest(p.proacl) a ORDER BY 1), p.prosecdef "
     "FROM pg_proc p WHERE p.pronamespace = 'roar'::regnamespace ORDER BY 1"
 )
 RELATIONS = (
@@ -42,9 +43,7 @@ def test_migrate_places_every_table_as_the_plan_says(citus_db):
         assert distribution.pending(conn) == []
         placed = distribution.state(conn)
         assert migrate.current_revision(citus_db.database_url) == migrate.head_revision()
-    assert {t: (p.kind, p.column) for t, p in placed.items()} == {
-        t: (p.kind, p.column) for t, p in citus.PLAN.items()
-    }
+    assert {t: (p.kind, p.column) for t, p in placed.items()} == {t: (p.kind, p.column) for t, p in citus.PLAN.items()}
     groups = {p.colocation for p in placed.values() if p.kind == "distributed"}
     assert len(groups) == 1, f"the distributed tables are not co-located: {groups}"
 

@@ -1,8 +1,10 @@
 """The Citus check (roar/db/citus.py): ROAR's schema under the plan of docs/scaling.md, and the rules themselves.
 
-Citus is not installed here; these tests pin what the check finds in the real
-schema (the list docs/scaling.md gives the lead), and show on made-up tables
-that each rule fires where Citus's source says it refuses, and only there.
+These run on one PostgreSQL: they pin what the check finds in the real schema
+(what roar.db.distribution works around: docs/scaling.md), and show on
+made-up tables that each rule fires where Citus refuses, and only there.
+tests/citus/test_static_check.py shows the same made-up tables to a real
+Citus: each finding refused, everything else accepted.
 """
 
 from __future__ import annotations
@@ -15,9 +17,7 @@ from roar.db import citus
 KNOWLEDGE = ("roar.action_object", "roar.interaction", "roar.object_feature")
 
 EXPECTED = {
-    ("unique", "roar.action_object action_object_pkey"),
-    ("unique", "roar.interaction interaction_pkey"),
-    ("unique", "roar.object_feature object_feature_pkey"),
+    # what roar.db.distribution changes under Citus: the cascade on the distribution column goes (renames refused)
     ("foreign-key", "roar.action_object action_object_object_fkey → roar.object"),
     ("foreign-key", "roar.interaction interaction_object_fkey → roar.object"),
     ("foreign-key", "roar.object_feature object_feature_object_fkey → roar.object"),
@@ -98,8 +98,7 @@ def test_each_rule_fires_where_citus_refuses_and_only_there(made_up):
         ("not-null", "c.bad"),
         ("unique", "c.bad bad_pkey"),
         ("unique", "c.bad bad_other"),
-        ("identity", "c.bad.id"),
-        ("foreign-key", "c.bad bad_object_fkey → c.ref"),
+            ("foreign-key", "c.bad bad_object_fkey → c.ref"),
         ("foreign-key", "c.bad bad_loc_fkey → c.loc"),
         ("trigger", "c.bad on_bad"),
         ("trigger", "c.ref on_ref"),
