@@ -1,6 +1,7 @@
 """Web-scale affordances: 100,000 objects × 1,000 action-roles, 1 % observed, served from stored factors.
 
     python -m benchmarks.scale [--objects 100000] [--columns 1000] [--fraction 0.01] [--record]
+    python -m benchmarks.scale --citus [--objects 20000] [--record]   # one node against a Citus cluster
 
 Runs its own embedded PostgreSQL in a temporary directory and a real
 `roar worker` subprocess. A planted matrix (objects and columns in 8 latent
@@ -154,70 +155,59 @@ def accuracy(client: str, truth, columns, n_columns: int, taken: set[int], rng) 
             "answered": len(right) / len(keys)}  # fmt: skip
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--objects", type=int, default=100_000)
-    parser.add_argument("--columns", type=int, default=1_000)
-    parser.add_argument("--fraction", type=float, default=0.01)
-    parser.add_argument("--replica-seconds", type=float, default=10.0,
-                        help="length of each read-replica run (0: leave the replica figures out)")  # fmt: skip
-    parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
-    args = parser.parse_args()
-    busy = os.getloadavg()[0]
-    rng = np.random.default_rng(1)
+def measure(url: str, args: argparse.Namespace, rng: np.random.Generator) -> dict:
+    """The learning-loop figures on the (migrated) database at ``url``: import, first fit, warm refit, lookups."""
     truth, columns = planted(args.objects, args.columns), column_names(args.columns)
     n_observed = int(args.fraction * args.objects * args.columns)
     first = draw_cells(args.objects, args.columns, n_observed, rng, set())
     taken = set(first.tolist())
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
-        url = embedded.start(settings)
-        try:
-            migrate.upgrade(url)
-            client = with_user(url, "roar_client")
-            started = time.perf_counter()
-            load(client, records(first, args.columns, truth, columns, rng), columns)
-            loaded = time.perf_counter() - started
-            print(f"imported {n_observed:,} observations in {loaded:.0f} s", flush=True)
-            worker = start_worker(url)
-            process = psutil.Process(worker.pid)
-            peak = [0]
+    client = with_user(url, "roar_client")
+    started = time.perf_counter()
+    load(client, records(first, args.columns, truth, columns, rng), columns)
+    loaded = time.perf_counter() - started
+    print(f"imported {n_observed:,} observations in {loaded:.0f} s", flush=True)
+    worker = start_worker(url)
+    process = psutil.Process(worker.pid)
+    peak = [0]
 
-            def sample() -> None:
-                with contextlib.suppress(psutil.Error):
-                    peak[0] = max(peak[0], process.memory_info().rss)
+    def sample() -> None:
+        with contextlib.suppress(psutil.Error):
+            peak[0] = max(peak[0], process.memory_info().rss)
 
-            try:
-                with psycopg.connect(client) as conn:
-                    first_fit = wait_fresh(conn, timeout=3600, every=0.5, sample=sample)
-                    print(f"first fit + factors written: {first_fit:.0f} s", flush=True)
-                    more = draw_cells(args.objects, args.columns, BATCH, rng, taken)
-                    taken |= set(more.tolist())
-                    import_records(conn, records(more, args.columns, truth, columns, rng), "action_object", "observed")
-                    conn.commit()
-                    committed = time.perf_counter()
-                    wait_fresh(conn, timeout=600, every=0.05, sample=sample)
-                    warm = time.perf_counter() - committed
-                    print(f"{BATCH} new observations → fresh: {warm:.1f} s", flush=True)
-                    runs = conn.execute(
-                        "SELECT metrics->'timings', metrics->'served', learner FROM roar.model_run "
-                        "WHERE table_name = 'roar.action_object' AND status = 'finished' ORDER BY id"
-                    ).fetchall()
-                    hot = [r[0] for r in conn.execute(
-                        "SELECT object FROM roar.action_object WHERE source = 'predicted' GROUP BY object "
-                        "HAVING count(*) >= %s ORDER BY object LIMIT 50", (args.columns // 2,))]  # fmt: skip
-            finally:
-                worker.terminate()
-                worker.wait()
-            hwm = peak[0]
-            cold = [f"obj{i:06d}" for i in rng.choice(args.objects, 200, replace=False).tolist()]
-            served_lookup = lookup_latency(client, cold)
-            stored_lookup = lookup_latency(client, hot) if hot else None
-            size = sizes(client)
-            quality = accuracy(client, truth, columns, args.columns, taken, rng)
-        finally:
-            embedded.stop(settings)
+    try:
+        with psycopg.connect(client) as conn:
+            first_fit = wait_fresh(conn, timeout=3600, every=0.5, sample=sample)
+            print(f"first fit + factors written: {first_fit:.0f} s", flush=True)
+            more = draw_cells(args.objects, args.columns, BATCH, rng, taken)
+            taken |= set(more.tolist())
+            import_records(conn, records(more, args.columns, truth, columns, rng), "action_object", "observed")
+            conn.commit()
+            committed = time.perf_counter()
+            wait_fresh(conn, timeout=600, every=0.05, sample=sample)
+            warm = time.perf_counter() - committed
+            print(f"{BATCH} new observations → fresh: {warm:.1f} s", flush=True)
+            runs = conn.execute(
+                "SELECT metrics->'timings', metrics->'served', learner FROM roar.model_run "
+                "WHERE table_name = 'roar.action_object' AND status = 'finished' ORDER BY id"
+            ).fetchall()
+            hot = [r[0] for r in conn.execute(
+                "SELECT object FROM roar.action_object WHERE source = 'predicted' GROUP BY object "
+                "HAVING count(*) >= %s ORDER BY object LIMIT 50", (args.columns // 2,))]  # fmt: skip
+    finally:
+        worker.terminate()
+        worker.wait()
+    cold = [f"obj{i:06d}" for i in rng.choice(args.objects, 200, replace=False).tolist()]
+    return {
+        "n_observed": n_observed, "loaded": loaded, "first_fit": first_fit, "warm": warm, "hwm": peak[0],
+        "runs": runs, "served": lookup_latency(client, cold), "stored": lookup_latency(client, hot) if hot else None,
+        "size": sizes(client), "quality": accuracy(client, truth, columns, args.columns, taken, rng),
+    }  # fmt: skip
+
+
+def report(args: argparse.Namespace, m: dict, busy: float) -> str:
     cells = args.objects * args.columns
+    first_fit, warm, hwm, served_lookup, stored_lookup = m["first_fit"], m["warm"], m["hwm"], m["served"], m["stored"]
+    size, quality = m["size"], m["quality"]
     rows = [
         ["first fit + factors written (commit of the import → fresh)", f"{first_fit:.0f} s",
          f"{'met' if first_fit <= 600 else 'NOT met'} (≤ 10 min)"],
@@ -244,14 +234,50 @@ def main() -> None:
          f"always the most common value: {quality['baseline']:.3f}"],
     ]  # fmt: skip
     text = table(["figure", "measured", "target / baseline"], rows)
-    timings = "\n".join(
+    text += f"\n\nImport of the {m['n_observed']:,} observations: {m['loaded']:.0f} s. The worker's runs:\n\n"
+    text += _timings(m["runs"])
+    text += f"\n\nLoad average when the run started: {busy:.1f} (other processes on the machine count too)."
+    return text
+
+
+def _timings(runs: list) -> str:
+    return "\n".join(
         f"- run {n + 1} ({learner}): {', '.join(f'{k} {v:.1f} s' for k, v in (t or {}).items())}; "
         f"served: {s.get('materialised_cells') if s else '—'} materialised cells, "
         f"{s.get('factor_rows_written') if s else '—'} factor rows written"
         for n, (t, s, learner) in enumerate(runs)
     )
-    text += f"\n\nImport of the {n_observed:,} observations: {loaded:.0f} s. The worker's runs:\n\n{timings}"
-    text += f"\n\nLoad average when the run started: {busy:.1f} (other processes on the machine count too)."
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", type=int, default=None, help="default 100,000 (20,000 with --citus)")
+    parser.add_argument("--columns", type=int, default=1_000)
+    parser.add_argument("--fraction", type=float, default=0.01)
+    parser.add_argument("--replica-seconds", type=float, default=10.0,
+                        help="length of each read-replica run (0: leave the replica figures out)")  # fmt: skip
+    parser.add_argument("--citus", action="store_true",
+                        help="one node, then a local Citus cluster (a coordinator, two workers)")  # fmt: skip
+    parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
+    args = parser.parse_args()
+    if args.citus:
+        from benchmarks.citus import compare
+
+        args.objects = args.objects or 20_000
+        compare(args)
+        return
+    args.objects = args.objects or 100_000
+    busy = os.getloadavg()[0]
+    rng = np.random.default_rng(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp), database_url=None, database_name="roar")
+        url = embedded.start(settings)
+        try:
+            migrate.upgrade(url)
+            figures = measure(url, args, rng)
+        finally:
+            embedded.stop(settings)
+    text = report(args, figures, busy)
     print(text, flush=True)
     if args.replica_seconds > 0:
         replicas, _ = replica_figures(args.replica_seconds)

@@ -47,6 +47,9 @@ schema:
   temporary table before updating the watched table: Citus refuses an UPDATE
   that reads a Citus table (``roar.cell_prediction``) and calls a ``STABLE``
   function (``to_jsonb``) on the updated table's columns;
+* ``roar.affordance_column_factor`` (no primary key: its key holds a NULL
+  role) gets ``REPLICA IDENTITY FULL``: a rebalance copies shards by logical
+  replication, which Citus refuses for a table without a replica identity;
 * ``roar.guard_action_update`` (a trigger of the reference table
   ``roar.action``, which fires on every node's copy) checks the knowledge only
   on the coordinator, which reads every shard; a worker's copy could read only
@@ -101,6 +104,10 @@ COMMENT ON FUNCTION roar.on_citus_worker() IS 'True on a Citus worker node (wher
 """
 
 OUTBOX = r"""
+-- the one table without a primary key (its key holds a NULL role): a shard move copies rows by logical replication,
+-- which Citus refuses for a table without a replica identity (a rebalance stopped at it)
+ALTER TABLE roar.affordance_column_factor REPLICA IDENTITY FULL;
+
 ALTER TABLE roar.change ADD COLUMN object text NOT NULL DEFAULT '';
 COMMENT ON COLUMN roar.change.object IS
     'The object of the knowledge row (empty for a watched table): under Citus the outbox is distributed by it, '
@@ -566,6 +573,7 @@ DROP FUNCTION roar.on_citus_worker();
 ALTER TABLE roar.change DROP CONSTRAINT change_pkey;
 ALTER TABLE roar.change ADD PRIMARY KEY (id);
 ALTER TABLE roar.change DROP COLUMN object;
+ALTER TABLE roar.affordance_column_factor REPLICA IDENTITY DEFAULT;
 """
 
 PREVIOUS_FILLER = r"""

@@ -27,7 +27,11 @@ the engine, and the same tables accepted once they are gone):
   ``citus.enable_unsafe_triggers`` is on (ROAR's distribution turns it on;
   triggers on citus local tables are always allowed);
 * a view with INSTEAD OF triggers over a distributed or reference table
-  takes INSERTs, but Citus cannot run an UPDATE or DELETE through it.
+  takes INSERTs, but Citus cannot run an UPDATE or DELETE through it;
+* a distributed table needs a primary key or a replica identity: a shard
+  move (``citus_rebalance_start``, adding a worker) copies it by logical
+  replication, and Citus refuses that for a table without one (a reference
+  table too, when it is copied to a new worker: tests/citus/test_rebalance.py).
 
 What it cannot see is what only a running cluster shows (docs/scaling.md
 lists what ``tests/citus`` found: roles, propagation, the outbox on the
@@ -103,7 +107,7 @@ SCHEMAS = ("roar", "public")
 
 @dataclass(frozen=True)
 class Finding:
-    rule: str  # unplaced, unique, not-null, foreign-key, trigger, view
+    rule: str  # unplaced, unique, not-null, foreign-key, trigger, view, replica-identity
     where: str  # the table, constraint, trigger or view
     detail: str
 
@@ -154,6 +158,14 @@ def _distributed(conn: psycopg.Connection, table: str, place: Place) -> list[Fin
     attnum, not_null = column
     if not not_null:
         out.append(Finding("not-null", table, f"distribution column {place.column} allows NULL"))
+    identity = conn.execute(
+        "SELECT c.relreplident IN ('d', 'n') AND NOT EXISTS (SELECT 1 FROM pg_constraint k WHERE k.conrelid = c.oid "
+        "AND k.contype = 'p') FROM pg_class c WHERE c.oid = %s::regclass",
+        (table,),
+    ).fetchone()
+    if identity and identity[0]:
+        out.append(Finding("replica-identity", table, "no primary key or replica identity: Citus will not move its "
+                           "shards by logical replication (a rebalance onto a new worker stops at it)"))  # fmt: skip
     for name, kind, covers in conn.execute(
         "SELECT coalesce(con.conname, ic.relname), coalesce(con.contype::text, 'unique index'), "
         "%s = ANY(i.indkey::int2[]) FROM pg_index i JOIN pg_class ic ON ic.oid = i.indexrelid "

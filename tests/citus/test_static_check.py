@@ -24,6 +24,14 @@ from tests.db.test_citus import MADE_UP, PLAN
 pytestmark = [pytest.mark.citus, pytest.mark.slow, pytest.mark.xdist_group("citus")]
 
 SCHEMA = MADE_UP.replace("CREATE TABLE c.pinned", "CREATE TABLE c.loc2 (name text PRIMARY KEY);\nCREATE TABLE c.pinned")
+# a shard of the table moved to the other worker, as a rebalance would (in its own statement: not in a transaction)
+MOVE = """
+SELECT citus_move_shard_placement(s.shardid, f.nodename, f.nodeport, t.nodename, t.nodeport, 'auto')
+  FROM pg_dist_shard s JOIN pg_dist_placement p ON p.shardid = s.shardid
+  JOIN pg_dist_node f ON f.groupid = p.groupid
+  JOIN pg_dist_node t ON t.groupid <> p.groupid AND t.groupid <> 0
+ WHERE s.logicalrelid = '{table}'::regclass LIMIT 1
+"""
 VIEW = """
 CREATE VIEW c.shown AS SELECT object, id FROM c.good;
 CREATE FUNCTION c.shown_update() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN RETURN NEW; END $$;
@@ -63,6 +71,10 @@ def _undo_and_redo(conn: psycopg.Connection, finding: citus.Finding) -> tuple[st
         )
     if finding.rule == "view":
         return "SELECT 1", "UPDATE c.shown SET id = id"
+    if finding.rule == "replica-identity":
+        return f"ALTER TABLE {table} REPLICA IDENTITY FULL", (
+            f"ALTER TABLE {table} REPLICA IDENTITY DEFAULT\n" + MOVE.format(table=table)
+        )
     raise AssertionError(f"no way to show {finding} to Citus")
 
 
@@ -73,7 +85,14 @@ def test_every_finding_is_refused_by_citus_and_nothing_else_is(citus_cluster: Lo
         with psycopg.connect(settings.database_url, autocommit=True) as conn:
             conn.execute(SCHEMA + VIEW)
             found = [f for f in citus.findings(conn, PLAN, schemas=("c",)) if f.rule != "unplaced"]
-            assert {f.rule for f in found} == {"unique", "not-null", "foreign-key", "trigger", "view"}
+            assert {f.rule for f in found} == {
+                "unique",
+                "not-null",
+                "foreign-key",
+                "trigger",
+                "view",
+                "replica-identity",
+            }
             steps = {f: _undo_and_redo(conn, f) for f in found}
             for undo, _ in steps.values():
                 conn.execute(undo)
@@ -84,9 +103,11 @@ def test_every_finding_is_refused_by_citus_and_nothing_else_is(citus_cluster: Lo
             accepted = []
             for finding, (_, redo) in steps.items():
                 try:
-                    with conn.transaction():
-                        conn.execute(sql.SQL(redo))  # type: ignore[arg-type]
-                except psycopg.Error:
+                    for statement in redo.split("\n", 1) if finding.rule == "replica-identity" else [redo]:
+                        conn.execute(sql.SQL(statement))  # type: ignore[arg-type]
+                except psycopg.Error as refused:
+                    if finding.rule == "replica-identity":
+                        assert "REPLICA IDENTITY" in str(refused), refused  # refused for this reason, not another
                     continue
                 accepted.append(finding)
             assert accepted == [], f"Citus accepted what the check reports: {accepted}"

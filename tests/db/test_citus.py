@@ -105,6 +105,8 @@ def test_each_rule_fires_where_citus_refuses_and_only_there(made_up):
         ("foreign-key", "c.crossed crossed_other_gid_fkey → c.good"),
         ("foreign-key", "c.registry registry_object_gid_fkey → c.good"),
         ("foreign-key", "c.pinned pinned_name_fkey → c.loc2"),
+        ("replica-identity", "c.follows"),
+        ("replica-identity", "c.crossed"),
     }, found
     assert "ON UPDATE CASCADE" in found[("foreign-key", "c.bad bad_object_fkey → c.ref")]
     assert "coordinator-local" in found[("foreign-key", "c.bad bad_loc_fkey → c.loc")]
