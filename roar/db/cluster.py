@@ -460,3 +460,27 @@ def report(settings: Settings) -> tuple[Cluster, str | None, list[NodeReport]] |
         version[0] if version else None,
         [NodeReport(n, n.port in rows, rows.get(n.port)) for n in cluster.nodes],
     )
+
+
+def tier_line(settings: Settings) -> str:
+    """What `.ci/run` says about the citus test tier before the tests start: it runs, with what, or why not."""
+    try:
+        tarball = source(settings)
+    except ClusterError as exc:
+        return f"citus tier: SKIPPED ({exc.args[0].split('. ')[0]}); its tests report the same reason"
+    build = cached_build(settings)
+    how = f"build cached in {build.root}" if build else f"building it first into {settings.citus_cache_dir}"
+    return f"citus tier: runs (tests/citus), Citus from {tarball}, {how}"
+
+
+def main() -> None:
+    """``python -m roar.db.cluster --tier``: the line `.ci/run` prints about the citus tier."""
+    import sys
+
+    if sys.argv[1:] != ["--tier"]:
+        raise SystemExit("usage: python -m roar.db.cluster --tier")
+    print(tier_line(Settings()))
+
+
+if __name__ == "__main__":
+    main()

@@ -103,62 +103,6 @@ $$;
 ALTER FUNCTION roar.blank_names(names text[], what text) OWNER TO roar_owner;
 
 --
--- Name: calibrate_top(double precision, double precision[], double precision[], double precision[], double precision[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
---
-
-CREATE FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) RETURNS double precision
-    LANGUAGE sql IMMUTABLE PARALLEL SAFE
-    SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-    -- q = σ(θ1 · x + θ2 + Σ θ(k+2) · u(k)), x = logit(top probability) capped as Python caps it (p in
-    -- [1e-6, 1 - 1e-6]), u the cell's covariates; then numpy.interp over the isotonic knots (flat beyond the ends)
-    WITH platt AS (
-        SELECT 1 / (1 + exp(-greatest(least(
-            theta[1] * least(greatest(x, -13.815509557963774), 13.815509557963774) + theta[2]
-            + coalesce((SELECT sum(theta[k + 2] * u[k]) FROM generate_subscripts(u, 1) AS k), 0),
-            700), -700))) AS q
-    ), bucket AS (
-        SELECT q, CASE WHEN knots_x IS NULL THEN NULL ELSE width_bucket(q, knots_x) END AS i FROM platt
-    )
-    SELECT CASE
-        WHEN knots_x IS NULL OR cardinality(knots_x) = 0 THEN q
-        WHEN i = 0 THEN knots_y[1]
-        WHEN i >= cardinality(knots_x) THEN knots_y[cardinality(knots_y)]
-        ELSE knots_y[i] + coalesce((q - knots_x[i]) * (knots_y[i + 1] - knots_y[i])
-                                   / nullif(knots_x[i + 1] - knots_x[i], 0), 0)
-    END FROM bucket
-$$;
-
-ALTER FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) OWNER TO roar_owner;
-
---
--- Name: FUNCTION calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]); Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) IS 'The calibrated probability that a prediction is right, from logit(its top probability) and its covariates: roar.learners.calibration.Calibrator.top, evaluated in SQL for the served cells.';
-
---
--- Name: categories_changed(); Type: FUNCTION; Schema: roar; Owner: roar_owner
---
-
-CREATE FUNCTION roar.categories_changed() RETURNS trigger
-    LANGUAGE plpgsql SECURITY DEFINER
-    SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-BEGIN
-    -- the relation learners take the category closure as side features: both tables learn again
-    INSERT INTO roar.change (table_name, op, keys)
-    SELECT t, 'UPDATE', jsonb_build_object('categories', TG_TABLE_NAME)
-    FROM unnest(ARRAY['roar.action_object', 'roar.interaction']) AS t;
-    PERFORM pg_notify('roar_change', 'roar.action_object');
-    PERFORM pg_notify('roar_change', 'roar.interaction');
-    RETURN NULL;
-END
-$$;
-
-ALTER FUNCTION roar.categories_changed() OWNER TO roar_owner;
-
---
 -- Name: check_batch_shape(integer[], text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -199,17 +143,45 @@ $$;
 ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_owner;
 
 --
+-- Name: citus_shard_of(oid); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.citus_shard_of(rel oid) RETURNS text
+    LANGUAGE plpgsql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $_$
+DECLARE
+    shard bigint := substring((SELECT relname FROM pg_class WHERE oid = rel) FROM '_(\d+)$')::bigint;
+    logical text;
+BEGIN
+    IF shard IS NULL OR to_regclass('pg_catalog.pg_dist_shard') IS NULL THEN
+        RETURN NULL;
+    END IF;
+    EXECUTE 'SELECT format(''%I.%I'', n.nspname, c.relname) FROM pg_catalog.pg_dist_shard s '
+            'JOIN pg_class c ON c.oid = s.logicalrelid JOIN pg_namespace n ON n.oid = c.relnamespace '
+            'WHERE s.shardid = $1 AND c.relnamespace = (SELECT relnamespace FROM pg_class WHERE oid = $2) '
+            'AND c.relname || ''_'' || s.shardid = (SELECT relname FROM pg_class WHERE oid = $2)'
+        INTO logical USING shard, rel;
+    RETURN logical;
+END
+$_$;
+
+ALTER FUNCTION roar.citus_shard_of(rel oid) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION citus_shard_of(rel oid); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.citus_shard_of(rel oid) IS 'The table (schema.name) whose Citus shard rel is; NULL when rel is no shard (or Citus is not installed).';
+
+--
 -- Name: clean_name(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-    SELECT nullif(btrim(normalize(regexp_replace(lower(normalize(
-        regexp_replace(regexp_replace(raw, '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]', ' ', 'g'), '[\u0001-\u0008\u000e-\u001f\u007f-\u0084\u0086-\u009f\u00ad\u034f\u0600-\u0605\u061c\u06dd\u070f\u0890-\u0891\u08e2\u115f-\u1160\u17b4-\u17b5\u180b-\u180f\u200b-\u200f\u202a-\u202e\u2060-\u206f\u3164\ufe00-\ufe0f\ufeff\uffa0\ufff0-\ufffb\U000110bd\U000110cd\U00013430-\U00013438\U0001bca0-\U0001bca3\U0001d173-\U0001d17a\U000e0000-\U000e0fff]', '', 'g'), NFKC)),
-        '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]+', ' ', 'g'), NFKC)), '')
-$$;
+    AS $$ SELECT nullif(btrim(regexp_replace(lower(raw), '[\s\u00a0]+', ' ', 'g')), '') $$;
 
 ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 
@@ -315,14 +287,50 @@ $$;
 ALTER FUNCTION roar.decide_provenance(op text, cell text, value_changed boolean, new_source text, new_run bigint, new_confidence real, old_source text, old_run bigint, old_confidence real) OWNER TO roar_owner;
 
 --
+-- Name: ensure_feature(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.ensure_feature(feature_name text, feature_kind text) RETURNS void
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    IF EXISTS (SELECT 1 FROM roar.feature WHERE name = feature_name) THEN
+        RETURN;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RAISE EXCEPTION 'unknown feature "%"', feature_name
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = 'on a Citus cluster register features before values of them: '
+                         'INSERT INTO roar.feature (name, kind) VALUES (...); roar import, the API and '
+                         'roar.merge_object_feature do it';
+    END IF;
+    INSERT INTO roar.feature (name, kind) VALUES (feature_name, feature_kind) ON CONFLICT (name) DO NOTHING;
+END
+$$;
+
+ALTER FUNCTION roar.ensure_feature(feature_name text, feature_kind text) OWNER TO roar_owner;
+
+--
 -- Name: ensure_object(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.ensure_object(object_name text) RETURNS void
-    LANGUAGE sql
+    LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+BEGIN
+    IF EXISTS (SELECT 1 FROM roar.object WHERE name = object_name) THEN
+        RETURN;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RAISE EXCEPTION 'unknown object "%"', object_name
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = 'on a Citus cluster register objects before knowledge about them: '
+                         'INSERT INTO roar.object (name) VALUES (...); roar import, the API and roar.merge_* do it';
+    END IF;
     INSERT INTO roar.object (name) VALUES (object_name) ON CONFLICT (name) DO NOTHING;
+END
 $$;
 
 ALTER FUNCTION roar.ensure_object(object_name text) OWNER TO roar_owner;
@@ -350,19 +358,28 @@ BEGIN
     SELECT string_agg(format('t.%I = (p.row_key ->> %L)::%s', a.attname, a.attname,
                              format_type(a.atttypid, a.atttypmod)), ' AND ')
     INTO match FROM pg_attribute a WHERE a.attrelid = target AND a.attname = ANY (watched.key_columns);
+    -- ROAR's last values of the cells about to be written, read before the updates: under Citus an UPDATE that
+    -- reads a Citus table (roar.cell_prediction) may not call a STABLE function (to_jsonb) on the updated columns
+    DROP TABLE IF EXISTS pg_temp.roar_filled_before;
+    CREATE TEMP TABLE roar_filled_before ON COMMIT DROP AS
+    SELECT c.row_key, c.column_name, c.value FROM roar.cell_prediction c
+      JOIN jsonb_to_recordset(predictions) AS p(row_key jsonb, column_name text) ON c.row_key = p.row_key
+       AND c.column_name = p.column_name
+     WHERE c.table_name = watched.table_name;
+    ANALYZE roar_filled_before;
     FOREACH col IN ARRAY watched.value_columns LOOP
         SELECT format_type(a.atttypid, a.atttypmod) INTO kind FROM pg_attribute a
         WHERE a.attrelid = target AND a.attname = col;
         EXECUTE format(
             'UPDATE %s t SET %I = (p.value #>> ''{}'')::%s '
             'FROM jsonb_to_recordset($1) AS p(row_key jsonb, column_name text, value jsonb) '
-            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar.cell_prediction c '
-            'WHERE c.table_name = %L AND c.row_key = p.row_key AND c.column_name = p.column_name '
-            'AND c.value = to_jsonb(t.%I)))',
-            target, col, kind, col, match, col, watched.table_name, col) USING predictions;
+            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar_filled_before c '
+            'WHERE c.row_key = p.row_key AND c.column_name = p.column_name AND c.value = to_jsonb(t.%I)))',
+            target, col, kind, col, match, col, col) USING predictions;
         GET DIAGNOSTICS n = ROW_COUNT;
         written := written + n;
     END LOOP;
+    DROP TABLE roar_filled_before;
     RETURN written;
 END
 $_$;
@@ -393,6 +410,9 @@ CREATE FUNCTION roar.guard_action_update() RETURNS trigger
 DECLARE
     used text;
 BEGIN
+    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
     SELECT DISTINCT role INTO used FROM roar.action_object
     WHERE action = OLD.name AND role IS NOT NULL AND NOT role = ANY (NEW.roles) LIMIT 1;
     IF FOUND THEN
@@ -414,36 +434,6 @@ END
 $$;
 
 ALTER FUNCTION roar.guard_action_update() OWNER TO roar_owner;
-
---
--- Name: guard_feature_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
---
-
-CREATE FUNCTION roar.guard_feature_update() RETURNS trigger
-    LANGUAGE plpgsql
-    SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-DECLARE
-    used bigint;
-BEGIN
-    IF NEW.kind IS NOT DISTINCT FROM OLD.kind THEN
-        RETURN NEW;
-    END IF;
-    SELECT count(*) INTO used FROM roar.object_feature
-    WHERE feature = OLD.name AND source <> 'predicted'
-      AND CASE OLD.kind WHEN 'boolean' THEN relation IS NOT NULL ELSE value IS NOT NULL END;
-    IF used > 0 THEN
-        RAISE EXCEPTION 'feature "%" keeps kind %: % stored observation(s) use it', OLD.name, OLD.kind, used
-            USING ERRCODE = 'foreign_key_violation',
-                  HINT = format('delete those rows first: DELETE FROM roar.object_feature WHERE feature = %L '
-                                'AND source <> ''predicted''', OLD.name);
-    END IF;
-    DELETE FROM roar.object_feature WHERE feature = OLD.name AND source = 'predicted';
-    RETURN NEW;
-END
-$$;
-
-ALTER FUNCTION roar.guard_feature_update() OWNER TO roar_owner;
 
 --
 -- Name: guard_prediction_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -549,7 +539,7 @@ BEGIN
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
     ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
-    DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = now()
+    DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -594,7 +584,7 @@ BEGIN
     ORDER BY u.a, u.o, u.oo, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT interaction_one_per_source
     DO UPDATE SET effect = EXCLUDED.effect, confidence = EXCLUDED.confidence, details = EXCLUDED.details,
-                  updated_at = now()
+                  updated_at = EXCLUDED.updated_at
     WHERE (t.effect, t.confidence, t.details) IS DISTINCT FROM (EXCLUDED.effect, EXCLUDED.confidence, EXCLUDED.details);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -637,7 +627,7 @@ BEGIN
     ORDER BY u.o, u.f, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT object_feature_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, value = EXCLUDED.value, confidence = EXCLUDED.confidence,
-                  updated_at = now()
+                  updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.value, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.value, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -647,31 +637,37 @@ $$;
 ALTER FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) OWNER TO roar_bulk_writer;
 
 --
--- Name: normalize_category(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+-- Name: merge_predicates(text[], text[], text[], boolean); Type: FUNCTION; Schema: roar; Owner: roar_bulk_writer
 --
 
-CREATE FUNCTION roar.normalize_category() RETURNS trigger
-    LANGUAGE plpgsql
+CREATE FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean DEFAULT true) RETURNS bigint
+    LANGUAGE plpgsql SECURITY DEFINER
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+DECLARE
+    written bigint;
 BEGIN
-    IF TG_TABLE_NAME = 'object_category' THEN
-        NEW.object := roar.normalize_name(NEW.object, 'object');
-        PERFORM roar.ensure_object(NEW.object);
-        NEW.category := roar.normalize_name(NEW.category, 'category');
-    ELSIF TG_TABLE_NAME = 'category_parent' THEN
-        NEW.category := roar.normalize_name(NEW.category, 'category');
-        NEW.parent := roar.normalize_name(NEW.parent, 'category');
+    IF remap THEN
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role;
     ELSE
-        NEW.action := roar.normalize_name(NEW.action, 'action');
-        NEW.role := roar.clean_name(NEW.role);
-        NEW.category := roar.normalize_name(NEW.category, 'category');
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT DO NOTHING;
     END IF;
-    RETURN NEW;
+    GET DIAGNOSTICS written = ROW_COUNT;
+    RETURN written;
 END
 $$;
 
-ALTER FUNCTION roar.normalize_category() OWNER TO roar_owner;
+ALTER FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) OWNER TO roar_bulk_writer;
+
+--
+-- Name: FUNCTION merge_predicates(names text[], actions text[], roles text[], remap boolean); Type: COMMENT; Schema: roar; Owner: roar_bulk_writer
+--
+
+COMMENT ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) IS 'Register planning predicates (name -> action, role) as the merges write; with remap, an existing name is mapped anew, without, a name or cell already mapped is left as it is.';
 
 --
 -- Name: normalize_name(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -860,6 +856,33 @@ ALTER FUNCTION roar.observation_sources() OWNER TO roar_owner;
 COMMENT ON FUNCTION roar.observation_sources() IS 'The sources of observations: anything but the learner''s.';
 
 --
+-- Name: on_citus_worker(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.on_citus_worker() RETURNS boolean
+    LANGUAGE plpgsql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    coordinator boolean;
+BEGIN
+    IF to_regproc('pg_catalog.citus_is_coordinator') IS NULL THEN
+        RETURN false;
+    END IF;
+    EXECUTE 'SELECT pg_catalog.citus_is_coordinator()' INTO coordinator;
+    RETURN NOT coordinator;
+END
+$$;
+
+ALTER FUNCTION roar.on_citus_worker() OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION on_citus_worker(); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.on_citus_worker() IS 'True on a Citus worker node (where the shards'' triggers run).';
+
+--
 -- Name: predict_affordance(text, text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -972,27 +995,34 @@ CREATE FUNCTION roar.record_change() RETURNS trigger
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
-    qualified text := quote_ident(TG_TABLE_SCHEMA) || '.' || quote_ident(TG_TABLE_NAME);
-    keys text := (SELECT string_agg(format('%L, r.%I', k, k), ', ') FROM unnest(TG_ARGV[1:]) AS k);
+    shard_of text := roar.citus_shard_of(TG_RELID);
+    qualified text := coalesce(shard_of, quote_ident(TG_TABLE_SCHEMA) || '.' || quote_ident(TG_TABLE_NAME));
+    key_list text := (SELECT string_agg(format('%L, r.%I', k, k), ', ') FROM unnest(TG_ARGV[1:]) AS k);
+    object_of text := CASE WHEN 'object' = ANY (TG_ARGV[1:]) THEN 'coalesce(r.object::text, '''')' ELSE '''''' END;
     row_filter text := CASE WHEN TG_ARGV[0] = 'skip_predicted' AND TG_OP <> 'DELETE'
                             THEN 'WHERE r.source IS DISTINCT FROM ''predicted''' ELSE '' END;
     recorded bigint;
+    changed_keys jsonb[];
+    changed_objects text[];
 BEGIN
     IF EXISTS (SELECT 1 FROM pg_roles WHERE rolname = session_user AND NOT rolsuper)
        AND pg_has_role(session_user, 'roar_learner', 'MEMBER') THEN
         RETURN NULL;
     END IF;
-    EXECUTE format(
-        'INSERT INTO roar.change (table_name, op, keys) '
-        'SELECT %L, %L, jsonb_build_object(%s) FROM changed_rows AS r %s',
-        qualified, TG_OP, keys, row_filter);
+    -- the rows are read out of the transition table first: on a shard, Citus plans an INSERT into the distributed
+    -- outbox on its own and cannot see the trigger's transition table there ("could not find named tuplestore")
+    EXECUTE format('SELECT array_agg(jsonb_build_object(%s)), array_agg(%s) FROM changed_rows AS r %s',
+                   key_list, object_of, row_filter)
+        INTO changed_keys, changed_objects;
+    INSERT INTO roar.change (table_name, op, keys, object)
+    SELECT qualified, TG_OP, u.k, u.o FROM unnest(changed_keys, changed_objects) AS u (k, o);
     GET DIAGNOSTICS recorded = ROW_COUNT;
     IF TG_OP = 'DELETE' AND TG_ARGV[0] = 'all' THEN
         EXECUTE format(
             'DELETE FROM roar.cell_prediction WHERE table_name = %L '
-            'AND row_key IN (SELECT jsonb_build_object(%s) FROM changed_rows AS r)', qualified, keys);
+            'AND row_key IN (SELECT jsonb_build_object(%s) FROM changed_rows AS r)', qualified, key_list);
     END IF;
-    IF recorded > 0 THEN
+    IF recorded > 0 AND shard_of IS NULL THEN
         PERFORM pg_notify('roar_change', qualified);
     END IF;
     RETURN NULL;
@@ -1000,64 +1030,6 @@ END
 $$;
 
 ALTER FUNCTION roar.record_change() OWNER TO roar_owner;
-
---
--- Name: record_execution_step(uuid, text, integer, text, text, text, boolean, text, jsonb); Type: FUNCTION; Schema: roar; Owner: roar_bulk_writer
---
-
-CREATE FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text DEFAULT NULL::text, observations jsonb DEFAULT NULL::jsonb) RETURNS boolean
-    LANGUAGE plpgsql SECURITY DEFINER
-    SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-DECLARE
-    n integer := CASE WHEN jsonb_typeof(observations) = 'array' THEN jsonb_array_length(observations) ELSE 0 END;
-    known constant text[] := ARRAY['action', 'role', 'object', 'other_object', 'relation', 'effect', 'confidence'];
-    bad record;
-    logged integer;
-BEGIN
-    IF observations IS NOT NULL AND jsonb_typeof(observations) <> 'array' THEN
-        RAISE EXCEPTION 'a step''s observations are a JSON array of objects' USING ERRCODE = 'invalid_parameter_value';
-    END IF;
-    IF (knowledge IS NULL) <> (n = 0) THEN
-        RAISE EXCEPTION 'a step names its knowledge table exactly when it has observations'
-            USING ERRCODE = 'check_violation';
-    END IF;
-    IF knowledge = 'roar.interaction' THEN
-        -- the keys beyond the table's columns are the trial's numeric measurements (its details)
-        SELECT e.key, e.value INTO bad FROM jsonb_array_elements(observations) o(r), jsonb_each(o.r) e
-        WHERE NOT e.key = ANY (known) AND jsonb_typeof(e.value) NOT IN ('number', 'null') LIMIT 1;
-        IF FOUND THEN
-            RAISE EXCEPTION '%', roar.problem_message('not_detail', ARRAY[bad.key, bad.value #>> '{}'])
-                USING ERRCODE = 'check_violation';
-        END IF;
-        PERFORM roar.merge_interaction(
-            array_agg(x.action ORDER BY i), array_agg(x.object ORDER BY i), array_agg(x.other_object ORDER BY i),
-            array_agg(x.effect ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('sim'::text ORDER BY i),
-            array_agg((SELECT jsonb_object_agg(e.key, to_jsonb((e.value #>> '{}')::float8)) FROM jsonb_each(o.r) e
-                       WHERE NOT e.key = ANY (known) AND e.value <> 'null') ORDER BY i))
-        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
-             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, confidence real);
-    ELSIF knowledge = 'roar.action_object' THEN
-        PERFORM roar.merge_action_object(
-            array_agg(x.action ORDER BY i), array_agg(x.role ORDER BY i), array_agg(x.object ORDER BY i),
-            array_agg(x.relation ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('observed'::text ORDER BY i))
-        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
-             jsonb_to_record(o.r) AS x(action text, role text, object text, relation boolean, confidence real);
-    ELSIF knowledge IS NOT NULL THEN
-        RAISE EXCEPTION 'an executed step observes roar.interaction or roar.action_object, not %', knowledge
-            USING ERRCODE = 'invalid_parameter_value';
-    END IF;
-    -- another client may have logged this execution's step first: the observations still count, the row is theirs
-    INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, table_name,
-                                     observations)
-    VALUES (execution, task, step, action, expected, observed, deviated, knowledge, n)
-    ON CONFLICT ON CONSTRAINT execution_step_once DO NOTHING;
-    GET DIAGNOSTICS logged = ROW_COUNT;
-    RETURN logged = 1;
-END
-$$;
-
-ALTER FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) OWNER TO roar_bulk_writer;
 
 --
 -- Name: refuse_batch(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -1083,12 +1055,19 @@ ALTER FUNCTION roar.refuse_batch(problem text, hint text) OWNER TO roar_owner;
 --
 
 CREATE FUNCTION roar.register_objects(names text[]) RETURNS void
-    LANGUAGE sql
+    LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    INSERT INTO roar.object (name)
-    SELECT n FROM unnest(names) AS n WHERE NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n)
-    ON CONFLICT (name) DO NOTHING
+DECLARE
+    missing text[] := ARRAY(SELECT DISTINCT n FROM unnest(names) AS n
+                            WHERE n IS NOT NULL AND NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n));
+BEGIN
+    -- the new names first, then an INSERT that reads no table: Citus takes an exclusive lock on every copy of a
+    -- reference table for an INSERT ... SELECT that reads it, which needs UPDATE rights the merges' role lacks
+    IF cardinality(missing) > 0 THEN
+        INSERT INTO roar.object (name) SELECT unnest(missing) ON CONFLICT (name) DO NOTHING;
+    END IF;
+END
 $$;
 
 ALTER FUNCTION roar.register_objects(names text[]) OWNER TO roar_owner;
@@ -1104,7 +1083,6 @@ CREATE FUNCTION roar.register_watch(target regclass, keys text[], vals text[]) R
 DECLARE
     owner oid;
     name text;
-    refused text;
 BEGIN
     SELECT relowner INTO owner FROM pg_class WHERE oid = target;
     IF owner IS NULL OR NOT pg_has_role(session_user, owner, 'USAGE') THEN
@@ -1116,14 +1094,6 @@ BEGIN
                   AND a.attnum > 0 AND NOT a.attisdropped)) THEN
         RAISE EXCEPTION 'a named column does not exist in %, or none is named', target
             USING ERRCODE = 'undefined_column';
-    END IF;
-    SELECT string_agg(format('%I (%s)', u.name, u.type), ', ') INTO refused FROM roar.unfillable_columns(target, vals) u;
-    IF refused IS NOT NULL THEN
-        RAISE EXCEPTION 'the learner cannot fill column(s) % of %: it fills booleans, numbers and single values '
-                        'of other types, not arrays, json, jsonb or composite values', refused, target
-            USING ERRCODE = 'datatype_mismatch',
-                  HINT = format('name the columns to fill, leaving those out: SELECT roar.watch(%L, '
-                                'value_columns => ARRAY[...])', target::text);
     END IF;
     IF NOT EXISTS (SELECT 1 FROM pg_index i WHERE i.indrelid = target AND i.indisunique AND i.indpred IS NULL
                    AND i.indexprs IS NULL AND (SELECT array_agg(a.attname::text) FROM pg_attribute a
@@ -1168,7 +1138,7 @@ CREATE FUNCTION roar.sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT '{observed,mined,planner,sim,wordnet,predicted}'::text[]
+    SELECT '{observed,mined,planner,sim,predicted}'::text[]
 $$;
 
 ALTER FUNCTION roar.sources() OWNER TO roar_owner;
@@ -1178,29 +1148,6 @@ ALTER FUNCTION roar.sources() OWNER TO roar_owner;
 --
 
 COMMENT ON FUNCTION roar.sources() IS 'Every provenance a knowledge row may have; predicted is the learner''s.';
-
---
--- Name: unfillable_columns(regclass, text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
---
-
-CREATE FUNCTION roar.unfillable_columns(target regclass, columns text[]) RETURNS TABLE(name text, type text)
-    LANGUAGE sql STABLE
-    SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
-    WITH RECURSIVE base (col, ord, typ) AS (
-        SELECT a.attname::text, c.ord, a.atttypid FROM unnest(columns) WITH ORDINALITY AS c(col, ord)
-        JOIN pg_attribute a ON a.attrelid = target AND a.attname = c.col AND a.attnum > 0 AND NOT a.attisdropped
-        UNION ALL
-        SELECT b.col, b.ord, t.typbasetype FROM base b JOIN pg_type t ON t.oid = b.typ AND t.typtype = 'd'
-    )
-    SELECT b.col, format_type(a.atttypid, a.atttypmod) FROM base b
-    JOIN pg_type t ON t.oid = b.typ AND t.typtype <> 'd'
-    JOIN pg_attribute a ON a.attrelid = target AND a.attname = b.col
-    WHERE t.typcategory IN ('A', 'C') OR t.oid IN ('json'::regtype, 'jsonb'::regtype)
-    ORDER BY b.ord
-$$;
-
-ALTER FUNCTION roar.unfillable_columns(target regclass, columns text[]) OWNER TO roar_owner;
 
 --
 -- Name: unregister_watch(regclass); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -1388,9 +1335,7 @@ BEGIN
     FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value],
                                       ARRAY[NEW.source]) p
     LIMIT 1;
-    INSERT INTO roar.feature (name, kind)
-    VALUES (NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END)
-    ON CONFLICT (name) DO NOTHING;
+    PERFORM roar.ensure_feature(NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END);
     decided := roar.decide_provenance(
         TG_OP, format('%s/%s', NEW.object, NEW.feature),
         CASE WHEN updating THEN (NEW.relation, NEW.value) IS DISTINCT FROM (OLD.relation, OLD.value) END,
@@ -1423,8 +1368,6 @@ DECLARE
     name text;
     op text;
     schema text;
-    skipped text;
-    unfillable text[];
 BEGIN
     IF keys IS NULL THEN  -- the primary key, else the NOT NULL text columns
         SELECT array_agg(a.attname ORDER BY a.attnum) INTO keys
@@ -1440,16 +1383,9 @@ BEGIN
                 USING ERRCODE = 'invalid_parameter_value';
         END IF;
     END IF;
-    IF vals IS NULL THEN  -- every other column the learner can fill; the rest are named
+    IF vals IS NULL THEN
         SELECT array_agg(attname ORDER BY attnum) INTO vals FROM pg_attribute
         WHERE attrelid = target AND attnum > 0 AND NOT attisdropped AND NOT attname = ANY (keys);
-        SELECT string_agg(format('%I (%s)', u.name, u.type), ', '), array_agg(u.name) INTO skipped, unfillable
-        FROM roar.unfillable_columns(target, vals) u;
-        IF skipped IS NOT NULL THEN
-            vals := ARRAY(SELECT v FROM unnest(vals) v WHERE NOT v = ANY (unfillable));
-            RAISE NOTICE 'not watching column(s) % of %: the learner cannot fill arrays, json, jsonb or composite '
-                         'values', skipped, target;
-        END IF;
     END IF;
     IF vals IS NULL OR cardinality(vals) = 0 THEN
         RAISE EXCEPTION '% has no value columns to fill', target USING ERRCODE = 'invalid_parameter_value';
@@ -1530,13 +1466,10 @@ CREATE TABLE roar.affordance_column_factor (
     action text NOT NULL,
     role text,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL,
-    observations integer DEFAULT 0 NOT NULL,
-    stratum smallint DEFAULT 0 NOT NULL,
-    one_sided_p_true real,
-    CONSTRAINT affordance_column_factor_one_sided_p_true_check CHECK (((one_sided_p_true >= (0)::double precision) AND (one_sided_p_true <= (1)::double precision))),
-    CONSTRAINT affordance_column_factor_stratum_check CHECK (((stratum >= 0) AND (stratum <= 2)))
+    bias double precision NOT NULL
 );
+
+ALTER TABLE ONLY roar.affordance_column_factor REPLICA IDENTITY FULL;
 
 ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
 
@@ -1545,18 +1478,6 @@ ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.affordance_column_factor IS 'Per (action, role): w (the factor) and b (its bias) of the served affordance model.';
-
---
--- Name: COLUMN affordance_column_factor.stratum; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON COLUMN roar.affordance_column_factor.stratum IS 'The evidence behind the column''s cells: 0 ordinary, 1 its observations all agree, 2 only one-sided sources (web mining: what affords, never what does not) observed it.';
-
---
--- Name: COLUMN affordance_column_factor.one_sided_p_true; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON COLUMN roar.affordance_column_factor.one_sided_p_true IS 'For a column only one-sided sources observed (stratum 2): the probability of true in any of its cells, from how common its value is in the columns where sources disagreed (roar.worker.evidence.value_shares).';
 
 --
 -- Name: affordance_model; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -1573,9 +1494,6 @@ CREATE TABLE roar.affordance_model (
     generation text NOT NULL,
     updates integer NOT NULL,
     fitted_at timestamp with time zone DEFAULT now() NOT NULL,
-    calibration double precision[] DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0,1,0,0,0}'::double precision[] NOT NULL,
-    calibration_width smallint DEFAULT 4 NOT NULL,
-    CONSTRAINT affordance_model_calibration_width_check CHECK ((calibration_width >= 2)),
     CONSTRAINT affordance_model_knots_pair CHECK ((((knots_x IS NULL) = (knots_y IS NULL)) AND COALESCE((cardinality(knots_x) = cardinality(knots_y)), true))),
     CONSTRAINT affordance_model_rank_check CHECK ((rank > 0)),
     CONSTRAINT affordance_model_served_check CHECK (served),
@@ -1593,20 +1511,13 @@ ALTER TABLE roar.affordance_model OWNER TO roar_owner;
 COMMENT ON TABLE roar.affordance_model IS 'The factorisation that answers affordance cells without a row (at most one row): score offset, temperature and isotonic calibration knots; generation and updates say which fit the factor rows are of (a partial refit rewrites only the rows it changed). Written by the learner with each refit.';
 
 --
--- Name: COLUMN affordance_model.calibration; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON COLUMN roar.affordance_model.calibration IS 'The calibrator''s θ per evidence stratum (ordinary, unanimous column, one-sided sources only, unobserved object), each calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
-
---
 -- Name: affordance_object_factor; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
 CREATE TABLE roar.affordance_object_factor (
     object text NOT NULL,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL,
-    observations integer DEFAULT 0 NOT NULL
+    bias double precision NOT NULL
 );
 
 ALTER TABLE roar.affordance_object_factor OWNER TO roar_owner;
@@ -1628,94 +1539,71 @@ CREATE VIEW roar.affordance_served AS
             o.object,
             m.model_run,
             m.fitted_at,
-            (((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
-                   FROM UNNEST(o.factor, c.factor) t(x, y))) AS score,
-            m.temperature,
             m.knots_x,
             m.knots_y,
-            m.calibration,
-            m.calibration_width AS w,
-                CASE
-                    WHEN (c.stratum = 2) THEN 3
-                    WHEN (o.observations = 0) THEN 4
-                    ELSE (c.stratum + 1)
-                END AS stratum,
-            c.one_sided_p_true,
-            ARRAY[ln(((1 + o.observations))::double precision), ln(((1 + c.observations))::double precision)] AS u
+            ((((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
+                   FROM UNNEST(o.factor, c.factor) t(x, y))) / m.temperature) AS score
            FROM ((roar.affordance_model m
              CROSS JOIN roar.affordance_object_factor o)
              CROSS JOIN roar.affordance_column_factor c)
-        ), calibrated AS (
+        ), topped AS (
          SELECT s.action,
             s.role,
             s.object,
             s.model_run,
             s.fitted_at,
-            s.score,
-            s.temperature,
             s.knots_x,
             s.knots_y,
-            s.calibration,
-            s.w,
-            s.stratum,
-            s.one_sided_p_true,
-            s.u,
-            roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y) AS raw_q
+            s.score,
+            ((1)::double precision / ((1)::double precision + exp((- LEAST(abs(s.score), (700)::double precision))))) AS top
            FROM scored s
-        ), floored AS (
-         SELECT c.action,
-            c.role,
-            c.object,
-            c.model_run,
-            c.fitted_at,
-            c.score,
-            c.temperature,
-            c.knots_x,
-            c.knots_y,
-            c.calibration,
-            c.w,
-            c.stratum,
-            c.one_sided_p_true,
-            c.u,
-            c.raw_q,
+        ), mapped AS (
+         SELECT t.action,
+            t.role,
+            t.object,
+            t.model_run,
+            t.fitted_at,
+            t.knots_x,
+            t.knots_y,
+            t.score,
+            t.top,
+            width_bucket(t.top, t.knots_x) AS bucket
+           FROM topped t
+        ), calibrated AS (
+         SELECT m.action,
+            m.role,
+            m.object,
+            m.model_run,
+            m.fitted_at,
+            m.knots_x,
+            m.knots_y,
+            m.score,
+            m.top,
+            m.bucket,
                 CASE
-                    WHEN (c.stratum = 3) THEN c.raw_q
-                    ELSE GREATEST(((0.5 + 0.000001))::double precision, c.raw_q)
-                END AS q
-           FROM calibrated c
-        ), answered AS (
-         SELECT f.action,
-            f.role,
-            f.object,
-            f.model_run,
-            f.fitted_at,
-            f.score,
-            f.temperature,
-            f.knots_x,
-            f.knots_y,
-            f.calibration,
-            f.w,
-            f.stratum,
-            f.one_sided_p_true,
-            f.u,
-            f.raw_q,
-            f.q,
-            COALESCE((f.one_sided_p_true)::double precision,
-                CASE
-                    WHEN (f.score > (0)::double precision) THEN f.q
-                    ELSE ((1)::double precision - f.q)
-                END) AS p
-           FROM floored f
+                    WHEN (m.knots_x IS NULL) THEN m.top
+                    ELSE GREATEST(((0.5 + 0.000000001))::double precision,
+                    CASE
+                        WHEN (m.bucket = 0) THEN m.knots_y[1]
+                        WHEN (m.bucket >= cardinality(m.knots_x)) THEN m.knots_y[cardinality(m.knots_y)]
+                        ELSE (m.knots_y[m.bucket] + COALESCE((((m.top - m.knots_x[m.bucket]) * (m.knots_y[(m.bucket + 1)] - m.knots_y[m.bucket])) / NULLIF((m.knots_x[(m.bucket + 1)] - m.knots_x[m.bucket]), (0)::double precision)), (0)::double precision))
+                    END)
+                END AS confidence
+           FROM mapped m
         )
  SELECT action,
     role,
     object,
-    (p > (0.5)::double precision) AS relation,
-    (GREATEST(p, ((1)::double precision - p)))::real AS confidence,
-    (p)::real AS p_true,
+    (score > (0)::double precision) AS relation,
+    (confidence)::real AS confidence,
+    (
+        CASE
+            WHEN (score > (0)::double precision) THEN confidence
+            ELSE ((1)::double precision - confidence)
+        END)::real AS p_true,
     model_run,
     fitted_at
-   FROM answered;
+   FROM calibrated;
 
 ALTER VIEW roar.affordance_served OWNER TO roar_owner;
 
@@ -1919,27 +1807,6 @@ ALTER TABLE roar.api_key OWNER TO roar_owner;
 COMMENT ON TABLE roar.api_key IS 'REST API keys: id, label, SHA-256 of the secret; revoked keys stay for the record.';
 
 --
--- Name: category_parent; Type: TABLE; Schema: roar; Owner: roar_owner
---
-
-CREATE TABLE roar.category_parent (
-    category text NOT NULL,
-    parent text NOT NULL,
-    source text DEFAULT 'observed'::text NOT NULL,
-    created_at timestamp with time zone DEFAULT now() NOT NULL,
-    CONSTRAINT category_parent_not_itself CHECK ((category <> parent)),
-    CONSTRAINT category_parent_source_known CHECK ((source = ANY (roar.observation_sources())))
-);
-
-ALTER TABLE roar.category_parent OWNER TO roar_owner;
-
---
--- Name: TABLE category_parent; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON TABLE roar.category_parent IS 'Category is-a parent (a WordNet hypernym, or a person''s statement).';
-
---
 -- Name: cell_prediction; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -1974,6 +1841,7 @@ CREATE TABLE roar.change (
     txid xid8 DEFAULT pg_current_xact_id() NOT NULL,
     created_at timestamp with time zone DEFAULT now() NOT NULL,
     processed_run bigint,
+    object text DEFAULT ''::text NOT NULL,
     CONSTRAINT change_op_known CHECK ((op = ANY (ARRAY['INSERT'::text, 'UPDATE'::text, 'DELETE'::text])))
 );
 
@@ -1984,6 +1852,12 @@ ALTER TABLE roar.change OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.change IS 'Durable outbox: one row per changed knowledge row, written in the same transaction. NOTIFY roar_change only wakes the worker; this table is the record of work.';
+
+--
+-- Name: COLUMN change.object; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.change.object IS 'The object of the knowledge row (empty for a watched table): under Citus the outbox is distributed by it, beside the knowledge it records.';
 
 --
 -- Name: change_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
@@ -2233,79 +2107,6 @@ ALTER TABLE roar.object OWNER TO roar_owner;
 COMMENT ON TABLE roar.object IS 'Known objects; rows are added automatically when knowledge names a new object.';
 
 --
--- Name: object_category; Type: TABLE; Schema: roar; Owner: roar_owner
---
-
-CREATE TABLE roar.object_category (
-    id bigint NOT NULL,
-    object text NOT NULL,
-    category text NOT NULL,
-    source text DEFAULT 'observed'::text NOT NULL,
-    confidence real,
-    sense text,
-    note text,
-    created_at timestamp with time zone DEFAULT now() NOT NULL,
-    CONSTRAINT object_category_confidence_in_range CHECK (roar.valid_confidence((confidence)::double precision)),
-    CONSTRAINT object_category_not_itself CHECK ((object <> category)),
-    CONSTRAINT object_category_source_known CHECK ((source = ANY (roar.observation_sources())))
-);
-
-ALTER TABLE roar.object_category OWNER TO roar_owner;
-
---
--- Name: TABLE object_category; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON TABLE roar.object_category IS 'Object is-a category, with provenance (source, confidence, created_at); sense: how a lexicon read the object''s name (a WordNet synset), note: how that sense was chosen. The learners take every category of an object (roar.object_category_closure) as side features.';
-
---
--- Name: object_category_closure; Type: VIEW; Schema: roar; Owner: roar_owner
---
-
-CREATE VIEW roar.object_category_closure AS
- WITH RECURSIVE up(object, category, depth, path) AS (
-         SELECT object_category.object,
-            object_category.category,
-            0 AS "?column?",
-            ARRAY[object_category.category] AS "array"
-           FROM roar.object_category
-        UNION ALL
-         SELECT u.object,
-            p.parent,
-            (u.depth + 1),
-            (u.path || p.parent)
-           FROM (up u
-             JOIN roar.category_parent p ON ((p.category = u.category)))
-          WHERE ((NOT (p.parent = ANY (u.path))) AND (u.depth < 64))
-        )
- SELECT object,
-    category,
-    min(depth) AS depth
-   FROM up
-  GROUP BY object, category;
-
-ALTER VIEW roar.object_category_closure OWNER TO roar_owner;
-
---
--- Name: VIEW object_category_closure; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON VIEW roar.object_category_closure IS 'Every category of an object and above it (cycles cut), with the shortest depth (0: a direct category).';
-
---
--- Name: object_category_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE roar.object_category ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
-    SEQUENCE NAME roar.object_category_id_seq
-    START WITH 1
-    INCREMENT BY 1
-    NO MINVALUE
-    NO MAXVALUE
-    CACHE 1
-);
-
---
 -- Name: object_feature; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -2390,25 +2191,6 @@ ALTER VIEW roar.predicted_cell OWNER TO roar_owner;
 COMMENT ON VIEW roar.predicted_cell IS 'Predicted cells of watched tables with their confidence and model run.';
 
 --
--- Name: role_category; Type: TABLE; Schema: roar; Owner: roar_owner
---
-
-CREATE TABLE roar.role_category (
-    action text NOT NULL,
-    role text,
-    category text NOT NULL,
-    created_at timestamp with time zone DEFAULT now() NOT NULL
-);
-
-ALTER TABLE roar.role_category OWNER TO roar_owner;
-
---
--- Name: TABLE role_category; Type: COMMENT; Schema: roar; Owner: roar_owner
---
-
-COMMENT ON TABLE roar.role_category IS 'The objects that can fill an action''s role: those of this category (or below it). Role NULL: the acted-on object; for a pair action of roar.interaction the other object fills the action''s first role. Cells outside are neither predicted nor suggested.';
-
---
 -- Name: suggestion_entry; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -2473,7 +2255,7 @@ ALTER TABLE ONLY roar.action_object
 --
 
 ALTER TABLE ONLY roar.action_object
-    ADD CONSTRAINT action_object_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT action_object_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: action action_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2511,13 +2293,6 @@ ALTER TABLE ONLY roar.api_key
     ADD CONSTRAINT api_key_pkey PRIMARY KEY (id);
 
 --
--- Name: category_parent category_parent_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.category_parent
-    ADD CONSTRAINT category_parent_pkey PRIMARY KEY (category, parent, source);
-
---
 -- Name: cell_prediction cell_prediction_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2529,7 +2304,7 @@ ALTER TABLE ONLY roar.cell_prediction
 --
 
 ALTER TABLE ONLY roar.change
-    ADD CONSTRAINT change_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT change_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: execution_step execution_step_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2564,7 +2339,7 @@ ALTER TABLE ONLY roar.interaction
 --
 
 ALTER TABLE ONLY roar.interaction
-    ADD CONSTRAINT interaction_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT interaction_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: model_run model_run_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2572,20 +2347,6 @@ ALTER TABLE ONLY roar.interaction
 
 ALTER TABLE ONLY roar.model_run
     ADD CONSTRAINT model_run_pkey PRIMARY KEY (id);
-
---
--- Name: object_category object_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.object_category
-    ADD CONSTRAINT object_category_once UNIQUE (object, category, source);
-
---
--- Name: object_category object_category_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.object_category
-    ADD CONSTRAINT object_category_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: object_feature object_feature_one_per_source; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2599,7 +2360,7 @@ ALTER TABLE ONLY roar.object_feature
 --
 
 ALTER TABLE ONLY roar.object_feature
-    ADD CONSTRAINT object_feature_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT object_feature_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: object object_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2628,13 +2389,6 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_pkey PRIMARY KEY (table_name);
-
---
--- Name: role_category role_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.role_category
-    ADD CONSTRAINT role_category_once UNIQUE NULLS NOT DISTINCT (action, role);
 
 --
 -- Name: suggestion_entry suggestion_entry_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2692,12 +2446,6 @@ CREATE INDEX execution_step_table ON roar.execution_step USING btree (table_name
 --
 
 CREATE INDEX interaction_other_object ON roar.interaction USING btree (other_object);
-
---
--- Name: object_category_category; Type: INDEX; Schema: roar; Owner: roar_owner
---
-
-CREATE INDEX object_category_category ON roar.object_category USING btree (category);
 
 --
 -- Name: object_feature_feature; Type: INDEX; Schema: roar; Owner: roar_owner
@@ -2784,24 +2532,6 @@ CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.act
 CREATE TRIGGER action_object_validate_update BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.role IS DISTINCT FROM old.role)) AND (NOT (new.object IS DISTINCT FROM old.object)))))) EXECUTE FUNCTION roar.validate_action_object();
 
 --
--- Name: category_parent category_parent_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER category_parent_changed AFTER INSERT OR DELETE OR UPDATE ON roar.category_parent FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
-
---
--- Name: category_parent category_parent_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER category_parent_normalize BEFORE INSERT OR UPDATE ON roar.category_parent FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
-
---
--- Name: feature feature_keeps_what_is_used; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER feature_keeps_what_is_used BEFORE UPDATE OF kind ON roar.feature FOR EACH ROW EXECUTE FUNCTION roar.guard_feature_update();
-
---
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -2854,18 +2584,6 @@ CREATE TRIGGER interaction_validate_prediction_clash BEFORE UPDATE ON roar.inter
 --
 
 CREATE TRIGGER interaction_validate_update BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.object IS DISTINCT FROM old.object)) AND (NOT (new.other_object IS DISTINCT FROM old.other_object)))))) EXECUTE FUNCTION roar.validate_interaction();
-
---
--- Name: object_category object_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER object_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.object_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
-
---
--- Name: object_category object_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER object_category_normalize BEFORE INSERT OR UPDATE ON roar.object_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: object_feature object_feature_change_delete; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2926,18 +2644,6 @@ CREATE TRIGGER object_normalize BEFORE INSERT OR UPDATE ON roar.object FOR EACH 
 --
 
 CREATE TRIGGER predicate_normalize BEFORE INSERT OR UPDATE ON roar.predicate FOR EACH ROW EXECUTE FUNCTION roar.normalize_predicate();
-
---
--- Name: role_category role_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER role_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.role_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
-
---
--- Name: role_category role_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
---
-
-CREATE TRIGGER role_category_normalize BEFORE INSERT OR UPDATE ON roar.role_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: action_object action_object_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -3017,13 +2723,6 @@ ALTER TABLE ONLY roar.interaction
     ADD CONSTRAINT interaction_other_object_fkey FOREIGN KEY (other_object) REFERENCES roar.object(name) ON UPDATE CASCADE;
 
 --
--- Name: object_category object_category_object_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.object_category
-    ADD CONSTRAINT object_category_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name);
-
---
 -- Name: object_feature object_feature_feature_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -3057,13 +2756,6 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_last_run_fkey FOREIGN KEY (last_run) REFERENCES roar.model_run(id);
-
---
--- Name: role_category role_category_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
---
-
-ALTER TABLE ONLY roar.role_category
-    ADD CONSTRAINT role_category_action_fkey FOREIGN KEY (action) REFERENCES roar.action(name) ON UPDATE CASCADE ON DELETE CASCADE;
 
 --
 -- Name: suggestion_entry suggestion_entry_model_run_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -3144,6 +2836,13 @@ REVOKE ALL ON FUNCTION roar.merge_object_feature(objects text[], features text[]
 GRANT ALL ON FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) TO roar_client;
 
 --
+-- Name: FUNCTION merge_predicates(names text[], actions text[], roles text[], remap boolean); Type: ACL; Schema: roar; Owner: roar_bulk_writer
+--
+
+REVOKE ALL ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) TO roar_client;
+
+--
 -- Name: FUNCTION object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]); Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -3163,13 +2862,6 @@ GRANT ALL ON FUNCTION roar.predict_affordance(object text, action text, role tex
 
 REVOKE ALL ON FUNCTION roar.read_watched(target regclass) FROM PUBLIC;
 GRANT ALL ON FUNCTION roar.read_watched(target regclass) TO roar_learner;
-
---
--- Name: FUNCTION record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb); Type: ACL; Schema: roar; Owner: roar_bulk_writer
---
-
-REVOKE ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) FROM PUBLIC;
-GRANT ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) TO roar_client;
 
 --
 -- Name: FUNCTION unwatch(target text); Type: ACL; Schema: roar; Owner: roar_owner
@@ -3246,14 +2938,7 @@ GRANT SELECT ON TABLE public.object_action TO roar_learner;
 
 GRANT SELECT,INSERT,UPDATE ON TABLE roar.action TO roar_client;
 GRANT SELECT ON TABLE roar.action TO roar_learner;
-GRANT SELECT ON TABLE roar.action TO roar_bulk_writer;
-
---
--- Name: TABLE category_parent; Type: ACL; Schema: roar; Owner: roar_owner
---
-
-GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.category_parent TO roar_client;
-GRANT SELECT ON TABLE roar.category_parent TO roar_learner;
+GRANT SELECT,INSERT ON TABLE roar.action TO roar_bulk_writer;
 
 --
 -- Name: TABLE cell_prediction; Type: ACL; Schema: roar; Owner: roar_owner
@@ -3280,8 +2965,7 @@ GRANT UPDATE(processed_run) ON TABLE roar.change TO roar_learner;
 -- Name: TABLE execution_step; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
-GRANT SELECT ON TABLE roar.execution_step TO roar_client;
-GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_bulk_writer;
+GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_client;
 
 --
 -- Name: TABLE feature; Type: ACL; Schema: roar; Owner: roar_owner
@@ -3329,20 +3013,6 @@ GRANT SELECT,INSERT ON TABLE roar.object TO roar_learner;
 GRANT SELECT,INSERT ON TABLE roar.object TO roar_bulk_writer;
 
 --
--- Name: TABLE object_category; Type: ACL; Schema: roar; Owner: roar_owner
---
-
-GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.object_category TO roar_client;
-GRANT SELECT ON TABLE roar.object_category TO roar_learner;
-
---
--- Name: TABLE object_category_closure; Type: ACL; Schema: roar; Owner: roar_owner
---
-
-GRANT SELECT ON TABLE roar.object_category_closure TO roar_learner;
-GRANT SELECT ON TABLE roar.object_category_closure TO roar_client;
-
---
 -- Name: TABLE object_feature; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -3356,6 +3026,7 @@ GRANT SELECT,INSERT,UPDATE ON TABLE roar.object_feature TO roar_bulk_writer;
 
 GRANT SELECT,INSERT,UPDATE ON TABLE roar.predicate TO roar_client;
 GRANT SELECT ON TABLE roar.predicate TO roar_learner;
+GRANT SELECT,INSERT,UPDATE ON TABLE roar.predicate TO roar_bulk_writer;
 
 --
 -- Name: TABLE predicted_cell; Type: ACL; Schema: roar; Owner: roar_owner
@@ -3363,13 +3034,6 @@ GRANT SELECT ON TABLE roar.predicate TO roar_learner;
 
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_client;
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_learner;
-
---
--- Name: TABLE role_category; Type: ACL; Schema: roar; Owner: roar_owner
---
-
-GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.role_category TO roar_client;
-GRANT SELECT ON TABLE roar.role_category TO roar_learner;
 
 --
 -- Name: TABLE suggestion_entry; Type: ACL; Schema: roar; Owner: roar_owner
