@@ -50,6 +50,9 @@ schema:
 * ``roar.affordance_column_factor`` (no primary key: its key holds a NULL
   role) gets ``REPLICA IDENTITY FULL``: a rebalance copies shards by logical
   replication, which Citus refuses for a table without a replica identity;
+* ``roar.freshness`` counts the pending entries once per table instead of in
+  a subquery per ``roar.refit_job`` row, which Citus does not plan over a
+  distributed outbox;
 * ``roar.guard_action_update`` (a trigger of the reference table
   ``roar.action``, which fires on every node's copy) checks the knowledge only
   on the coordinator, which reads every shard; a worker's copy could read only
@@ -263,6 +266,30 @@ BEGIN
     RETURN NEW;
 END
 $$;
+"""
+
+# per table, the pending outbox entries counted once, not by a subquery per refit_job row: under Citus the outbox
+# is distributed, and a subquery correlated with the coordinator's refit_job is not planned
+FRESHNESS = r"""
+CREATE OR REPLACE VIEW roar.freshness AS
+SELECT j.table_name, coalesce(p.pending, 0) AS pending_changes, p.oldest AS oldest_pending, j.last_run,
+       r.learner AS last_learner, r.finished_at AS last_finished_at, j.worker AS claimed_by, j.heartbeat_at
+  FROM roar.refit_job j
+  LEFT JOIN roar.model_run r ON r.id = j.last_run
+  LEFT JOIN (SELECT table_name, count(*) AS pending, min(created_at) AS oldest FROM roar.change
+              WHERE processed_run IS NULL GROUP BY table_name) p ON p.table_name = j.table_name;
+"""
+
+PREVIOUS_FRESHNESS = r"""
+CREATE OR REPLACE VIEW roar.freshness AS
+SELECT j.table_name,
+       (SELECT count(*) FROM roar.change c WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+           AS pending_changes,
+       (SELECT min(c.created_at) FROM roar.change c WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+           AS oldest_pending,
+       j.last_run, r.learner AS last_learner, r.finished_at AS last_finished_at, j.worker AS claimed_by,
+       j.heartbeat_at
+  FROM roar.refit_job j LEFT JOIN roar.model_run r ON r.id = j.last_run;
 """
 
 # the watched tables' filler, as 0009 left it, but with ROAR's last values read before its updates
@@ -747,7 +774,7 @@ def _as_filler(sql: str) -> None:
 
 def upgrade() -> None:
     _execute(f"SET LOCAL ROLE roar_owner; {_primary_keys('object, id')} {HELPERS} {OUTBOX} {OBJECTS_AND_ACTIONS} "
-             "RESET ROLE;")  # fmt: skip
+             f"{FRESHNESS} RESET ROLE;")  # fmt: skip
     _execute("DO $$ BEGIN EXECUTE format('GRANT TEMPORARY ON DATABASE %I TO roar_filler', current_database()); END $$;")
     _as_filler(FILLER)
     # INSERT on roar.action only for Citus's lock: a write to roar.predicate locks the copies of the reference table
@@ -765,4 +792,4 @@ def downgrade() -> None:
     _execute("SET LOCAL ROLE roar_owner; REVOKE SELECT, INSERT, UPDATE ON roar.predicate FROM roar_bulk_writer; "
              "REVOKE INSERT ON roar.action FROM roar_bulk_writer; RESET ROLE;")  # fmt: skip
     _as_filler(PREVIOUS_FILLER)
-    _execute(f"SET LOCAL ROLE roar_owner; {PREVIOUS} {_primary_keys('id')} RESET ROLE;")
+    _execute(f"SET LOCAL ROLE roar_owner; {PREVIOUS_FRESHNESS} {PREVIOUS} {_primary_keys('id')} RESET ROLE;")

@@ -132,6 +132,19 @@ async def affordances(
     limit: int,
     offset: int,
 ) -> list[Row]:
+    filters = (min_confidence, *_twice(action), *_twice(role), no_role)
+    if object_name is not None:
+        # one object: its cleaned name as a value, so that under Citus the query goes to the object's one shard
+        # (a name computed inside the query is pruned on no shard: every worker then scored every object)
+        found = await _one(conn, "SELECT roar.clean_name(%s) AS name", (object_name,))
+        return await _all(
+            conn,
+            f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance f WHERE f.object = %s AND f.relation IS NOT NULL "
+            "AND f.confidence >= %s AND (%s::text IS NULL OR f.action = roar.clean_name(%s)) "
+            "AND (%s::text IS NULL OR f.role = roar.clean_name(%s)) AND (NOT %s OR f.role IS NULL) "
+            "ORDER BY f.action, f.role NULLS FIRST LIMIT %s OFFSET %s",
+            (found["name"] if found else None, *filters, limit, offset),
+        )
     # object by object, in order, each through roar.affordance's per-object path, until the page is full: a page
     # costs about the page, where one ORDER BY over the view scored every served cell first (10⁸ at full scale)
     columns = ", ".join(f"a.{c.strip()}" for c in EVIDENCE_COLUMNS.split(","))

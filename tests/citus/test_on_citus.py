@@ -1,5 +1,7 @@
 """The single-node tests of the main integration paths, run unchanged against a Citus coordinator.
 
+(`env_for`, which some of them use, points the CLI at ``db``: here, the cluster.)
+
 Each test below is imported from its own module and runs here with ``db``
 naming a database of its own on the cluster (migrated and distributed as
 `roar migrate` does), so "it works as on one node" is checked by the very
@@ -31,11 +33,13 @@ from roar.settings import Settings
 from tests.api import test_api as api_tests
 from tests.api.conftest import api  # noqa: F401 (a fixture: the tests below use it)
 from tests.citus.conftest import LocalCluster, new_database
+from tests.cli import test_models as models
 from tests.db import test_corrections as corrections
 from tests.db import test_importer as importer
 from tests.db import test_outbox as outbox
 from tests.db.test_corrections import client, zucchini  # noqa: F401 (fixtures)
 from tests.db.test_outbox import listener  # noqa: F401 (a fixture)
+from tests.planning import test_monitor as monitor
 from tests.worker import test_factor_serving as serving
 from tests.worker import test_worker as worker
 from tests.worker.test_factor_serving import served  # noqa: F401 (a fixture)
@@ -43,7 +47,7 @@ from tests.worker.test_factor_serving import served  # noqa: F401 (a fixture)
 pytestmark = [pytest.mark.citus, pytest.mark.slow, pytest.mark.xdist_group("citus")]
 
 WRITTEN_BY_SQL = ("zucchini", "cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b", "box", "pear",
-                  "courgette", "melon", "cup", "ball", "carrot")
+                  "courgette", "melon", "cup", "ball", "carrot", "banana")
 FEATURES_BY_SQL = (("height", "numeric"),)
 
 
@@ -156,7 +160,26 @@ test_a_few_new_observations_rewrite_only_the_factors_they_touch = (
     serving.test_a_few_new_observations_rewrite_only_the_factors_they_touch
 )
 
+# `roar status` and `roar models`, and the planner with its monitor on ROAR's knowledge
+test_suggestions_and_freshness_are_visible_in_sql_and_the_cli = (
+    worker.test_suggestions_and_freshness_are_visible_in_sql_and_the_cli
+)
+test_roar_models_shows_the_candidates_and_the_chosen_one = (
+    models.test_roar_models_shows_the_candidates_and_the_chosen_one
+)
+test_import_domain_writes_the_problems_affordance_facts = (
+    monitor.test_import_domain_writes_the_problems_affordance_facts
+)
+test_the_monitor_replaces_the_cucumber_with_the_banana_from_observations = (
+    monitor.test_the_monitor_replaces_the_cucumber_with_the_banana_from_observations
+)
+test_the_monitor_replaces_the_cucumber_from_predictions_only = (
+    monitor.test_the_monitor_replaces_the_cucumber_from_predictions_only
+)
+test_roar_plan_cli_prints_figure_3_7_and_validates = monitor.test_roar_plan_cli_prints_figure_3_7_and_validates
+
 # the REST API: reads, replacements, writes and their refusals, models, a correction seen next
+test_health_reports_database_migrations_and_freshness = api_tests.test_health_reports_database_migrations_and_freshness
 test_objects_list_and_detail_with_provenance = api_tests.test_objects_list_and_detail_with_provenance
 test_cucumber_is_replaced_by_banana_and_knife_by_cleaver = (
     api_tests.test_cucumber_is_replaced_by_banana_and_knife_by_cleaver
