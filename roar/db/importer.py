@@ -249,7 +249,7 @@ def merge_records(conn: psycopg.Connection, records: Sequence[Mapping[str, objec
 
 def _announce(conn: psycopg.Connection, table: str, written: int | None) -> None:
     """Wake the workers from the coordinator: under Citus the outbox trigger runs on a worker's shard, where a
-    NOTIFY would reach nobody (and would keep a write to several workers from committing; migration 0015). On one
+    NOTIFY would reach nobody (and would keep a write to several workers from committing; migration 0016). On one
     node the trigger has notified already, and PostgreSQL folds the two identical notifications into one."""
     if written:
         conn.execute("SELECT pg_notify('roar_change', %s)", (f"roar.{table}",))
@@ -552,7 +552,7 @@ def _insert(conn: psycopg.Connection, target: Target, names: list[str], extras: 
     aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
     _announce(conn, table, scalar(conn, f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s"))
     if "predicate" in names and "predicate" in target.columns:
-        # as the merge's own role (migration 0015): under Citus the merge's writes would be out of the client's reach
+        # as the merge's own role (migration 0016): under Citus the merge's writes would be out of the client's reach
         role = _col(names, "role")
         conn.execute(
             f"SELECT roar.merge_predicates(array_agg(s.predicate), array_agg(s.action), array_agg({role})) "

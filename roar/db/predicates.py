@@ -33,7 +33,7 @@ def load_predicates(conn: psycopg.Connection, path: Path) -> int:
     with Path(path).open(encoding="utf-8", newline="") as handle:
         reader = csv.DictReader(handle, delimiter="\t")
         rows = [(r["predicate"].strip(), r["action"], r["role"] or None) for r in reader]
-    # as the merges' role (migration 0015): under Citus two roles writing registries in one transaction deadlock
+    # as the merges' role (migration 0016): under Citus two roles writing registries in one transaction deadlock
     with conn.transaction():
         added = scalar(
             conn,

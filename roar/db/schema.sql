@@ -103,6 +103,68 @@ $$;
 ALTER FUNCTION roar.blank_names(names text[], what text) OWNER TO roar_owner;
 
 --
+-- Name: calibrate_top(double precision, double precision[], double precision[], double precision[], double precision[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) RETURNS double precision
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+    -- q = σ(θ1 · x + θ2 + Σ θ(k+2) · u(k)), x = logit(top probability) capped as Python caps it (p in
+    -- [1e-6, 1 - 1e-6]), u the cell's covariates; then numpy.interp over the isotonic knots (flat beyond the ends)
+    WITH platt AS (
+        SELECT 1 / (1 + exp(-greatest(least(
+            theta[1] * least(greatest(x, -13.815509557963774), 13.815509557963774) + theta[2]
+            + coalesce((SELECT sum(theta[k + 2] * u[k]) FROM generate_subscripts(u, 1) AS k), 0),
+            700), -700))) AS q
+    ), bucket AS (
+        SELECT q, CASE WHEN knots_x IS NULL THEN NULL ELSE width_bucket(q, knots_x) END AS i FROM platt
+    )
+    SELECT CASE
+        WHEN knots_x IS NULL OR cardinality(knots_x) = 0 THEN q
+        WHEN i = 0 THEN knots_y[1]
+        WHEN i >= cardinality(knots_x) THEN knots_y[cardinality(knots_y)]
+        ELSE knots_y[i] + coalesce((q - knots_x[i]) * (knots_y[i + 1] - knots_y[i])
+                                   / nullif(knots_x[i + 1] - knots_x[i], 0), 0)
+    END FROM bucket
+$$;
+
+ALTER FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.calibrate_top(x double precision, u double precision[], theta double precision[], knots_x double precision[], knots_y double precision[]) IS 'The calibrated probability that a prediction is right, from logit(its top probability) and its covariates: roar.learners.calibration.Calibrator.top, evaluated in SQL for the served cells.';
+
+--
+-- Name: categories_changed(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.categories_changed() RETURNS trigger
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
+    -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
+    -- new categories at their next refit (docs/scaling.md)
+    IF roar.citus_shard_of(TG_RELID) IS NOT NULL THEN
+        RETURN NULL;
+    END IF;
+    -- the relation learners take the category closure as side features: both tables learn again
+    INSERT INTO roar.change (table_name, op, keys)
+    SELECT t, 'UPDATE', jsonb_build_object('categories', TG_TABLE_NAME)
+    FROM unnest(ARRAY['roar.action_object', 'roar.interaction']) AS t;
+    PERFORM pg_notify('roar_change', 'roar.action_object');
+    PERFORM pg_notify('roar_change', 'roar.interaction');
+    RETURN NULL;
+END
+$$;
+
+ALTER FUNCTION roar.categories_changed() OWNER TO roar_owner;
+
+--
 -- Name: check_batch_shape(integer[], text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -181,7 +243,11 @@ COMMENT ON FUNCTION roar.citus_shard_of(rel oid) IS 'The table (schema.name) who
 CREATE FUNCTION roar.clean_name(raw text) RETURNS text
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$ SELECT nullif(btrim(regexp_replace(lower(raw), '[\s\u00a0]+', ' ', 'g')), '') $$;
+    AS $$
+    SELECT nullif(btrim(normalize(regexp_replace(lower(normalize(
+        regexp_replace(regexp_replace(raw, '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]', ' ', 'g'), '[\u0001-\u0008\u000e-\u001f\u007f-\u0084\u0086-\u009f\u00ad\u034f\u0600-\u0605\u061c\u06dd\u070f\u0890-\u0891\u08e2\u115f-\u1160\u17b4-\u17b5\u180b-\u180f\u200b-\u200f\u202a-\u202e\u2060-\u206f\u3164\ufe00-\ufe0f\ufeff\uffa0\ufff0-\ufffb\U000110bd\U000110cd\U00013430-\U00013438\U0001bca0-\U0001bca3\U0001d173-\U0001d17a\U000e0000-\U000e0fff]', '', 'g'), NFKC)),
+        '[\s\u0085\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]+', ' ', 'g'), NFKC)), '')
+$$;
 
 ALTER FUNCTION roar.clean_name(raw text) OWNER TO roar_owner;
 
@@ -436,6 +502,39 @@ $$;
 ALTER FUNCTION roar.guard_action_update() OWNER TO roar_owner;
 
 --
+-- Name: guard_feature_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.guard_feature_update() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    used bigint;
+BEGIN
+    IF NEW.kind IS NOT DISTINCT FROM OLD.kind THEN
+        RETURN NEW;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
+    SELECT count(*) INTO used FROM roar.object_feature
+    WHERE feature = OLD.name AND source <> 'predicted'
+      AND CASE OLD.kind WHEN 'boolean' THEN relation IS NOT NULL ELSE value IS NOT NULL END;
+    IF used > 0 THEN
+        RAISE EXCEPTION 'feature "%" keeps kind %: % stored observation(s) use it', OLD.name, OLD.kind, used
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = format('delete those rows first: DELETE FROM roar.object_feature WHERE feature = %L '
+                                'AND source <> ''predicted''', OLD.name);
+    END IF;
+    DELETE FROM roar.object_feature WHERE feature = OLD.name AND source = 'predicted';
+    RETURN NEW;
+END
+$$;
+
+ALTER FUNCTION roar.guard_feature_update() OWNER TO roar_owner;
+
+--
 -- Name: guard_prediction_update(); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -668,6 +767,33 @@ ALTER FUNCTION roar.merge_predicates(names text[], actions text[], roles text[],
 --
 
 COMMENT ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) IS 'Register planning predicates (name -> action, role) as the merges write; with remap, an existing name is mapped anew, without, a name or cell already mapped is left as it is.';
+
+--
+-- Name: normalize_category(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.normalize_category() RETURNS trigger
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    IF TG_TABLE_NAME = 'object_category' THEN
+        NEW.object := roar.normalize_name(NEW.object, 'object');
+        PERFORM roar.ensure_object(NEW.object);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    ELSIF TG_TABLE_NAME = 'category_parent' THEN
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+        NEW.parent := roar.normalize_name(NEW.parent, 'category');
+    ELSE
+        NEW.action := roar.normalize_name(NEW.action, 'action');
+        NEW.role := roar.clean_name(NEW.role);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    END IF;
+    RETURN NEW;
+END
+$$;
+
+ALTER FUNCTION roar.normalize_category() OWNER TO roar_owner;
 
 --
 -- Name: normalize_name(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -1032,6 +1158,64 @@ $$;
 ALTER FUNCTION roar.record_change() OWNER TO roar_owner;
 
 --
+-- Name: record_execution_step(uuid, text, integer, text, text, text, boolean, text, jsonb); Type: FUNCTION; Schema: roar; Owner: roar_bulk_writer
+--
+
+CREATE FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text DEFAULT NULL::text, observations jsonb DEFAULT NULL::jsonb) RETURNS boolean
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    n integer := CASE WHEN jsonb_typeof(observations) = 'array' THEN jsonb_array_length(observations) ELSE 0 END;
+    known constant text[] := ARRAY['action', 'role', 'object', 'other_object', 'relation', 'effect', 'confidence'];
+    bad record;
+    logged integer;
+BEGIN
+    IF observations IS NOT NULL AND jsonb_typeof(observations) <> 'array' THEN
+        RAISE EXCEPTION 'a step''s observations are a JSON array of objects' USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    IF (knowledge IS NULL) <> (n = 0) THEN
+        RAISE EXCEPTION 'a step names its knowledge table exactly when it has observations'
+            USING ERRCODE = 'check_violation';
+    END IF;
+    IF knowledge = 'roar.interaction' THEN
+        -- the keys beyond the table's columns are the trial's numeric measurements (its details)
+        SELECT e.key, e.value INTO bad FROM jsonb_array_elements(observations) o(r), jsonb_each(o.r) e
+        WHERE NOT e.key = ANY (known) AND jsonb_typeof(e.value) NOT IN ('number', 'null') LIMIT 1;
+        IF FOUND THEN
+            RAISE EXCEPTION '%', roar.problem_message('not_detail', ARRAY[bad.key, bad.value #>> '{}'])
+                USING ERRCODE = 'check_violation';
+        END IF;
+        PERFORM roar.merge_interaction(
+            array_agg(x.action ORDER BY i), array_agg(x.object ORDER BY i), array_agg(x.other_object ORDER BY i),
+            array_agg(x.effect ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('sim'::text ORDER BY i),
+            array_agg((SELECT jsonb_object_agg(e.key, to_jsonb((e.value #>> '{}')::float8)) FROM jsonb_each(o.r) e
+                       WHERE NOT e.key = ANY (known) AND e.value <> 'null') ORDER BY i))
+        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
+             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, confidence real);
+    ELSIF knowledge = 'roar.action_object' THEN
+        PERFORM roar.merge_action_object(
+            array_agg(x.action ORDER BY i), array_agg(x.role ORDER BY i), array_agg(x.object ORDER BY i),
+            array_agg(x.relation ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('observed'::text ORDER BY i))
+        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
+             jsonb_to_record(o.r) AS x(action text, role text, object text, relation boolean, confidence real);
+    ELSIF knowledge IS NOT NULL THEN
+        RAISE EXCEPTION 'an executed step observes roar.interaction or roar.action_object, not %', knowledge
+            USING ERRCODE = 'invalid_parameter_value';
+    END IF;
+    -- another client may have logged this execution's step first: the observations still count, the row is theirs
+    INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, table_name,
+                                     observations)
+    VALUES (execution, task, step, action, expected, observed, deviated, knowledge, n)
+    ON CONFLICT ON CONSTRAINT execution_step_once DO NOTHING;
+    GET DIAGNOSTICS logged = ROW_COUNT;
+    RETURN logged = 1;
+END
+$$;
+
+ALTER FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) OWNER TO roar_bulk_writer;
+
+--
 -- Name: refuse_batch(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -1083,6 +1267,7 @@ CREATE FUNCTION roar.register_watch(target regclass, keys text[], vals text[]) R
 DECLARE
     owner oid;
     name text;
+    refused text;
 BEGIN
     SELECT relowner INTO owner FROM pg_class WHERE oid = target;
     IF owner IS NULL OR NOT pg_has_role(session_user, owner, 'USAGE') THEN
@@ -1094,6 +1279,14 @@ BEGIN
                   AND a.attnum > 0 AND NOT a.attisdropped)) THEN
         RAISE EXCEPTION 'a named column does not exist in %, or none is named', target
             USING ERRCODE = 'undefined_column';
+    END IF;
+    SELECT string_agg(format('%I (%s)', u.name, u.type), ', ') INTO refused FROM roar.unfillable_columns(target, vals) u;
+    IF refused IS NOT NULL THEN
+        RAISE EXCEPTION 'the learner cannot fill column(s) % of %: it fills booleans, numbers and single values '
+                        'of other types, not arrays, json, jsonb or composite values', refused, target
+            USING ERRCODE = 'datatype_mismatch',
+                  HINT = format('name the columns to fill, leaving those out: SELECT roar.watch(%L, '
+                                'value_columns => ARRAY[...])', target::text);
     END IF;
     IF NOT EXISTS (SELECT 1 FROM pg_index i WHERE i.indrelid = target AND i.indisunique AND i.indpred IS NULL
                    AND i.indexprs IS NULL AND (SELECT array_agg(a.attname::text) FROM pg_attribute a
@@ -1138,7 +1331,7 @@ CREATE FUNCTION roar.sources() RETURNS text[]
     LANGUAGE sql IMMUTABLE PARALLEL SAFE
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    SELECT '{observed,mined,planner,sim,predicted}'::text[]
+    SELECT '{observed,mined,planner,sim,wordnet,predicted}'::text[]
 $$;
 
 ALTER FUNCTION roar.sources() OWNER TO roar_owner;
@@ -1148,6 +1341,29 @@ ALTER FUNCTION roar.sources() OWNER TO roar_owner;
 --
 
 COMMENT ON FUNCTION roar.sources() IS 'Every provenance a knowledge row may have; predicted is the learner''s.';
+
+--
+-- Name: unfillable_columns(regclass, text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.unfillable_columns(target regclass, columns text[]) RETURNS TABLE(name text, type text)
+    LANGUAGE sql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+    WITH RECURSIVE base (col, ord, typ) AS (
+        SELECT a.attname::text, c.ord, a.atttypid FROM unnest(columns) WITH ORDINALITY AS c(col, ord)
+        JOIN pg_attribute a ON a.attrelid = target AND a.attname = c.col AND a.attnum > 0 AND NOT a.attisdropped
+        UNION ALL
+        SELECT b.col, b.ord, t.typbasetype FROM base b JOIN pg_type t ON t.oid = b.typ AND t.typtype = 'd'
+    )
+    SELECT b.col, format_type(a.atttypid, a.atttypmod) FROM base b
+    JOIN pg_type t ON t.oid = b.typ AND t.typtype <> 'd'
+    JOIN pg_attribute a ON a.attrelid = target AND a.attname = b.col
+    WHERE t.typcategory IN ('A', 'C') OR t.oid IN ('json'::regtype, 'jsonb'::regtype)
+    ORDER BY b.ord
+$$;
+
+ALTER FUNCTION roar.unfillable_columns(target regclass, columns text[]) OWNER TO roar_owner;
 
 --
 -- Name: unregister_watch(regclass); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -1368,6 +1584,8 @@ DECLARE
     name text;
     op text;
     schema text;
+    skipped text;
+    unfillable text[];
 BEGIN
     IF keys IS NULL THEN  -- the primary key, else the NOT NULL text columns
         SELECT array_agg(a.attname ORDER BY a.attnum) INTO keys
@@ -1383,9 +1601,16 @@ BEGIN
                 USING ERRCODE = 'invalid_parameter_value';
         END IF;
     END IF;
-    IF vals IS NULL THEN
+    IF vals IS NULL THEN  -- every other column the learner can fill; the rest are named
         SELECT array_agg(attname ORDER BY attnum) INTO vals FROM pg_attribute
         WHERE attrelid = target AND attnum > 0 AND NOT attisdropped AND NOT attname = ANY (keys);
+        SELECT string_agg(format('%I (%s)', u.name, u.type), ', '), array_agg(u.name) INTO skipped, unfillable
+        FROM roar.unfillable_columns(target, vals) u;
+        IF skipped IS NOT NULL THEN
+            vals := ARRAY(SELECT v FROM unnest(vals) v WHERE NOT v = ANY (unfillable));
+            RAISE NOTICE 'not watching column(s) % of %: the learner cannot fill arrays, json, jsonb or composite '
+                         'values', skipped, target;
+        END IF;
     END IF;
     IF vals IS NULL OR cardinality(vals) = 0 THEN
         RAISE EXCEPTION '% has no value columns to fill', target USING ERRCODE = 'invalid_parameter_value';
@@ -1466,7 +1691,12 @@ CREATE TABLE roar.affordance_column_factor (
     action text NOT NULL,
     role text,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL
+    bias double precision NOT NULL,
+    observations integer DEFAULT 0 NOT NULL,
+    stratum smallint DEFAULT 0 NOT NULL,
+    one_sided_p_true real,
+    CONSTRAINT affordance_column_factor_one_sided_p_true_check CHECK (((one_sided_p_true >= (0)::double precision) AND (one_sided_p_true <= (1)::double precision))),
+    CONSTRAINT affordance_column_factor_stratum_check CHECK (((stratum >= 0) AND (stratum <= 2)))
 );
 
 ALTER TABLE ONLY roar.affordance_column_factor REPLICA IDENTITY FULL;
@@ -1478,6 +1708,18 @@ ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.affordance_column_factor IS 'Per (action, role): w (the factor) and b (its bias) of the served affordance model.';
+
+--
+-- Name: COLUMN affordance_column_factor.stratum; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_column_factor.stratum IS 'The evidence behind the column''s cells: 0 ordinary, 1 its observations all agree, 2 only one-sided sources (web mining: what affords, never what does not) observed it.';
+
+--
+-- Name: COLUMN affordance_column_factor.one_sided_p_true; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_column_factor.one_sided_p_true IS 'For a column only one-sided sources observed (stratum 2): the probability of true in any of its cells, from how common its value is in the columns where sources disagreed (roar.worker.evidence.value_shares).';
 
 --
 -- Name: affordance_model; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -1494,6 +1736,9 @@ CREATE TABLE roar.affordance_model (
     generation text NOT NULL,
     updates integer NOT NULL,
     fitted_at timestamp with time zone DEFAULT now() NOT NULL,
+    calibration double precision[] DEFAULT '{1,0,0,0,1,0,0,0,1,0,0,0,1,0,0,0}'::double precision[] NOT NULL,
+    calibration_width smallint DEFAULT 4 NOT NULL,
+    CONSTRAINT affordance_model_calibration_width_check CHECK ((calibration_width >= 2)),
     CONSTRAINT affordance_model_knots_pair CHECK ((((knots_x IS NULL) = (knots_y IS NULL)) AND COALESCE((cardinality(knots_x) = cardinality(knots_y)), true))),
     CONSTRAINT affordance_model_rank_check CHECK ((rank > 0)),
     CONSTRAINT affordance_model_served_check CHECK (served),
@@ -1511,13 +1756,20 @@ ALTER TABLE roar.affordance_model OWNER TO roar_owner;
 COMMENT ON TABLE roar.affordance_model IS 'The factorisation that answers affordance cells without a row (at most one row): score offset, temperature and isotonic calibration knots; generation and updates say which fit the factor rows are of (a partial refit rewrites only the rows it changed). Written by the learner with each refit.';
 
 --
+-- Name: COLUMN affordance_model.calibration; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.affordance_model.calibration IS 'The calibrator''s θ per evidence stratum (ordinary, unanimous column, one-sided sources only, unobserved object), each calibration_width long: [a, b, coefficient of log(1 + the object''s observations), of the column''s].';
+
+--
 -- Name: affordance_object_factor; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
 CREATE TABLE roar.affordance_object_factor (
     object text NOT NULL,
     factor double precision[] NOT NULL,
-    bias double precision NOT NULL
+    bias double precision NOT NULL,
+    observations integer DEFAULT 0 NOT NULL
 );
 
 ALTER TABLE roar.affordance_object_factor OWNER TO roar_owner;
@@ -1539,71 +1791,94 @@ CREATE VIEW roar.affordance_served AS
             o.object,
             m.model_run,
             m.fitted_at,
+            (((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
+                   FROM UNNEST(o.factor, c.factor) t(x, y))) AS score,
+            m.temperature,
             m.knots_x,
             m.knots_y,
-            ((((m.score_offset + o.bias) + c.bias) + ( SELECT sum((t.x * t.y)) AS sum
-                   FROM UNNEST(o.factor, c.factor) t(x, y))) / m.temperature) AS score
+            m.calibration,
+            m.calibration_width AS w,
+                CASE
+                    WHEN (c.stratum = 2) THEN 3
+                    WHEN (o.observations = 0) THEN 4
+                    ELSE (c.stratum + 1)
+                END AS stratum,
+            c.one_sided_p_true,
+            ARRAY[ln(((1 + o.observations))::double precision), ln(((1 + c.observations))::double precision)] AS u
            FROM ((roar.affordance_model m
              CROSS JOIN roar.affordance_object_factor o)
              CROSS JOIN roar.affordance_column_factor c)
-        ), topped AS (
+        ), calibrated AS (
          SELECT s.action,
             s.role,
             s.object,
             s.model_run,
             s.fitted_at,
+            s.score,
+            s.temperature,
             s.knots_x,
             s.knots_y,
-            s.score,
-            ((1)::double precision / ((1)::double precision + exp((- LEAST(abs(s.score), (700)::double precision))))) AS top
+            s.calibration,
+            s.w,
+            s.stratum,
+            s.one_sided_p_true,
+            s.u,
+            roar.calibrate_top((abs(s.score) / s.temperature), s.u, s.calibration[(((s.stratum - 1) * s.w) + 1):(s.stratum * s.w)], s.knots_x, s.knots_y) AS raw_q
            FROM scored s
-        ), mapped AS (
-         SELECT t.action,
-            t.role,
-            t.object,
-            t.model_run,
-            t.fitted_at,
-            t.knots_x,
-            t.knots_y,
-            t.score,
-            t.top,
-            width_bucket(t.top, t.knots_x) AS bucket
-           FROM topped t
-        ), calibrated AS (
-         SELECT m.action,
-            m.role,
-            m.object,
-            m.model_run,
-            m.fitted_at,
-            m.knots_x,
-            m.knots_y,
-            m.score,
-            m.top,
-            m.bucket,
+        ), floored AS (
+         SELECT c.action,
+            c.role,
+            c.object,
+            c.model_run,
+            c.fitted_at,
+            c.score,
+            c.temperature,
+            c.knots_x,
+            c.knots_y,
+            c.calibration,
+            c.w,
+            c.stratum,
+            c.one_sided_p_true,
+            c.u,
+            c.raw_q,
                 CASE
-                    WHEN (m.knots_x IS NULL) THEN m.top
-                    ELSE GREATEST(((0.5 + 0.000000001))::double precision,
-                    CASE
-                        WHEN (m.bucket = 0) THEN m.knots_y[1]
-                        WHEN (m.bucket >= cardinality(m.knots_x)) THEN m.knots_y[cardinality(m.knots_y)]
-                        ELSE (m.knots_y[m.bucket] + COALESCE((((m.top - m.knots_x[m.bucket]) * (m.knots_y[(m.bucket + 1)] - m.knots_y[m.bucket])) / NULLIF((m.knots_x[(m.bucket + 1)] - m.knots_x[m.bucket]), (0)::double precision)), (0)::double precision))
-                    END)
-                END AS confidence
-           FROM mapped m
+                    WHEN (c.stratum = 3) THEN c.raw_q
+                    ELSE GREATEST(((0.5 + 0.000001))::double precision, c.raw_q)
+                END AS q
+           FROM calibrated c
+        ), answered AS (
+         SELECT f.action,
+            f.role,
+            f.object,
+            f.model_run,
+            f.fitted_at,
+            f.score,
+            f.temperature,
+            f.knots_x,
+            f.knots_y,
+            f.calibration,
+            f.w,
+            f.stratum,
+            f.one_sided_p_true,
+            f.u,
+            f.raw_q,
+            f.q,
+            COALESCE((f.one_sided_p_true)::double precision,
+                CASE
+                    WHEN (f.score > (0)::double precision) THEN f.q
+                    ELSE ((1)::double precision - f.q)
+                END) AS p
+           FROM floored f
         )
  SELECT action,
     role,
     object,
-    (score > (0)::double precision) AS relation,
-    (confidence)::real AS confidence,
-    (
-        CASE
-            WHEN (score > (0)::double precision) THEN confidence
-            ELSE ((1)::double precision - confidence)
-        END)::real AS p_true,
+    (p > (0.5)::double precision) AS relation,
+    (GREATEST(p, ((1)::double precision - p)))::real AS confidence,
+    (p)::real AS p_true,
     model_run,
     fitted_at
-   FROM calibrated;
+   FROM answered;
 
 ALTER VIEW roar.affordance_served OWNER TO roar_owner;
 
@@ -1805,6 +2080,27 @@ ALTER TABLE roar.api_key OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.api_key IS 'REST API keys: id, label, SHA-256 of the secret; revoked keys stay for the record.';
+
+--
+-- Name: category_parent; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.category_parent (
+    category text NOT NULL,
+    parent text NOT NULL,
+    source text DEFAULT 'observed'::text NOT NULL,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT category_parent_not_itself CHECK ((category <> parent)),
+    CONSTRAINT category_parent_source_known CHECK ((source = ANY (roar.observation_sources())))
+);
+
+ALTER TABLE roar.category_parent OWNER TO roar_owner;
+
+--
+-- Name: TABLE category_parent; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.category_parent IS 'Category is-a parent (a WordNet hypernym, or a person''s statement).';
 
 --
 -- Name: cell_prediction; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -2010,19 +2306,21 @@ COMMENT ON TABLE roar.refit_job IS 'One row per table the learner keeps filled; 
 
 CREATE VIEW roar.freshness AS
  SELECT j.table_name,
-    ( SELECT count(*) AS count
-           FROM roar.change c
-          WHERE ((c.table_name = j.table_name) AND (c.processed_run IS NULL))) AS pending_changes,
-    ( SELECT min(c.created_at) AS min
-           FROM roar.change c
-          WHERE ((c.table_name = j.table_name) AND (c.processed_run IS NULL))) AS oldest_pending,
+    COALESCE(p.pending, (0)::bigint) AS pending_changes,
+    p.oldest AS oldest_pending,
     j.last_run,
     r.learner AS last_learner,
     r.finished_at AS last_finished_at,
     j.worker AS claimed_by,
     j.heartbeat_at
-   FROM (roar.refit_job j
-     LEFT JOIN roar.model_run r ON ((r.id = j.last_run)));
+   FROM ((roar.refit_job j
+     LEFT JOIN roar.model_run r ON ((r.id = j.last_run)))
+     LEFT JOIN ( SELECT change.table_name,
+            count(*) AS pending,
+            min(change.created_at) AS oldest
+           FROM roar.change
+          WHERE (change.processed_run IS NULL)
+          GROUP BY change.table_name) p ON ((p.table_name = j.table_name)));
 
 ALTER VIEW roar.freshness OWNER TO roar_owner;
 
@@ -2107,6 +2405,79 @@ ALTER TABLE roar.object OWNER TO roar_owner;
 COMMENT ON TABLE roar.object IS 'Known objects; rows are added automatically when knowledge names a new object.';
 
 --
+-- Name: object_category; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.object_category (
+    id bigint NOT NULL,
+    object text NOT NULL,
+    category text NOT NULL,
+    source text DEFAULT 'observed'::text NOT NULL,
+    confidence real,
+    sense text,
+    note text,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT object_category_confidence_in_range CHECK (roar.valid_confidence((confidence)::double precision)),
+    CONSTRAINT object_category_not_itself CHECK ((object <> category)),
+    CONSTRAINT object_category_source_known CHECK ((source = ANY (roar.observation_sources())))
+);
+
+ALTER TABLE roar.object_category OWNER TO roar_owner;
+
+--
+-- Name: TABLE object_category; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.object_category IS 'Object is-a category, with provenance (source, confidence, created_at); sense: how a lexicon read the object''s name (a WordNet synset), note: how that sense was chosen. The learners take every category of an object (roar.object_category_closure) as side features.';
+
+--
+-- Name: object_category_closure; Type: VIEW; Schema: roar; Owner: roar_owner
+--
+
+CREATE VIEW roar.object_category_closure AS
+ WITH RECURSIVE up(object, category, depth, path) AS (
+         SELECT object_category.object,
+            object_category.category,
+            0 AS "?column?",
+            ARRAY[object_category.category] AS "array"
+           FROM roar.object_category
+        UNION ALL
+         SELECT u.object,
+            p.parent,
+            (u.depth + 1),
+            (u.path || p.parent)
+           FROM (up u
+             JOIN roar.category_parent p ON ((p.category = u.category)))
+          WHERE ((NOT (p.parent = ANY (u.path))) AND (u.depth < 64))
+        )
+ SELECT object,
+    category,
+    min(depth) AS depth
+   FROM up
+  GROUP BY object, category;
+
+ALTER VIEW roar.object_category_closure OWNER TO roar_owner;
+
+--
+-- Name: VIEW object_category_closure; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON VIEW roar.object_category_closure IS 'Every category of an object and above it (cycles cut), with the shortest depth (0: a direct category).';
+
+--
+-- Name: object_category_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE roar.object_category ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
+    SEQUENCE NAME roar.object_category_id_seq
+    START WITH 1
+    INCREMENT BY 1
+    NO MINVALUE
+    NO MAXVALUE
+    CACHE 1
+);
+
+--
 -- Name: object_feature; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -2189,6 +2560,25 @@ ALTER VIEW roar.predicted_cell OWNER TO roar_owner;
 --
 
 COMMENT ON VIEW roar.predicted_cell IS 'Predicted cells of watched tables with their confidence and model run.';
+
+--
+-- Name: role_category; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.role_category (
+    action text NOT NULL,
+    role text,
+    category text NOT NULL,
+    created_at timestamp with time zone DEFAULT now() NOT NULL
+);
+
+ALTER TABLE roar.role_category OWNER TO roar_owner;
+
+--
+-- Name: TABLE role_category; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.role_category IS 'The objects that can fill an action''s role: those of this category (or below it). Role NULL: the acted-on object; for a pair action of roar.interaction the other object fills the action''s first role. Cells outside are neither predicted nor suggested.';
 
 --
 -- Name: suggestion_entry; Type: TABLE; Schema: roar; Owner: roar_owner
@@ -2293,6 +2683,13 @@ ALTER TABLE ONLY roar.api_key
     ADD CONSTRAINT api_key_pkey PRIMARY KEY (id);
 
 --
+-- Name: category_parent category_parent_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.category_parent
+    ADD CONSTRAINT category_parent_pkey PRIMARY KEY (category, parent, source);
+
+--
 -- Name: cell_prediction cell_prediction_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2349,6 +2746,20 @@ ALTER TABLE ONLY roar.model_run
     ADD CONSTRAINT model_run_pkey PRIMARY KEY (id);
 
 --
+-- Name: object_category object_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_once UNIQUE (object, category, source);
+
+--
+-- Name: object_category object_category_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_pkey PRIMARY KEY (object, id);
+
+--
 -- Name: object_feature object_feature_one_per_source; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2389,6 +2800,13 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_pkey PRIMARY KEY (table_name);
+
+--
+-- Name: role_category role_category_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.role_category
+    ADD CONSTRAINT role_category_once UNIQUE NULLS NOT DISTINCT (action, role);
 
 --
 -- Name: suggestion_entry suggestion_entry_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2446,6 +2864,12 @@ CREATE INDEX execution_step_table ON roar.execution_step USING btree (table_name
 --
 
 CREATE INDEX interaction_other_object ON roar.interaction USING btree (other_object);
+
+--
+-- Name: object_category_category; Type: INDEX; Schema: roar; Owner: roar_owner
+--
+
+CREATE INDEX object_category_category ON roar.object_category USING btree (category);
 
 --
 -- Name: object_feature_feature; Type: INDEX; Schema: roar; Owner: roar_owner
@@ -2532,6 +2956,24 @@ CREATE TRIGGER action_object_validate_prediction_clash BEFORE UPDATE ON roar.act
 CREATE TRIGGER action_object_validate_update BEFORE UPDATE ON roar.action_object FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.role IS DISTINCT FROM old.role)) AND (NOT (new.object IS DISTINCT FROM old.object)))))) EXECUTE FUNCTION roar.validate_action_object();
 
 --
+-- Name: category_parent category_parent_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER category_parent_changed AFTER INSERT OR DELETE OR UPDATE ON roar.category_parent FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: category_parent category_parent_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER category_parent_normalize BEFORE INSERT OR UPDATE ON roar.category_parent FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
+
+--
+-- Name: feature feature_keeps_what_is_used; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER feature_keeps_what_is_used BEFORE UPDATE OF kind ON roar.feature FOR EACH ROW EXECUTE FUNCTION roar.guard_feature_update();
+
+--
 -- Name: feature feature_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
@@ -2584,6 +3026,18 @@ CREATE TRIGGER interaction_validate_prediction_clash BEFORE UPDATE ON roar.inter
 --
 
 CREATE TRIGGER interaction_validate_update BEFORE UPDATE ON roar.interaction FOR EACH ROW WHEN (((CURRENT_USER <> 'roar_bulk_writer'::name) AND (NOT ((CURRENT_USER = 'roar_learner'::name) AND (old.source = 'predicted'::text) AND (new.source = 'predicted'::text) AND (new.model_run IS NOT NULL) AND (NOT (new.action IS DISTINCT FROM old.action)) AND (NOT (new.object IS DISTINCT FROM old.object)) AND (NOT (new.other_object IS DISTINCT FROM old.other_object)))))) EXECUTE FUNCTION roar.validate_interaction();
+
+--
+-- Name: object_category object_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.object_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: object_category object_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER object_category_normalize BEFORE INSERT OR UPDATE ON roar.object_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: object_feature object_feature_change_delete; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -2644,6 +3098,18 @@ CREATE TRIGGER object_normalize BEFORE INSERT OR UPDATE ON roar.object FOR EACH 
 --
 
 CREATE TRIGGER predicate_normalize BEFORE INSERT OR UPDATE ON roar.predicate FOR EACH ROW EXECUTE FUNCTION roar.normalize_predicate();
+
+--
+-- Name: role_category role_category_changed; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER role_category_changed AFTER INSERT OR DELETE OR UPDATE ON roar.role_category FOR EACH STATEMENT EXECUTE FUNCTION roar.categories_changed();
+
+--
+-- Name: role_category role_category_normalize; Type: TRIGGER; Schema: roar; Owner: roar_owner
+--
+
+CREATE TRIGGER role_category_normalize BEFORE INSERT OR UPDATE ON roar.role_category FOR EACH ROW EXECUTE FUNCTION roar.normalize_category();
 
 --
 -- Name: action_object action_object_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2723,6 +3189,13 @@ ALTER TABLE ONLY roar.interaction
     ADD CONSTRAINT interaction_other_object_fkey FOREIGN KEY (other_object) REFERENCES roar.object(name) ON UPDATE CASCADE;
 
 --
+-- Name: object_category object_category_object_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.object_category
+    ADD CONSTRAINT object_category_object_fkey FOREIGN KEY (object) REFERENCES roar.object(name);
+
+--
 -- Name: object_feature object_feature_feature_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2756,6 +3229,13 @@ ALTER TABLE ONLY roar.predicate
 
 ALTER TABLE ONLY roar.refit_job
     ADD CONSTRAINT refit_job_last_run_fkey FOREIGN KEY (last_run) REFERENCES roar.model_run(id);
+
+--
+-- Name: role_category role_category_action_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.role_category
+    ADD CONSTRAINT role_category_action_fkey FOREIGN KEY (action) REFERENCES roar.action(name) ON UPDATE CASCADE ON DELETE CASCADE;
 
 --
 -- Name: suggestion_entry suggestion_entry_model_run_fkey; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2864,6 +3344,13 @@ REVOKE ALL ON FUNCTION roar.read_watched(target regclass) FROM PUBLIC;
 GRANT ALL ON FUNCTION roar.read_watched(target regclass) TO roar_learner;
 
 --
+-- Name: FUNCTION record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb); Type: ACL; Schema: roar; Owner: roar_bulk_writer
+--
+
+REVOKE ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) TO roar_client;
+
+--
 -- Name: FUNCTION unwatch(target text); Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -2941,6 +3428,13 @@ GRANT SELECT ON TABLE roar.action TO roar_learner;
 GRANT SELECT,INSERT ON TABLE roar.action TO roar_bulk_writer;
 
 --
+-- Name: TABLE category_parent; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.category_parent TO roar_client;
+GRANT SELECT ON TABLE roar.category_parent TO roar_learner;
+
+--
 -- Name: TABLE cell_prediction; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -2965,7 +3459,8 @@ GRANT UPDATE(processed_run) ON TABLE roar.change TO roar_learner;
 -- Name: TABLE execution_step; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
-GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_client;
+GRANT SELECT ON TABLE roar.execution_step TO roar_client;
+GRANT SELECT,INSERT ON TABLE roar.execution_step TO roar_bulk_writer;
 
 --
 -- Name: TABLE feature; Type: ACL; Schema: roar; Owner: roar_owner
@@ -3013,6 +3508,20 @@ GRANT SELECT,INSERT ON TABLE roar.object TO roar_learner;
 GRANT SELECT,INSERT ON TABLE roar.object TO roar_bulk_writer;
 
 --
+-- Name: TABLE object_category; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.object_category TO roar_client;
+GRANT SELECT ON TABLE roar.object_category TO roar_learner;
+
+--
+-- Name: TABLE object_category_closure; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.object_category_closure TO roar_learner;
+GRANT SELECT ON TABLE roar.object_category_closure TO roar_client;
+
+--
 -- Name: TABLE object_feature; Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -3034,6 +3543,13 @@ GRANT SELECT,INSERT,UPDATE ON TABLE roar.predicate TO roar_bulk_writer;
 
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_client;
 GRANT SELECT ON TABLE roar.predicted_cell TO roar_learner;
+
+--
+-- Name: TABLE role_category; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.role_category TO roar_client;
+GRANT SELECT ON TABLE roar.role_category TO roar_learner;
 
 --
 -- Name: TABLE suggestion_entry; Type: ACL; Schema: roar; Owner: roar_owner

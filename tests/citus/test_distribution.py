@@ -100,4 +100,4 @@ def test_a_schema_migrated_to_the_first_citus_revision_and_distributed_takes_eve
         cluster.drop_database(citus_cluster.refresh().made, settings.database_name)
 
 
-CITUS_READY = "0015"  # the first revision whose schema Citus takes (migration 0015)
+CITUS_READY = "0016"  # the first revision whose schema Citus takes (migration 0016)

@@ -144,4 +144,4 @@ def test_the_migration_goes_down_and_up_again(db):
     assert merges == 0 and "WHEN" not in trigger
     migrate.upgrade(url)
     merges, trigger = state()
-    assert merges == 3 and "roar_bulk_writer" in trigger
+    assert merges == 4 and "roar_bulk_writer" in trigger  # the three of 0004, merge_predicates of 0016

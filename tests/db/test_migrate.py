@@ -66,3 +66,24 @@ def test_names_stored_before_0014_are_cleaned_by_its_rule_unless_that_would_merg
         assert rows.fetchall() == [("knife", None, "observed"), ("knife", "with", "predicted")]
         assert conn.execute("SELECT object, feature FROM roar.object_feature").fetchall() == [("spoon", "soft")]
         assert {name for (name,) in conn.execute("SELECT name FROM roar.feature")} == {"soft"}
+
+
+def test_the_citus_migration_goes_down_and_up_again_to_the_same_schema(db):
+    """0016 (what Citus refused) undone restores 0015's schema exactly; redone, the same schema as before."""
+    from alembic import command
+
+    from roar.db import schema
+
+    url = db.database_url
+    before = schema.dump(url)
+    config = migrate._config()
+    with migrate._engine(url).begin() as conn:
+        config.attributes["connection"] = conn
+        command.downgrade(config, "0015")
+    assert migrate.current_revision(url) == "0015"
+    down = schema.dump(url)
+    assert "citus_shard_of" not in down and "merge_predicates" not in down
+    assert "action_object_pkey PRIMARY KEY (id)" in down
+    migrate.upgrade(url)
+    assert migrate.current_revision(url) == "0016"
+    assert schema.dump(url) == before

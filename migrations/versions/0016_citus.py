@@ -1,7 +1,7 @@
 """What ROAR's schema needs to run on a Citus cluster as well as on one PostgreSQL.
 
-Revision ID: 0015
-Revises: 0013
+Revision ID: 0016
+Revises: 0015
 Create Date: 2026-12-19
 
 Found by running ROAR on a real Citus 14 coordinator with two workers
@@ -56,15 +56,20 @@ schema:
 * ``roar.guard_action_update`` (a trigger of the reference table
   ``roar.action``, which fires on every node's copy) checks the knowledge only
   on the coordinator, which reads every shard; a worker's copy could read only
-  its own shards, and any other read is refused there.
+  its own shards, and any other read is refused there; so does
+  ``roar.guard_feature_update`` (0014) on ``roar.feature``;
+* ``roar.categories_changed`` (0015), the taxonomy's outbox trigger, writes
+  nothing when it fires on a shard (``roar.object_category``'s, or a node's
+  copy of ``roar.category_parent`` or ``roar.role_category``): the rule of
+  ``roar.record_change``, and there it has no object to route an entry by.
 """
 
 from __future__ import annotations
 
 from alembic import op
 
-revision = "0015"
-down_revision = "0013"
+revision = "0016"
+down_revision = "0015"
 branch_labels = None
 depends_on = None
 
@@ -483,7 +488,7 @@ REVOKE ALL ON FUNCTION roar.merge_predicates(text[], text[], text[], boolean) FR
 GRANT EXECUTE ON FUNCTION roar.merge_predicates(text[], text[], text[], boolean) TO roar_client;
 """
 
-# what 0015 replaced, for the downgrade (0007's and 0012's definitions)
+# what 0016 replaced, for the downgrade (0007's and 0012's definitions)
 PREVIOUS = r"""
 CREATE OR REPLACE FUNCTION roar.record_change() RETURNS trigger
     LANGUAGE plpgsql SECURITY DEFINER
@@ -754,6 +759,74 @@ $$;
 """
 
 
+# the taxonomy's and the feature kinds' triggers (migrations 0015 and 0014): the rules of the knowledge's outbox
+# trigger and of roar.guard_action_update
+TAXONOMY = r"""
+CREATE OR REPLACE FUNCTION roar.categories_changed() RETURNS trigger LANGUAGE plpgsql SECURITY DEFINER
+SET search_path = pg_catalog, pg_temp AS $$
+BEGIN
+    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
+    -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
+    -- new categories at their next refit (docs/scaling.md)
+    IF roar.citus_shard_of(TG_RELID) IS NOT NULL THEN
+        RETURN NULL;
+    END IF;
+    -- the relation learners take the category closure as side features: both tables learn again
+    INSERT INTO roar.change (table_name, op, keys)
+    SELECT t, 'UPDATE', jsonb_build_object('categories', TG_TABLE_NAME)
+    FROM unnest(ARRAY['roar.action_object', 'roar.interaction']) AS t;
+    PERFORM pg_notify('roar_change', 'roar.action_object');
+    PERFORM pg_notify('roar_change', 'roar.interaction');
+    RETURN NULL;
+END
+$$;
+
+CREATE OR REPLACE FUNCTION roar.guard_feature_update() RETURNS trigger
+LANGUAGE plpgsql SET search_path = pg_catalog, pg_temp AS $$
+DECLARE
+    used bigint;
+BEGIN
+    IF NEW.kind IS NOT DISTINCT FROM OLD.kind THEN
+        RETURN NEW;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
+    SELECT count(*) INTO used FROM roar.object_feature
+    WHERE feature = OLD.name AND source <> 'predicted'
+      AND CASE OLD.kind WHEN 'boolean' THEN relation IS NOT NULL ELSE value IS NOT NULL END;
+    IF used > 0 THEN
+        RAISE EXCEPTION 'feature "%" keeps kind %: % stored observation(s) use it', OLD.name, OLD.kind, used
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = format('delete those rows first: DELETE FROM roar.object_feature WHERE feature = %L '
+                                'AND source <> ''predicted''', OLD.name);
+    END IF;
+    DELETE FROM roar.object_feature WHERE feature = OLD.name AND source = 'predicted';
+    RETURN NEW;
+END
+$$;
+"""
+# what TAXONOMY replaced, for the downgrade: the same functions without their Citus lines
+PREVIOUS_TAXONOMY = (
+    TAXONOMY.replace(
+        """    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
+    -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
+    -- new categories at their next refit (docs/scaling.md)
+    IF roar.citus_shard_of(TG_RELID) IS NOT NULL THEN
+        RETURN NULL;
+    END IF;
+""",
+        "",
+    ).replace(
+        """    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
+""",
+        "",
+    )
+)
+
+
 def _execute(sql: str) -> None:
     op.get_bind().connection.driver_connection.execute(sql)
 
@@ -774,7 +847,7 @@ def _as_filler(sql: str) -> None:
 
 def upgrade() -> None:
     _execute(f"SET LOCAL ROLE roar_owner; {_primary_keys('object, id')} {HELPERS} {OUTBOX} {OBJECTS_AND_ACTIONS} "
-             f"{FRESHNESS} RESET ROLE;")  # fmt: skip
+             f"{FRESHNESS} {TAXONOMY} RESET ROLE;")  # fmt: skip
     _execute("DO $$ BEGIN EXECUTE format('GRANT TEMPORARY ON DATABASE %I TO roar_filler', current_database()); END $$;")
     _as_filler(FILLER)
     # INSERT on roar.action only for Citus's lock: a write to roar.predicate locks the copies of the reference table
@@ -792,4 +865,5 @@ def downgrade() -> None:
     _execute("SET LOCAL ROLE roar_owner; REVOKE SELECT, INSERT, UPDATE ON roar.predicate FROM roar_bulk_writer; "
              "REVOKE INSERT ON roar.action FROM roar_bulk_writer; RESET ROLE;")  # fmt: skip
     _as_filler(PREVIOUS_FILLER)
-    _execute(f"SET LOCAL ROLE roar_owner; {PREVIOUS_FRESHNESS} {PREVIOUS} {_primary_keys('id')} RESET ROLE;")
+    _execute(f"SET LOCAL ROLE roar_owner; {PREVIOUS_TAXONOMY} {PREVIOUS_FRESHNESS} {PREVIOUS} {_primary_keys('id')} "
+             "RESET ROLE;")  # fmt: skip
