@@ -31,8 +31,9 @@ What a running Citus showed, and why each step is here:
   be there first; functions whose definition depends on a table still local
   can only follow once the table is placed: two rounds.
 * **Foreign keys.** Creating a reference table turns every local table
-  chained to it by a foreign key into a Citus local table, and a Citus local
-  table with an identity column cannot then become distributed. The foreign
+  chained to it by a foreign key into a Citus local table (so does creating
+  a table with such a key, in a later migration), and a Citus local table
+  with an identity column cannot then become distributed. The foreign
   keys of the tables to distribute are taken off first and put back after,
   with ``ON UPDATE CASCADE`` on the distribution column made ``NO ACTION``
   (Citus refuses the cascade: it would move rows between shards), so under
@@ -155,9 +156,16 @@ def distribute(
     conn.execute("SET LOCAL citus.multi_shard_modify_mode = 'sequential'")
     done: list[str] = []
     relations = _relations(conn, schemas)
-    late = _distribute_functions(conn, done, schemas)
-    to_distribute = [t for t, place in plan.items() if place.kind == "distributed" and now.get(t, _NONE).kind == "none"]
+    _distribute_functions(conn, done, schemas)  # the first round: what the registries' triggers call
+    to_distribute = [t for t, place in plan.items() if place.kind == "distributed"
+                     and now.get(t, _NONE).kind in ("none", "local")]  # fmt: skip
     keys = _take_off_foreign_keys(conn, to_distribute)
+    # a table created with a foreign key to a reference table (by a migration after the schema was distributed)
+    # was made a Citus local table at once; without its keys Citus made most of them plain again, the rest here
+    after = state(conn, schemas)
+    for table in to_distribute:
+        if after[table].kind == "local":
+            conn.execute("SELECT undistribute_table(%s)", (table,))
     for table, place in plan.items():
         if place.kind == "reference" and now.get(table, _NONE).kind != "reference":
             report(f"reference table {table}")
@@ -261,8 +269,18 @@ def _take_off_foreign_keys(conn: psycopg.Connection, tables: list[str]) -> list[
         "SELECT conrelid::regclass::text, conname, pg_get_constraintdef(oid) FROM pg_constraint "
         "WHERE contype = 'f' AND conrelid = ANY(%s::regclass[]) ORDER BY 1, 2", (tables,))]  # fmt: skip
     for key in keys:
-        conn.execute(sql.SQL("ALTER TABLE {} DROP CONSTRAINT {}").format(
-            sql.SQL(key.table), sql.Identifier(key.name)))  # fmt: skip
+        try:
+            with conn.transaction():
+                conn.execute(sql.SQL("ALTER TABLE {} DROP CONSTRAINT {}").format(
+                    sql.SQL(key.table), sql.Identifier(key.name)))  # fmt: skip
+        except psycopg.errors.FeatureNotSupported as exc:
+            # the table is a Citus local table (it was created with a key to a reference table) that Citus cannot
+            # make plain again: it refuses that for a table with an identity column
+            raise DistributionError(
+                f"{key.table} was made a Citus local table when its migration gave it a foreign key to a reference "
+                f"table, and Citus cannot undo that ({exc.diag.message_primary}): give the table a sequence default "
+                "instead of an identity column, or distribute it in the migration that creates it (docs/scaling.md)"
+            ) from exc
     return keys
 
 

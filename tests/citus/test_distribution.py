@@ -101,3 +101,30 @@ def test_a_schema_migrated_to_the_first_citus_revision_and_distributed_takes_eve
 
 
 CITUS_READY = "0016"  # the first revision whose schema Citus takes (migration 0016)
+
+
+PROBE_PLAN = {**citus.PLAN, "roar.probe": citus.DISTRIBUTED_BY_OBJECT}
+
+
+@pytest.mark.parametrize("key", ["bigserial", "bigint GENERATED ALWAYS AS IDENTITY"])
+def test_a_table_a_later_migration_creates_with_a_key_to_a_reference_table(citus_db, key):
+    """Citus makes such a table a Citus local table at once; distribute places it, or says why it cannot."""
+    with psycopg.connect(citus_db.database_url) as conn:
+        conn.execute(f"CREATE TABLE roar.probe (id {key}, object text NOT NULL REFERENCES roar.object (name), "
+                     "PRIMARY KEY (object, id))")  # fmt: skip
+        conn.commit()
+        assert distribution.state(conn)["roar.probe"].kind == "local"
+        if "IDENTITY" in key:
+            with pytest.raises(distribution.DistributionError, match=r"roar\.probe was made a Citus local table"):
+                distribution.distribute(conn, PROBE_PLAN)
+            conn.rollback()
+            assert distribution.state(conn)["roar.probe"].kind == "local"
+            return
+        distribution.distribute(conn, PROBE_PLAN)
+        conn.commit()
+        placed = distribution.state(conn)["roar.probe"]
+        assert (placed.kind, placed.column) == ("distributed", "object")
+        keys = conn.execute("SELECT pg_get_constraintdef(oid) FROM pg_constraint "
+                            "WHERE conrelid = 'roar.probe'::regclass AND contype = 'f'").fetchall()  # fmt: skip
+        assert keys == [("FOREIGN KEY (object) REFERENCES roar.object(name)",)]
+        assert distribution.pending(conn, PROBE_PLAN) == []
