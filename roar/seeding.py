@@ -38,5 +38,8 @@ def load_shipped_knowledge(conn: psycopg.Connection) -> list[ImportResult]:
     results = [*seed.load_seed_knowledge(conn), seed.import_planner_facts(conn, recipe.name, recipe.init),
                seed.load_negatives(conn)]  # fmt: skip
     readings = lexicon.load_tsv(CATEGORIES)
+    # the merges above wrote as roar_bulk_writer: under Citus this session may touch what they wrote only after
+    # they commit (docs/scaling.md, "Differences that remain"); each part is idempotent on its own
+    conn.commit()
     categories.store(conn, readings, "wordnet")
     return [*results, ImportResult("roar.object_category", len(readings))]

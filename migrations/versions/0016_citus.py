@@ -59,9 +59,11 @@ schema:
   its own shards, and any other read is refused there; so does
   ``roar.guard_feature_update`` (0014) on ``roar.feature``;
 * ``roar.categories_changed`` (0015), the taxonomy's outbox trigger, writes
-  nothing when it fires on a shard (``roar.object_category``'s, or a node's
-  copy of ``roar.category_parent`` or ``roar.role_category``): the rule of
-  ``roar.record_change``, and there it has no object to route an entry by.
+  nothing when it fires on a shard (a node's copy of the taxonomy's
+  reference tables): the rule of ``roar.record_change``, and there it has no
+  object to route an entry by;
+* ``roar.normalize_category`` (0015) tells the taxonomy's tables apart by the
+  table a shard belongs to: on a shard ``TG_TABLE_NAME`` is the shard's name.
 """
 
 from __future__ import annotations
@@ -761,7 +763,50 @@ $$;
 
 # the taxonomy's and the feature kinds' triggers (migrations 0015 and 0014): the rules of the knowledge's outbox
 # trigger and of roar.guard_action_update
-TAXONOMY = r"""
+NORMALIZE_CATEGORY = r"""
+CREATE OR REPLACE FUNCTION roar.normalize_category() RETURNS trigger LANGUAGE plpgsql
+SET search_path = pg_catalog, pg_temp AS $$
+DECLARE
+    -- the table, not the shard the trigger fires on under Citus (roar.object_category_102040)
+    logical text := coalesce(roar.citus_shard_of(TG_RELID), 'roar.' || TG_TABLE_NAME);
+BEGIN
+    IF logical = 'roar.object_category' THEN
+        NEW.object := roar.normalize_name(NEW.object, 'object');
+        PERFORM roar.ensure_object(NEW.object);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    ELSIF logical = 'roar.category_parent' THEN
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+        NEW.parent := roar.normalize_name(NEW.parent, 'category');
+    ELSE
+        NEW.action := roar.normalize_name(NEW.action, 'action');
+        NEW.role := roar.clean_name(NEW.role);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    END IF;
+    RETURN NEW;
+END
+$$;
+"""
+PREVIOUS_NORMALIZE_CATEGORY = r"""
+CREATE OR REPLACE FUNCTION roar.normalize_category() RETURNS trigger LANGUAGE plpgsql
+SET search_path = pg_catalog, pg_temp AS $$
+BEGIN
+    IF TG_TABLE_NAME = 'object_category' THEN
+        NEW.object := roar.normalize_name(NEW.object, 'object');
+        PERFORM roar.ensure_object(NEW.object);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    ELSIF TG_TABLE_NAME = 'category_parent' THEN
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+        NEW.parent := roar.normalize_name(NEW.parent, 'category');
+    ELSE
+        NEW.action := roar.normalize_name(NEW.action, 'action');
+        NEW.role := roar.clean_name(NEW.role);
+        NEW.category := roar.normalize_name(NEW.category, 'category');
+    END IF;
+    RETURN NEW;
+END
+$$;
+"""
+TAXONOMY = NORMALIZE_CATEGORY + r"""
 CREATE OR REPLACE FUNCTION roar.categories_changed() RETURNS trigger LANGUAGE plpgsql SECURITY DEFINER
 SET search_path = pg_catalog, pg_temp AS $$
 BEGIN
@@ -808,7 +853,7 @@ $$;
 """
 # what TAXONOMY replaced, for the downgrade: the same functions without their Citus lines
 PREVIOUS_TAXONOMY = (
-    TAXONOMY.replace(
+    TAXONOMY.replace(NORMALIZE_CATEGORY, PREVIOUS_NORMALIZE_CATEGORY).replace(
         """    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
     -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
     -- new categories at their next refit (docs/scaling.md)

@@ -50,6 +50,10 @@ def store(conn: psycopg.Connection, readings: Iterable[Reading], source: str = "
     if not readings:
         return Stored(0, 0)
     names = [r.name for r in readings]
+    # registered first, as the merges do: under Citus the row's trigger runs on a worker's shard and cannot
+    # register an object there (roar.object is a reference table)
+    conn.execute("SELECT roar.register_objects(ARRAY(SELECT roar.clean_name(n) FROM unnest(%s::text[]) AS n))",
+                 (names,))  # fmt: skip
     conn.execute(
         "DELETE FROM roar.object_category c USING unnest(%s::text[], %s::text[]) AS r (object, category) "
         "WHERE c.object = roar.clean_name(r.object) AND c.source = %s AND c.category <> roar.clean_name(r.category)",

@@ -94,9 +94,10 @@ PLAN: dict[str, Place] = {
     "roar.affordance_model": REFERENCE,
     # the execution log (migration 0011): written by clients through the coordinator, read by roar status
     "roar.execution_step": LOCAL,
-    # the taxonomy (migration 0015): an object's categories beside its knowledge rows; the is-a edges between
-    # categories and the categories a role takes are small and read by every refit, so on every node
-    "roar.object_category": DISTRIBUTED_BY_OBJECT,
+    # the taxonomy (migration 0015), on every node: the refit reads the closure (roar.object_category_closure), a
+    # recursive CTE, which a running Citus refused over a distributed table ("recursive CTEs are only supported
+    # when they contain a filter on the distribution column"); over reference tables it runs on one node
+    "roar.object_category": REFERENCE,
     "roar.category_parent": REFERENCE,
     "roar.role_category": REFERENCE,
 }

@@ -98,28 +98,32 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
             "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
             (me, table),
         )
-        # whoever held this table before is not running anything on it now: its runs end, with the reason
-        reasons = [
-            reason
-            for (reason,) in conn.execute(
-                """
-                UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), metrics = metrics
-                    || jsonb_build_object('reason', CASE
-                        WHEN worker = ANY(%(dead)s) THEN format('its worker died (%%s)', worker)
-                        WHEN worker = %(me)s THEN format('this worker (%%s) lost its connection to the database '
-                                                         'during the run', worker)
-                        WHEN %(away)s::boolean THEN format(
-                            'the claim of %%s expired while the database was away (it started again at %%s); that '
-                            'worker may still be running, and gives the table up', coalesce(worker, '?'),
-                            pg_postmaster_start_time())
-                        ELSE format('the claim of %%s expired: no heartbeat for more than %%s s', coalesce(worker, '?'),
-                                    %(timeout)s::text) END)
-                WHERE table_name = %(table)s AND status = 'running'
-                RETURNING metrics->>'reason'
-                """,
-                {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
+        # whoever held this table before is not running anything on it now: its runs end, with the reason; read
+        # first, then written: Citus refuses a function that is not IMMUTABLE in a CASE of an UPDATE (model_run is
+        # a reference table there)
+        ended = conn.execute(
+            """
+            SELECT id, CASE
+                WHEN worker = ANY(%(dead)s) THEN format('its worker died (%%s)', worker)
+                WHEN worker = %(me)s THEN format('this worker (%%s) lost its connection to the database '
+                                                 'during the run', worker)
+                WHEN %(away)s::boolean THEN format(
+                    'the claim of %%s expired while the database was away (it started again at %%s); that '
+                    'worker may still be running, and gives the table up', coalesce(worker, '?'),
+                    pg_postmaster_start_time())
+                ELSE format('the claim of %%s expired: no heartbeat for more than %%s s', coalesce(worker, '?'),
+                            %(timeout)s::text) END
+            FROM roar.model_run WHERE table_name = %(table)s AND status = 'running' ORDER BY id
+            """,
+            {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
+        ).fetchall()
+        for run, reason in ended:
+            conn.execute(
+                "UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), metrics = metrics || %s::jsonb "
+                "WHERE id = %s",
+                (json.dumps({"reason": reason}), run),
             )
-        ]
+        reasons = [reason for _, reason in ended]
     return Claim(table, kind, int(dict(pending)[table]), len(reasons), tuple(reasons))
 
 

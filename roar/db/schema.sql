@@ -776,12 +776,15 @@ CREATE FUNCTION roar.normalize_category() RETURNS trigger
     LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+DECLARE
+    -- the table, not the shard the trigger fires on under Citus (roar.object_category_102040)
+    logical text := coalesce(roar.citus_shard_of(TG_RELID), 'roar.' || TG_TABLE_NAME);
 BEGIN
-    IF TG_TABLE_NAME = 'object_category' THEN
+    IF logical = 'roar.object_category' THEN
         NEW.object := roar.normalize_name(NEW.object, 'object');
         PERFORM roar.ensure_object(NEW.object);
         NEW.category := roar.normalize_name(NEW.category, 'category');
-    ELSIF TG_TABLE_NAME = 'category_parent' THEN
+    ELSIF logical = 'roar.category_parent' THEN
         NEW.category := roar.normalize_name(NEW.category, 'category');
         NEW.parent := roar.normalize_name(NEW.parent, 'category');
     ELSE

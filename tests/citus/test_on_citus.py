@@ -41,13 +41,14 @@ from tests.db.test_corrections import client, zucchini  # noqa: F401 (fixtures)
 from tests.db.test_outbox import listener  # noqa: F401 (a fixture)
 from tests.planning import test_monitor as monitor
 from tests.worker import test_factor_serving as serving
+from tests.worker import test_taxonomy as taxonomy
 from tests.worker import test_worker as worker
 from tests.worker.test_factor_serving import served  # noqa: F401 (a fixture)
 
 pytestmark = [pytest.mark.citus, pytest.mark.slow, pytest.mark.xdist_group("citus")]
 
 WRITTEN_BY_SQL = ("zucchini", "cup-a", "cup-b", "cup-c", "box-a", "box-b", "ball-a", "ball-b", "box", "pear",
-                  "courgette", "melon", "cup", "ball", "carrot", "banana")
+                  "courgette", "melon", "cup", "ball", "carrot", "banana", "cleaver")
 FEATURES_BY_SQL = (("height", "numeric"),)
 
 
@@ -198,3 +199,26 @@ test_replacements_see_a_write_committed_after_a_cached_answer = (
     api_tests.test_replacements_see_a_write_committed_after_a_cached_answer
 )
 test_a_correction_in_sql_is_what_the_api_answers_next = api_tests.test_a_correction_in_sql_is_what_the_api_answers_next
+
+# the taxonomy (migration 0015) on the cluster: categories read by the refit as side features, a role's category
+
+
+@pytest.fixture
+def committed_imports(monkeypatch):
+    """The taxonomy tests' imports, each committed: on a cluster a session touches what a merge wrote (the registered
+    objects) only after it commits (docs/scaling.md, "Differences that remain")."""
+
+    def import_and_commit(conn, *args, **kwargs):
+        result = import_records(conn, *args, **kwargs)
+        conn.commit()
+        return result
+
+    monkeypatch.setattr(taxonomy, "import_records", import_and_commit)
+
+
+def test_a_courgette_nobody_observed_gets_its_categorys_answer(db, committed_imports):
+    taxonomy.test_a_courgette_nobody_observed_gets_its_categorys_answer_with_the_confidence_it_earns(db)
+
+
+def test_a_role_that_takes_tools_is_predicted_for_tools_only(db, committed_imports):
+    taxonomy.test_a_role_that_takes_tools_is_predicted_for_tools_only(db)

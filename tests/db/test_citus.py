@@ -31,7 +31,8 @@ TRIGGERS_ON_DISTRIBUTED = 8  # per knowledge table: validate on insert and on up
 # keep-on-request, three outbox ones
 TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 2, "roar.object": 1, "roar.predicate": 1,
                          "roar.category_parent": 2, "roar.role_category": 2}  # fmt: skip
-TRIGGERS_ON_TAXONOMY = {"roar.object_category": 2}  # names cleaned, the relation tables' outbox (migration 0015)
+TRIGGERS_ON_TAXONOMY = {"roar.object_category": 2}  # names cleaned, the relation tables' outbox (migration 0015);
+# a reference table too (roar/db/citus.py PLAN says why)
 
 
 def test_the_schema_under_the_documented_plan(db):
