@@ -45,14 +45,19 @@ class LocalCluster:
         return LocalCluster(self.settings, found)
 
 
-@pytest.fixture(scope="session")
-def citus_cluster() -> Iterator[LocalCluster]:
-    settings = Settings(database_url=None, data_dir=Path(tempfile.mkdtemp(prefix="roar-citus-tests-")))
+def require_source(settings: Settings) -> None:
+    """Skip, saying why, where there is no Citus source to build a cluster from (the tier's one precondition)."""
     try:
         cluster.source(settings)
     except cluster.ClusterError as exc:
         shutil.rmtree(settings.data_dir, ignore_errors=True)
         pytest.skip(f"no Citus source to build a cluster from: {exc}")
+
+
+@pytest.fixture(scope="session")
+def citus_cluster() -> Iterator[LocalCluster]:
+    settings = Settings(database_url=None, data_dir=Path(tempfile.mkdtemp(prefix="roar-citus-tests-")))
+    require_source(settings)
     try:
         made = cluster.start(settings, WORKERS)
         yield LocalCluster(settings, made)

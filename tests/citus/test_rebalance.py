@@ -26,6 +26,7 @@ from roar.db import apikeys, cluster, distribution, migrate
 from roar.db.connect import connect
 from roar.db.importer import import_records
 from roar.settings import Settings
+from tests.citus.conftest import require_source
 from tests.worker.test_factor_serving import planted, run_worker, served_settings
 
 pytestmark = [pytest.mark.citus, pytest.mark.slow, pytest.mark.xdist_group("citus")]
@@ -44,6 +45,7 @@ CONTENT = {
 def growing() -> Iterator[Settings]:
     """A two-worker cluster of its own; the test grows it."""
     settings = Settings(database_url=None, data_dir=Path(tempfile.mkdtemp(prefix="roar-citus-grow-")))
+    require_source(settings)
     try:
         made = cluster.start(settings, 2)
         migrate.upgrade(made.url(settings.database_name))
