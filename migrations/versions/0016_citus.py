@@ -117,6 +117,7 @@ OUTBOX = r"""
 -- the one table without a primary key (its key holds a NULL role): a shard move copies rows by logical replication,
 -- which Citus refuses for a table without a replica identity (a rebalance stopped at it)
 ALTER TABLE roar.affordance_column_factor REPLICA IDENTITY FULL;
+ALTER TABLE roar.role_category REPLICA IDENTITY FULL;  -- the same (0015): a rebalance stopped at it too
 
 ALTER TABLE roar.change ADD COLUMN object text NOT NULL DEFAULT '';
 COMMENT ON COLUMN roar.change.object IS
@@ -608,6 +609,7 @@ ALTER TABLE roar.change DROP CONSTRAINT change_pkey;
 ALTER TABLE roar.change ADD PRIMARY KEY (id);
 ALTER TABLE roar.change DROP COLUMN object;
 ALTER TABLE roar.affordance_column_factor REPLICA IDENTITY DEFAULT;
+ALTER TABLE roar.role_category REPLICA IDENTITY DEFAULT;
 """
 
 PREVIOUS_FILLER = r"""
@@ -767,14 +769,14 @@ NORMALIZE_CATEGORY = r"""
 CREATE OR REPLACE FUNCTION roar.normalize_category() RETURNS trigger LANGUAGE plpgsql
 SET search_path = pg_catalog, pg_temp AS $$
 DECLARE
-    -- the table, not the shard the trigger fires on under Citus (roar.object_category_102040)
-    logical text := coalesce(roar.citus_shard_of(TG_RELID), 'roar.' || TG_TABLE_NAME);
+    -- the table, not the shard the trigger fires on under Citus (object_category_102040): its suffix off
+    logical text := regexp_replace(TG_TABLE_NAME, '_[0-9]+$', '');
 BEGIN
-    IF logical = 'roar.object_category' THEN
+    IF logical = 'object_category' THEN
         NEW.object := roar.normalize_name(NEW.object, 'object');
         PERFORM roar.ensure_object(NEW.object);
         NEW.category := roar.normalize_name(NEW.category, 'category');
-    ELSIF logical = 'roar.category_parent' THEN
+    ELSIF logical = 'category_parent' THEN
         NEW.category := roar.normalize_name(NEW.category, 'category');
         NEW.parent := roar.normalize_name(NEW.parent, 'category');
     ELSE

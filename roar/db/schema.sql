@@ -775,16 +775,16 @@ COMMENT ON FUNCTION roar.merge_predicates(names text[], actions text[], roles te
 CREATE FUNCTION roar.normalize_category() RETURNS trigger
     LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
+    AS $_$
 DECLARE
-    -- the table, not the shard the trigger fires on under Citus (roar.object_category_102040)
-    logical text := coalesce(roar.citus_shard_of(TG_RELID), 'roar.' || TG_TABLE_NAME);
+    -- the table, not the shard the trigger fires on under Citus (object_category_102040): its suffix off
+    logical text := regexp_replace(TG_TABLE_NAME, '_[0-9]+$', '');
 BEGIN
-    IF logical = 'roar.object_category' THEN
+    IF logical = 'object_category' THEN
         NEW.object := roar.normalize_name(NEW.object, 'object');
         PERFORM roar.ensure_object(NEW.object);
         NEW.category := roar.normalize_name(NEW.category, 'category');
-    ELSIF logical = 'roar.category_parent' THEN
+    ELSIF logical = 'category_parent' THEN
         NEW.category := roar.normalize_name(NEW.category, 'category');
         NEW.parent := roar.normalize_name(NEW.parent, 'category');
     ELSE
@@ -794,7 +794,7 @@ BEGIN
     END IF;
     RETURN NEW;
 END
-$$;
+$_$;
 
 ALTER FUNCTION roar.normalize_category() OWNER TO roar_owner;
 
@@ -2574,6 +2574,8 @@ CREATE TABLE roar.role_category (
     category text NOT NULL,
     created_at timestamp with time zone DEFAULT now() NOT NULL
 );
+
+ALTER TABLE ONLY roar.role_category REPLICA IDENTITY FULL;
 
 ALTER TABLE roar.role_category OWNER TO roar_owner;
 
