@@ -110,13 +110,26 @@ def wordnet_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 REPO = Path(__file__).resolve().parent.parent
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--citus", action="store_true",
+                     help="also run the citus tier (tests/citus): a real coordinator and two workers")  # fmt: skip
+
+
+CITUS_TIER = Path(__file__).resolve().parent / "citus"
+CITUS_SKIP = ("the citus tier runs with --citus (a real Citus cluster, about 20 minutes on 2 cores): "
+              "python -m pytest tests/citus --citus; docs/scaling.md")  # fmt: skip
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Everything that needs the embedded PostgreSQL is ``slow``: ``pytest -m "not slow"`` is the fast tier.
 
     The database tests are each quick, but the tier is about what runs with no
     server at all (learners, refit, ranking, planner, PDDL). Tests that start
     processes or physics carry the marker themselves.
     """
+    citus = config.getoption("citus")
     for item in items:
         if "pg_server" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.slow)
+        if not citus and CITUS_TIER in Path(str(item.path)).parents:
+            item.add_marker(pytest.mark.skip(reason=CITUS_SKIP))

@@ -1,7 +1,7 @@
 """Set-based ingest: the per-row rule functions become inlinable, so a 100,000-row batch stops paying a call each.
 
 Revision ID: 0017
-Revises: 0015
+Revises: 0016
 Create Date: 2026-12-19
 
 Profiling ``roar import`` (issue 26) found that the rules themselves cost little; calling them did. Every
@@ -28,7 +28,7 @@ from __future__ import annotations
 from alembic import op
 
 revision = "0017"
-down_revision = "0015"
+down_revision = "0016"
 branch_labels = None
 depends_on = None
 

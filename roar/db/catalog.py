@@ -85,12 +85,17 @@ async def health(conn: DictConnection) -> Row:
 
 async def list_objects(conn: DictConnection, limit: int, offset: int) -> tuple[int, list[Row]]:
     total = await _one(conn, "SELECT count(*) AS n FROM roar.object")
+    # the page first, then the counts of its objects: under Citus a subquery correlated with roar.object per row
+    # is not planned, while a join on the page's names is (and stays one index range per table on one node)
     rows = await _all(
         conn,
-        "SELECT o.name, o.description, "
-        "(SELECT count(*) FROM roar.affordance a WHERE a.object = o.name AND a.relation IS NOT NULL) AS affordances, "
-        "(SELECT count(DISTINCT f.feature) FROM roar.object_feature f WHERE f.object = o.name) AS features "
-        "FROM roar.object o ORDER BY o.name LIMIT %s OFFSET %s",
+        "WITH page AS (SELECT name, description FROM roar.object ORDER BY name LIMIT %s OFFSET %s) "
+        "SELECT p.name, p.description, coalesce(a.n, 0) AS affordances, coalesce(f.n, 0) AS features FROM page p "
+        "LEFT JOIN (SELECT object, count(*) AS n FROM roar.affordance WHERE object IN (SELECT name FROM page) "
+        "           AND relation IS NOT NULL GROUP BY object) a ON a.object = p.name "
+        "LEFT JOIN (SELECT object, count(DISTINCT feature) AS n FROM roar.object_feature "
+        "           WHERE object IN (SELECT name FROM page) GROUP BY object) f ON f.object = p.name "
+        "ORDER BY p.name",
         (limit, offset),
     )
     return (total or {"n": 0})["n"], rows
@@ -127,6 +132,19 @@ async def affordances(
     limit: int,
     offset: int,
 ) -> list[Row]:
+    filters = (min_confidence, *_twice(action), *_twice(role), no_role)
+    if object_name is not None:
+        # one object: its cleaned name as a value, so that under Citus the query goes to the object's one shard
+        # (a name computed inside the query is pruned on no shard: every worker then scored every object)
+        found = await _one(conn, "SELECT roar.clean_name(%s) AS name", (object_name,))
+        return await _all(
+            conn,
+            f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance f WHERE f.object = %s AND f.relation IS NOT NULL "
+            "AND f.confidence >= %s AND (%s::text IS NULL OR f.action = roar.clean_name(%s)) "
+            "AND (%s::text IS NULL OR f.role = roar.clean_name(%s)) AND (NOT %s OR f.role IS NULL) "
+            "ORDER BY f.action, f.role NULLS FIRST LIMIT %s OFFSET %s",
+            (found["name"] if found else None, *filters, limit, offset),
+        )
     # object by object, in order, each through roar.affordance's per-object path, until the page is full: a page
     # costs about the page, where one ORDER BY over the view scored every served cell first (10⁸ at full scale)
     columns = ", ".join(f"a.{c.strip()}" for c in EVIDENCE_COLUMNS.split(","))
@@ -229,6 +247,7 @@ class KnowledgeVersion:
     committed: tuple[Any, ...]  # (newest outbox id, newest finished refit)
     running: tuple[str, ...]  # transactions in progress at this check
     late: bool  # one of the transactions in progress at the previous check has committed outbox rows since
+    cacheable: bool = True  # False on a Citus coordinator: nothing read there proves that nothing changed
 
 
 async def knowledge_version(conn: DictConnection, running_before: Sequence[str]) -> KnowledgeVersion:
@@ -240,16 +259,23 @@ async def knowledge_version(conn: DictConnection, running_before: Sequence[str])
     That transaction was in progress at the previous check, so ``late`` catches
     it. Transactions that touch no knowledge (heartbeats, autovacuum) move
     neither. One statement, one snapshot.
+
+    Under Citus this proves nothing: the outbox is distributed, its ids come
+    from each worker's own range and its transaction ids are each worker's,
+    unrelated to the coordinator's snapshot. There the version is never
+    cacheable, and every answer is read (one shard per object).
     """
     row = await _one(
         conn,
         "SELECT (SELECT max(id) FROM roar.change) AS change, (SELECT max(last_run) FROM roar.refit_job) AS run, "
         "ARRAY(SELECT x::text FROM pg_snapshot_xip(pg_current_snapshot()) AS x) AS running, "
-        "EXISTS (SELECT 1 FROM roar.change WHERE txid = ANY(%s::text[]::xid8[])) AS late",
+        "EXISTS (SELECT 1 FROM roar.change WHERE txid = ANY(%s::text[]::xid8[])) AS late, "
+        "NOT EXISTS (SELECT 1 FROM pg_extension WHERE extname = 'citus') AS cacheable",
         (list(running_before),),
     )
     assert row is not None
-    return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"])
+    return KnowledgeVersion(committed=(row["change"], row["run"]), running=tuple(row["running"]), late=row["late"],
+                            cacheable=row["cacheable"])  # fmt: skip
 
 
 CELLS_OF_OBJECTS = f"SELECT {EVIDENCE_COLUMNS} FROM roar.affordance WHERE object = ANY(%s) AND p_true IS NOT NULL"

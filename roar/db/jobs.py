@@ -68,55 +68,63 @@ def claim(conn: psycopg.Connection, me: str, claim_timeout: float, resting: Sequ
     """
     with conn.transaction():
         dead = _dead_local_workers(conn)
+        # the pending work first, then the claim: under Citus the outbox is distributed and a query correlating
+        # it with the coordinator's refit_job is not planned; the oldest pending entry decides the order
+        pending = conn.execute(
+            "SELECT table_name, count(*) FROM roar.change WHERE processed_run IS NULL AND NOT table_name = ANY(%s) "
+            "GROUP BY table_name ORDER BY min(created_at), table_name",
+            (list(resting),),
+        ).fetchall()
+        if not pending:
+            return None
+        order = [table for table, _ in pending]
         row = conn.execute(
             """
-            SELECT j.table_name, j.kind,
-                   (SELECT count(*) FROM roar.change c
-                     WHERE c.table_name = j.table_name AND c.processed_run IS NULL) AS pending,
-                   j.heartbeat_at < pg_postmaster_start_time() AS away
+            SELECT j.table_name, j.kind, j.heartbeat_at < pg_postmaster_start_time() AS away
             FROM roar.refit_job j
             WHERE (j.worker IS NULL OR j.worker = %(me)s OR j.worker = ANY(%(dead)s)
                    OR j.heartbeat_at < now() - make_interval(secs => %(timeout)s))
-              AND NOT j.table_name = ANY(%(resting)s)
-              AND EXISTS (SELECT 1 FROM roar.change c
-                          WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
-            ORDER BY (SELECT min(c.id) FROM roar.change c
-                      WHERE c.table_name = j.table_name AND c.processed_run IS NULL)
+              AND j.table_name = ANY(%(order)s)
+            ORDER BY array_position(%(order)s, j.table_name)
             LIMIT 1
             FOR UPDATE OF j SKIP LOCKED
             """,
-            {"me": me, "dead": dead, "timeout": claim_timeout, "resting": list(resting)},
+            {"me": me, "dead": dead, "timeout": claim_timeout, "order": order},
         ).fetchone()
         if row is None:
             return None
-        table, kind, pending, away = row
+        table, kind, away = row
         conn.execute(
             "UPDATE roar.refit_job SET worker = %s, claimed_at = now(), heartbeat_at = now() WHERE table_name = %s",
             (me, table),
         )
-        # whoever held this table before is not running anything on it now: its runs end, with the reason
-        reasons = [
-            reason
-            for (reason,) in conn.execute(
-                """
-                UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), metrics = metrics
-                    || jsonb_build_object('reason', CASE
-                        WHEN worker = ANY(%(dead)s) THEN format('its worker died (%%s)', worker)
-                        WHEN worker = %(me)s THEN format('this worker (%%s) lost its connection to the database '
-                                                         'during the run', worker)
-                        WHEN %(away)s::boolean THEN format(
-                            'the claim of %%s expired while the database was away (it started again at %%s); that '
-                            'worker may still be running, and gives the table up', coalesce(worker, '?'),
-                            pg_postmaster_start_time())
-                        ELSE format('the claim of %%s expired: no heartbeat for more than %%s s', coalesce(worker, '?'),
-                                    %(timeout)s::text) END)
-                WHERE table_name = %(table)s AND status = 'running'
-                RETURNING metrics->>'reason'
-                """,
-                {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
+        # whoever held this table before is not running anything on it now: its runs end, with the reason; read
+        # first, then written: Citus refuses a function that is not IMMUTABLE in a CASE of an UPDATE (model_run is
+        # a reference table there)
+        ended = conn.execute(
+            """
+            SELECT id, CASE
+                WHEN worker = ANY(%(dead)s) THEN format('its worker died (%%s)', worker)
+                WHEN worker = %(me)s THEN format('this worker (%%s) lost its connection to the database '
+                                                 'during the run', worker)
+                WHEN %(away)s::boolean THEN format(
+                    'the claim of %%s expired while the database was away (it started again at %%s); that '
+                    'worker may still be running, and gives the table up', coalesce(worker, '?'),
+                    pg_postmaster_start_time())
+                ELSE format('the claim of %%s expired: no heartbeat for more than %%s s', coalesce(worker, '?'),
+                            %(timeout)s::text) END
+            FROM roar.model_run WHERE table_name = %(table)s AND status = 'running' ORDER BY id
+            """,
+            {"dead": dead, "me": me, "away": bool(away), "timeout": f"{claim_timeout:g}", "table": table},
+        ).fetchall()
+        for run, reason in ended:
+            conn.execute(
+                "UPDATE roar.model_run SET status = 'abandoned', finished_at = now(), metrics = metrics || %s::jsonb "
+                "WHERE id = %s",
+                (json.dumps({"reason": reason}), run),
             )
-        ]
-    return Claim(table, kind, int(pending), len(reasons), tuple(reasons))
+        reasons = [reason for _, reason in ended]
+    return Claim(table, kind, int(dict(pending)[table]), len(reasons), tuple(reasons))
 
 
 def heartbeat(conn: psycopg.Connection, table_name: str, me: str) -> bool:

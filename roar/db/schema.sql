@@ -146,6 +146,12 @@ CREATE FUNCTION roar.categories_changed() RETURNS trigger
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 BEGIN
+    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
+    -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
+    -- new categories at their next refit (docs/scaling.md)
+    IF roar.citus_shard_of(TG_RELID) IS NOT NULL THEN
+        RETURN NULL;
+    END IF;
     -- the relation learners take the category closure as side features: both tables learn again
     INSERT INTO roar.change (table_name, op, keys)
     SELECT t, 'UPDATE', jsonb_build_object('categories', TG_TABLE_NAME)
@@ -197,6 +203,38 @@ END
 $$;
 
 ALTER FUNCTION roar.check_confidence(confidence double precision) OWNER TO roar_owner;
+
+--
+-- Name: citus_shard_of(oid); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.citus_shard_of(rel oid) RETURNS text
+    LANGUAGE plpgsql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $_$
+DECLARE
+    shard bigint := substring((SELECT relname FROM pg_class WHERE oid = rel) FROM '_(\d+)$')::bigint;
+    logical text;
+BEGIN
+    IF shard IS NULL OR to_regclass('pg_catalog.pg_dist_shard') IS NULL THEN
+        RETURN NULL;
+    END IF;
+    EXECUTE 'SELECT format(''%I.%I'', n.nspname, c.relname) FROM pg_catalog.pg_dist_shard s '
+            'JOIN pg_class c ON c.oid = s.logicalrelid JOIN pg_namespace n ON n.oid = c.relnamespace '
+            'WHERE s.shardid = $1 AND c.relnamespace = (SELECT relnamespace FROM pg_class WHERE oid = $2) '
+            'AND c.relname || ''_'' || s.shardid = (SELECT relname FROM pg_class WHERE oid = $2)'
+        INTO logical USING shard, rel;
+    RETURN logical;
+END
+$_$;
+
+ALTER FUNCTION roar.citus_shard_of(rel oid) OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION citus_shard_of(rel oid); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.citus_shard_of(rel oid) IS 'The table (schema.name) whose Citus shard rel is; NULL when rel is no shard (or Citus is not installed).';
 
 --
 -- Name: clean_name(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -333,14 +371,50 @@ $$;
 ALTER FUNCTION roar.decide_provenance(op text, cell text, value_changed boolean, new_source text, new_run bigint, new_confidence real, old_source text, old_run bigint, old_confidence real) OWNER TO roar_owner;
 
 --
+-- Name: ensure_feature(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.ensure_feature(feature_name text, feature_kind text) RETURNS void
+    LANGUAGE plpgsql
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+BEGIN
+    IF EXISTS (SELECT 1 FROM roar.feature WHERE name = feature_name) THEN
+        RETURN;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RAISE EXCEPTION 'unknown feature "%"', feature_name
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = 'on a Citus cluster register features before values of them: '
+                         'INSERT INTO roar.feature (name, kind) VALUES (...); roar import, the API and '
+                         'roar.merge_object_feature do it';
+    END IF;
+    INSERT INTO roar.feature (name, kind) VALUES (feature_name, feature_kind) ON CONFLICT (name) DO NOTHING;
+END
+$$;
+
+ALTER FUNCTION roar.ensure_feature(feature_name text, feature_kind text) OWNER TO roar_owner;
+
+--
 -- Name: ensure_object(text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.ensure_object(object_name text) RETURNS void
-    LANGUAGE sql
+    LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+BEGIN
+    IF EXISTS (SELECT 1 FROM roar.object WHERE name = object_name) THEN
+        RETURN;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RAISE EXCEPTION 'unknown object "%"', object_name
+            USING ERRCODE = 'foreign_key_violation',
+                  HINT = 'on a Citus cluster register objects before knowledge about them: '
+                         'INSERT INTO roar.object (name) VALUES (...); roar import, the API and roar.merge_* do it';
+    END IF;
     INSERT INTO roar.object (name) VALUES (object_name) ON CONFLICT (name) DO NOTHING;
+END
 $$;
 
 ALTER FUNCTION roar.ensure_object(object_name text) OWNER TO roar_owner;
@@ -368,19 +442,28 @@ BEGIN
     SELECT string_agg(format('t.%I = (p.row_key ->> %L)::%s', a.attname, a.attname,
                              format_type(a.atttypid, a.atttypmod)), ' AND ')
     INTO match FROM pg_attribute a WHERE a.attrelid = target AND a.attname = ANY (watched.key_columns);
+    -- ROAR's last values of the cells about to be written, read before the updates: under Citus an UPDATE that
+    -- reads a Citus table (roar.cell_prediction) may not call a STABLE function (to_jsonb) on the updated columns
+    DROP TABLE IF EXISTS pg_temp.roar_filled_before;
+    CREATE TEMP TABLE roar_filled_before ON COMMIT DROP AS
+    SELECT c.row_key, c.column_name, c.value FROM roar.cell_prediction c
+      JOIN jsonb_to_recordset(predictions) AS p(row_key jsonb, column_name text) ON c.row_key = p.row_key
+       AND c.column_name = p.column_name
+     WHERE c.table_name = watched.table_name;
+    ANALYZE roar_filled_before;
     FOREACH col IN ARRAY watched.value_columns LOOP
         SELECT format_type(a.atttypid, a.atttypmod) INTO kind FROM pg_attribute a
         WHERE a.attrelid = target AND a.attname = col;
         EXECUTE format(
             'UPDATE %s t SET %I = (p.value #>> ''{}'')::%s '
             'FROM jsonb_to_recordset($1) AS p(row_key jsonb, column_name text, value jsonb) '
-            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar.cell_prediction c '
-            'WHERE c.table_name = %L AND c.row_key = p.row_key AND c.column_name = p.column_name '
-            'AND c.value = to_jsonb(t.%I)))',
-            target, col, kind, col, match, col, watched.table_name, col) USING predictions;
+            'WHERE p.column_name = %L AND %s AND (t.%I IS NULL OR EXISTS (SELECT 1 FROM roar_filled_before c '
+            'WHERE c.row_key = p.row_key AND c.column_name = p.column_name AND c.value = to_jsonb(t.%I)))',
+            target, col, kind, col, match, col, col) USING predictions;
         GET DIAGNOSTICS n = ROW_COUNT;
         written := written + n;
     END LOOP;
+    DROP TABLE roar_filled_before;
     RETURN written;
 END
 $_$;
@@ -411,6 +494,9 @@ CREATE FUNCTION roar.guard_action_update() RETURNS trigger
 DECLARE
     used text;
 BEGIN
+    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
     SELECT DISTINCT role INTO used FROM roar.action_object
     WHERE action = OLD.name AND role IS NOT NULL AND NOT role = ANY (NEW.roles) LIMIT 1;
     IF FOUND THEN
@@ -446,6 +532,9 @@ DECLARE
 BEGIN
     IF NEW.kind IS NOT DISTINCT FROM OLD.kind THEN
         RETURN NEW;
+    END IF;
+    IF roar.on_citus_worker() THEN
+        RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
     END IF;
     SELECT count(*) INTO used FROM roar.object_feature
     WHERE feature = OLD.name AND source <> 'predicted'
@@ -567,7 +656,7 @@ BEGIN
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
     ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
-    DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = now()
+    DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -612,7 +701,7 @@ BEGIN
     ORDER BY u.a, u.o, u.oo, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT interaction_one_per_source
     DO UPDATE SET effect = EXCLUDED.effect, confidence = EXCLUDED.confidence, details = EXCLUDED.details,
-                  updated_at = now()
+                  updated_at = EXCLUDED.updated_at
     WHERE (t.effect, t.confidence, t.details) IS DISTINCT FROM (EXCLUDED.effect, EXCLUDED.confidence, EXCLUDED.details);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -655,7 +744,7 @@ BEGIN
     ORDER BY u.o, u.f, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT object_feature_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, value = EXCLUDED.value, confidence = EXCLUDED.confidence,
-                  updated_at = now()
+                  updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.value, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.value, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -665,19 +754,55 @@ $$;
 ALTER FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) OWNER TO roar_bulk_writer;
 
 --
+-- Name: merge_predicates(text[], text[], text[], boolean); Type: FUNCTION; Schema: roar; Owner: roar_bulk_writer
+--
+
+CREATE FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean DEFAULT true) RETURNS bigint
+    LANGUAGE plpgsql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    written bigint;
+BEGIN
+    IF remap THEN
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT (name) DO UPDATE SET action = EXCLUDED.action, role = EXCLUDED.role;
+    ELSE
+        INSERT INTO roar.predicate (name, action, role)
+        SELECT DISTINCT btrim(u.n), u.a, u.r FROM unnest(names, actions, roles) AS u (n, a, r) WHERE u.n IS NOT NULL
+        ON CONFLICT DO NOTHING;
+    END IF;
+    GET DIAGNOSTICS written = ROW_COUNT;
+    RETURN written;
+END
+$$;
+
+ALTER FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) OWNER TO roar_bulk_writer;
+
+--
+-- Name: FUNCTION merge_predicates(names text[], actions text[], roles text[], remap boolean); Type: COMMENT; Schema: roar; Owner: roar_bulk_writer
+--
+
+COMMENT ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) IS 'Register planning predicates (name -> action, role) as the merges write; with remap, an existing name is mapped anew, without, a name or cell already mapped is left as it is.';
+
+--
 -- Name: normalize_category(); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
 CREATE FUNCTION roar.normalize_category() RETURNS trigger
     LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
-    AS $$
+    AS $_$
+DECLARE
+    -- the table, not the shard the trigger fires on under Citus (object_category_102040): its suffix off
+    logical text := regexp_replace(TG_TABLE_NAME, '_[0-9]+$', '');
 BEGIN
-    IF TG_TABLE_NAME = 'object_category' THEN
+    IF logical = 'object_category' THEN
         NEW.object := roar.normalize_name(NEW.object, 'object');
         PERFORM roar.ensure_object(NEW.object);
         NEW.category := roar.normalize_name(NEW.category, 'category');
-    ELSIF TG_TABLE_NAME = 'category_parent' THEN
+    ELSIF logical = 'category_parent' THEN
         NEW.category := roar.normalize_name(NEW.category, 'category');
         NEW.parent := roar.normalize_name(NEW.parent, 'category');
     ELSE
@@ -687,7 +812,7 @@ BEGIN
     END IF;
     RETURN NEW;
 END
-$$;
+$_$;
 
 ALTER FUNCTION roar.normalize_category() OWNER TO roar_owner;
 
@@ -877,6 +1002,33 @@ ALTER FUNCTION roar.observation_sources() OWNER TO roar_owner;
 COMMENT ON FUNCTION roar.observation_sources() IS 'The sources of observations: anything but the learner''s.';
 
 --
+-- Name: on_citus_worker(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.on_citus_worker() RETURNS boolean
+    LANGUAGE plpgsql STABLE
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+DECLARE
+    coordinator boolean;
+BEGIN
+    IF to_regproc('pg_catalog.citus_is_coordinator') IS NULL THEN
+        RETURN false;
+    END IF;
+    EXECUTE 'SELECT pg_catalog.citus_is_coordinator()' INTO coordinator;
+    RETURN NOT coordinator;
+END
+$$;
+
+ALTER FUNCTION roar.on_citus_worker() OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION on_citus_worker(); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.on_citus_worker() IS 'True on a Citus worker node (where the shards'' triggers run).';
+
+--
 -- Name: predict_affordance(text, text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -989,27 +1141,34 @@ CREATE FUNCTION roar.record_change() RETURNS trigger
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
 DECLARE
-    qualified text := quote_ident(TG_TABLE_SCHEMA) || '.' || quote_ident(TG_TABLE_NAME);
-    keys text := (SELECT string_agg(format('%L, r.%I', k, k), ', ') FROM unnest(TG_ARGV[1:]) AS k);
+    shard_of text := roar.citus_shard_of(TG_RELID);
+    qualified text := coalesce(shard_of, quote_ident(TG_TABLE_SCHEMA) || '.' || quote_ident(TG_TABLE_NAME));
+    key_list text := (SELECT string_agg(format('%L, r.%I', k, k), ', ') FROM unnest(TG_ARGV[1:]) AS k);
+    object_of text := CASE WHEN 'object' = ANY (TG_ARGV[1:]) THEN 'coalesce(r.object::text, '''')' ELSE '''''' END;
     row_filter text := CASE WHEN TG_ARGV[0] = 'skip_predicted' AND TG_OP <> 'DELETE'
                             THEN 'WHERE r.source IS DISTINCT FROM ''predicted''' ELSE '' END;
     recorded bigint;
+    changed_keys jsonb[];
+    changed_objects text[];
 BEGIN
     IF EXISTS (SELECT 1 FROM pg_roles WHERE rolname = session_user AND NOT rolsuper)
        AND pg_has_role(session_user, 'roar_learner', 'MEMBER') THEN
         RETURN NULL;
     END IF;
-    EXECUTE format(
-        'INSERT INTO roar.change (table_name, op, keys) '
-        'SELECT %L, %L, jsonb_build_object(%s) FROM changed_rows AS r %s',
-        qualified, TG_OP, keys, row_filter);
+    -- the rows are read out of the transition table first: on a shard, Citus plans an INSERT into the distributed
+    -- outbox on its own and cannot see the trigger's transition table there ("could not find named tuplestore")
+    EXECUTE format('SELECT array_agg(jsonb_build_object(%s)), array_agg(%s) FROM changed_rows AS r %s',
+                   key_list, object_of, row_filter)
+        INTO changed_keys, changed_objects;
+    INSERT INTO roar.change (table_name, op, keys, object)
+    SELECT qualified, TG_OP, u.k, u.o FROM unnest(changed_keys, changed_objects) AS u (k, o);
     GET DIAGNOSTICS recorded = ROW_COUNT;
     IF TG_OP = 'DELETE' AND TG_ARGV[0] = 'all' THEN
         EXECUTE format(
             'DELETE FROM roar.cell_prediction WHERE table_name = %L '
-            'AND row_key IN (SELECT jsonb_build_object(%s) FROM changed_rows AS r)', qualified, keys);
+            'AND row_key IN (SELECT jsonb_build_object(%s) FROM changed_rows AS r)', qualified, key_list);
     END IF;
-    IF recorded > 0 THEN
+    IF recorded > 0 AND shard_of IS NULL THEN
         PERFORM pg_notify('roar_change', qualified);
     END IF;
     RETURN NULL;
@@ -1100,12 +1259,19 @@ ALTER FUNCTION roar.refuse_batch(problem text, hint text) OWNER TO roar_owner;
 --
 
 CREATE FUNCTION roar.register_objects(names text[]) RETURNS void
-    LANGUAGE sql
+    LANGUAGE plpgsql
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
-    INSERT INTO roar.object (name)
-    SELECT n FROM unnest(names) AS n WHERE NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n)
-    ON CONFLICT (name) DO NOTHING
+DECLARE
+    missing text[] := ARRAY(SELECT DISTINCT n FROM unnest(names) AS n
+                            WHERE n IS NOT NULL AND NOT EXISTS (SELECT 1 FROM roar.object o WHERE o.name = n));
+BEGIN
+    -- the new names first, then an INSERT that reads no table: Citus takes an exclusive lock on every copy of a
+    -- reference table for an INSERT ... SELECT that reads it, which needs UPDATE rights the merges' role lacks
+    IF cardinality(missing) > 0 THEN
+        INSERT INTO roar.object (name) SELECT unnest(missing) ON CONFLICT (name) DO NOTHING;
+    END IF;
+END
 $$;
 
 ALTER FUNCTION roar.register_objects(names text[]) OWNER TO roar_owner;
@@ -1404,9 +1570,7 @@ BEGIN
     FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value],
                                       ARRAY[NEW.source]) p
     LIMIT 1;
-    INSERT INTO roar.feature (name, kind)
-    VALUES (NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END)
-    ON CONFLICT (name) DO NOTHING;
+    PERFORM roar.ensure_feature(NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END);
     decided := roar.decide_provenance(
         TG_OP, format('%s/%s', NEW.object, NEW.feature),
         CASE WHEN updating THEN (NEW.relation, NEW.value) IS DISTINCT FROM (OLD.relation, OLD.value) END,
@@ -1553,6 +1717,8 @@ CREATE TABLE roar.affordance_column_factor (
     CONSTRAINT affordance_column_factor_one_sided_p_true_check CHECK (((one_sided_p_true >= (0)::double precision) AND (one_sided_p_true <= (1)::double precision))),
     CONSTRAINT affordance_column_factor_stratum_check CHECK (((stratum >= 0) AND (stratum <= 2)))
 );
+
+ALTER TABLE ONLY roar.affordance_column_factor REPLICA IDENTITY FULL;
 
 ALTER TABLE roar.affordance_column_factor OWNER TO roar_owner;
 
@@ -1990,6 +2156,7 @@ CREATE TABLE roar.change (
     txid xid8 DEFAULT pg_current_xact_id() NOT NULL,
     created_at timestamp with time zone DEFAULT now() NOT NULL,
     processed_run bigint,
+    object text DEFAULT ''::text NOT NULL,
     CONSTRAINT change_op_known CHECK ((op = ANY (ARRAY['INSERT'::text, 'UPDATE'::text, 'DELETE'::text])))
 );
 
@@ -2000,6 +2167,12 @@ ALTER TABLE roar.change OWNER TO roar_owner;
 --
 
 COMMENT ON TABLE roar.change IS 'Durable outbox: one row per changed knowledge row, written in the same transaction. NOTIFY roar_change only wakes the worker; this table is the record of work.';
+
+--
+-- Name: COLUMN change.object; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.change.object IS 'The object of the knowledge row (empty for a watched table): under Citus the outbox is distributed by it, beside the knowledge it records.';
 
 --
 -- Name: change_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
@@ -2152,19 +2325,21 @@ COMMENT ON TABLE roar.refit_job IS 'One row per table the learner keeps filled; 
 
 CREATE VIEW roar.freshness AS
  SELECT j.table_name,
-    ( SELECT count(*) AS count
-           FROM roar.change c
-          WHERE ((c.table_name = j.table_name) AND (c.processed_run IS NULL))) AS pending_changes,
-    ( SELECT min(c.created_at) AS min
-           FROM roar.change c
-          WHERE ((c.table_name = j.table_name) AND (c.processed_run IS NULL))) AS oldest_pending,
+    COALESCE(p.pending, (0)::bigint) AS pending_changes,
+    p.oldest AS oldest_pending,
     j.last_run,
     r.learner AS last_learner,
     r.finished_at AS last_finished_at,
     j.worker AS claimed_by,
     j.heartbeat_at
-   FROM (roar.refit_job j
-     LEFT JOIN roar.model_run r ON ((r.id = j.last_run)));
+   FROM ((roar.refit_job j
+     LEFT JOIN roar.model_run r ON ((r.id = j.last_run)))
+     LEFT JOIN ( SELECT change.table_name,
+            count(*) AS pending,
+            min(change.created_at) AS oldest
+           FROM roar.change
+          WHERE (change.processed_run IS NULL)
+          GROUP BY change.table_name) p ON ((p.table_name = j.table_name)));
 
 ALTER VIEW roar.freshness OWNER TO roar_owner;
 
@@ -2416,6 +2591,8 @@ CREATE TABLE roar.role_category (
     created_at timestamp with time zone DEFAULT now() NOT NULL
 );
 
+ALTER TABLE ONLY roar.role_category REPLICA IDENTITY FULL;
+
 ALTER TABLE roar.role_category OWNER TO roar_owner;
 
 --
@@ -2489,7 +2666,7 @@ ALTER TABLE ONLY roar.action_object
 --
 
 ALTER TABLE ONLY roar.action_object
-    ADD CONSTRAINT action_object_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT action_object_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: action action_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2545,7 +2722,7 @@ ALTER TABLE ONLY roar.cell_prediction
 --
 
 ALTER TABLE ONLY roar.change
-    ADD CONSTRAINT change_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT change_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: execution_step execution_step_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2580,7 +2757,7 @@ ALTER TABLE ONLY roar.interaction
 --
 
 ALTER TABLE ONLY roar.interaction
-    ADD CONSTRAINT interaction_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT interaction_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: model_run model_run_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -2615,7 +2792,7 @@ ALTER TABLE ONLY roar.object_feature
 --
 
 ALTER TABLE ONLY roar.object_feature
-    ADD CONSTRAINT object_feature_pkey PRIMARY KEY (id);
+    ADD CONSTRAINT object_feature_pkey PRIMARY KEY (object, id);
 
 --
 -- Name: object object_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -3160,6 +3337,13 @@ REVOKE ALL ON FUNCTION roar.merge_object_feature(objects text[], features text[]
 GRANT ALL ON FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) TO roar_client;
 
 --
+-- Name: FUNCTION merge_predicates(names text[], actions text[], roles text[], remap boolean); Type: ACL; Schema: roar; Owner: roar_bulk_writer
+--
+
+REVOKE ALL ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.merge_predicates(names text[], actions text[], roles text[], remap boolean) TO roar_client;
+
+--
 -- Name: FUNCTION object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]); Type: ACL; Schema: roar; Owner: roar_owner
 --
 
@@ -3262,7 +3446,7 @@ GRANT SELECT ON TABLE public.object_action TO roar_learner;
 
 GRANT SELECT,INSERT,UPDATE ON TABLE roar.action TO roar_client;
 GRANT SELECT ON TABLE roar.action TO roar_learner;
-GRANT SELECT ON TABLE roar.action TO roar_bulk_writer;
+GRANT SELECT,INSERT ON TABLE roar.action TO roar_bulk_writer;
 
 --
 -- Name: TABLE category_parent; Type: ACL; Schema: roar; Owner: roar_owner
@@ -3372,6 +3556,7 @@ GRANT SELECT,INSERT,UPDATE ON TABLE roar.object_feature TO roar_bulk_writer;
 
 GRANT SELECT,INSERT,UPDATE ON TABLE roar.predicate TO roar_client;
 GRANT SELECT ON TABLE roar.predicate TO roar_learner;
+GRANT SELECT,INSERT,UPDATE ON TABLE roar.predicate TO roar_bulk_writer;
 
 --
 -- Name: TABLE predicted_cell; Type: ACL; Schema: roar; Owner: roar_owner

@@ -1,8 +1,10 @@
 """The Citus check (roar/db/citus.py): ROAR's schema under the plan of docs/scaling.md, and the rules themselves.
 
-Citus is not installed here; these tests pin what the check finds in the real
-schema (the list docs/scaling.md gives the lead), and show on made-up tables
-that each rule fires where Citus's source says it refuses, and only there.
+These run on one PostgreSQL: they pin what the check finds in the real schema
+(what roar.db.distribution works around: docs/scaling.md), and show on
+made-up tables that each rule fires where Citus refuses, and only there.
+tests/citus/test_static_check.py shows the same made-up tables to a real
+Citus: each finding refused, everything else accepted.
 """
 
 from __future__ import annotations
@@ -15,9 +17,7 @@ from roar.db import citus
 KNOWLEDGE = ("roar.action_object", "roar.interaction", "roar.object_feature")
 
 EXPECTED = {
-    ("unique", "roar.action_object action_object_pkey"),
-    ("unique", "roar.interaction interaction_pkey"),
-    ("unique", "roar.object_feature object_feature_pkey"),
+    # what roar.db.distribution changes under Citus: the cascade on the distribution column goes (renames refused)
     ("foreign-key", "roar.action_object action_object_object_fkey → roar.object"),
     ("foreign-key", "roar.interaction interaction_object_fkey → roar.object"),
     ("foreign-key", "roar.object_feature object_feature_object_fkey → roar.object"),
@@ -31,7 +31,8 @@ TRIGGERS_ON_DISTRIBUTED = 8  # per knowledge table: validate on insert and on up
 # keep-on-request, three outbox ones
 TRIGGERS_ON_REFERENCE = {"roar.action": 2, "roar.feature": 2, "roar.object": 1, "roar.predicate": 1,
                          "roar.category_parent": 2, "roar.role_category": 2}  # fmt: skip
-TRIGGERS_ON_TAXONOMY = {"roar.object_category": 2}  # names cleaned, the relation tables' outbox (migration 0015)
+TRIGGERS_ON_TAXONOMY = {"roar.object_category": 2}  # names cleaned, the relation tables' outbox (migration 0015);
+# a reference table too (roar/db/citus.py PLAN says why)
 
 
 def test_the_schema_under_the_documented_plan(db):
@@ -98,14 +99,15 @@ def test_each_rule_fires_where_citus_refuses_and_only_there(made_up):
         ("not-null", "c.bad"),
         ("unique", "c.bad bad_pkey"),
         ("unique", "c.bad bad_other"),
-        ("identity", "c.bad.id"),
-        ("foreign-key", "c.bad bad_object_fkey → c.ref"),
+            ("foreign-key", "c.bad bad_object_fkey → c.ref"),
         ("foreign-key", "c.bad bad_loc_fkey → c.loc"),
         ("trigger", "c.bad on_bad"),
         ("trigger", "c.ref on_ref"),
         ("foreign-key", "c.crossed crossed_other_gid_fkey → c.good"),
         ("foreign-key", "c.registry registry_object_gid_fkey → c.good"),
         ("foreign-key", "c.pinned pinned_name_fkey → c.loc2"),
+        ("replica-identity", "c.follows"),
+        ("replica-identity", "c.crossed"),
     }, found
     assert "ON UPDATE CASCADE" in found[("foreign-key", "c.bad bad_object_fkey → c.ref")]
     assert "coordinator-local" in found[("foreign-key", "c.bad bad_loc_fkey → c.loc")]

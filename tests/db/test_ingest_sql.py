@@ -87,7 +87,7 @@ def test_the_migration_goes_down_and_up_again(db):
     config = migrate._config()
     with migrate._engine(url).begin() as conn:
         config.attributes["connection"] = conn
-        command.downgrade(config, "0015")
+        command.downgrade(config, "0016")
 
     def state() -> tuple[object, int, str]:
         with psycopg.connect(url) as conn:
