@@ -51,6 +51,16 @@ class SimTowerWorld:
         self.tower = step.tower
         return Released(step.onto, step.effect, step.tower.height, step.details)
 
+    def unstack(self) -> Released:
+        """Take the top object off (the monitor's recovery); the rest settles and is perceived."""
+        if self.tower is None:
+            raise ValueError("there is no tower to take an object off: place an object first")
+        removal = sim_tower.unstack(self.cid, self.tower)
+        self.tower = removal.tower
+        if removal.tower is None:
+            return Released(None, removal.effect, 0.0, removal.details)
+        return Released(removal.tower.top, removal.effect, removal.tower.height, removal.details)
+
     def picture(self) -> np.ndarray:
         """The tower as it stands, seen from the front and above (RGB)."""
         if self.tower is None:

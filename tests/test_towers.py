@@ -53,3 +53,29 @@ def test_the_world_refuses_steps_out_of_order():
     world.place("box-large")
     with pytest.raises(ValueError, match="the tower is started already"):
         world.place("box-small")
+
+
+def test_a_step_that_raises_the_tower_is_taken_off_again_written_back_and_re_planned():
+    """Issue 27: recovery. The box piles up where an insertion was planned (two levels, not one): the monitor
+    lifts it off (unstack, in pybullet), writes the removal back like any step, and re-plans with it free."""
+    truth = pair_trials(["box-large", "box-small", "ball-small"])
+    answers = {p: EffectAnswer(e, 0.8, "predicted") for p, e in truth.items()}
+    answers[("box-large", "box-small")] = EffectAnswer("inserted-in", 0.9, "predicted")  # a box holds nothing
+    effects = MemoryEffects(answers)
+    write_back = MemoryWriteBack(effects)
+    world = SimTowerWorld(seed=0)
+    run = build_tower(["ball-small", "box-small", "box-large"], knowledge_planner(tower_domain(), effects, 0.5),
+                      world, write_back, NoWait(), recover=True)  # fmt: skip
+    [removal] = [s for s in run.steps if s.removal]
+    deviation = run.steps[removal.number - 2]
+    assert (deviation.expected, deviation.observed, deviation.levels) == ("inserted-in", "piled-up", 2)
+    assert str(removal.planned.step) == "unstack(box-large,box-small,h2,h1)"
+    assert (removal.expected, removal.observed, removal.onto, removal.levels) == ("lifted-off", "lifted-off",
+                                                                                 "box-large", 1)  # fmt: skip
+    assert removal.details["objects_left"] == 1.0
+    logged = write_back.recorded[removal.number - 1]
+    assert (logged.action, logged.observed, logged.table) == (str(removal.planned.step), "lifted-off", "tower_context")
+    assert logged.rows[0]["action"] == "unstack" and logged.rows[0]["other_object"] == "box-small"
+    assert run.complete and run.replans == 1 and run.removals == 1
+    assert run.stack.objects == ("box-large", "box-small", "ball-small")
+    assert world.tower is not None and world.tower.names == list(run.stack.objects)

@@ -17,6 +17,13 @@ This is that feature, with ROAR closing the loop:
 5. go on until every object is in the tower, no plan exists, or the release
    budget (three per object) is spent.
 
+With ``recover`` (issue 27), a step that made the tower higher than the plan
+said is taken back: the monitor lifts the object off again (``unstack``, the
+domain's recovery action), writes that removal back like any step, and
+re-plans with the object free. What the failed step showed is stored as a
+context observation (the tower's top, the object under it, its height), so a
+planner that reads context effects does not plan the same release again.
+
 A release that tumbles is undone by the world (the object is free again), so
 a tumble is always a deviation from a plan, which never plans one.
 """
@@ -33,10 +40,11 @@ import numpy as np
 from roar.planning.model import Domain, Step
 from roar.planning.ports import Effects, Freshness, Observed, WriteBack
 from roar.planning.search import PlanningError
-from roar.planning.towers import PlannedStep, Stack, TowerPlan, plan_tower, plannable
+from roar.planning.towers import PlannedStep, Stack, TowerPlan, level, plan_tower, plannable
 
 TASK = "tower"
 TABLE = "on the table"  # what placing the first object expects and observes
+LIFTED = "lifted-off"  # what taking the top off expects: the rest of the tower stays
 RELEASES_PER_OBJECT = 3
 
 
@@ -57,6 +65,10 @@ class TowerWorld(Protocol):
 
     def release(self, obj: str) -> Released:
         """Release ``obj`` onto the tower; a release that tumbles over is undone (``obj`` is free again)."""
+        ...
+
+    def unstack(self) -> Released:
+        """Take the top object off: ``onto`` is the new top (None: the table is empty), effect lifted-off|disturbed."""
         ...
 
 
@@ -108,7 +120,14 @@ class ExecutedStep:
         """The planned effect; ``on the table`` for the first object; None when the plan expected nothing."""
         if self.planned.step.action == "place":
             return TABLE
+        if self.removal:
+            return LIFTED
         return self.planned.effect
+
+    @property
+    def removal(self) -> bool:
+        """The monitor took the top object off (recovery), rather than releasing one."""
+        return self.planned.step.action == "unstack"
 
     @property
     def outcome(self) -> str:
@@ -134,6 +153,11 @@ class TowerRun:
     replans: int = 0  # times the monitor planned again (a re-plan that finds no plan counts too)
 
     @property
+    def removals(self) -> int:
+        """Objects the monitor took off again to recover from a step that went wrong."""
+        return sum(s.removal for s in self.steps)
+
+    @property
     def failures(self) -> int:
         """Releases that tumbled over (each undone)."""
         return sum(s.tumbled for s in self.steps)
@@ -155,8 +179,12 @@ def build_tower(
     freshness: Freshness,
     wait: float = 30.0,
     observer: Observer | None = None,
+    recover: bool = False,
 ) -> TowerRun:
-    """Plan, execute and monitor one tower of ``objects``; every step's observation is written back."""
+    """Plan, execute and monitor one tower of ``objects``; every step's observation is written back.
+
+    ``recover``: a step that raised the tower above its plan is taken off again and re-planned (issue 27).
+    """
     run = TowerRun(list(dict.fromkeys(objects)))
     free = list(run.objects)
     budget = RELEASES_PER_OBJECT * len(free)
@@ -167,17 +195,23 @@ def build_tower(
             if len(run.steps) >= budget:
                 run.stopped = f"gave up after {budget} releases ({RELEASES_PER_OBJECT} per object)"
                 break
+            before = run.stack
             step = _execute(run, planned, world)
             if not step.tumbled:
                 run.stack = run.stack.adding(planned.above, step.observed)
                 free.remove(planned.above)
-            _write_back(write_back, step)
-            if step.deviated and free:
+            _write_back(write_back, step, before)
+            taken_off = recover and step.deviated and not step.tumbled and step.levels > planned.levels
+            if taken_off:
+                tell(step)
+                step = _take_off(run, world, write_back)
+                free.append(step.planned.above)
+            if (step.deviated or taken_off) and free:
                 started = time.monotonic()
                 step.fresh = freshness.wait(wait)
                 step.waited = time.monotonic() - started
             tell(step)
-            if step.deviated:
+            if step.deviated or taken_off:
                 break
         if run.stopped or not free:
             break
@@ -209,12 +243,38 @@ def _execute(run: TowerRun, planned: PlannedStep, world: TowerWorld) -> Executed
     return step
 
 
-def _write_back(write_back: WriteBack, step: ExecutedStep) -> None:
+def _take_off(run: TowerRun, world: TowerWorld, write_back: WriteBack) -> ExecutedStep:
+    """Lift the top off again (the domain's unstack), observe what the rest did, write it back."""
+    before = run.stack
+    above = before.objects[-1]
+    after = before.removing()
+    below = after.top or "table"
+    step = Step("unstack", (below, above, level(before.levels), level(after.levels)))
+    result = world.unstack()
+    executed = ExecutedStep(len(run.steps) + 1, PlannedStep(step, above, None, after.levels), result.onto,
+                            result.effect, result.height, after.levels, dict(result.details))  # fmt: skip
+    run.steps.append(executed)
+    run.stack = after
+    _write_back(write_back, executed, before)
+    return executed
+
+
+def context_row(step: ExecutedStep, before: Stack) -> dict[str, object]:
+    """What a step tells beyond its pair: the tower's top when it was done, the object under that, its height."""
+    return {"top": before.top, "support": before.support, "levels": before.levels}
+
+
+def _write_back(write_back: WriteBack, step: ExecutedStep, before: Stack) -> None:
     rows: tuple[Mapping[str, object], ...] = ()
-    if step.onto is not None:
+    table = None
+    if step.removal:
+        rows = ({"action": "unstack", "object": step.onto, "other_object": step.planned.above,
+                 "effect": step.observed, **context_row(step, before), **step.details},)  # fmt: skip
+        table = "tower_context"
+    elif step.onto is not None:
         rows = ({"action": "stack", "object": step.onto, "other_object": step.planned.above, "effect": step.observed,
-                 **step.details},)  # fmt: skip
-    table = "interaction" if rows else None
+                 **context_row(step, before), **step.details},)  # fmt: skip
+        table = "interaction"
     write_back.record(
         Observed(TASK, step.number, str(step.planned.step), step.expected, step.outcome, step.deviated, table, rows)
     )

@@ -56,6 +56,7 @@ class Fact:
     effect: str
     confidence: float
     provenance: str  # observed | predicted
+    basis: str = "pair"  # pair: the pair trial's effect; context: what releases onto such a tower did (issue 27)
 
     @property
     def literal(self) -> Literal:
@@ -85,15 +86,29 @@ class Stack:
 
     objects: tuple[str, ...] = ()
     levels: int = 0
+    raises: tuple[bool, ...] = ()  # per object, whether it added a level (what taking it off again gives back)
 
     @property
     def top(self) -> str | None:
         return self.objects[-1] if self.objects else None
 
+    @property
+    def support(self) -> str | None:
+        """The object under the top (None: the top stands on the table, or there is no top)."""
+        return self.objects[-2] if len(self.objects) > 1 else None
+
     def adding(self, obj: str, effect: str | None) -> Stack:
         """The stack after ``obj`` joined it with ``effect`` (None: the first object, put on the table)."""
         raised = effect is None or effect in RAISES
-        return Stack((*self.objects, obj), self.levels + int(raised))
+        known = self.raises if len(self.raises) == len(self.objects) else (True,) * len(self.objects)
+        return Stack((*self.objects, obj), self.levels + int(raised), (*known, raised))
+
+    def removing(self) -> Stack:
+        """The stack after its top was taken off: the level the top added (if any) is given back."""
+        if not self.objects:
+            raise ValueError("an empty stack has no top to take off")
+        raised = self.raises[-1] if len(self.raises) == len(self.objects) else True
+        return Stack(self.objects[:-1], self.levels - int(raised), self.raises[:-1])
 
 
 @dataclass(frozen=True)
@@ -117,7 +132,8 @@ class PlannedStep:
         """What the step relies on, for a person: the effect, its confidence and where it comes from."""
         if self.fact is None:
             return "on the table"
-        return f"{self.fact.effect} ({self.fact.provenance}, p = {self.fact.confidence:.2f})"
+        basis = "" if self.fact.basis == "pair" else f"{self.fact.basis} "  # a pair fact reads as it always did
+        return f"{self.fact.effect} ({basis}{self.fact.provenance}, p = {self.fact.confidence:.2f})"
 
 
 @dataclass

@@ -16,6 +16,11 @@ level around B (B's footprint inside A's, A's rim below B's top),
 centre over B and A's bottom below B's top without touching the table),
 ``piled-up`` when A rests level on B, ``tumbled-over`` otherwise (A fell off,
 lies tilted against B, or B was knocked away).
+
+Unstack (the top object of a tower lifted straight off): ``lifted-off`` when
+the rest of the tower stayed (no object travelled ``B_KNOCKED`` or tilted
+``TOPPLE_TILT``), ``disturbed`` otherwise. It is not a trial of its own (it
+needs a tower), so it is not among :data:`ACTIONS`.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ SINGLE_ACTIONS = ("front-poke", "side-poke", "top-poke", "push")
 ACTIONS = (*SINGLE_ACTIONS, "stack")
 SINGLE_EFFECTS = ("pushed", "rolled", "toppled", "resisted", "nothing")
 STACK_EFFECTS = ("piled-up", "inserted-in", "covered", "tumbled-over")
+UNSTACK_EFFECTS = ("lifted-off", "disturbed")
 # What the classifiers below can answer. The database declares each action's categories itself (roar.action);
 # tests/sim/test_effect_categories.py keeps the two equal, since the simulator may not ask the database.
 EFFECTS = {**dict.fromkeys(SINGLE_ACTIONS, SINGLE_EFFECTS), "stack": STACK_EFFECTS}
@@ -119,3 +125,8 @@ def classify_stack(s: StackOutcome) -> str:
     if s.touching and level and not sunk and not s.above_on_table and b.contains_point(*a.centre, slack=0.0):
         return "piled-up"
     return "tumbled-over"
+
+
+def classify_unstack(rest_travel: float, rest_tilt: float) -> str:
+    """What taking the top object off did to the rest: it stayed (``lifted-off``), or it moved (``disturbed``)."""
+    return "lifted-off" if rest_travel < B_KNOCKED and rest_tilt < TOPPLE_TILT else "disturbed"

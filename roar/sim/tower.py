@@ -21,6 +21,11 @@ A step that tumbles is undone: the released object goes back to the free
 objects and the stack keeps the state it had before (a robot would pick the
 object up and tidy the stack; the simulator restores the saved state rather
 than simulating the tidying).
+
+:func:`unstack` takes the top object off again (a robot lifting it straight
+up: the body is taken out of the world), lets the rest settle and perceives
+whether the rest stayed (:func:`~roar.sim.effects.classify_unstack`): how a
+monitor recovers from a step that went wrong without starting over.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ from roar.sim.actions import (
     visible,
 )
 from roar.sim.bullet import pb
-from roar.sim.effects import StackOutcome, classify_stack
+from roar.sim.effects import StackOutcome, classify_stack, classify_unstack
 from roar.sim.objects import BY_NAME, SimObject
 
 CONTAINED = ("inserted-in", "covered")  # the released object went into, or came down around, that object
@@ -91,6 +96,16 @@ class TowerStep:
     def interaction(self) -> Interaction:
         """The observation ROAR stores: stack, the object below (``onto``), the released one."""
         return Interaction("stack", self.onto, self.released, self.effect, self.details)
+
+
+@dataclass(frozen=True)
+class Removal:
+    """The top object taken off a tower: whether the rest stayed, and the rest at rest (None: nothing is left)."""
+
+    removed: str
+    effect: str  # lifted-off | disturbed
+    details: dict[str, float]
+    tower: Tower | None
 
 
 def _no_snapshot(_: str) -> None:
@@ -145,6 +160,22 @@ def stack_onto(
                               objects_below=float(len(tower.placed)))  # fmt: skip
     after = tower if effect == "tumbled-over" else _state(cid, [*bodies, (above, upper)])
     return TowerStep(above.name, onto, effect, details, after)
+
+
+def unstack(cid: int, tower: Tower) -> Removal:
+    """Take the top object off ``tower`` (rebuilt without it in a fresh world), let the rest settle, perceive it."""
+    top, rest = tower.placed[-1], tower.placed[:-1]
+    if not rest:
+        world.reset(cid)
+        return Removal(top.name, "lifted-off", {"rest_travel": 0.0, "rest_tilt": 0.0, "objects_left": 0.0}, None)
+    _, bodies = rebuild(cid, Tower(rest, tower.height))
+    starts = [pose(cid, body) for _, body in bodies]
+    world.settle(cid, [body for _, body in bodies], min_steps=world.REST_CHECK, max_steps=STACK_STEPS)
+    ends = [pose(cid, body) for _, body in bodies]
+    travel = max(float(np.linalg.norm((end[0] - start[0])[:2])) for start, end in zip(starts, ends, strict=True))
+    turned = max(tilt(obj, start[1], end[1]) for (obj, _), start, end in zip(bodies, starts, ends, strict=True))
+    details = {"rest_travel": round(travel, 6), "rest_tilt": round(turned, 6), "objects_left": float(len(rest))}
+    return Removal(top.name, classify_unstack(travel, turned), details, _state(cid, bodies))
 
 
 def interacted(perceived: Sequence[tuple[str, str]], top: str) -> tuple[str, str]:

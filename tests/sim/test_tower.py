@@ -89,3 +89,16 @@ def test_an_object_already_in_the_tower_cannot_be_released_again():
 )
 def test_the_object_interacted_with(perceived, expected):
     assert tower.interacted(perceived, top=perceived[0][0]) == expected
+
+
+def test_the_top_taken_off_leaves_the_rest_standing():
+    """Issue 27's unstack: the box lifted off the box; the lower box stays where it rested."""
+    [step] = build(["box-large", "box-small"])
+    cid = world.client()
+    removal = tower.unstack(cid, step.tower)
+    assert (removal.removed, removal.effect) == ("box-small", "lifted-off")
+    assert removal.tower is not None and removal.tower.names == ["box-large"]
+    assert removal.tower.height == pytest.approx(BY_NAME["box-large"].height, abs=0.005)
+    assert removal.details["rest_travel"] < 0.01
+    last = tower.unstack(cid, removal.tower)
+    assert (last.removed, last.effect, last.tower) == ("box-large", "lifted-off", None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from roar.planning.context import ContextObservation, observation
 from roar.planning.ports import Answer, Cell, EffectAnswer, Observed
 
 
@@ -62,18 +63,27 @@ class MemoryEffects:
 
 
 class MemoryWriteBack:
-    """Keeps what was recorded; an observed stack effect becomes an observed answer of ``effects`` (if given)."""
+    """Keeps what was recorded, as the database keeps it (roar.record_execution_step).
+
+    An observed stack effect becomes an observed answer of ``effects`` (if given) where the pair has no
+    observed answer yet: it fills a gap, it never overwrites a pair trial. Its context goes to ``context``.
+    """
 
     def __init__(self, effects: MemoryEffects | None = None) -> None:
         self.effects = effects
         self.recorded: list[Observed] = []
+        self.context: list[ContextObservation] = []
 
     def record(self, observed: Observed) -> None:
         self.recorded.append(observed)
+        for row in observed.rows:
+            if (seen := observation(row)) is not None:
+                self.context.append(seen)
         if self.effects is not None and observed.table == "interaction":
             for row in observed.rows:
                 pair = (str(row["object"]), str(row["other_object"]))
-                self.effects.answers[pair] = EffectAnswer(str(row["effect"]), 1.0, "observed")
+                if (known := self.effects.answers.get(pair)) is None or known.provenance != "observed":
+                    self.effects.answers[pair] = EffectAnswer(str(row["effect"]), 1.0, "observed")
 
 
 class NoWait:

@@ -29,3 +29,12 @@ action cover(?below, ?above){
     preconds: K(covers(?below, ?above)) & K(top(?below)) & K(free(?above))
     effects: add(Kf, !top(?below)), add(Kf, top(?above)), add(Kf, !free(?above))
 }
+
+# Recovery (the monitor's, never planned: no plan's facts give rests): take the top object off again. ?above is
+# free, ?below is the top, and the height goes back to what it was before ?above came (?p; the same level when
+# ?above went into or around ?below).
+action unstack(?below, ?above, ?h, ?p){
+    preconds: K(rests(?below, ?above)) & K(top(?above)) & K(height(?h)) & K(next(?p, ?h))
+    effects: add(Kf, !top(?above)), add(Kf, top(?below)), add(Kf, free(?above)), add(Kf, !rests(?below, ?above)),
+             add(Kf, !height(?h)), add(Kf, height(?p))
+}
