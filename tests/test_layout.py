@@ -28,7 +28,8 @@ ALLOWED: dict[str, set[str]] = {
     "roar.lexicon": {"roar.settings"},  # WordNet through nltk: pure; its maintainers' export reads the settings
     "roar.towers": {"roar.planning", "roar.sim"},  # the tower monitor's world on the simulator: needs both
     "roar.db": {"roar.settings", "roar.vocabulary"},
-    "roar.planning": {"roar.db", "roar.ranking"},  # only its database adapter, checked below
+    # the context planner asks a context learner fitted in-process on what towers showed (issue 27)
+    "roar.planning": {"roar.db", "roar.learners", "roar.ranking"},  # only its database adapter, checked below
     "roar.seeding": {"roar.db", "roar.lexicon", "roar.planning"},
     "roar.worker": {"roar.db", "roar.learners", "roar.settings"},
     "roar.api": {"roar.db", "roar.ranking", "roar.settings", "roar.shutdown", "roar.vocabulary"},

@@ -76,7 +76,9 @@ def record_step(conn: psycopg.Connection, execution: uuid.UUID, record: StepReco
 def _rejected(conn: psycopg.Connection, record: StepRecord, rows: list[dict], refused: psycopg.Error) -> ImportRejected:
     """Every problem of the step's observations, numbered from 1, by the rules the merge applied."""
     assert record.table is not None  # a step without observations has nothing to refuse
-    problems = diagnose_records(conn, rows, record.table, list(range(1, len(rows) + 1)))
+    problems = []
+    if record.table != "tower_context":  # a removal has no import rules of its own: the function's message says it
+        problems = diagnose_records(conn, rows, record.table, list(range(1, len(rows) + 1)))
     if not problems:
         problems = [(0, f"database rejected the rows: {refused.diag.message_primary or refused}")]
     return ImportRejected(Path(f"step {record.step}"), problems)

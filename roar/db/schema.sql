@@ -1011,7 +1011,8 @@ CREATE FUNCTION roar.record_execution_step(execution uuid, task text, step integ
     AS $$
 DECLARE
     n integer := CASE WHEN jsonb_typeof(observations) = 'array' THEN jsonb_array_length(observations) ELSE 0 END;
-    known constant text[] := ARRAY['action', 'role', 'object', 'other_object', 'relation', 'effect', 'confidence'];
+    known constant text[] := ARRAY['action', 'role', 'object', 'other_object', 'relation', 'effect', 'confidence',
+                                   'top', 'support', 'levels'];
     bad record;
     logged integer;
 BEGIN
@@ -1022,7 +1023,7 @@ BEGIN
         RAISE EXCEPTION 'a step names its knowledge table exactly when it has observations'
             USING ERRCODE = 'check_violation';
     END IF;
-    IF knowledge = 'roar.interaction' THEN
+    IF knowledge IN ('roar.interaction', 'roar.tower_context') THEN
         -- the keys beyond the table's columns are the trial's numeric measurements (its details)
         SELECT e.key, e.value INTO bad FROM jsonb_array_elements(observations) o(r), jsonb_each(o.r) e
         WHERE NOT e.key = ANY (known) AND jsonb_typeof(e.value) NOT IN ('number', 'null') LIMIT 1;
@@ -1030,22 +1031,47 @@ BEGIN
             RAISE EXCEPTION '%', roar.problem_message('not_detail', ARRAY[bad.key, bad.value #>> '{}'])
                 USING ERRCODE = 'check_violation';
         END IF;
+    END IF;
+    IF knowledge = 'roar.interaction' THEN
+        -- every row is validated as the merge validates it; only a pair with no simulated row yet is written
+        -- (the one row of source sim a merge would replace): an execution never overwrites a pair trial; its
+        -- context goes to roar.tower_context below
+        PERFORM roar.refuse_batch((
+            SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
+            FROM roar.interaction_problems(
+                ARRAY(SELECT roar.clean_name(r->>'action') FROM jsonb_array_elements(observations) r),
+                ARRAY(SELECT roar.clean_name(r->>'object') FROM jsonb_array_elements(observations) r),
+                ARRAY(SELECT roar.clean_name(r->>'other_object') FROM jsonb_array_elements(observations) r),
+                ARRAY(SELECT roar.clean_name(r->>'effect') FROM jsonb_array_elements(observations) r),
+                ARRAY(SELECT 'sim'::text FROM jsonb_array_elements(observations) r)) p
+            ORDER BY p.n LIMIT 1));
         PERFORM roar.merge_interaction(
             array_agg(x.action ORDER BY i), array_agg(x.object ORDER BY i), array_agg(x.other_object ORDER BY i),
             array_agg(x.effect ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('sim'::text ORDER BY i),
             array_agg((SELECT jsonb_object_agg(e.key, to_jsonb((e.value #>> '{}')::float8)) FROM jsonb_each(o.r) e
                        WHERE NOT e.key = ANY (known) AND e.value <> 'null') ORDER BY i))
         FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
-             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, confidence real);
+             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, confidence real)
+        WHERE NOT EXISTS (SELECT 1 FROM roar.interaction t
+                          WHERE t.action = roar.clean_name(x.action) AND t.object = roar.clean_name(x.object)
+                            AND t.other_object IS NOT DISTINCT FROM roar.clean_name(x.other_object)
+                            AND t.source = 'sim')
+        HAVING count(*) > 0;
     ELSIF knowledge = 'roar.action_object' THEN
         PERFORM roar.merge_action_object(
             array_agg(x.action ORDER BY i), array_agg(x.role ORDER BY i), array_agg(x.object ORDER BY i),
             array_agg(x.relation ORDER BY i), array_agg(x.confidence ORDER BY i), array_agg('observed'::text ORDER BY i))
         FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
              jsonb_to_record(o.r) AS x(action text, role text, object text, relation boolean, confidence real);
+    ELSIF knowledge = 'roar.tower_context' THEN
+        IF EXISTS (SELECT 1 FROM jsonb_array_elements(observations) r WHERE r->>'action' IS DISTINCT FROM 'unstack') THEN
+            RAISE EXCEPTION 'a step observing roar.tower_context alone is a removal: its rows have action unstack '
+                            '(a release is stored as roar.interaction, its context beside it)'
+                USING ERRCODE = 'check_violation';
+        END IF;
     ELSIF knowledge IS NOT NULL THEN
-        RAISE EXCEPTION 'an executed step observes roar.interaction or roar.action_object, not %', knowledge
-            USING ERRCODE = 'invalid_parameter_value';
+        RAISE EXCEPTION 'an executed step observes roar.interaction, roar.action_object or roar.tower_context, not %',
+            knowledge USING ERRCODE = 'invalid_parameter_value';
     END IF;
     -- another client may have logged this execution's step first: the observations still count, the row is theirs
     INSERT INTO roar.execution_step (execution, task, step, action, expected, observed, deviated, table_name,
@@ -1053,6 +1079,21 @@ BEGIN
     VALUES (execution, task, step, action, expected, observed, deviated, knowledge, n)
     ON CONFLICT ON CONSTRAINT execution_step_once DO NOTHING;
     GET DIAGNOSTICS logged = ROW_COUNT;
+    IF knowledge IN ('roar.interaction', 'roar.tower_context') THEN
+        -- the context of the step, beside its pair: every row that says where it was done (top or action unstack)
+        INSERT INTO roar.tower_context AS c (execution, step, action, object, other_object, top, support, levels,
+                                             effect, details)
+        SELECT record_execution_step.execution, record_execution_step.step, roar.clean_name(x.action),
+               roar.clean_name(x.object), roar.clean_name(x.other_object), roar.clean_name(x.top),
+               roar.clean_name(x.support), coalesce(x.levels, 0), roar.clean_name(x.effect),
+               (SELECT jsonb_object_agg(e.key, to_jsonb((e.value #>> '{}')::float8)) FROM jsonb_each(o.r) e
+                WHERE NOT e.key = ANY (known) AND e.value <> 'null')
+        FROM jsonb_array_elements(observations) WITH ORDINALITY AS o(r, i),
+             jsonb_to_record(o.r) AS x(action text, object text, other_object text, effect text, top text,
+                                       support text, levels integer)
+        WHERE (o.r ? 'top' OR x.action = 'unstack') AND i = 1
+        ON CONFLICT ON CONSTRAINT tower_context_once DO NOTHING;
+    END IF;
     RETURN logged = 1;
 END
 $$;
@@ -2016,7 +2057,7 @@ CREATE TABLE roar.execution_step (
     created_at timestamp with time zone DEFAULT now() NOT NULL,
     CONSTRAINT execution_step_action_named CHECK ((btrim(action) <> ''::text)),
     CONSTRAINT execution_step_counts_from_one CHECK ((step >= 1)),
-    CONSTRAINT execution_step_knowledge_table CHECK ((table_name = ANY (ARRAY['roar.action_object'::text, 'roar.interaction'::text]))),
+    CONSTRAINT execution_step_knowledge_table CHECK ((table_name = ANY (ARRAY['roar.action_object'::text, 'roar.interaction'::text, 'roar.tower_context'::text]))),
     CONSTRAINT execution_step_observations_counted CHECK ((observations >= 0)),
     CONSTRAINT execution_step_observations_have_a_table CHECK (((observations = 0) = (table_name IS NULL))),
     CONSTRAINT execution_step_task_named CHECK ((btrim(task) <> ''::text))
@@ -2448,6 +2489,70 @@ ALTER VIEW roar.suggestion OWNER TO roar_owner;
 COMMENT ON VIEW roar.suggestion IS 'Untried cells the latest finished run is least sure about (active learning), best first.';
 
 --
+-- Name: tower_context; Type: TABLE; Schema: roar; Owner: roar_owner
+--
+
+CREATE TABLE roar.tower_context (
+    id bigint NOT NULL,
+    execution uuid NOT NULL,
+    step integer NOT NULL,
+    action text NOT NULL,
+    object text,
+    other_object text NOT NULL,
+    top text,
+    support text,
+    levels integer NOT NULL,
+    effect text NOT NULL,
+    source text DEFAULT 'sim'::text NOT NULL,
+    details jsonb,
+    created_at timestamp with time zone DEFAULT now() NOT NULL,
+    CONSTRAINT tower_context_action_known CHECK ((action = ANY (ARRAY['stack'::text, 'unstack'::text]))),
+    CONSTRAINT tower_context_levels_counted CHECK ((levels >= 0)),
+    CONSTRAINT tower_context_source_observed CHECK (((source = ANY (roar.sources())) AND (source <> 'predicted'::text))),
+    CONSTRAINT tower_context_stack_has_a_top CHECK (((action <> 'stack'::text) OR ((top IS NOT NULL) AND (object IS NOT NULL)))),
+    CONSTRAINT tower_context_unstack_effect CHECK (((action <> 'unstack'::text) OR (effect = ANY (ARRAY['lifted-off'::text, 'disturbed'::text]))))
+);
+
+ALTER TABLE roar.tower_context OWNER TO roar_owner;
+
+--
+-- Name: TABLE tower_context; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON TABLE roar.tower_context IS 'What an executed tower step tells beyond its pair (issue 27): the release (stack: other_object released, object the one it was perceived against) or removal (unstack: other_object taken off, object the new top), onto a tower whose top was top, over support (NULL: the table), levels high; the effect observed. Provenance: the execution and step of roar.execution_step.';
+
+--
+-- Name: COLUMN tower_context.top; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.tower_context.top IS 'The tower''s top before the step: the object the release was aimed at.';
+
+--
+-- Name: COLUMN tower_context.support; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.tower_context.support IS 'The object under the top; NULL when the top stood on the table.';
+
+--
+-- Name: COLUMN tower_context.levels; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.tower_context.levels IS 'The tower''s height in levels before the step.';
+
+--
+-- Name: tower_context_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE roar.tower_context ALTER COLUMN id ADD GENERATED ALWAYS AS IDENTITY (
+    SEQUENCE NAME roar.tower_context_id_seq
+    START WITH 1
+    INCREMENT BY 1
+    NO MINVALUE
+    NO MAXVALUE
+    CACHE 1
+);
+
+--
 -- Name: watched_table; Type: TABLE; Schema: roar; Owner: roar_owner
 --
 
@@ -2644,6 +2749,20 @@ ALTER TABLE ONLY roar.suggestion_entry
     ADD CONSTRAINT suggestion_entry_pkey PRIMARY KEY (model_run, rank);
 
 --
+-- Name: tower_context tower_context_once; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.tower_context
+    ADD CONSTRAINT tower_context_once UNIQUE (execution, step);
+
+--
+-- Name: tower_context tower_context_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.tower_context
+    ADD CONSTRAINT tower_context_pkey PRIMARY KEY (id);
+
+--
 -- Name: watched_table watched_table_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
 --
 
@@ -2704,6 +2823,12 @@ CREATE INDEX object_category_category ON roar.object_category USING btree (categ
 --
 
 CREATE INDEX object_feature_feature ON roar.object_feature USING btree (feature);
+
+--
+-- Name: tower_context_release; Type: INDEX; Schema: roar; Owner: roar_owner
+--
+
+CREATE INDEX tower_context_release ON roar.tower_context USING btree (support, top, other_object) WHERE (action = 'stack'::text);
 
 --
 -- Name: object_action object_action_delete; Type: TRIGGER; Schema: public; Owner: roar_owner
@@ -3073,6 +3198,13 @@ ALTER TABLE ONLY roar.suggestion_entry
     ADD CONSTRAINT suggestion_entry_model_run_fkey FOREIGN KEY (model_run) REFERENCES roar.model_run(id) ON DELETE CASCADE;
 
 --
+-- Name: tower_context tower_context_of_a_step; Type: FK CONSTRAINT; Schema: roar; Owner: roar_owner
+--
+
+ALTER TABLE ONLY roar.tower_context
+    ADD CONSTRAINT tower_context_of_a_step FOREIGN KEY (execution, step) REFERENCES roar.execution_step(execution, step) ON DELETE CASCADE;
+
+--
 -- Name: SCHEMA public; Type: ACL; Schema: -; Owner: pg_database_owner
 --
 
@@ -3384,6 +3516,14 @@ GRANT SELECT,INSERT,DELETE,UPDATE ON TABLE roar.suggestion_entry TO roar_learner
 
 GRANT SELECT ON TABLE roar.suggestion TO roar_client;
 GRANT SELECT ON TABLE roar.suggestion TO roar_learner;
+
+--
+-- Name: TABLE tower_context; Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT SELECT ON TABLE roar.tower_context TO roar_client;
+GRANT SELECT ON TABLE roar.tower_context TO roar_learner;
+GRANT SELECT,INSERT ON TABLE roar.tower_context TO roar_bulk_writer;
 
 --
 -- Name: TABLE watched_table; Type: ACL; Schema: roar; Owner: roar_owner

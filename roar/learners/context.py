@@ -10,11 +10,14 @@ context changes nothing the pair effect is the answer), the same for the
 pairs (support, top) and (support, released), the tower's height, and the
 three objects' perception features.
 
-It is a multinomial logistic regression on standardised inputs, with the
-regularisation ``C`` chosen by stratified cross-validation on log-loss: a
-proper scoring rule, so the confidence it gives is calibrated by
-construction (it is the model that predicts held-out effects with the least
-surprise), not a margin rescaled after the fact.
+It is gradient-boosted trees with the log-loss objective (the context
+changes an effect through interactions: a pile on a tall tower of narrow
+objects tumbles, which no linear model of the inputs says), its leaf size
+(how much data a rule needs) chosen by stratified cross-validation on
+log-loss (a proper scoring rule); shallow, slowly learning trees keep the
+noise of tower outcomes out, and under-state their confidence for it, so a
+sigmoid per effect fitted out of fold (``CalibratedClassifierCV``) makes the
+confidence say how often the effect is right.
 
 :class:`PairEffectBaseline` is the plain baseline it is tested against: the
 pair's effect, with the pair's confidence, whatever the tower.
@@ -27,14 +30,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, _fit_context
-from sklearn.linear_model import LogisticRegression
+from sklearn.calibration import CalibratedClassifierCV
+from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.metrics import log_loss
 from sklearn.model_selection import StratifiedKFold
-from sklearn.pipeline import Pipeline, make_pipeline
-from sklearn.preprocessing import StandardScaler
 from sklearn.utils._param_validation import Interval
 from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
 
 class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
@@ -42,8 +45,8 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
 
     Parameters
     ----------
-    Cs : tuple of float, default=(0.01, 0.1, 1.0, 10.0)
-        The inverse regularisation strengths tried; the one with the least cross-validated log-loss is kept.
+    leaves : tuple of int, default=(3, 10, 40, 80)
+        The least rows per leaf tried; the one with the least cross-validated log-loss is kept.
     cv : int, default=3
         Folds of the stratified cross-validation (fewer when a category has fewer examples).
 
@@ -51,10 +54,11 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
     ----------
     classes_ : ndarray of shape (k,)
         The effects seen in ``fit``.
-    C_ : float
-        The strength chosen (the first of ``Cs`` when there is too little data to cross-validate).
-    model_ : Pipeline or None
-        Scaler and logistic regression; None when ``fit`` saw one effect only.
+    leaf_ : int
+        The leaf size chosen (the largest of ``leaves`` when there is too little data to cross-validate).
+    model_ : CalibratedClassifierCV or HistGradientBoostingClassifier or None
+        The trees with a sigmoid calibration fitted out of fold; the trees alone when a category has too few rows
+        to calibrate; None when ``fit`` saw one effect only.
     n_features_in_ : int
         Columns of ``X``.
 
@@ -71,17 +75,17 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
     """
 
     _parameter_constraints: ClassVar[dict] = {
-        "Cs": ["array-like"],
+        "leaves": ["array-like"],
         "cv": [Interval(Integral, 2, None, closed="left")],
     }
 
-    def __init__(self, *, Cs: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0), cv: int = 3) -> None:
-        self.Cs = Cs
+    def __init__(self, *, leaves: tuple[int, ...] = (3, 10, 40, 80), cv: int = 3) -> None:
+        self.leaves = leaves
         self.cv = cv
 
     @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X: Any, y: Any) -> ContextEffectClassifier:
-        """Choose ``C`` by cross-validation and fit on all of ``X``, ``y``.
+        """Choose the leaf size by cross-validation and fit on all of ``X``, ``y``.
 
         Parameters
         ----------
@@ -96,33 +100,41 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
         """
         X, y = validate_data(self, X, y)
         self.classes_ = unique_labels(y)
-        if len(self.Cs) == 0 or any(not isinstance(c, Real) or c <= 0 for c in self.Cs):
-            raise ValueError(f"Cs must be positive numbers, got {self.Cs!r}")
+        if len(self.leaves) == 0 or any(not isinstance(k, Integral) or k < 1 for k in self.leaves):
+            raise ValueError(f"leaves must be positive integers, got {self.leaves!r}")
         if len(self.classes_) == 1:
-            self.C_, self.model_ = float(self.Cs[0]), None
+            self.leaf_, self.model_ = int(max(self.leaves)), None
             return self
-        self.C_ = self._choose(X, y)
-        self.model_ = self._pipeline(self.C_).fit(X, y)
+        # a few hundred releases fit in milliseconds on one thread; OpenMP's threads on a shared machine take seconds
+        with threadpool_limits(1, user_api="openmp"):
+            self.leaf_ = self._choose(X, y)
+            folds = min(self.cv, int(min(np.sum(y == c) for c in self.classes_)))
+            if folds < 2:
+                self.model_ = self._model(self.leaf_).fit(X, y)
+            else:  # shallow slow trees under-state their confidence: a sigmoid per effect, fitted out of fold, fixes it
+                self.model_ = CalibratedClassifierCV(self._model(self.leaf_), method="sigmoid", cv=folds).fit(X, y)
         return self
 
-    def _pipeline(self, C: float) -> Pipeline:
-        return make_pipeline(StandardScaler(), LogisticRegression(C=C, max_iter=2000))
+    def _model(self, leaf: int) -> HistGradientBoostingClassifier:
+        # shallow, slow-learning trees: a tower's outcomes are noisy, and a deep fit learns the noise
+        return HistGradientBoostingClassifier(max_iter=100, learning_rate=0.05, max_depth=3, min_samples_leaf=leaf,
+                                              early_stopping=False, random_state=0)  # fmt: skip
 
-    def _choose(self, X: np.ndarray, y: np.ndarray) -> float:
-        """The ``C`` of least held-out log-loss; the first when a category has too few rows to cross-validate."""
+    def _choose(self, X: np.ndarray, y: np.ndarray) -> int:
+        """The leaf size of least held-out log-loss; the largest when a category has too few rows to cross-validate."""
         folds = min(self.cv, int(min(np.sum(y == c) for c in self.classes_)))
         if folds < 2:
-            return float(self.Cs[0])
+            return int(max(self.leaves))
         splits = list(StratifiedKFold(folds, shuffle=True, random_state=0).split(X, y))
         losses = []
-        for C in self.Cs:
+        for leaf in self.leaves:
             loss = 0.0
             for train, test in splits:
-                model = self._pipeline(float(C)).fit(X[train], y[train])
+                model = self._model(int(leaf)).fit(X[train], y[train])
                 proba = _aligned(model.predict_proba(X[test]), model.classes_, self.classes_)
                 loss += log_loss(y[test], proba, labels=self.classes_)
             losses.append(loss)
-        return float(self.Cs[int(np.argmin(losses))])
+        return int(self.leaves[int(np.argmin(losses))])
 
     def predict_proba(self, X: Any) -> np.ndarray:
         """Probability of each effect of ``classes_``, per row.
@@ -139,7 +151,8 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
         X = validate_data(self, X, reset=False)
         if self.model_ is None:
             return np.ones((X.shape[0], 1))
-        return _aligned(self.model_.predict_proba(X), self.model_.classes_, self.classes_)
+        with threadpool_limits(1, user_api="openmp"):
+            return _aligned(self.model_.predict_proba(X), self.model_.classes_, self.classes_)
 
     def predict(self, X: Any) -> np.ndarray:
         """The most probable effect per row.

@@ -8,9 +8,9 @@ monitor stores every executed step's context beside its pair
 
 * :class:`ObservedContext` — the effect observed for the same release onto
   the same top over the same support (the majority, its share as confidence);
-* :class:`LearnedContext` — :class:`~roar.learners.context.ContextEffectClassifier`
-  fitted on those observations, for contexts never seen (the pair effect is
-  one of its features);
+* a :class:`ContextPredictor` — a context learner fitted on those
+  observations (:mod:`roar.planning.adapters.learned`), for contexts never
+  seen (the pair effect is one of its features);
 * :func:`context_planner` — the lowest tower over every order of the free
   objects (sets are small: 6 objects, 720 orders, pruned as they fail), each
   step's effect from the context (observed, else learned) when the tower
@@ -24,10 +24,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
-import numpy as np
-
-from roar.learners.context import ContextEffectClassifier
 from roar.planning.model import Step
 from roar.planning.ports import EffectAnswer, Effects
 from roar.planning.search import PlanningError
@@ -58,7 +56,7 @@ class ContextObservation:
 class ContextEffects:
     """Observed context effects, then (if given) a learner's, for releases onto a tower of two or more objects."""
 
-    def __init__(self, observed: Sequence[ContextObservation], learned: LearnedContext | None = None) -> None:
+    def __init__(self, observed: Sequence[ContextObservation], learned: ContextPredictor | None = None) -> None:
         counts: dict[tuple[str | None, str, str], dict[str, int]] = {}
         for o in observed:
             key = (o.context.support, o.context.top, o.above)
@@ -76,7 +74,9 @@ class ContextEffects:
             self._asked[(context, above)] = self._effect(context, above, pair)
         return self._asked[(context, above)]
 
-    def _effect(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer | None:
+    def _effect(
+        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> EffectAnswer | None:
         seen = self.observed.get((context.support, context.top, above))
         if seen:
             effect = min(seen, key=lambda e: (-seen[e], e))
@@ -95,54 +95,12 @@ def observation(row: Mapping[str, object]) -> ContextObservation | None:
     return ContextObservation(context, str(row["other_object"]), str(row["effect"]))
 
 
-Features = Mapping[str, np.ndarray]  # object → its perception features
-
-
-def _hot(answer: EffectAnswer | None) -> list[float]:
-    return [answer.confidence if answer is not None and answer.effect == e else 0.0 for e in EFFECTS]
-
-
-def context_row(
-    context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer], features: Features
-) -> np.ndarray:
-    """The learner's input for one release: the pair effect first (one-hot × confidence), then the context."""
-    width = len(next(iter(features.values()))) if features else 0
-    blank = np.zeros(width)
-    support = context.support
-
-    def of(name: str | None) -> np.ndarray:
-        return features.get(name, blank) if name is not None else blank
-
-    row = [*_hot(pair.get((context.top, above)))]
-    row += _hot(pair.get((support, above))) if support else [0.0] * len(EFFECTS)
-    row += _hot(pair.get((support, context.top))) if support else [0.0] * len(EFFECTS)
-    row += [float(context.levels), float(support is None)]
-    return np.concatenate([np.asarray(row), of(context.top), of(above), of(support)])
-
-
-@dataclass
-class LearnedContext:
-    """A context learner fitted on the observations, with the inputs it was fitted on."""
-
-    model: ContextEffectClassifier
-    features: Features
-
-    @classmethod
-    def fit(
-        cls, observed: Sequence[ContextObservation], pair: Mapping[tuple[str, str], EffectAnswer], features: Features
-    ) -> LearnedContext | None:
-        """Fitted on every observation; None when there are none (nothing to learn from)."""
-        usable = [o for o in observed if o.context.support is not None]
-        if not usable:
-            return None
-        X = np.stack([context_row(o.context, o.above, pair, features) for o in usable])
-        y = np.array([o.effect for o in usable])
-        return cls(ContextEffectClassifier().fit(X, y), features)
+class ContextPredictor(Protocol):
+    """A context learner (:class:`roar.planning.adapters.learned.LearnedContext`): the effect for any context."""
 
     def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
-        proba = self.model.predict_proba(context_row(context, above, pair, self.features)[None, :])[0]
-        best = int(np.argmax(proba))
-        return EffectAnswer(str(self.model.classes_[best]), float(proba[best]), "predicted")
+        """The most probable effect of releasing ``above`` in ``context``, its calibrated confidence, predicted."""
+        ...
 
 
 ContextSource = Callable[[Sequence[str]], ContextEffects]  # objects → their context effects, as of now

@@ -70,7 +70,7 @@ def test_the_documented_commands_work_from_an_empty_database(db, env_for, wide):
     assert "tower plan: 4 objects, 2 level(s) high; no plan at H = 1" in said[1]
     assert "unified-planning sequential validator: valid" in said[1]
     assert "tower: 4 of 4 objects, 2 level(s)" in said[2] and "4 executed step(s) written back" in said[2]
-    assert "roar.interaction 12 3" in said[3]  # the tower's 3 releases replaced the trials of their pairs
+    assert "roar.interaction 12 3" in said[3]  # the tower's 3 releases kept beside the trials of their pairs
 
 
 def test_the_plan_names_the_effect_and_confidence_of_every_step_and_validates(db, env_for, wide, tmp_path):

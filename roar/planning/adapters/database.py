@@ -10,7 +10,9 @@ from typing import Any
 import psycopg
 
 from roar import ranking
-from roar.db import catalog, effects, execution, predicates
+from roar.db import catalog, context, effects, execution, predicates
+from roar.planning.adapters.learned import LearnedContext
+from roar.planning.context import Context, ContextEffects, ContextObservation
 from roar.planning.ports import Answer, Cell, EffectAnswer, Observed, ReplacementError
 
 
@@ -90,3 +92,29 @@ class DatabaseFreshness:
             if time.monotonic() >= deadline:
                 return False
             time.sleep(self.every)
+
+
+class DatabaseContext:
+    """Context effects from roar.tower_context: observed ones, and (``learn``) a context learner fitted on them.
+
+    Called with the objects of a (re-)plan, it reads what is stored now, so a re-plan sees the step just
+    written back. The learner is fitted on every stored release (it generalises over objects by their
+    features); refitted only when the stored releases changed.
+    """
+
+    def __init__(self, conn: psycopg.Connection, learn: bool = True) -> None:
+        self.conn = conn
+        self.learn = learn
+        self._fitted: tuple[int, LearnedContext | None] = (-1, None)
+
+    def __call__(self, objects: Sequence[str]) -> ContextEffects:
+        seen = [ContextObservation(Context(top, support, levels), above, effect)
+                for top, support, levels, above, effect in context.stack_contexts(self.conn)]  # fmt: skip
+        return ContextEffects(seen, self._learned(seen) if self.learn else None)
+
+    def _learned(self, seen: list[ContextObservation]) -> LearnedContext | None:
+        if self._fitted[0] != len(seen):
+            names = sorted({n for o in seen for n in (o.context.top, o.context.support, o.above) if n is not None})
+            pair = DatabaseEffects(self.conn).stack_effects(names)
+            self._fitted = (len(seen), LearnedContext.fit(seen, pair, context.object_features(self.conn)))
+        return self._fitted[1]

@@ -1,0 +1,67 @@
+"""The context learner behind the planner's :class:`~roar.planning.context.ContextPredictor` port (issue 27).
+
+:class:`~roar.learners.context.ContextEffectClassifier` takes rows of numbers;
+this adapter builds them from a release's context, the pair effects ROAR has
+(the pair's own effect first: the learner's strongest feature, so a handful
+of context observations still helps) and the objects' perception features.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from roar.learners.context import ContextEffectClassifier
+from roar.planning.context import EFFECTS, Context, ContextObservation
+from roar.planning.ports import EffectAnswer
+
+Features = Mapping[str, np.ndarray]  # object → its perception features
+
+
+def _hot(answer: EffectAnswer | None) -> list[float]:
+    return [answer.confidence if answer is not None and answer.effect == e else 0.0 for e in EFFECTS]
+
+
+def context_row(
+    context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer], features: Features
+) -> np.ndarray:
+    """The learner's input for one release: the pair effect first (one-hot × confidence), then the context."""
+    width = len(next(iter(features.values()))) if features else 0
+    blank = np.zeros(width)
+    support = context.support
+
+    def of(name: str | None) -> np.ndarray:
+        return features.get(name, blank) if name is not None else blank
+
+    row = [*_hot(pair.get((context.top, above)))]
+    row += _hot(pair.get((support, above))) if support else [0.0] * len(EFFECTS)
+    row += _hot(pair.get((support, context.top))) if support else [0.0] * len(EFFECTS)
+    row += [float(context.levels), float(support is None)]
+    return np.concatenate([np.asarray(row), of(context.top), of(above), of(support)])
+
+
+@dataclass
+class LearnedContext:
+    """A context learner fitted on the observations, with the inputs it was fitted on."""
+
+    model: ContextEffectClassifier
+    features: Features
+
+    @classmethod
+    def fit(
+        cls, observed: Sequence[ContextObservation], pair: Mapping[tuple[str, str], EffectAnswer], features: Features
+    ) -> LearnedContext | None:
+        """Fitted on every observation; None when there are none (nothing to learn from)."""
+        usable = [o for o in observed if o.context.support is not None]
+        if not usable:
+            return None
+        X = np.stack([context_row(o.context, o.above, pair, features) for o in usable])
+        y = np.array([o.effect for o in usable])
+        return cls(ContextEffectClassifier().fit(X, y), features)
+
+    def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
+        proba = self.model.predict_proba(context_row(context, above, pair, self.features)[None, :])[0]
+        best = int(np.argmax(proba))
+        return EffectAnswer(str(self.model.classes_[best]), float(proba[best]), "predicted")
