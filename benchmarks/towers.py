@@ -1,6 +1,8 @@
 """Towers planned on ROAR's predicted stack effects, built in the simulator, monitored, and fed back.
 
-    python -m benchmarks.towers [--sets 50] [--budget 0.10] [--threshold 0.5] [--workers 2] [--record]
+    python -m benchmarks.towers --issue 17 [--sets 50] [--budget 0.10] [--threshold 0.5] [--workers 2] [--record]
+
+(Without ``--issue 17`` it runs issue 27's comparison, :mod:`benchmarks.tower_context`.)
 
 * ROAR's knowledge: a random ``--budget`` share of all ordered stack pairs of
   the simulator's 83 objects, tried in the simulator and stored (source sim),
@@ -45,6 +47,7 @@ import numpy as np
 import psycopg
 from psycopg import sql
 
+from benchmarks import tower_context
 from benchmarks.common import record, stamp, table
 from roar.cli.tower import LearningLoop
 from roar.db import embedded, migrate
@@ -180,7 +183,15 @@ def run_pass(name: str, towers: list[list[str]], oracle: list[int | None], setup
 
 
 def main() -> None:
+    """Issue 27's comparison (benchmarks.tower_context) by default; ``--issue 17`` runs this module's own."""
+    chooser = argparse.ArgumentParser(add_help=False)
+    chooser.add_argument("--issue", choices=("17", "27"), default="27")
+    chosen, rest = chooser.parse_known_args()
+    if chosen.issue == "27":
+        tower_context.main(rest)
+        return
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--issue", choices=("17", "27"), default="27", help="27: towers that compose (the default)")
     parser.add_argument("--sets", type=int, default=50)
     parser.add_argument("--budget", type=float, default=0.10, help="share of all ordered pairs tried first")
     parser.add_argument("--threshold", type=float, default=0.5, help="a predicted effect is planned when p ≥ this")
@@ -244,7 +255,7 @@ def main() -> None:
     elapsed = time.perf_counter() - started
     print(f"{learned}; total {elapsed / 60:.1f} min")
     if args.record:
-        command = (f"python -m benchmarks.towers --sets {args.sets} --budget {args.budget} --threshold "
+        command = (f"python -m benchmarks.towers --issue 17 --sets {args.sets} --budget {args.budget} --threshold "
                    f"{args.threshold} --workers {args.workers} --record")  # fmt: skip
         built_complete = sum(x.complete for x in built)
         heights = np.bincount([h for h in oracle if h is not None]).tolist()

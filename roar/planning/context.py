@@ -56,7 +56,9 @@ class ContextObservation:
 class ContextEffects:
     """Observed context effects, then (if given) a learner's, for releases onto a tower of two or more objects."""
 
-    def __init__(self, observed: Sequence[ContextObservation], learned: ContextPredictor | None = None) -> None:
+    def __init__(
+        self, observed: Sequence[ContextObservation], learned: ContextPredictor | None = None, trust: float = 0.6
+    ) -> None:
         counts: dict[tuple[str | None, str, str], dict[str, int]] = {}
         for o in observed:
             key = (o.context.support, o.context.top, o.above)
@@ -64,6 +66,7 @@ class ContextEffects:
             counts[key][o.effect] += 1
         self.observed = counts
         self.learned = learned
+        self.trust = trust  # the learner's answer stands in for the pair's from this confidence on
         self._asked: dict[tuple[Context, str], EffectAnswer | None] = {}  # one plan asks the same release often
 
     def effect(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer | None:
@@ -83,7 +86,8 @@ class ContextEffects:
             return EffectAnswer(effect, seen[effect] / sum(seen.values()), "observed")
         if self.learned is None:
             return None
-        return self.learned.predict(context, above, pair)
+        guess = self.learned.predict(context, above, pair)
+        return guess if guess.confidence >= self.trust else None  # an unsure learner: the pair says more
 
 
 def observation(row: Mapping[str, object]) -> ContextObservation | None:
