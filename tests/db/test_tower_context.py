@@ -85,3 +85,19 @@ def test_the_migration_goes_down_and_up_again(db):
                                                            True, "interaction",
                                                            [release("cup", "box", "piled-up", "cup", None, 1)]))
         assert conn.execute("SELECT count(*) FROM roar.tower_context").fetchone() == (1,)
+
+
+def test_a_re_plan_reads_the_context_just_written_back(db):
+    """DatabaseContext reads roar.tower_context at each call: the step written a moment ago is the effect."""
+    from roar.planning.adapters.database import DatabaseContext
+    from roar.planning.context import Context
+
+    with connect(db, "client") as conn:
+        contexts = DatabaseContext(conn, learn=False)
+        before = contexts(["cup", "box", "bowl"]).effect(Context("cup", "bowl", 1), "box", {})
+        execution.record_step(conn, uuid.uuid4(), Observed("tower", 3, "insert(cup,box)", "inserted-in", "piled-up",
+                                                           True, "interaction",
+                                                           [release("cup", "box", "piled-up", "cup", "bowl", 1)]))
+        after = contexts(["cup", "box", "bowl"]).effect(Context("cup", "bowl", 1), "box", {})
+    assert before is None
+    assert after is not None and (after.effect, after.confidence, after.provenance) == ("piled-up", 1.0, "observed")
