@@ -165,6 +165,7 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
         -------
         y : ndarray of shape (n,)
         """
+        check_is_fitted(self)
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
@@ -251,6 +252,7 @@ class PairEffectBaseline(ClassifierMixin, BaseEstimator):
         -------
         y : ndarray of shape (n,)
         """
+        check_is_fitted(self)
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
