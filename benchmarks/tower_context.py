@@ -175,7 +175,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         rows[name] = (sum(wins), [r.replans for r in runs], [r.removals for r in runs], [r.failures for r in runs],
                       time.perf_counter() - t0)  # fmt: skip
         if name == "roar":
-            curve += [(len(curve) + 1, w) for w in wins]
+            start = len(curve)
+            curve += [(start + j + 1, w) for j, w in enumerate(wins)]
         print(f"  {name}: {sum(wins)} of {feasible} ({time.perf_counter() - t0:.0f} s)", flush=True)
     report(args, rows, feasible, curve, len(knowledge.seen), time.perf_counter() - started)
 
