@@ -85,6 +85,7 @@ PLAN: dict[str, Place] = {
     "roar.affordance_model": REFERENCE,
     # the execution log (migration 0011): written by clients through the coordinator, read by roar status
     "roar.execution_step": LOCAL,
+    "roar.tower_context": LOCAL,  # beside the execution_step rows it belongs to (a foreign key)
     # the taxonomy (migration 0015): an object's categories beside its knowledge rows; the is-a edges between
     # categories and the categories a role takes are small and read by every refit, so on every node
     "roar.object_category": DISTRIBUTED_BY_OBJECT,
