@@ -95,6 +95,7 @@ PLAN: dict[str, Place] = {
     "roar.affordance_model": REFERENCE,
     # the execution log (migration 0011): written by clients through the coordinator, read by roar status
     "roar.execution_step": LOCAL,
+    "roar.tower_context": LOCAL,  # beside the execution_step rows it belongs to (a foreign key)
     # the taxonomy (migration 0015), on every node: the refit reads the closure (roar.object_category_closure), a
     # recursive CTE, which a running Citus refused over a distributed table ("recursive CTEs are only supported
     # when they contain a filter on the distribution column"); over reference tables it runs on one node
