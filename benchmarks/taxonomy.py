@@ -52,7 +52,8 @@ def _seeded(url: str) -> tuple[list[tuple], list[tuple]]:
 
 
 def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list[list]:
-    cells = [(o, f"{a}{refit.SEP}{r or ''}", bool(v)) for o, a, r, v in observed]
+    # as the worker reads them (roar.worker.kinds): the cell, and who observed it (one-sided sources)
+    cells = [(o, f"{a}{refit.SEP}{r or ''}", bool(v), source) for o, a, r, v, source in observed]
     by_object = defaultdict(list)
     for cell in cells:
         by_object[cell[0]].append(cell)
@@ -62,7 +63,7 @@ def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list
         if len(hidden) < 2:
             continue
         train = [c for c in cells if c[0] != obj]
-        asked = [(r, c) for r, c, _ in hidden]
+        asked = [(r, c) for r, c, *_ in hidden]
         for name, features, entries in (
             ("learner + WordNet categories", with_categories, None),
             ("learner, no categories", None, None),
@@ -70,7 +71,7 @@ def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list
         ):
             fit = _fit(train, asked, features, entries)
             answers = {(r, c): (v, p) for r, c, v, p in fit.predictions}
-            for r, c, truth in hidden:
+            for r, c, truth, _ in hidden:
                 value, confidence = answers[(r, c)]
                 results[name].append((confidence, value == truth))
         print(f"{obj}: {len(hidden)} cells", flush=True)
@@ -83,13 +84,15 @@ def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list
 
 
 def _fit(train, asked, features, entries) -> refit.MatrixFit:
+    observed, sources = [(r, c, v) for r, c, v, _ in train], [s for *_, s in train]
     if entries is None:
-        return refit.fit_relation_matrix(train, asked, features, False, refit.Limits(suggestions=0))
+        return refit.fit_relation_matrix(observed, asked, features, False, refit.Limits(suggestions=0),
+                                         sources=sources)  # fmt: skip
     from roar.worker import engine
     from roar.worker.candidates import Cells
 
-    X = np.array([(r, c) for r, c, _ in train], dtype=object)
-    model = engine.select(Cells(X, np.array([v for *_, v in train])), entries=entries)
+    X = np.array([(r, c) for r, c, _ in observed], dtype=object)
+    model = engine.select(Cells(X, np.array([v for *_, v in observed]), sources=np.array(sources)), entries=entries)
     proba = model.predict_proba(np.array(asked, dtype=object))
     labels = model.classes_[proba.argmax(axis=1)]
     return refit.MatrixFit([(r, c, bool(v), float(p)) for (r, c), v, p in zip(asked, labels, proba.max(axis=1),
@@ -107,7 +110,7 @@ def after_seed_and_cold_start(url: str) -> tuple[str, list[list]]:
         root = lexicon.locate(settings.wordnet_dir, settings.cache_dir)
         readings, _ = lexicon.read_all(lexicon.Lexicon(root), COLD)
         categories.store(conn, readings)
-        conn.executemany("INSERT INTO roar.action_object (action, role, object) VALUES (%s, %s, %s)",
+        conn.cursor().executemany("INSERT INTO roar.action_object (action, role, object) VALUES (%s, %s, %s)",
                          [(a, r, o) for o in COLD for a, r in COLD_CELLS])  # fmt: skip
         conn.commit()
     Worker(settings, once=True).run()
