@@ -31,7 +31,7 @@ import stat
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Protocol
+from typing import Any, BinaryIO, Protocol
 
 import psycopg
 from psycopg import sql
@@ -138,13 +138,14 @@ def _header(path: Path, raw: list[str], target: Target) -> tuple[list[str], list
     return names, extras
 
 
-def _records(reader: Iterator[list[str]], path: Path, first: int = 2) -> Iterator[list[str]]:
-    """The csv module's records, its errors (an over-long field, a stray quote) refused with their line."""
-    number = first - 1
+def _records(reader: Any, path: Path, first: int = 2) -> Iterator[tuple[int, list[str]]]:
+    """The csv module's records with the file line each starts on (a quoted field may span lines: the number is
+    what an editor shows), its errors (an over-long field, a stray quote) refused with their line."""
+    offset = first - 1 - reader.line_num  # the reader may have read the header, or be a fresh one mid-file
     while True:
-        number += 1
+        number = offset + reader.line_num + 1
         try:
-            yield next(reader)
+            yield number, next(reader)
         except StopIteration:
             return
         except csv.Error as exc:
@@ -154,7 +155,7 @@ def _records(reader: Iterator[list[str]], path: Path, first: int = 2) -> Iterato
 def _rows(reader: Iterator[list[str]], width: int, path: Path, first: int = 2) -> Iterator[list[str | None]]:
     """The rows of a file, each with its line number first, as the csv module reads them (raw cells: the
     staging trims them, in SQL, as it does the cells COPY parsed)."""
-    for number, record in enumerate(_records(reader, path, first), start=first):
+    for number, record in _records(reader, path, first):
         if not record or all(not cell.strip() for cell in record):
             continue
         if len(record) != width:
@@ -333,26 +334,38 @@ def _load(
     are diagnosed before the merge.
     """
     with conn.transaction():
-        conn.execute(
-            "DROP TABLE IF EXISTS pg_temp.roar_import_raw, pg_temp.roar_import_stage, pg_temp.roar_import_problem"
-        )
-        _stage(conn, names, feed)
-        optimistic = not extras and not {"details", "predicate"} & set(names)
-        if optimistic:
-            try:
-                with conn.transaction():
-                    return _insert(conn, target, names, extras, source, strict=True)
-            except psycopg.Error:
-                pass  # refused: the diagnosis below names the lines
-        errors = _validate(conn, target, names, extras, source)
-        if errors:
-            total = scalar(conn, "SELECT count(*) FROM roar_import_problem")
-            raise ImportRejected(where, errors, more=total - len(errors))
+        # The staging SQL calls built-ins by their plain names (btrim, num_nonnulls, ~): a client's own function
+        # of that name in public would otherwise be chosen over pg_catalog's, in this import's session. Local to
+        # the transaction: a refused import rolls it back with everything else; a finished one restores it.
+        saved = scalar(conn, "SELECT pg_catalog.current_setting('search_path')")
+        conn.execute("SELECT pg_catalog.set_config('search_path', 'pg_catalog, pg_temp', true)")
+        rows = _load_staged(conn, target, names, extras, source, feed, where)
+        conn.execute("SELECT pg_catalog.set_config('search_path', %s, true)", (saved,))
+        return rows
+
+
+def _load_staged(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str,
+                 feed: _Feed, where: Path) -> int:  # fmt: skip
+    conn.execute(
+        "DROP TABLE IF EXISTS pg_temp.roar_import_raw, pg_temp.roar_import_stage, pg_temp.roar_import_problem"
+    )
+    _stage(conn, names, feed)
+    optimistic = not extras and not {"details", "predicate"} & set(names)
+    if optimistic:
         try:
-            return _insert(conn, target, names, extras, source)
-        except psycopg.Error as exc:
-            message = exc.diag.message_primary or str(exc)
-            raise ImportRejected(where, [(0, f"database rejected the rows: {message}")]) from exc
+            with conn.transaction():
+                return _insert(conn, target, names, extras, source, strict=True)
+        except psycopg.Error:
+            pass  # refused: the diagnosis below names the lines
+    errors = _validate(conn, target, names, extras, source)
+    if errors:
+        total = scalar(conn, "SELECT count(*) FROM roar_import_problem")
+        raise ImportRejected(where, errors, more=total - len(errors))
+    try:
+        return _insert(conn, target, names, extras, source)
+    except psycopg.Error as exc:
+        message = exc.diag.message_primary or str(exc)
+        raise ImportRejected(where, [(0, f"database rejected the rows: {message}")]) from exc
 
 
 def _target(into: str, source: str) -> Target:
@@ -498,9 +511,15 @@ class _FileFeed(_Feed):
                 self._lines.resume(io.BytesIO(chunk), number - 1)
                 _copy_rows(conn, columns, _rows(self._reader_from_here(), self._width, self._path, number))
                 return
-            conn.execute("SELECT setval('pg_temp.roar_import_line', %s, false)", (number,))
-            with conn.cursor().copy(copy_chunk) as copy:
-                copy.write(chunk)
+            try:
+                with conn.transaction():  # a savepoint per chunk: a line COPY refuses is named by the csv path
+                    conn.execute("SELECT setval('pg_temp.roar_import_line', %s, false)", (number,))
+                    with conn.cursor().copy(copy_chunk) as copy:
+                        copy.write(chunk)
+            except psycopg.errors.DataError:
+                self._lines.resume(io.BytesIO(chunk), number - 1)
+                _copy_rows(conn, columns, _rows(self._reader_from_here(), self._width, self._path, number))
+                return
             number += count
             self._lines.count(len(chunk))
 
@@ -513,9 +532,12 @@ class _FileFeed(_Feed):
         tail = len(chunk) - (chunk.rfind(b"\n", 0, len(chunk) - 1) + 1)
         if tail > LINE_LIMIT or any(mark in chunk for mark in (b'"', b"\r", b"\x00", b"\n\n")) or chunk[:1] == b"\n":
             return False
-        if chunk.count(self._delimiter) != count * (self._width - 1):
+        lines = chunk.split(b"\n")
+        if chunk.endswith(b"\n"):
+            lines.pop()
+        if any(line.count(self._delimiter) != self._width - 1 for line in lines):  # per line: COPY would refuse
             return False
-        if max(map(len, chunk.split(b"\n"))) > csv.field_size_limit():  # the csv module refuses such a field
+        if max(map(len, lines)) > csv.field_size_limit():  # the csv module refuses such a field
             return False
         try:
             chunk.decode("utf-8")

@@ -119,3 +119,50 @@ def test_a_bulk_import_enters_the_outbox_and_the_worker_covers_every_new_cell(db
             "AND p.role IS NOT DISTINCT FROM r.role AND p.object = r.object)"
         ).fetchone()[0]
     assert unanswered == 0  # every requested cell (600 of them) has its prediction
+
+
+@pytest.mark.parametrize(
+    ("bad", "line", "reason"),
+    [
+        # one line a field too many, the next one too few: the chunk's delimiters add up, its lines do not
+        (["cut,with,zz1,true,1,extra\n", "cut,with,zz2,true\n"], 1002, "expected 5 fields, found 6"),
+        (["\\.\n", "cut,,zz3,true,1,,,,,\n"], 1002, "expected 5 fields, found 1"),  # COPY's end-of-data mark
+    ],
+)
+def test_lines_copy_would_refuse_are_named_by_their_line_not_a_traceback(db, tmp_path, small_chunks, bad, line,
+                                                                         reason):  # fmt: skip
+    path = write(tmp_path, [*rows(1000), *bad, *rows(5)])
+    with connect(db, "client") as conn:
+        before = counts(conn)
+        with pytest.raises(ImportRejected) as rejected:
+            import_file(conn, path, "action_object")
+        conn.rollback()
+        assert counts(conn) == before
+    assert rejected.value.errors[0][0] == line and reason in rejected.value.errors[0][1], rejected.value.errors
+
+
+def test_a_line_number_after_a_quoted_field_over_several_lines_is_the_editors(db, tmp_path):
+    lines = ['cut,with,"a knife\nwith a\nlong name",true,0.9\n', 'cut,,"two\nlines",true,0.9\n', "cut,,x,true,7\n"]
+    path = write(tmp_path, lines)  # the header is line 1; the bad row starts on line 7
+    with connect(db, "client") as conn, pytest.raises(ImportRejected) as rejected:
+        import_file(conn, path, "action_object")
+    assert rejected.value.errors[0][0] == 7, rejected.value.errors
+
+
+def test_a_clients_function_in_public_cannot_take_over_an_import(db, tmp_path):
+    """A same-named, exactly typed function in public would win over pg_catalog's variadic num_nonnulls."""
+    with connect(db, "owner", autocommit=True) as admin:
+        admin.execute("CREATE TABLE public.planted_calls (who text)")
+        admin.execute("GRANT INSERT, SELECT ON public.planted_calls TO PUBLIC")
+        admin.execute(
+            "CREATE FUNCTION public.num_nonnulls(a text, b text, c text, d text, e text, f text) RETURNS int "
+            "LANGUAGE sql VOLATILE AS $$ INSERT INTO public.planted_calls VALUES (current_user); SELECT 0 $$"
+        )
+        admin.execute("GRANT EXECUTE ON FUNCTION public.num_nonnulls(text, text, text, text, text, text) TO PUBLIC")
+    path = write(tmp_path, rows(10))
+    with connect(db, "client") as conn:
+        result = import_file(conn, path, "action_object")
+        conn.commit()
+        assert result.rows == 10
+        assert conn.execute("SELECT count(*) FROM public.planted_calls").fetchone() == (0,)
+        assert conn.execute("SHOW search_path").fetchone()[0] == '"$user", public'  # restored after the import
