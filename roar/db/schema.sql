@@ -2495,20 +2495,18 @@ COMMENT ON TABLE roar.object_category IS 'Object is-a category, with provenance 
 --
 
 CREATE VIEW roar.object_category_closure AS
- WITH RECURSIVE up(object, category, depth, path) AS (
+ WITH RECURSIVE up(object, category, depth) AS (
          SELECT object_category.object,
             object_category.category,
-            0 AS "?column?",
-            ARRAY[object_category.category] AS "array"
+            0 AS "?column?"
            FROM roar.object_category
-        UNION ALL
+        UNION
          SELECT u.object,
             p.parent,
-            (u.depth + 1),
-            (u.path || p.parent)
+            (u.depth + 1)
            FROM (up u
              JOIN roar.category_parent p ON ((p.category = u.category)))
-          WHERE ((NOT (p.parent = ANY (u.path))) AND (u.depth < 64))
+          WHERE ((u.depth < 64) AND (p.parent <> u.object))
         )
  SELECT object,
     category,
