@@ -109,7 +109,10 @@ def _import_wordnet(settings: Settings, spec: str | None) -> None:
         raise fail(str(exc), 1) from exc
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        names = [n.strip().lower() for n in spec.split(",") if n.strip()] if spec else categories.object_names(conn)
+        names = [n.strip().lower() for n in spec.split(",") if n.strip()] if spec is not None else []
+        if spec is not None and not names:
+            raise fail(f"--objects names no object ({spec!r}): give names separated by commas", 2)
+        names = names or categories.object_names(conn)
         if not names:
             raise fail("no objects to look up: ROAR knows none yet (`roar seed`), or name them with --objects", 2)
         err.print(f"reading WordNet from {root} ...")

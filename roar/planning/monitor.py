@@ -72,7 +72,8 @@ def _hint(answer: Mapping, candidates: Sequence[str], min_confidence: float) -> 
     if not candidates:
         return "every object of the scene already has a role in the plan: add an object to --scene"
     if unknown and set(unknown) >= set(candidates):
-        return f"ROAR knows nothing of {_listed(unknown)}: store observations of them first"
+        return (f"ROAR knows nothing of {_listed(unknown)}: store observations first, or its WordNet categories "
+                f"(`roar import wordnet --objects {','.join(unknown)}`, then `roar worker --once`)")
     also = f"; ROAR knows nothing of {_listed(unknown)}" if unknown else ""
     if answer.get("unanswered_cells"):
         return (

@@ -99,4 +99,5 @@ def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(
         above = {c for (c,) in conn.execute(
             "SELECT category FROM roar.object_category_closure WHERE object = 'courgette'")}  # fmt: skip
     assert {"zucchini.n.02", "vegetable.n.01", "produce.n.01", "food.n.02"} <= above
-    assert imported("wordnet", "--objects", " , ").exit_code == 2
+    empty = imported("wordnet", "--objects", " , ")
+    assert empty.exit_code == 2 and "--objects names no object" in empty.output, empty.output
