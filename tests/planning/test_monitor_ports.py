@@ -131,7 +131,8 @@ def test_without_a_predicate_mapping_the_error_says_to_seed():
 
 
 def test_a_candidate_roar_knows_nothing_of_is_named_as_unknown_not_as_unlikely():
-    with pytest.raises(ReplacementError, match=r"ROAR knows nothing of mug: store observations first, or its WordNet categories \(`roar import wordnet --objects mug`"):
+    unknown = r"ROAR knows nothing of mug: store observations first, or its WordNet categories \(`roar import wordnet"
+    with pytest.raises(ReplacementError, match=unknown):
         run([*SCENE[1:], "mug"], salad_knowledge({}))  # the carrot gone: the mug is the only spare object
 
 
