@@ -1,4 +1,4 @@
-"""``roar demo``: the whole product on the embedded database, from a fresh install, in about 20 s on 2 cores.
+"""``roar demo``: the whole product on the embedded database, from a fresh install, in about 70 s on 2 idle cores.
 
 1. start PostgreSQL and migrate; 2. load the seed knowledge (Table 3.1, the
 web-mined sample, the salad's predicates and the recipe's affordances), the
