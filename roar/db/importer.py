@@ -24,6 +24,7 @@ the database refused.
 
 from __future__ import annotations
 
+import abc
 import csv
 import io
 import re
@@ -457,13 +458,14 @@ class _TextLines:
             raise ImportRejected(self._path, [(self._number, reason)]) from None
 
 
-class _Feed:
+class _Feed(abc.ABC):
     """What a staging COPY reads: rows (line number first) or, from a file, chunks of CSV bytes."""
 
     guarded = False  # cells of a file `roar export` wrote carry its spreadsheet guard
 
+    @abc.abstractmethod
     def write(self, conn: psycopg.Connection, columns: sql.Composable) -> None:
-        raise NotImplementedError
+        """COPY what this feed holds into the staging table's ``columns``."""
 
 
 class _RowFeed(_Feed):
