@@ -71,15 +71,22 @@ def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list
         ):
             fit = _fit(train, asked, features, entries)
             answers = {(r, c): (v, p) for r, c, v, p in fit.predictions}
+            claims = fit.model.context.claims if fit.model is not None else {}
             for r, c, truth, _ in hidden:
                 value, confidence = answers[(r, c)]
-                results[name].append((confidence, value == truth))
+                results[name].append((confidence, value == truth, c in claims))
         print(f"{obj}: {len(hidden)} cells", flush=True)
     rows = []
-    for name, pairs in results.items():
-        conf, right = np.array([p for p, _ in pairs]), np.array([r for _, r in pairs])
-        gap, ece = abs(conf.mean() - right.mean()), expected_calibration_error(conf, right)
-        rows.append([name, len(pairs), f"{right.mean():.3f}", f"{conf.mean():.3f}", f"{gap:.3f}", f"{ece:.3f}"])
+    for part, keep in (("all", lambda one: True), ("columns sources disagreed on", lambda one: not one),
+                       ("one-sided columns", lambda one: one)):  # fmt: skip
+        for name, cells in results.items():
+            chosen = [(p, r) for p, r, one in cells if keep(one)]
+            if not chosen:
+                continue
+            conf, right = np.array([p for p, _ in chosen]), np.array([r for _, r in chosen])
+            gap, ece = abs(conf.mean() - right.mean()), expected_calibration_error(conf, right)
+            rows.append([name, part, len(chosen), f"{right.mean():.3f}", f"{conf.mean():.3f}", f"{gap:.3f}",
+                         f"{ece:.3f}"])  # fmt: skip
     return rows
 
 
@@ -135,7 +142,8 @@ def main() -> None:
         observed, categories = _seeded(url)
         loo = leave_one_object_out(observed, categories)
         floor, cold = after_seed_and_cold_start(url)
-    text = table(["leave one seed object out", "hidden cells", "accuracy", "mean confidence", "gap", "ECE"], loo)
+    text = table(["leave one seed object out", "hidden cells of", "cells", "accuracy", "mean confidence", "gap",
+                  "ECE"], loo)  # fmt: skip
     text += f"\n\n{floor}\n\n" + table(["cold start (WordNet categories only)", "cell", "relation", "confidence"],
                                        cold)  # fmt: skip
     print(text)

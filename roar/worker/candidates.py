@@ -20,6 +20,7 @@ import numpy as np
 from roar.learners.baselines import MarginalFrequency, PairFeatureSVC
 from roar.learners.factorization import RelationalFactorization
 from roar.learners.knowledge_propagation import KnowledgePropagation
+from roar.learners.taxonomy import TaxonomyBackoff
 from roar.worker.evidence import Why
 
 Features = tuple[Mapping[Hashable, np.ndarray] | None, Mapping[Hashable, np.ndarray] | None]
@@ -185,6 +186,7 @@ def relation(seed: int = 0) -> tuple[Entry, ...]:
             max_entities=KP_ENTITY_LIMIT,
         ),
         Entry(Plain("feature SVC", PairFeatureSVC, uses_features=True), frozenset({small, full}), needs_features=True),
+        Entry(Plain("taxonomy", TaxonomyBackoff, uses_features=True), frozenset({small, full}), needs_features=True),
     )
 
 

@@ -571,8 +571,10 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
     if fixed and cells.sources is not None:
         context = selected.context
         shares = {str(v): round(q, 4) for v, q in context.shares.items()}
+        reports = context.reports()
         report["one_sided_sources"] = {"sources": sorted(one_sided_sources(cells.y, cells.sources)),
-                                       "columns": len(context.claims), "value_shares": shares}  # fmt: skip
+                                       "columns": len(context.claims), "value_shares": shares,
+                                       "reports": None if reports is None else reports.summary()}  # fmt: skip
     mine = slice(0, len(z))
     report["calibration"] = selected.calibrator.export()
     report["reliability"] = reliability_bins(calibrated[mine].max(axis=1), calibrated[mine].argmax(axis=1) == z)

@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from roar.worker.reports import REPORTS_LIMIT, Reports
+
 
 class Evidence(IntEnum):
     ORDINARY = 0
@@ -61,6 +63,9 @@ class Context:
     col_counts: Counter = field(default_factory=Counter)  # per column entity (both sides counted: same entities)
     claims: dict[Hashable, Any] = field(default_factory=dict)  # one-sided column → the value its sources claim
     shares: dict[Any, float] = field(default_factory=dict)  # value → how common, where columns disagreed
+    observed: tuple[np.ndarray, np.ndarray] | None = None  # (X, y): what Reports learns whom a source reports from
+    row_features: Mapping | None = None  # what Reports reads categories from
+    _reports: Reports | None = None
 
     @classmethod
     def of(cls, X: np.ndarray, y: np.ndarray, features: tuple[Mapping | None, Mapping | None],
@@ -80,7 +85,8 @@ class Context:
         claims = one_sided_claims(X, y, sources) if sources is not None else {}
         shares = value_shares(X, y) if claims else {}
         return cls(rows, cols, rows_f, cols_f, column_values, len(set(np.asarray(y).tolist())), row_counts,
-                   col_counts, claims, shares)  # fmt: skip
+                   col_counts, claims, shares, (X, np.asarray(y)) if claims else None,
+                   features[0] if not same_entities else None)  # fmt: skip
 
     def one_sided(self, X: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(which cells are of one-sided columns, their distribution over ``classes``): the claimed value at its
@@ -88,12 +94,23 @@ class Context:
         mask = np.array([c in self.claims for c in X[:, 1].tolist()], dtype=bool) if len(X) else np.zeros(0, bool)
         proba = np.zeros((int(mask.sum()), len(classes)))
         index = {v: i for i, v in enumerate(classes.tolist())}
-        for row, c in enumerate(X[mask, 1].tolist()):
+        shares = np.array([self.shares.get(self.claims[c], 0.5) for c in X[mask, 1].tolist()])
+        reports = self.reports() if mask.any() else None
+        if reports is not None:
+            shares = reports.probability(X[mask], [self.claims[c] for c in X[mask, 1].tolist()], shares)
+        for row, (c, share) in enumerate(zip(X[mask, 1].tolist(), shares.tolist(), strict=True)):
             value = self.claims[c]
-            share = self.shares.get(value, 0.5)
             proba[row] = (1.0 - share) / max(len(classes) - 1, 1)
             proba[row, index[value]] = share
         return mask, proba
+
+    def reports(self) -> Reports | None:
+        """Whom the one-sided sources reported, fitted once (None: no categories, no claims, or too large)."""
+        entities = self.rows | set(self.row_features or ())
+        if self._reports is None and self.row_features and self.observed is not None and self.claims and \
+                len(entities) * len(self.cols) <= REPORTS_LIMIT:  # fmt: skip
+            self._reports = Reports.of(entities, *self.observed, self.claims, self.shares, self.row_features)
+        return self._reports
 
     def covariates(self, X: np.ndarray) -> np.ndarray:
         """How much stands behind each cell: log(1 + observed cells of its row), the same of its column.

@@ -10,15 +10,17 @@ import re
 import pytest
 from sklearn.utils.estimator_checks import check_param_validation
 
-from roar.learners import baselines, factorization, joint_svm, kgha, knowledge_propagation
+from roar.learners import baselines, factorization, joint_svm, kgha, knowledge_propagation, taxonomy
 from roar.learners.baselines import MarginalFrequency, PairFeatureSVC
 from roar.learners.factorization import RelationalFactorization
 from roar.learners.joint_svm import JointSVM
 from roar.learners.kgha import KGHA
 from roar.learners.knowledge_propagation import KnowledgePropagation
+from roar.learners.taxonomy import TaxonomyBackoff
 
-ESTIMATORS = [JointSVM, KGHA, KnowledgePropagation, RelationalFactorization, PairFeatureSVC, MarginalFrequency]
-MODULES = [joint_svm, kgha, knowledge_propagation, factorization, baselines]
+ESTIMATORS = [JointSVM, KGHA, KnowledgePropagation, RelationalFactorization, PairFeatureSVC, MarginalFrequency,
+              TaxonomyBackoff]
+MODULES = [joint_svm, kgha, knowledge_propagation, factorization, baselines, taxonomy]
 
 
 def sections(doc: str) -> dict[str, str]:
