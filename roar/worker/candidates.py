@@ -148,6 +148,7 @@ class Entry:
     max_entities: int | None = None
     pooled: bool = True  # joins the stacked pool (the marginals do not: they are every member's floor)
     large_only_with_features: bool | None = None  # in the LARGE set: only with (True) / without (False) features
+    cold_fallback: bool = False  # may answer objects known only by features, if the features do not carry
 
     def competes(self, why: Why, cells: int, entities: int, has_features: bool) -> bool:
         if why not in self.sets or (self.needs_features and not has_features):
@@ -167,6 +168,7 @@ def relation(seed: int = 0) -> tuple[Entry, ...]:
             Plain("marginal", MarginalFrequency, cached_in_pool=False),
             frozenset({Why.TINY, small, full, large}),
             pooled=False,
+            cold_fallback=True,
         ),
         Entry(Factorization("factorization", False, seed, ridge=1.0), frozenset({small})),
         Entry(Factorization("factorization", False, seed), frozenset({full, large}), large_only_with_features=False),

@@ -525,7 +525,9 @@ def _cold_learner(selected: SelectedModel, fit_on: Callable[[Cells], Any], cells
     """
     options: dict[str, Callable[[Cells], Any]] = {selected.name: fit_on}
     if cells.has_features and len(cells.y) <= COLD_CHOICE_CELLS:
-        options.update({name: e.candidate.fit for name, e in by_name.items() if e.candidate.uses_features})
+        # the marginals too: the features may not carry, and then the other side's frequencies are the answer
+        options.update({name: e.candidate.fit for name, e in by_name.items()
+                        if e.candidate.uses_features or e.cold_fallback})  # fmt: skip
     fixed = fixed_confidence(cells)
     judged: dict[str, tuple[_Held, float, dict[str, Any]]] = {}
     for name, fit in options.items():
