@@ -56,6 +56,9 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
         The effects seen in ``fit``.
     leaf_ : int
         The leaf size chosen (the largest of ``leaves`` when there is too little data to cross-validate).
+    calibrated_ : bool
+        Whether the confidence is calibrated (a sigmoid fitted out of fold): False when ``fit`` saw one effect
+        only, or too few rows of some effect for two folds.
     model_ : CalibratedClassifierCV or HistGradientBoostingClassifier or None
         The trees with a sigmoid calibration fitted out of fold; the trees alone when a category has too few rows
         to calibrate; None when ``fit`` saw one effect only.
@@ -103,12 +106,13 @@ class ContextEffectClassifier(ClassifierMixin, BaseEstimator):
         if len(self.leaves) == 0 or any(not isinstance(k, Integral) or k < 1 for k in self.leaves):
             raise ValueError(f"leaves must be positive integers, got {self.leaves!r}")
         if len(self.classes_) == 1:
-            self.leaf_, self.model_ = int(max(self.leaves)), None
+            self.leaf_, self.model_, self.calibrated_ = int(max(self.leaves)), None, False
             return self
         # a few hundred releases fit in milliseconds on one thread; OpenMP's threads on a shared machine take seconds
         with threadpool_limits(1, user_api="openmp"):
             self.leaf_ = self._choose(X, y)
             folds = min(self.cv, int(min(np.sum(y == c) for c in self.classes_)))
+            self.calibrated_ = folds >= 2
             if folds < 2:
                 self.model_ = self._model(self.leaf_).fit(X, y)
             else:  # shallow slow trees under-state their confidence: a sigmoid per effect, fitted out of fold, fixes it

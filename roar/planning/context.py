@@ -6,8 +6,11 @@ aimed at), the object under it (``support``) and the height in levels. The
 monitor stores every executed step's context beside its pair
 (:func:`roar.planning.tower_monitor.context_row`); this module reads it:
 
-* :class:`ObservedContext` — the effect observed for the same release onto
-  the same top over the same support (the majority, its share as confidence);
+* :class:`ContextEffects` — the effects observed for the same release onto
+  the same top over the same support, weighed against what was expected
+  there (a Dirichlet posterior: one tumble of a noisy release is evidence,
+  not a verdict, so a release may be tried again while its planned effect
+  stays at least as likely as not);
 * a :class:`ContextPredictor` — a context learner fitted on those
   observations (:mod:`roar.planning.adapters.learned`), for contexts never
   seen (the pair effect is one of its features);
@@ -26,10 +29,21 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from roar.planning.model import Step
+from roar.planning.model import Domain, Step
 from roar.planning.ports import EffectAnswer, Effects
 from roar.planning.search import PlanningError
-from roar.planning.towers import FACTS, RAISES, Fact, PlannedStep, Stack, TowerPlan, level
+from roar.planning.towers import (
+    FACTS,
+    RAISES,
+    Fact,
+    PlannedStep,
+    Stack,
+    TowerPlan,
+    level,
+    plan_tower,
+    plannable,
+    tower_problem,
+)
 
 EFFECTS = ("covered", "inserted-in", "piled-up", "tumbled-over")  # the stack effects, in classes_ order
 OPERATORS = {"piled-up": "pile", "inserted-in": "insert", "covered": "cover"}
@@ -54,10 +68,19 @@ class ContextObservation:
 
 
 class ContextEffects:
-    """Observed context effects, then (if given) a learner's, for releases onto a tower of two or more objects."""
+    """Context effects for releases onto a tower of two or more objects: what was observed there, weighed
+    against what was expected there before (the context learner's calibrated probabilities, else the pair's
+    effect at its confidence).
+
+    A tower's outcome is noisy (the release lands a few millimetres off each time), so one tumble in a
+    context is evidence, not a verdict: the answer is the posterior of a Dirichlet whose prior is the
+    expectation, worth ``prior`` observations, updated with the counts observed in that very context.
+    With the default (the expectation counts as one observation), a release that was certain on its pair
+    and tumbled once is even (p = 0.5); tumbled twice, it is 2:1 to tumble.
+    """
 
     def __init__(
-        self, observed: Sequence[ContextObservation], learned: ContextPredictor | None = None, trust: float = 0.6
+        self, observed: Sequence[ContextObservation], learned: ContextPredictor | None = None, prior: float = 1.0
     ) -> None:
         counts: dict[tuple[str | None, str, str], dict[str, int]] = {}
         for o in observed:
@@ -66,28 +89,51 @@ class ContextEffects:
             counts[key][o.effect] += 1
         self.observed = counts
         self.learned = learned
-        self.trust = trust  # the learner's answer stands in for the pair's from this confidence on
-        self._asked: dict[tuple[Context, str], EffectAnswer | None] = {}  # one plan asks the same release often
+        self.prior = prior  # how many observations the expectation is worth
+        self._asked: dict[tuple[Context, str], tuple[EffectAnswer, ...]] = {}  # one plan asks the same release often
+
+    @property
+    def empty(self) -> bool:
+        """No context effect anywhere: nothing observed on a tower of two or more, and no learner."""
+        return self.learned is None and all(support is None for support, _, _ in self.observed)
 
     def effect(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer | None:
-        """The context's effect for releasing ``above``; None where there is none (a tower of one: the pair's)."""
+        """The context's most probable effect for releasing ``above``; None where there is none (a tower of one)."""
+        answers = self.answers(context, above, pair)
+        return answers[0] if answers else None
+
+    def answers(
+        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> tuple[EffectAnswer, ...]:
+        """Every effect the context may give, most probable first (ties: the one observed there more often).
+
+        Empty where the context has nothing to say: a tower of one (the pair trial's own situation), or a
+        context never observed with no learner. Provenance: observed where releases there were observed.
+        """
         if context.support is None:
-            return None
+            return ()
         if (context, above) not in self._asked:
-            self._asked[(context, above)] = self._effect(context, above, pair)
+            self._asked[(context, above)] = self._answers(context, above, pair)
         return self._asked[(context, above)]
 
-    def _effect(
+    def _answers(
         self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
-    ) -> EffectAnswer | None:
-        seen = self.observed.get((context.support, context.top, above))
-        if seen:
-            effect = min(seen, key=lambda e: (-seen[e], e))
-            return EffectAnswer(effect, seen[effect] / sum(seen.values()), "observed")
-        if self.learned is None:
-            return None
-        guess = self.learned.predict(context, above, pair)
-        return guess if guess.confidence >= self.trust else None  # an unsure learner: the pair says more
+    ) -> tuple[EffectAnswer, ...]:
+        seen = self.observed.get((context.support, context.top, above), {})
+        if self.learned is not None:
+            expected = dict(self.learned.probabilities(context, above, pair))
+        elif (known := pair.get((context.top, above))) is not None and seen:
+            rest = (1.0 - known.confidence) / (len(EFFECTS) - 1)  # its effect at its confidence, the rest shared
+            expected = {e: known.confidence if e == known.effect else rest for e in EFFECTS}
+        elif seen:
+            expected = {}
+        else:
+            return ()
+        weights = {e: self.prior * expected.get(e, 0.0) + seen.get(e, 0) for e in {*expected, *seen}}
+        total = sum(weights.values())
+        order = sorted(weights, key=lambda e: (-weights[e], -seen.get(e, 0), e))
+        provenance = "observed" if seen else "predicted"
+        return tuple(EffectAnswer(e, weights[e] / total, provenance) for e in order if weights[e] > 0)
 
 
 def observation(row: Mapping[str, object]) -> ContextObservation | None:
@@ -102,20 +148,33 @@ def observation(row: Mapping[str, object]) -> ContextObservation | None:
 class ContextPredictor(Protocol):
     """A context learner (:class:`roar.planning.adapters.learned.LearnedContext`): the effect for any context."""
 
-    def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
-        """The most probable effect of releasing ``above`` in ``context``, its calibrated confidence, predicted."""
+    def probabilities(
+        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> Mapping[str, float]:
+        """The calibrated probability of each effect of releasing ``above`` in ``context``."""
         ...
 
 
 ContextSource = Callable[[Sequence[str]], ContextEffects]  # objects → their context effects, as of now
 
 
-def context_planner(effects: Effects, contexts: ContextSource, threshold: float) -> Callable[..., TowerPlan]:
-    """A monitor's Planner: each (re-)plan reads the pair effects and the context effects as they are now."""
+def context_planner(
+    effects: Effects, contexts: ContextSource, threshold: float, domain: Domain | None = None
+) -> Callable[..., TowerPlan]:
+    """A monitor's Planner: each (re-)plan reads the pair effects and the context effects as they are now.
+
+    With ``domain``, a (re-)plan for which the knowledge has no context effect at all (nothing observed, no
+    calibrated learner) is the pair planner's (:func:`roar.planning.towers.plan_tower`, the PDDL search): the
+    same plan as before issue 27 from a database without context, every step's basis ``pair``.
+    """
 
     def planner(free: Sequence[str], stack: Stack) -> TowerPlan:
         names = [*stack.objects, *free]
-        return plan_in_context(free, stack, effects.stack_effects(names), contexts(names), threshold)
+        pair = effects.stack_effects(names)
+        known = contexts(names)
+        if domain is not None and known.empty:
+            return plan_tower(domain, free, plannable(pair, threshold), stack)
+        return plan_in_context(free, stack, pair, known, threshold)
 
     return planner
 
@@ -142,23 +201,40 @@ def plan_in_context(
     if best.steps is None:
         raise PlanningError(f"no order of {', '.join(free)} makes one tower from the pair and context effects ROAR "
                             f"knows (none of them but tumbled-over, or none confident enough)")  # fmt: skip
-    return TowerPlan(best.steps, best.key[0])
+    levels = best.key[0]
+    facts = {(s.fact.below, s.fact.above): s.fact for s in best.steps if s.fact is not None}
+    # the task of the facts the plan relies on, at its height: what --validate checks and --pddl-out writes;
+    # every order was searched, so no lower bound has a plan
+    task = tower_problem(free, facts, levels, stack)
+    return TowerPlan(best.steps, levels, task, list(range(max(stack.levels, 1), levels)))
 
 
 def _fact(stack: Stack, above: str, pair: Mapping[tuple[str, str], EffectAnswer], contexts: ContextEffects,
           threshold: float) -> Fact | None:  # fmt: skip
-    """What releasing ``above`` onto ``stack`` relies on: the context's effect where there is one, else the pair's."""
+    """What releasing ``above`` onto ``stack`` relies on: the context's effect where there is one, else the pair's.
+
+    The context's most probable effect the domain can plan (tumbled-over has no operator), if it reaches
+    ``threshold``: the calibrated bar for a prediction, and an observed context is a posterior, not a
+    certainty, so it too must reach it. Else the pair's effect (observed, or predicted at ``threshold``),
+    at the probability the context gives it where the context has any: the search's risk then says how
+    likely the pair's effect is in this tower, and an order whose releases the context doubts loses to one
+    it does not, at the same height.
+    """
     top = stack.top
     assert top is not None
-    answer = contexts.effect(Context(top, stack.support, stack.levels), above, pair)
-    basis = "context"
-    if answer is None:
-        answer, basis = pair.get((top, above)), "pair"
+    answers = contexts.answers(Context(top, stack.support, stack.levels), above, pair)
+    fit = [a for a in answers if a.effect in FACTS and a.confidence >= threshold]
+    if fit:
+        return Fact(top, above, fit[0].effect, fit[0].confidence, fit[0].provenance, "context")
+    answer = pair.get((top, above))
     if answer is None or answer.effect not in FACTS:
         return None
     if answer.provenance != "observed" and answer.confidence < threshold:
         return None
-    return Fact(top, above, answer.effect, answer.confidence, answer.provenance, basis)
+    here = next((a.confidence for a in answers if a.effect == answer.effect), None)
+    if here is not None:  # the context doubts the pair's effect here: as likely as the context says, at most
+        return Fact(top, above, answer.effect, min(answer.confidence, here), "predicted", "pair")
+    return Fact(top, above, answer.effect, answer.confidence, answer.provenance, "pair")  # no word on it here
 
 
 def _search(free: list[str], stack: Stack, pair: Mapping[tuple[str, str], EffectAnswer], contexts: ContextEffects,
@@ -182,7 +258,7 @@ def _search(free: list[str], stack: Stack, pair: Mapping[tuple[str, str], Effect
             continue
         after = stack.adding(obj, fact.effect)
         args = (stack.top, obj, level(stack.levels), level(after.levels)) if fact.effect in RAISES else (stack.top, obj)
-        cost = 0.0 if fact.provenance == "observed" else -math.log(max(fact.confidence, 1e-9))
+        cost = 0.0 if fact.provenance == "observed" and fact.basis == "pair" else -math.log(max(fact.confidence, 1e-9))
         steps.append(PlannedStep(Step(OPERATORS[fact.effect], args), obj, fact, after.levels))
         _search(rest, after, pair, contexts, threshold, steps, risk + cost, best)
         steps.pop()

@@ -75,6 +75,13 @@ def test_its_confidence_is_calibrated_on_held_out_releases():
 def test_one_effect_only_is_answered_with_certainty():
     model = ContextEffectClassifier().fit(np.zeros((3, 2)), ["piled-up"] * 3)
     assert model.predict_proba(np.zeros((1, 2))).tolist() == [[1.0]]
+    assert not model.calibrated_  # so no planner relies on that certainty (LearnedContext.fit gives no learner)
+
+
+def test_its_confidence_is_calibrated_only_with_two_rows_of_every_effect():
+    X = np.arange(6.0).reshape(-1, 1)
+    assert not ContextEffectClassifier().fit(X, ["a", "a", "a", "a", "a", "b"]).calibrated_
+    assert ContextEffectClassifier().fit(X, ["a", "a", "a", "a", "b", "b"]).calibrated_
 
 
 def test_bad_strengths_are_refused():

@@ -10,11 +10,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+import pytest
 
 from roar.planning.adapters.learned import LearnedContext
 from roar.planning.adapters.memory import MemoryEffects, MemoryWriteBack, NoWait
 from roar.planning.context import Context, ContextEffects, ContextObservation, context_planner, plan_in_context
 from roar.planning.ports import EffectAnswer
+from roar.planning.search import PlanningError
 from roar.planning.tower_monitor import Released, build_tower
 from roar.planning.towers import Stack
 
@@ -64,7 +66,7 @@ def test_a_re_plan_uses_the_context_effect_just_learned():
     [step] = replan.steps  # c onto b in a: the context observation, not the pair trial that said inserted-in
     assert (step.above, step.effect, step.fact.basis, step.fact.provenance) == ("c", "piled-up", "context",
                                                                                  "observed")  # fmt: skip
-    assert step.reliance() == "piled-up (context observed, p = 1.00)"
+    assert step.reliance() == "piled-up (context observed, p = 0.50)"  # one pile against the pair trial's certainty
     assert run.complete and run.replans == 1 and run.stack.levels == 2 and not run.steps[-1].deviated
     assert effects.answers[("b", "c")] == EffectAnswer("inserted-in", 1.0, "observed")  # the pair trial stays
 
@@ -77,9 +79,28 @@ def test_a_tower_of_one_is_planned_on_the_pair_and_a_taller_one_on_the_context()
     assert plan.levels == 2
 
 
+def test_one_tumble_in_a_context_is_evidence_and_two_make_another_order_win():
+    """The pair says c piles onto b with certainty; the tower's release is noisy: tried again after one tumble,
+    after two only as a last resort (an order of the same height the context does not doubt goes first)."""
+    pairs = observed({("a", "b"): "piled-up", ("b", "c"): "piled-up"})
+    tumble = ContextObservation(Context("b", "a", 2), "c", "tumbled-over")
+    stack = Stack(("a", "b"), 2, (True, True))
+    [step] = plan_in_context(["c"], stack, pairs, ContextEffects([tumble]), 0.5).steps
+    assert (step.effect, step.fact.basis, round(step.fact.confidence, 2)) == ("piled-up", "context", 0.5)
+    twice = ContextEffects([tumble, tumble])
+    assert twice.effect(Context("b", "a", 2), "c", pairs) == EffectAnswer("tumbled-over", 2 / 3, "observed")
+    [step] = plan_in_context(["c"], stack, pairs, twice, 0.5).steps  # the only way to get c in: at its odds
+    assert (step.fact.basis, step.reliance()) == ("pair", "piled-up (pair predicted, p = 0.33)")
+    more = {**pairs, **observed({("b", "d"): "piled-up", ("d", "c"): "piled-up", ("c", "d"): "piled-up"})}
+    plan = plan_in_context(["c", "d"], stack, more, twice, 0.5)
+    assert [s.above for s in plan.steps] == ["d", "c"] and plan.levels == 4
+    with pytest.raises(PlanningError):  # tumbled-over is never planned, whatever the context says
+        plan_in_context(["c"], stack, observed({("b", "c"): "tumbled-over"}), ContextEffects([tumble]), 0.5)
+
+
 class FixedLearner:
-    def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
-        return EffectAnswer("piled-up", 0.7, "predicted")
+    def probabilities(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> dict:
+        return {"piled-up": 0.7, "tumbled-over": 0.3}
 
 
 def test_a_context_never_seen_is_answered_by_the_learner_and_says_so():
@@ -103,3 +124,11 @@ def test_the_context_learner_learns_from_the_observations_and_the_pair_effect():
     assert learned is not None
     assert learned.predict(Context("g", "f", 4), "h", pair).effect == "tumbled-over"
     assert learned.predict(Context("g", "f", 1), "h", pair).effect == "piled-up"
+
+
+def test_a_learner_that_cannot_calibrate_is_no_learner_yet():
+    """One effect observed: fitted, it would answer it with certainty everywhere; the pairs answer instead."""
+    features = {name: np.array([float(k)]) for k, name in enumerate("abcd")}
+    pair = {(t, o): EffectAnswer("piled-up", 1.0, "observed") for t in features for o in features if t != o}
+    seen = [ContextObservation(Context("b", "a", 2), "c", "tumbled-over")] * 3
+    assert LearnedContext.fit(seen, pair, features) is None

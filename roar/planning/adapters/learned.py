@@ -27,7 +27,9 @@ def _hot(answer: EffectAnswer | None) -> list[float]:
 def context_row(
     context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer], features: Features
 ) -> np.ndarray:
-    """The learner's input for one release: the pair effect first (one-hot × confidence), then the context."""
+    """The learner's input for one release: the pair effect first (one-hot × confidence), then the context:
+    the pair effects of (support, released) and (support, top), the height, the three objects' features and
+    their differences."""
     width = len(next(iter(features.values()))) if features else 0
     blank = np.zeros(width)
     support = context.support
@@ -39,7 +41,10 @@ def context_row(
     row += _hot(pair.get((support, above))) if support else [0.0] * len(EFFECTS)
     row += _hot(pair.get((support, context.top))) if support else [0.0] * len(EFFECTS)
     row += [float(context.levels), float(support is None)]
-    return np.concatenate([np.asarray(row), of(context.top), of(above), of(support)])
+    top, released, under = of(context.top), of(above), of(support)
+    # what decides a step is often relative (a box wider than the cup it lands on, narrower than the cup's rim
+    # below): the differences say it in one split each, where trees over the raw features need many
+    return np.concatenate([np.asarray(row), top, released, under, released - top, released - under, top - under])
 
 
 @dataclass
@@ -53,15 +58,29 @@ class LearnedContext:
     def fit(
         cls, observed: Sequence[ContextObservation], pair: Mapping[tuple[str, str], EffectAnswer], features: Features
     ) -> LearnedContext | None:
-        """Fitted on every observation; None when there are none (nothing to learn from)."""
+        """Fitted on every observation; None when its confidence could not be calibrated (too few of them).
+
+        A planner relies on a learned effect for its confidence, so a learner fitted on one effect only (it
+        would answer that effect with certainty everywhere) or on too few releases of some effect to fit a
+        calibration out of fold is no learner yet: the pair effects answer until there are enough.
+        """
         usable = [o for o in observed if o.context.support is not None]
         if not usable:
             return None
         X = np.stack([context_row(o.context, o.above, pair, features) for o in usable])
         y = np.array([o.effect for o in usable])
-        return cls(ContextEffectClassifier().fit(X, y), features)
+        model = ContextEffectClassifier().fit(X, y)
+        return cls(model, features) if model.calibrated_ else None
+
+    def probabilities(
+        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> dict[str, float]:
+        """The calibrated probability of each effect the learner has seen, for releasing ``above`` in ``context``."""
+        proba = self.model.predict_proba(context_row(context, above, pair, self.features)[None, :])[0]
+        return {str(c): float(p) for c, p in zip(self.model.classes_, proba, strict=True)}
 
     def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
-        proba = self.model.predict_proba(context_row(context, above, pair, self.features)[None, :])[0]
-        best = int(np.argmax(proba))
-        return EffectAnswer(str(self.model.classes_[best]), float(proba[best]), "predicted")
+        """The most probable effect, its calibrated confidence, predicted."""
+        proba = self.probabilities(context, above, pair)
+        best = max(proba, key=lambda e: (proba[e], e))
+        return EffectAnswer(best, proba[best], "predicted")
