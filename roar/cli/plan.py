@@ -134,12 +134,17 @@ def tower_command(
     ] = 60.0,
     validate: ValidateOption = False,
     pddl_out: PddlOption = None,
+    recover: Annotated[
+        bool, typer.Option("--recover", help="--execute: take a step that raised the tower above its plan off again.")
+    ] = False,
 ) -> None:
     """The lowest single tower of the simulator's objects on ROAR's stack effects; --execute builds it.
 
     Stack effects are observed, or predicted with p ≥ --threshold
-    (tumbled-over is never planned); each step prints the effect and
-    confidence it relies on. --execute builds the tower in the simulator,
+    (tumbled-over is never planned); a release onto a tower of two or
+    more objects uses its context effect (what such releases did in
+    executed towers) where ROAR has one; each step prints the effect,
+    its basis (pair or context) and the confidence it relies on. --execute builds the tower in the simulator,
     writes every observed effect back to ROAR and re-plans after a
     deviation. `roar seed` loads no stack effects: `roar sim run --objects
     a,b,c --actions stack` tries every ordered pair and stores it, and the
@@ -166,7 +171,7 @@ def tower_command(
     settings = load_settings()
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        run_tower(settings, conn, names, threshold, execute, seed, wait, validate, pddl_out)
+        run_tower(settings, conn, names, threshold, execute, seed, wait, validate, pddl_out, recover)
 
 
 def _writable(pddl_out: Path | None) -> None:

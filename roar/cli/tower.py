@@ -1,7 +1,10 @@
 """``roar plan tower``: the lowest tower of the simulator's objects on ROAR's stack effects, optionally executed.
 
 Planning reads ROAR (observed effects, predictions at ``--threshold`` or
-above); ``--execute`` builds the tower in the simulator, step by step,
+above): a release onto a tower of two or more objects from its context
+(roar.tower_context: observed there, else the context learner's calibrated
+guess) where ROAR has one, from its pair elsewhere, each step saying which;
+``--execute`` builds the tower in the simulator, step by step,
 monitored: every observed effect is written back (roar.interaction, source
 sim, and its account in roar.execution_step), and after a deviation the
 command waits for the learning loop (a `roar worker`, or the one it runs
@@ -35,11 +38,13 @@ def run_tower(
     wait: float,
     validate: bool,
     pddl_out: Path | None,
+    recover: bool = False,
 ) -> None:
     from roar.planning import pddl
-    from roar.planning.adapters.database import DatabaseEffects, DatabaseFreshness, DatabaseWriteBack
+    from roar.planning.adapters.database import DatabaseContext, DatabaseEffects, DatabaseFreshness, DatabaseWriteBack
+    from roar.planning.context import context_planner
     from roar.planning.search import PlanningError
-    from roar.planning.tower_monitor import build_tower, knowledge_planner
+    from roar.planning.tower_monitor import build_tower
     from roar.planning.towers import Stack, tower_domain
     from roar.towers import SimTowerWorld
 
@@ -48,7 +53,9 @@ def run_tower(
     if not effects.stack_effects(names):
         raise fail(f"ROAR knows no stack effect among {', '.join(names)}: try some pairs first (roar sim run "
                    f"--objects {','.join(names)} --actions stack), then `roar worker --once`")  # fmt: skip
-    planner = knowledge_planner(domain, effects, threshold)
+    # context effects (roar.tower_context, observed or learned) where they exist, pair effects elsewhere; with no
+    # context at all, the pair planner's PDDL search as before
+    planner = context_planner(effects, DatabaseContext(conn), threshold, domain)
     if not execute:
         try:
             plan = planner(names, Stack())
@@ -60,7 +67,7 @@ def run_tower(
         write_back = DatabaseWriteBack(conn)
         with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
             run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait,
-                              observer=Narrator(held_out_for(conn)))  # fmt: skip
+                              observer=Narrator(held_out_for(conn)), recover=recover)  # fmt: skip
         show_summary(run, str(write_back.execution))
         runs = run.plans
     if (pddl_out or validate) and runs and runs[0].task is not None:
@@ -132,7 +139,7 @@ class Narrator:
 
 
 def show_step(event: ExecutedStep) -> None:
-    expected = event.planned.reliance()
+    expected = "lifted-off (taking the top off again)" if event.removal else event.planned.reliance()
     below = event.planned.below
     if event.deviated:
         verdict = "[red]deviation[/]"

@@ -132,8 +132,7 @@ class PlannedStep:
         """What the step relies on, for a person: the effect, its confidence and where it comes from."""
         if self.fact is None:
             return "on the table"
-        basis = "" if self.fact.basis == "pair" else f"{self.fact.basis} "  # a pair fact reads as it always did
-        return f"{self.fact.effect} ({basis}{self.fact.provenance}, p = {self.fact.confidence:.2f})"
+        return f"{self.fact.effect} ({self.fact.basis} {self.fact.provenance}, p = {self.fact.confidence:.2f})"
 
 
 @dataclass

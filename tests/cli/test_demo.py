@@ -62,7 +62,7 @@ def test_demo_runs_and_its_claims_hold(db, env_for, tmp_path, monkeypatch):
     assert "cucumber is missing; it must afford PPobj, cutObj, dropObj" in text and "ROAR: banana replaces it" in text
     assert "cut(banana,knife,board)" in text and "stir(bowl,spoon)" in text
     assert "executed 5 steps: every precondition held, goal reached" in text
-    assert re.search(r"\(predicted, p = [0-9.]+\) \[held-out: \d+ % right at [0-9.]+–[0-9.]+ \(n = \d+\)\]", text)
+    assert re.search(r"\(pair predicted, p = [0-9.]+\) \[held-out: \d+ % right at [0-9.]+–[0-9.]+ \(n = \d+\)\]", text)
     assert "step 4:" in text and "tower: 4 of 4 objects" in text and "written back" in text
     for figure in ("relation_matrix.png", "learning_curve.png", "simulator.png", "tower.png"):
         assert (tmp_path / figure).stat().st_size > 10_000, figure

@@ -84,8 +84,8 @@ def test_the_plan_names_the_effect_and_confidence_of_every_step_and_validates(db
     assert result.exit_code == 0, result.output
     text = words(result.output)
     assert "tower plan: 4 objects, 2 level(s) high; no plan at H = 1" in text
-    assert "pile(box-large,cup-large,h1,h2) piled-up (observed, p = 1.00) → 2 level(s)" in text
-    assert "insert(cup-small,ball-small) inserted-in (observed, p = 1.00)" in text
+    assert "pile(box-large,cup-large,h1,h2) piled-up (pair observed, p = 1.00) → 2 level(s)" in text
+    assert "insert(cup-small,ball-small) inserted-in (pair observed, p = 1.00)" in text
     assert "unified-planning sequential validator: valid; pyperplan's plan: 4 steps (ours 4)" in text
     assert "(k_piles box-large cup-large)" in (tmp_path / "problem.pddl").read_text()
 
@@ -102,7 +102,7 @@ def test_a_deviation_is_written_back_learned_and_re_planned(db, env_for, wide):
     assert result.exit_code == 0, result.output
     text = words(result.output)
     assert "plan: 3 objects, 2 level(s) high" in text
-    assert ("step 2: insert(box-large,box-small): expected inserted-in (observed, p = 1.00); observed piled-up "
+    assert ("step 2: insert(box-large,box-small): expected inserted-in (pair observed, p = 1.00); observed piled-up "
             "with box-large (deviation)") in text  # fmt: skip
     assert "stored in ROAR (source sim); the learner refitted in" in text
     assert "re-plan 1, from the tower as it stands: 1 objects, 3 level(s) high" in text
@@ -151,3 +151,27 @@ def test_bad_input_is_a_usage_error_that_names_the_way_out(db, env_for):
     assert nothing.exit_code == 1 and "ROAR knows no stack effect among box-large, box-small" in words(nothing.output)
     with connect(db, "client") as conn:
         assert conn.execute("SELECT count(*) FROM roar.execution_step").fetchone() == (0,)
+
+
+def test_a_tower_built_once_is_planned_again_on_its_context_each_step_saying_which(db, env_for, wide):
+    """From an empty database: the pair trials, one executed tower (its steps stored in roar.tower_context), then
+    the same objects planned again: the release onto a tower of two relies on the context observed there, the
+    releases onto the table's object and the bare table on pairs."""
+    env_for(db)
+    objects = ["cup-large", "cup-small", "ball-small"]
+    store_pair_trials(db, objects)
+    built = runner.invoke(app, ["plan", "tower", "--objects", ",".join(objects), "--execute", "--recover"])
+    assert built.exit_code == 0, built.output
+    assert "(context" not in built.output  # nothing was known of any context before
+    with connect(db, "client") as conn:
+        [(top, support, above, effect)] = conn.execute(
+            "SELECT top, support, other_object, effect FROM roar.tower_context WHERE support IS NOT NULL"
+        ).fetchall()
+    again = runner.invoke(app, ["plan", "tower", "--objects", ",".join(objects), "--validate"])
+    assert again.exit_code == 0, again.output
+    text = words(again.output)
+    assert "unified-planning sequential validator: valid" in text
+    steps = [line for line in text.split(" → ") if "(pair" in line or "(context" in line]
+    assert len(steps) == 2, text
+    assert f"({support},{above}" not in text and f"{top},{above}" in steps[1]
+    assert f"{effect} (context observed, p = 1.00)" in steps[1] and "(pair observed, p = 1.00)" in steps[0]

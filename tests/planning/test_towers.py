@@ -80,7 +80,7 @@ def test_among_towers_of_the_same_height_the_one_relying_least_on_predictions_wi
     for objects in (["a", "b"], ["b", "a"]):
         tower = plan_tower(tower_domain(), objects, plannable(answers, 0.5))
         assert [s.above for s in tower.steps] == ["b", "a"]
-        assert tower.steps[1].reliance() == "inserted-in (observed, p = 1.00)"
+        assert tower.steps[1].reliance() == "inserted-in (pair observed, p = 1.00)"
 
 
 def test_a_re_plan_starts_from_the_tower_as_it_stands():
