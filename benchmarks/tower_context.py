@@ -7,10 +7,12 @@ pairs tried first in the simulator: every planner below knows the same pair
 effects, the pair oracle's. What differs is what each does with a tower:
 
 * ``roar`` — the context planner (:mod:`roar.planning.context`): context
-  effects where the knowledge has them (observed, else the context learner's,
-  p ≥ 0.5), pair effects elsewhere; the monitor takes a step that raised the
-  tower above its plan off again and re-plans (``recover``); every step is
-  stored as a context observation;
+  effects where the knowledge has them (the context learner's calibrated
+  probabilities, updated with what was observed in that very context; an
+  effect other than the pair's is planned at p ≥ 0.5), pair effects
+  elsewhere, each at the probability the context gives it; the monitor takes
+  a step that raised the tower above its plan off again and re-plans
+  (``recover``); every step is stored as a context observation;
 * ``roar, no learner`` — the same with observed context effects only (the
   ablation: what the learner adds);
 * ``pair oracle`` — the tower monitor on pair effects only (issue 17's
@@ -43,9 +45,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import record, stamp, table
-from roar.planning.adapters.learned import LearnedContext
+from roar.learners.context import ContextEffectClassifier, PairEffectBaseline
+from roar.planning.adapters.learned import LearnedContext, context_row
 from roar.planning.adapters.memory import MemoryEffects, MemoryWriteBack, NoWait
-from roar.planning.context import ContextEffects, ContextObservation, context_planner
+from roar.planning.context import EFFECTS, ContextEffects, ContextObservation, context_planner
 from roar.planning.ports import EffectAnswer
 from roar.planning.search import PlanningError
 from roar.planning.tower_monitor import Planner, TowerRun, build_tower, knowledge_planner, random_planner
@@ -134,6 +137,33 @@ def reached(run: TowerRun, target: int | None) -> bool:
     return target is not None and run.complete and run.stack.levels <= target
 
 
+def learner_check(train: Sequence[ContextObservation], held: Sequence[ContextObservation],
+                  pair: dict[tuple[str, str], EffectAnswer]) -> str:  # fmt: skip
+    """The context learner fitted on the learning passes' releases against the pair baseline, on the held-out
+    sets' releases (onto towers of two or more): accuracy and log-loss, each beside the baseline's."""
+    from sklearn.metrics import log_loss
+
+    rows = [[o for o in part if o.context.support is not None] for part in (train, held)]
+    if not rows[0] or not rows[1]:
+        return "too few releases onto towers of two or more to test the context learner"
+    X, Xh = (np.stack([context_row(o.context, o.above, pair, FEATURES) for o in part]) for part in rows)
+    y, yh = (np.array([o.effect for o in part]) for part in rows)
+    scores = []
+    for model in (ContextEffectClassifier().fit(X, y), PairEffectBaseline(effects=EFFECTS).fit(X, y)):
+        proba = np.zeros((len(yh), len(EFFECTS)))
+        for j, c in enumerate(model.classes_):
+            proba[:, EFFECTS.index(str(c))] = model.predict_proba(Xh)[:, j]
+        proba = np.clip(proba, 1e-6, None)
+        proba /= proba.sum(axis=1, keepdims=True)
+        accuracy = float(np.mean(np.array(EFFECTS)[proba.argmax(axis=1)] == yh))
+        scores.append((accuracy, log_loss(yh, proba, labels=list(EFFECTS))))
+    (a, ll), (ba, bll) = scores
+    return (f"the context learner, fitted on the {len(y)} releases onto towers of two or more of the learning "
+            f"passes, predicts the {len(yh)} of ROAR's held-out towers with accuracy {100 * a:.0f} % (the pair "
+            f"baseline {100 * ba:.0f} %, ratio {a / max(ba, 1e-9):.2f}) and log-loss {ll:.2f} (baseline {bll:.2f}, "
+            f"ratio {ll / max(bll, 1e-9):.2f})")  # fmt: skip
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--train", type=int, default=16, help="sets of the learning passes")
@@ -144,6 +174,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     started = time.perf_counter()
     train, held = draw(args.train, seed=11), draw(args.held_out, seed=12)
+    if shared := {frozenset(s) for s in train} & {frozenset(s) for s in held}:
+        raise SystemExit(f"held-out sets must be new: {sorted(map(sorted, shared))} are learning sets too")
     truths = {tuple(s): pair_truth(s, args.workers) for s in [*train, *held]}
     print(f"pair trials of {len(truths)} sets ({time.perf_counter() - started:.0f} s)", flush=True)
     knowledge = Knowledge(learn=True)
@@ -156,6 +188,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         share = np.mean([ok for _, ok in curve[-len(train):]])
         print(f"learning pass {p + 1}: {100 * share:.0f} % reached, {len(knowledge.seen)} context observations "
               f"({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+    learned_on = len(knowledge.seen)
     ablation = Knowledge(learn=False, seen=list(knowledge.seen), all_pairs=dict(knowledge.all_pairs))
     rows = {}
     variants: dict[str, Callable[[list[str], int, dict], TowerRun]] = {
@@ -172,17 +205,24 @@ def main(argv: Sequence[str] | None = None) -> None:
         t0 = time.perf_counter()
         runs = [build(o, 1000 + k, truths[tuple(o)]) for k, o in enumerate(held)]
         wins = [reached(r, t) for r, t in zip(runs, targets, strict=True)]
+        for k, (r, t) in enumerate(zip(runs, targets, strict=True)):
+            bases = "".join(s.planned.fact.basis[0] if s.planned.fact else "." for s in r.steps)  # p|c per step
+            print(f"    set {k}: target {t}, built {r.stack.levels} levels, {len(r.stack.objects)}/{len(r.objects)} "
+                  f"objects, {r.replans} re-plans, {r.failures} tumbles, bases {bases}"
+                  + (f" ({r.stopped})" if r.stopped and not r.complete else ""), flush=True)  # fmt: skip
         rows[name] = (sum(wins), [r.replans for r in runs], [r.removals for r in runs], [r.failures for r in runs],
                       time.perf_counter() - t0)  # fmt: skip
         if name == "roar":
             start = len(curve)
             curve += [(start + j + 1, w) for j, w in enumerate(wins)]
         print(f"  {name}: {sum(wins)} of {feasible} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    report(args, rows, feasible, curve, len(knowledge.seen), time.perf_counter() - started)
+    check = learner_check(knowledge.seen[:learned_on], knowledge.seen[learned_on:], knowledge.all_pairs)
+    print(check, flush=True)
+    report(args, rows, feasible, curve, len(knowledge.seen), time.perf_counter() - started, check)
 
 
 def report(args: argparse.Namespace, rows: dict, feasible: int, curve: list[tuple[int, bool]], seen: int,
-           elapsed: float) -> None:  # fmt: skip
+           elapsed: float, check: str) -> None:  # fmt: skip
     def pct(n: int) -> str:
         return f"{100 * n / max(feasible, 1):.0f} %"
 
@@ -207,7 +247,8 @@ def report(args: argparse.Namespace, rows: dict, feasible: int, curve: list[tupl
     setup = (f"{args.passes} learning passes over {args.train} sets (seed 11), then {args.held_out} held-out sets "
              f"(seed 12), 4–6 objects each; every pair of every set tried first (all planners know the pair "
              f"oracle's pair effects). The pair oracle's plan exists for {feasible} held-out sets; shares are over "
-             f"those. {seen} context observations at the end. Total run time {elapsed / 60:.1f} min.")  # fmt: skip
+             f"those. {seen} context observations at the end; {check}. "
+             f"Total run time {elapsed / 60:.1f} min.")  # fmt: skip
     record("tower-context", f"## Towers that compose: context effects learned from execution (issue 27)\n\n"
                             f"{stamp(command)}\n\n{setup}\n\n{results}\n\n"
                             f"![ROAR's success against executed towers](img/{FIGURE.name})\n\n"
