@@ -10,9 +10,11 @@ On a fresh embedded PostgreSQL, migrated and otherwise empty, for each size:
 * ``POST /v1/observations`` (``roar api``, one client, batches of 50,000 rows encoded before the clock starts)
   of the same rows on other objects.
 
-Each checked path must store every row (counted after it) and put one outbox row per cell (what the learning
-loop reads). Then the same file with a bad last row must be refused whole, naming its line, with nothing
-written. Targets (issue 26): at least 100,000 rows/s and 0.10 of the raw COPY.
+Each checked path must store every row (counted after it) and its outbox entries must stand for every cell
+(what the learning loop reads: one entry per cell, or one per statement of more than
+``roar.outbox_cell_limit()`` cells, migration 0022). Then the same file with a bad last row must be
+refused whole, naming its line, with nothing written. Targets (issue 26): at least 100,000 rows/s and 0.10
+of the raw COPY.
 """
 
 from __future__ import annotations
@@ -68,13 +70,23 @@ def raw_copy(url: str, path: Path) -> float:
     return elapsed
 
 
-def stored(url: str, prefix: str) -> tuple[int, int]:
-    """(rows of ``prefix``'s objects, outbox rows naming them)."""
+def outbox_mark(url: str) -> int:
+    """The newest outbox entry so far: what a path then writes comes after it."""
+    with psycopg.connect(url) as conn:
+        return conn.execute("SELECT coalesce(max(id), 0) FROM roar.change").fetchone()[0]
+
+
+def stored(url: str, prefix: str, since: int) -> tuple[int, int]:
+    """(rows of ``prefix``'s objects, changed cells the outbox entries after ``since`` stand for).
+
+    An entry stands for one cell, or for every cell of a statement beyond ``roar.outbox_cell_limit()``
+    (migration 0022): its ``rows``."""
     with psycopg.connect(url) as conn:
         return conn.execute(
             "SELECT (SELECT count(*) FROM roar.action_object WHERE object LIKE %(p)s), "
-            "(SELECT count(*) FROM roar.change WHERE keys->>'object' LIKE %(p)s)",
-            {"p": f"{prefix}-%"},
+            "(SELECT coalesce(sum(rows), 0) FROM roar.change WHERE id > %(since)s "
+            "AND table_name = 'roar.action_object')",
+            {"p": f"{prefix}-%", "since": since},
         ).fetchone()
 
 
@@ -106,21 +118,24 @@ def measure(url: str, port: int, key: str, rows: int, tmp: Path) -> dict:
     path = tmp / f"ingest-{tag}.csv"
     write_file(path, rows, f"file{tag}")
     floor = raw_copy(url, path)
+    mark = outbox_mark(url)
     seconds, done = cli_import(url, path)
     if done.returncode != 0:
         raise RuntimeError(f"roar import failed: {done.stdout}{done.stderr}")
-    file_rows, file_outbox = stored(url, f"file{tag}")
+    file_rows, file_outbox = stored(url, f"file{tag}", mark)
+    mark = outbox_mark(url)
     rest = rest_bulk(port, key, rows, f"rest{tag}")
-    rest_rows, rest_outbox = stored(url, f"rest{tag}")
+    rest_rows, rest_outbox = stored(url, f"rest{tag}", mark)
     bad = tmp / f"bad-{tag}.csv"
     write_file(bad, rows, f"bad{tag}", bad_last=True)
+    mark = outbox_mark(url)
     refused_in, refused = cli_import(url, bad)
     named = refused.returncode != 0 and f"{bad}:{rows + 1}: unknown action 'juggle'" in refused.stdout + refused.stderr
     path.unlink()
     bad.unlink()
     return {"rows": rows, "floor": floor, "import": seconds, "rest": rest, "file_rows": file_rows,
             "file_outbox": file_outbox, "rest_rows": rest_rows, "rest_outbox": rest_outbox,
-            "refused": named and stored(url, f"bad{tag}") == (0, 0), "refused_in": refused_in}  # fmt: skip
+            "refused": named and stored(url, f"bad{tag}", mark) == (0, 0), "refused_in": refused_in}  # fmt: skip
 
 
 def _rows(r: dict) -> list[list[object]]:
@@ -180,7 +195,7 @@ def main() -> None:
     markdown = "\n\n".join([
         "## Ingest through the checked path (issue 26)",
         f"{header} Run time {time.perf_counter() - started:.0f} s.",
-        table(["path", "time", "rows/s", "ratio to raw COPY", "rows stored / outbox rows",
+        table(["path", "time", "rows/s", "ratio to raw COPY", "rows stored / cells in the outbox",
                f"target ≥ {TARGET_RATE:,} rows/s and ≥ {TARGET_RATIO:.2f}× raw COPY"], lines),
         f"A file whose last row names an unknown action: {refusals}; nothing of it stored.",
     ])

@@ -632,6 +632,7 @@ ALTER FUNCTION roar.interaction_problems(actions text[], objects text[], other_o
 CREATE FUNCTION roar.merge_action_object(actions text[], roles text[], objects text[], relations boolean[], confidences real[], sources text[]) RETURNS bigint
     LANGUAGE plpgsql SECURITY DEFINER
     SET search_path TO 'pg_catalog', 'pg_temp'
+    SET work_mem TO '64MB'
     AS $$
 DECLARE
     written bigint;
@@ -646,11 +647,22 @@ BEGIN
            array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO a, r, o, s
     FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(a, r, o, s, n);
-    PERFORM roar.refuse_batch((
+
+    IF EXISTS (SELECT 1 FROM (SELECT array_agg(g.a) AS a, array_agg(g.r) AS r, array_agg(g.o) AS o,
+                                     array_agg(g.s) AS s
+                              FROM (SELECT u.a, u.r, u.s, min(u.o) AS o
+                                    FROM unnest(a, r, o, s) AS u(a, r, o, s) GROUP BY u.a, u.r, u.s) g) b,
+                         roar.action_object_problems(b.a, b.r, b.o, b.s) p
+               WHERE p.code <> 'empty' OR p.args <> ARRAY['object'])
+       OR EXISTS (SELECT 1 FROM roar.blank_names(roles, 'role')) THEN
+        PERFORM roar.refuse_batch((
         SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
         FROM (SELECT * FROM roar.action_object_problems(a, r, o, s)
               UNION ALL SELECT * FROM roar.blank_names(roles, 'role')) p ORDER BY p.n LIMIT 1));
+    END IF;
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
+
+    BEGIN
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
     SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
@@ -659,6 +671,13 @@ BEGIN
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
+    EXCEPTION WHEN not_null_violation OR cardinality_violation OR foreign_key_violation THEN
+        PERFORM roar.refuse_batch((
+        SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
+        FROM (SELECT * FROM roar.action_object_problems(a, r, o, s)
+              UNION ALL SELECT * FROM roar.blank_names(roles, 'role')) p ORDER BY p.n LIMIT 1));
+        RAISE;
+    END;
     RETURN written;
 END
 $$;
@@ -672,6 +691,7 @@ ALTER FUNCTION roar.merge_action_object(actions text[], roles text[], objects te
 CREATE FUNCTION roar.merge_interaction(actions text[], objects text[], other_objects text[], effects text[], confidences real[], sources text[], measurements jsonb[]) RETURNS bigint
     LANGUAGE plpgsql SECURITY DEFINER
     SET search_path TO 'pg_catalog', 'pg_temp'
+    SET work_mem TO '64MB'
     AS $$
 DECLARE
     written bigint;
@@ -717,6 +737,7 @@ ALTER FUNCTION roar.merge_interaction(actions text[], objects text[], other_obje
 CREATE FUNCTION roar.merge_object_feature(objects text[], features text[], relations boolean[], vals double precision[], confidences real[], sources text[]) RETURNS bigint
     LANGUAGE plpgsql SECURITY DEFINER
     SET search_path TO 'pg_catalog', 'pg_temp'
+    SET work_mem TO '64MB'
     AS $$
 DECLARE
     written bigint;
@@ -1029,6 +1050,22 @@ ALTER FUNCTION roar.on_citus_worker() OWNER TO roar_owner;
 COMMENT ON FUNCTION roar.on_citus_worker() IS 'True on a Citus worker node (where the shards'' triggers run).';
 
 --
+-- Name: outbox_cell_limit(); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.outbox_cell_limit() RETURNS bigint
+    LANGUAGE sql IMMUTABLE PARALLEL SAFE
+    AS $$ SELECT 1000::pg_catalog.int8 $$;
+
+ALTER FUNCTION roar.outbox_cell_limit() OWNER TO roar_owner;
+
+--
+-- Name: FUNCTION outbox_cell_limit(); Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON FUNCTION roar.outbox_cell_limit() IS 'The most rows a statement records one outbox row each for; a larger one records one row for all.';
+
+--
 -- Name: predict_affordance(text, text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
 --
 
@@ -1148,6 +1185,7 @@ DECLARE
     row_filter text := CASE WHEN TG_ARGV[0] = 'skip_predicted' AND TG_OP <> 'DELETE'
                             THEN 'WHERE r.source IS DISTINCT FROM ''predicted''' ELSE '' END;
     recorded bigint;
+    changed bigint;
     changed_keys jsonb[];
     changed_objects text[];
 BEGIN
@@ -1155,14 +1193,23 @@ BEGIN
        AND pg_has_role(session_user, 'roar_learner', 'MEMBER') THEN
         RETURN NULL;
     END IF;
-    -- the rows are read out of the transition table first: on a shard, Citus plans an INSERT into the distributed
-    -- outbox on its own and cannot see the trigger's transition table there ("could not find named tuplestore")
-    EXECUTE format('SELECT array_agg(jsonb_build_object(%s)), array_agg(%s) FROM changed_rows AS r %s',
-                   key_list, object_of, row_filter)
-        INTO changed_keys, changed_objects;
-    INSERT INTO roar.change (table_name, op, keys, object)
-    SELECT qualified, TG_OP, u.k, u.o FROM unnest(changed_keys, changed_objects) AS u (k, o);
-    GET DIAGNOSTICS recorded = ROW_COUNT;
+    EXECUTE format('SELECT count(*) FROM changed_rows AS r %s', row_filter) INTO changed;
+    IF changed > roar.outbox_cell_limit() THEN
+        -- a bulk statement: one row stands for all its cells (migration 0022)
+        INSERT INTO roar.change (table_name, op, keys, object, rows)
+        VALUES (qualified, TG_OP, jsonb_build_object('rows', changed), '', changed);
+        recorded := 1;
+    ELSE
+        -- the rows are read out of the transition table first: on a shard, Citus plans an INSERT into the
+        -- distributed outbox on its own and cannot see the trigger's transition table there ("could not find
+        -- named tuplestore")
+        EXECUTE format('SELECT array_agg(jsonb_build_object(%s)), array_agg(%s) FROM changed_rows AS r %s',
+                       key_list, object_of, row_filter)
+            INTO changed_keys, changed_objects;
+        INSERT INTO roar.change (table_name, op, keys, object)
+        SELECT qualified, TG_OP, u.k, u.o FROM unnest(changed_keys, changed_objects) AS u (k, o);
+        GET DIAGNOSTICS recorded = ROW_COUNT;
+    END IF;
     IF TG_OP = 'DELETE' AND TG_ARGV[0] = 'all' THEN
         EXECUTE format(
             'DELETE FROM roar.cell_prediction WHERE table_name = %L '
@@ -2198,7 +2245,9 @@ CREATE TABLE roar.change (
     created_at timestamp with time zone DEFAULT now() NOT NULL,
     processed_run bigint,
     object text DEFAULT ''::text NOT NULL,
-    CONSTRAINT change_op_known CHECK ((op = ANY (ARRAY['INSERT'::text, 'UPDATE'::text, 'DELETE'::text])))
+    rows bigint DEFAULT 1 NOT NULL,
+    CONSTRAINT change_op_known CHECK ((op = ANY (ARRAY['INSERT'::text, 'UPDATE'::text, 'DELETE'::text]))),
+    CONSTRAINT change_rows_positive CHECK ((rows > 0))
 );
 
 ALTER TABLE roar.change OWNER TO roar_owner;
@@ -2207,13 +2256,19 @@ ALTER TABLE roar.change OWNER TO roar_owner;
 -- Name: TABLE change; Type: COMMENT; Schema: roar; Owner: roar_owner
 --
 
-COMMENT ON TABLE roar.change IS 'Durable outbox: one row per changed knowledge row, written in the same transaction. NOTIFY roar_change only wakes the worker; this table is the record of work.';
+COMMENT ON TABLE roar.change IS 'Durable outbox, written in the same transaction: one row per changed knowledge row, or one per statement that changed more than roar.outbox_cell_limit() rows. NOTIFY roar_change only wakes the worker; this table is the record of work.';
 
 --
 -- Name: COLUMN change.object; Type: COMMENT; Schema: roar; Owner: roar_owner
 --
 
 COMMENT ON COLUMN roar.change.object IS 'The object of the knowledge row (empty for a watched table): under Citus the outbox is distributed by it, beside the knowledge it records.';
+
+--
+-- Name: COLUMN change.rows; Type: COMMENT; Schema: roar; Owner: roar_owner
+--
+
+COMMENT ON COLUMN roar.change.rows IS 'How many changed knowledge rows this entry stands for: 1 for a cell (keys names it), n for a statement that changed more than roar.outbox_cell_limit() rows (keys is {"rows": n}).';
 
 --
 -- Name: change_id_seq; Type: SEQUENCE; Schema: roar; Owner: roar_owner
@@ -2376,7 +2431,7 @@ CREATE VIEW roar.freshness AS
    FROM ((roar.refit_job j
      LEFT JOIN roar.model_run r ON ((r.id = j.last_run)))
      LEFT JOIN ( SELECT change.table_name,
-            count(*) AS pending,
+            (sum(change.rows))::bigint AS pending,
             min(change.created_at) AS oldest
            FROM roar.change
           WHERE (change.processed_run IS NULL)
@@ -3479,6 +3534,14 @@ GRANT ALL ON FUNCTION roar.merge_predicates(names text[], actions text[], roles 
 
 GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]) TO roar_client;
 GRANT ALL ON FUNCTION roar.object_feature_problems(objects text[], features text[], relations boolean[], vals double precision[], sources text[]) TO roar_learner;
+
+--
+-- Name: FUNCTION outbox_cell_limit(); Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+GRANT ALL ON FUNCTION roar.outbox_cell_limit() TO roar_client;
+GRANT ALL ON FUNCTION roar.outbox_cell_limit() TO roar_learner;
+GRANT ALL ON FUNCTION roar.outbox_cell_limit() TO roar_bulk_writer;
 
 --
 -- Name: FUNCTION predict_affordance(object text, action text, role text); Type: ACL; Schema: roar; Owner: roar_owner

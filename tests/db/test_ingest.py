@@ -47,6 +47,9 @@ def small_chunks(monkeypatch):
         ("cut,,thing-99999,true\n", "expected 5 fields, found 4"),  # what only the csv path can name
         ("cut,,thing-99999,maybe,0.9\n", "relation must be true or false"),
         ("cut,,thing-99999,true,1.5\n", "confidence must be a number in [0, 1]"),
+        ("cut,,thing-00000,false,0.9\n", "same cell as line 2"),  # refused by the insert, named set-wise
+        ("cut,,,true,0.9\n", "object is empty"),
+        ("cut,under,thing-99999,true,0.9\n", "action 'cut' has no role 'under'"),
     ],
 )
 def test_a_bad_last_row_rejects_the_whole_file_with_its_line(db, tmp_path, small_chunks, last, reason):
@@ -101,9 +104,10 @@ def test_a_bulk_import_enters_the_outbox_and_the_worker_covers_every_new_cell(db
         conn.commit()
         assert result.rows == 3000
         pending = conn.execute(
-            "SELECT count(*), count(DISTINCT txid) FROM roar.change WHERE table_name = 'roar.action_object'"
-        ).fetchone()
-        assert pending == (3000, 1)  # one outbox row per stored cell, from one transaction
+            "SELECT count(*), sum(rows), keys FROM roar.change WHERE table_name = 'roar.action_object' GROUP BY keys"
+        ).fetchall()
+        # the merge's one statement stored 3,000 cells: one outbox row stands for all of them (migration 0022)
+        assert pending == [(1, 3000, {"rows": 3000})]
         assert conn.execute(
             "SELECT pending_changes FROM roar.freshness WHERE table_name = 'roar.action_object'"
         ).fetchone() == (3000,)

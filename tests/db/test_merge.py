@@ -52,6 +52,9 @@ def test_a_batch_is_normalised_registered_recorded_and_idempotent(client):
         (("fly", None, "cup", True, None, "observed"), "row 2: unknown action 'fly'"),
         (("cut", "under", "cup", True, None, "observed"), "row 2: action 'cut' has no role 'under'"),
         (("cut", None, "  ", True, None, "observed"), "row 2: object name must be non-empty"),
+        # refused by the insert itself (NOT NULL, ON CONFLICT), then named by the rule function (migration 0022)
+        (("cut", None, None, True, None, "observed"), "row 2: object name must be non-empty"),
+        (("cut", None, " APPLE", False, None, "observed"), "row 2: same cell as row 1"),
         (("cut", None, "cup", True, 0.9, "predicted"), "source 'predicted': a batch holds observations"),
     ],
 )

@@ -80,3 +80,27 @@ def test_a_statement_touching_many_rows_costs_one_outbox_insert_statement(db):
             "SELECT 'obj' || i, 'height', i FROM generate_series(1, 500) AS i"
         )
         assert client.execute("SELECT count(*), count(DISTINCT txid) FROM roar.change").fetchone() == (500, 1)
+
+
+def test_a_statement_beyond_the_cell_limit_records_one_row_for_all_its_cells(db, listener):
+    with connect(db, "client", autocommit=True) as client:
+        limit = client.execute("SELECT roar.outbox_cell_limit()").fetchone()[0]
+        client.execute(
+            "INSERT INTO roar.object_feature (object, feature, value) "
+            "SELECT 'obj' || i, 'height', i FROM generate_series(1, %s) AS i",
+            (limit,),
+        )
+        client.execute(
+            "INSERT INTO roar.object_feature (object, feature, value) "
+            "SELECT 'big' || i, 'height', i FROM generate_series(1, %s) AS i",
+            (limit + 1,),
+        )
+        entries = client.execute(
+            "SELECT txid, count(*), sum(rows), min(keys::text) FROM roar.change GROUP BY txid ORDER BY txid"
+        ).fetchall()
+        assert [row[1:3] for row in entries] == [(limit, limit), (1, limit + 1)]  # per cell, then one for all
+        assert entries[1][3] == f'{{"rows": {limit + 1}}}'
+        assert client.execute(
+            "SELECT pending_changes FROM roar.freshness WHERE table_name = 'roar.object_feature'"
+        ).fetchone() == (2 * limit + 1,)
+    assert pending(listener) == ["roar.object_feature"] * 2
