@@ -30,7 +30,11 @@ batch. It checks each distinct (action, role, source) of the batch once, with th
 else), then inserts; an empty object (the ``NOT NULL``), an unknown object name or action slipping in
 concurrently (the foreign keys) and a cell given twice (``ON CONFLICT`` refuses to change a row twice) are
 refused by the insert itself, and only then does the rule function run over every row, inside the handler, to
-name the first bad row exactly as before. The merges also get 64 MB of ``work_mem`` for their statement, so
+name the first bad row exactly as before. A batch whose objects have no cells yet (one index probe per object) is
+stored by a plain ``INSERT``: ``ON CONFLICT``'s speculative insertion cost 4-7 s of 200,000 rows. A cell that a
+concurrent batch stores meanwhile makes the plain insert fail on the unique key, and the batch is then upserted
+as before. Under Citus (``pg_dist_partition`` present) the merge always upserts, as before: the join of the
+batch with a distributed table is not what a coordinator should plan per batch. The merges also get 64 MB of ``work_mem`` for their statement, so
 the key-order sort and the hash aggregates of a 50,000- or 200,000-row batch stay in memory.
 """
 
@@ -194,9 +198,28 @@ NEW_CHECK = f"""
         PERFORM roar.refuse_batch({FIRST_PROBLEM});
     END IF;"""
 
+# a batch about new objects only (what an import of new knowledge mostly is), on one node: a plain INSERT, without ON
+# CONFLICT's speculative insertion; a cell stored meanwhile by a concurrent batch, or given twice, makes it fall
+# back to the upsert (which refuses the latter)
+PLAIN_INSERT = """
+        IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL AND NOT EXISTS (
+               SELECT 1 FROM (SELECT DISTINCT x FROM unnest(o) AS x) d JOIN roar.action_object t ON t.object = d.x
+           ) THEN  -- no cell of the batch's objects yet: one probe per object, not per row
+            BEGIN
+                INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
+                SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
+                FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
+                ORDER BY u.a, u.r, u.o, u.s;  -- in key order, as the upsert
+                GET DIAGNOSTICS written = ROW_COUNT;
+                RETURN written;
+            EXCEPTION WHEN unique_violation THEN
+                NULL;  -- nothing of it is left: the upsert below decides
+            END;
+        END IF;"""
+
 # a refusal of the insert (an empty object, a cell given twice, a key gone) is named by the rule function
 NEW_INSERT = f"""
-    BEGIN{INSERT}
+    BEGIN{PLAIN_INSERT}{INSERT}
     EXCEPTION WHEN not_null_violation OR cardinality_violation OR foreign_key_violation THEN
         PERFORM roar.refuse_batch({FIRST_PROBLEM});
         RAISE;

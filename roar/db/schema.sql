@@ -663,6 +663,20 @@ BEGIN
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
 
     BEGIN
+        IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL AND NOT EXISTS (
+               SELECT 1 FROM (SELECT DISTINCT x FROM unnest(o) AS x) d JOIN roar.action_object t ON t.object = d.x
+           ) THEN  -- no cell of the batch's objects yet: one probe per object, not per row
+            BEGIN
+                INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
+                SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
+                FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
+                ORDER BY u.a, u.r, u.o, u.s;  -- in key order, as the upsert
+                GET DIAGNOSTICS written = ROW_COUNT;
+                RETURN written;
+            EXCEPTION WHEN unique_violation THEN
+                NULL;  -- nothing of it is left: the upsert below decides
+            END;
+        END IF;
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
     SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
