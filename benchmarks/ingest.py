@@ -6,6 +6,8 @@ On a fresh embedded PostgreSQL, migrated and otherwise empty, for each size:
 
 * **floor** -- ``COPY ... FROM STDIN (FORMAT csv, HEADER)`` of the file into an unconstrained table of text
   columns: what the server does with the bytes and nothing else;
+* **floor** -- those rows, typed, by one ``INSERT ... SELECT`` into a bare copy of ``roar.action_object`` (its
+  indexes, CHECKs and identity; no foreign keys, no triggers, no ``ON CONFLICT``): the table's own write;
 * ``roar import FILE --into action_object`` as a user runs it (a new process: the CLI's start is included);
 * ``POST /v1/observations`` (``roar api``, one client, batches of 50,000 rows encoded before the clock starts)
   of the same rows on other objects.
@@ -53,10 +55,15 @@ def write_file(path: Path, rows: int, prefix: str, bad_last: bool = False) -> No
             out.write(f"{action},{role or ''},{prefix}-{k // 10:07d},{'true' if k % 3 else 'false'},0.9\n")
 
 
-def raw_copy(url: str, path: Path) -> float:
-    """Seconds to COPY the file into an unconstrained table (created and dropped around it)."""
+def raw_copy(url: str, path: Path) -> tuple[float, float]:
+    """Seconds to COPY the file into an unconstrained table (created and dropped around it), and seconds to
+    INSERT those rows, typed and in key order, into a bare copy of ``roar.action_object``: its indexes, CHECKs,
+    defaults and identity, but no foreign keys, triggers (so no outbox) or ``ON CONFLICT`` -- the table's own
+    write, which the checked paths cannot go below."""
     with psycopg.connect(url) as conn:
         conn.execute("CREATE TABLE raw_ingest (action text, role text, object text, relation text, confidence text)")
+        conn.execute("CREATE TABLE bare_ingest (LIKE roar.action_object INCLUDING ALL)")
+        conn.commit()
         started = time.perf_counter()
         with path.open("rb") as handle, conn.cursor().copy(
             "COPY raw_ingest FROM STDIN (FORMAT csv, HEADER)"
@@ -65,15 +72,24 @@ def raw_copy(url: str, path: Path) -> float:
                 copy.write(chunk)
         conn.commit()
         elapsed = time.perf_counter() - started
-        conn.execute("DROP TABLE raw_ingest")
+        started = time.perf_counter()
+        conn.execute(
+            "INSERT INTO bare_ingest (action, role, object, relation, confidence) "
+            "SELECT action, nullif(role, ''), object, relation::boolean, confidence::real FROM raw_ingest "
+            "ORDER BY 1, 2, 3"
+        )
         conn.commit()
-    return elapsed
+        bare = time.perf_counter() - started
+        conn.execute("DROP TABLE raw_ingest, bare_ingest")
+        conn.commit()
+    return elapsed, bare
 
 
 def outbox_mark(url: str) -> int:
     """The newest outbox entry so far: what a path then writes comes after it."""
     with psycopg.connect(url) as conn:
-        return conn.execute("SELECT coalesce(max(id), 0) FROM roar.change").fetchone()[0]
+        (mark,) = conn.execute("SELECT coalesce(max(id), 0) FROM roar.change").fetchone() or (0,)
+        return int(mark)
 
 
 def stored(url: str, prefix: str, since: int) -> tuple[int, int]:
@@ -82,12 +98,13 @@ def stored(url: str, prefix: str, since: int) -> tuple[int, int]:
     An entry stands for one cell, or for every cell of a statement beyond ``roar.outbox_cell_limit()``
     (migration 0022): its ``rows``."""
     with psycopg.connect(url) as conn:
-        return conn.execute(
+        kept, cells = conn.execute(
             "SELECT (SELECT count(*) FROM roar.action_object WHERE object LIKE %(p)s), "
-            "(SELECT coalesce(sum(rows), 0) FROM roar.change WHERE id > %(since)s "
+            "(SELECT coalesce(sum(rows), 0)::bigint FROM roar.change WHERE id > %(since)s "
             "AND table_name = 'roar.action_object')",
             {"p": f"{prefix}-%", "since": since},
-        ).fetchone()
+        ).fetchone() or (0, 0)
+        return int(kept), int(cells)
 
 
 def cli_import(url: str, path: Path) -> tuple[float, subprocess.CompletedProcess]:
@@ -117,7 +134,7 @@ def measure(url: str, port: int, key: str, rows: int, tmp: Path) -> dict:
     tag = f"{rows // 1000}k"
     path = tmp / f"ingest-{tag}.csv"
     write_file(path, rows, f"file{tag}")
-    floor = raw_copy(url, path)
+    floor, bare = raw_copy(url, path)
     mark = outbox_mark(url)
     seconds, done = cli_import(url, path)
     if done.returncode != 0:
@@ -133,7 +150,7 @@ def measure(url: str, port: int, key: str, rows: int, tmp: Path) -> dict:
     named = refused.returncode != 0 and f"{bad}:{rows + 1}: unknown action 'juggle'" in refused.stdout + refused.stderr
     path.unlink()
     bad.unlink()
-    return {"rows": rows, "floor": floor, "import": seconds, "rest": rest, "file_rows": file_rows,
+    return {"rows": rows, "floor": floor, "bare": bare, "import": seconds, "rest": rest, "file_rows": file_rows,
             "file_outbox": file_outbox, "rest_rows": rest_rows, "rest_outbox": rest_outbox,
             "refused": named and stored(url, f"bad{tag}", mark) == (0, 0), "refused_in": refused_in}  # fmt: skip
 
@@ -151,6 +168,9 @@ def _rows(r: dict) -> list[list[object]]:
     return [
         [f"floor: raw COPY into an unconstrained table, {n:,} rows", f"{r['floor']:.1f} s", f"{floor:,.0f}",
          "1.000", "-", "-"],
+        [f"floor: INSERT of the typed rows into a bare copy of roar.action_object (its indexes and CHECKs; no "
+         f"foreign keys, triggers or ON CONFLICT), {n:,} rows", f"{r['bare']:.1f} s", f"{n / r['bare']:,.0f}",
+         f"{n / r['bare'] / floor:.3f}", "-", "-"],
         row("`roar import`", r["import"], r["file_rows"], r["file_outbox"]),
         row("POST /v1/observations (batches of 50,000)", r["rest"], r["rest_rows"], r["rest_outbox"]),
     ]
