@@ -277,8 +277,15 @@ def test_a_forged_notify_costs_only_one_wasted_check(db):
         for _ in range(5):
             conn.execute("NOTIFY roar_change, 'roar.interaction'")
             conn.execute("SELECT pg_notify('roar_change', 'no.such_table')")
-        time.sleep(2.0)
-        assert conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0] == runs
+        # the positive signal: a real change sent after the forged ones. Its notification reaches the worker
+        # after theirs (one session, in order), so once its run has finished the forged ones were handled too,
+        # and the only run they may have caused is this one
+        conn.execute("INSERT INTO roar.interaction (action, object, other_object, effect) "
+                     "VALUES ('stack', 'ball-c', 'box-a', 'tumbled-over')")  # fmt: skip
+        wait_until(lambda: conn.execute("SELECT 1 FROM roar.change WHERE processed_run IS NULL").fetchone() is None
+                   and conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'finished'").fetchone()[0]
+                   > runs)  # fmt: skip
+        assert conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0] == runs + 1
         assert worker.poll() is None
 
 
@@ -302,6 +309,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
     external = Settings(database_url=url, data_dir=tmp_path / "pg")
     try:
         with running_worker(external) as worker:
+            log = Log(worker.stderr)
             with psycopg.connect(with_user(url, "roar_client")) as conn:
                 seed_stack(conn)
                 wait_until(
@@ -312,7 +320,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
                     timeout=60,
                 )
             embedded.stop(settings)
-            time.sleep(1.5)
+            log.wait_for("database unreachable, reconnecting", timeout=60)  # the worker saw it go
             embedded.start(settings)
             with psycopg.connect(with_user(url, "roar_client")) as conn:
                 conn.execute(
@@ -330,8 +338,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
 
                 assert wait_until(filled, timeout=60) == [("tumbled-over", "predicted")]
             assert worker.poll() is None
-        log = worker.stderr.read()
-        assert "database unreachable, reconnecting" in log, log
+        assert '"worker stopped"' in log.text(), log.text()  # and it stopped cleanly once told to
     finally:
         embedded.stop(settings)
 
