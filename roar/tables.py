@@ -2,12 +2,13 @@
 
 A knowledge table stores cells: the key columns name the cell (``cut``/``with``/``knife``), the value columns
 hold what is known about it or what the learner fills in (``relation``), and every row also carries a
-confidence, a source and, for some kinds, measurements beside the value. Before this module that shape was
-restated by the importer, the prediction writer, the Citus plan and the migrations' trigger definitions;
-they now read it from here, and ``tests/db/test_table_specs.py`` checks that what the migrations installed
-(the outbox triggers, the merge functions' arguments, the cell's unique constraint) is what these specs say.
+confidence, a source and, for some kinds, measurements beside the value. That shape was restated by the
+importer, the prediction writer, the snapshot readers, the API's bodies, the Citus plan and the migrations'
+functions and triggers; they now derive it from here. The SQL around a kind's cells is rendered from its spec
+by ``roar.db.table_sql`` (``tests/db/test_table_sql.py`` checks the migrations installed exactly that), and
+``tests/db/test_table_specs.py`` checks the table's own columns and constraints against the spec.
 
-Pure: no database, no SQL executed (the SQL it renders is text for ``roar.db``).
+Pure: no database, no SQL (the SQL is rendered in ``roar.db``).
 """
 
 from __future__ import annotations
@@ -17,10 +18,26 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Column:
-    """A column and its SQL type (as ``format_type`` spells it)."""
+    """A column and its SQL type (as ``format_type`` spells it).
+
+    ``is_name``: a name (``cut``, ``big knife``), cleaned by ``roar.clean_name`` in bulk and normalised by
+    ``roar.normalize_name`` row by row; ``is_object``: it names an object, which every write registers;
+    ``nullable``: a key that may be NULL (the role of a role-less action, the other object of a single-object
+    action; value columns are NULL-able always: NULL asks ROAR to fill the cell); ``plural``: the name of the
+    array argument the merge and rule functions take for it (``actions``; their SQL interface).
+    """
 
     name: str
     sql: str
+    is_name: bool = False
+    is_object: bool = False
+    nullable: bool = False
+    plural: str = ""
+    doc: str = ""  # what a client sends, for the API's schema ("true / false")
+
+    @property
+    def argument(self) -> str:
+        return self.plural or f"{self.name}s"
 
 
 @dataclass(frozen=True)
@@ -37,6 +54,8 @@ class TableSpec:
     values: tuple[Column, ...]
     measurements: tuple[Column, ...] = ()
     distribution: str = "object"
+    checked: tuple[str, ...] = ()  # the value columns its rules read, besides the name values (roar.<kind>_problems)
+    requested: bool = True  # an observation must say its value, null to ask for a prediction (the API's bodies)
 
     @property
     def table(self) -> str:
@@ -51,36 +70,52 @@ class TableSpec:
         """The columns ``roar.merge_<kind>`` takes, one array each, in its argument order (migration 0004)."""
         return (*self.keys, *self.values, CONFIDENCE, SOURCE, *self.measurements)
 
-    def change_trigger(self, op: str) -> str:
-        """The outbox trigger for ``op`` (INSERT, UPDATE, DELETE) as ``pg_get_triggerdef`` prints it: one
-        statement-level insert into ``roar.change`` per statement, from its transition table."""
-        rows = "OLD" if op == "DELETE" else "NEW"
-        arguments = ", ".join(f"'{name}'" for name in ("skip_predicted", *self.key_names))
-        return (
-            f"CREATE TRIGGER {self.kind}_change_{op.lower()} AFTER {op} ON {self.table} "
-            f"REFERENCING {rows} TABLE AS changed_rows FOR EACH STATEMENT "
-            f"EXECUTE FUNCTION roar.record_change({arguments})"
-        )
+    @property
+    def value_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.values)
+
+    @property
+    def names(self) -> tuple[Column, ...]:
+        """The name columns (cleaned and normalised), keys first."""
+        return tuple(c for c in (*self.keys, *self.values) if c.is_name)
+
+    @property
+    def objects(self) -> tuple[Column, ...]:
+        """The columns that name objects (each write registers them in ``roar.object``)."""
+        return tuple(c for c in self.keys if c.is_object)
+
+    @property
+    def problem_columns(self) -> tuple[Column, ...]:
+        """The columns ``roar.<kind>_problems`` takes, one array each, in its argument order (then the sources)."""
+        return (*self.keys, *(c for c in self.values if c.is_name or c.name in self.checked), SOURCE)
+
+    def column(self, name: str) -> Column:
+        return next(c for c in self.merge_columns if c.name == name)
 
 
 CONFIDENCE = Column("confidence", "real")
 SOURCE = Column("source", "text")
+ACTION = Column("action", "text", is_name=True)
+OBJECT = Column("object", "text", is_name=True, is_object=True)
+RELATION = Column("relation", "boolean", doc="true / false")
 
 ACTION_OBJECT = TableSpec(
     "action_object",
-    keys=(Column("action", "text"), Column("role", "text"), Column("object", "text")),
-    values=(Column("relation", "boolean"),),
+    keys=(ACTION, Column("role", "text", is_name=True, nullable=True), OBJECT),
+    values=(RELATION,),
 )
 OBJECT_FEATURE = TableSpec(
     "object_feature",
-    keys=(Column("object", "text"), Column("feature", "text")),
-    values=(Column("relation", "boolean"), Column("value", "double precision")),
+    keys=(OBJECT, Column("feature", "text", is_name=True)),
+    values=(RELATION, Column("value", "double precision", plural="vals")),
+    checked=("relation", "value"),
+    requested=False,  # a feature is boolean or numeric: an observation says one of the two
 )
 INTERACTION = TableSpec(
     "interaction",
-    keys=(Column("action", "text"), Column("object", "text"), Column("other_object", "text")),
-    values=(Column("effect", "text"),),
-    measurements=(Column("details", "jsonb"),),
+    keys=(ACTION, OBJECT, Column("other_object", "text", is_name=True, is_object=True, nullable=True)),
+    values=(Column("effect", "text", is_name=True, doc="The effect category"),),
+    measurements=(Column("details", "jsonb", plural="measurements"),),
 )
 
 SPECS: dict[str, TableSpec] = {spec.kind: spec for spec in (ACTION_OBJECT, OBJECT_FEATURE, INTERACTION)}

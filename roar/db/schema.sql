@@ -54,14 +54,15 @@ CREATE FUNCTION roar.action_object_problems(actions text[], roles text[], object
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
     WITH c AS (SELECT u.*, a.name AS known, a.roles AS declared
-               FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(action, role, object, source, n)
+               FROM unnest(actions, roles, objects, sources)
+                    WITH ORDINALITY AS u(action, role, object, source, n)
                LEFT JOIN roar.action a ON a.name = u.action)
     SELECT n, 'empty', ARRAY['action'] FROM c WHERE action IS NULL
     UNION ALL SELECT n, 'empty', ARRAY['object'] FROM c WHERE object IS NULL
     UNION ALL SELECT n, 'unknown_action', ARRAY[action] FROM c WHERE action IS NOT NULL AND known IS NULL
     UNION ALL SELECT n, 'undeclared_role', ARRAY[action, role, array_to_string(declared, ', ')] FROM c
               WHERE known IS NOT NULL AND role IS NOT NULL AND NOT role = ANY (declared)
-    UNION ALL SELECT d.n, 'duplicate', ARRAY[g.first::text]  -- a hash aggregate: nothing to sort
+    UNION ALL SELECT d.n, 'duplicate', ARRAY[g.first::text]
               FROM (SELECT min(c.n) AS first, array_agg(c.n) AS ns FROM c
                     GROUP BY action, role, object, source HAVING count(*) > 1) g, unnest(g.ns) AS d(n)
               WHERE d.n <> g.first
@@ -640,10 +641,8 @@ DECLARE
     o text[];
     s text[];
 BEGIN
-    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
-        cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
-    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n),
-           array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
+    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects), cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
+    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n), array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO a, r, o, s
     FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(a, r, o, s, n);
     PERFORM roar.refuse_batch((
@@ -652,9 +651,9 @@ BEGIN
               UNION ALL SELECT * FROM roar.blank_names(roles, 'role')) p ORDER BY p.n LIMIT 1));
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
-    SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
-    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
-    ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    SELECT u.action, u.role, u.object, u.relation, u.confidence, u.source
+    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(action, role, object, relation, confidence, source, n)
+    ORDER BY u.action, u.role, u.object, u.source  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
@@ -681,11 +680,8 @@ DECLARE
     e text[];
     s text[];
 BEGIN
-    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(objects), cardinality(other_objects),
-        cardinality(effects), cardinality(confidences), cardinality(sources), cardinality(measurements)], sources);
-    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.o) ORDER BY u.n),
-           array_agg(roar.clean_name(u.oo) ORDER BY u.n), array_agg(roar.clean_name(u.e) ORDER BY u.n),
-           array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
+    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(objects), cardinality(other_objects), cardinality(effects), cardinality(confidences), cardinality(sources), cardinality(measurements)], sources);
+    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(roar.clean_name(u.oo) ORDER BY u.n), array_agg(roar.clean_name(u.e) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO a, o, oo, e, s
     FROM unnest(actions, objects, other_objects, effects, sources) WITH ORDINALITY AS u(a, o, oo, e, s, n);
     PERFORM roar.refuse_batch((
@@ -693,15 +689,13 @@ BEGIN
         FROM (SELECT * FROM roar.interaction_problems(a, o, oo, e, s)
               UNION ALL SELECT * FROM roar.blank_names(other_objects, 'other_object')
               UNION ALL SELECT * FROM roar.blank_names(effects, 'effect')) p ORDER BY p.n LIMIT 1));
-    PERFORM roar.register_objects(ARRAY(SELECT x FROM unnest(o) AS x UNION SELECT x FROM unnest(oo) AS x
-                                        WHERE x IS NOT NULL));
+    PERFORM roar.register_objects(ARRAY(SELECT x FROM unnest(o) AS x UNION SELECT x FROM unnest(oo) AS x WHERE x IS NOT NULL));
     INSERT INTO roar.interaction AS t (action, object, other_object, effect, confidence, source, details)
-    SELECT u.a, u.o, u.oo, u.e, u.conf, u.s, u.d
-    FROM unnest(a, o, oo, e, confidences, s, measurements) WITH ORDINALITY AS u(a, o, oo, e, conf, s, d, n)
-    ORDER BY u.a, u.o, u.oo, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    SELECT u.action, u.object, u.other_object, u.effect, u.confidence, u.source, u.details
+    FROM unnest(a, o, oo, e, confidences, s, measurements) WITH ORDINALITY AS u(action, object, other_object, effect, confidence, source, details, n)
+    ORDER BY u.action, u.object, u.other_object, u.source  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT interaction_one_per_source
-    DO UPDATE SET effect = EXCLUDED.effect, confidence = EXCLUDED.confidence, details = EXCLUDED.details,
-                  updated_at = EXCLUDED.updated_at
+    DO UPDATE SET effect = EXCLUDED.effect, confidence = EXCLUDED.confidence, details = EXCLUDED.details, updated_at = EXCLUDED.updated_at
     WHERE (t.effect, t.confidence, t.details) IS DISTINCT FROM (EXCLUDED.effect, EXCLUDED.confidence, EXCLUDED.details);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -724,27 +718,24 @@ DECLARE
     f text[];
     s text[];
 BEGIN
-    PERFORM roar.check_batch_shape(ARRAY[cardinality(objects), cardinality(features), cardinality(relations),
-        cardinality(vals), cardinality(confidences), cardinality(sources)], sources);
-    SELECT array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(roar.clean_name(u.f) ORDER BY u.n),
-           array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
+    PERFORM roar.check_batch_shape(ARRAY[cardinality(objects), cardinality(features), cardinality(relations), cardinality(vals), cardinality(confidences), cardinality(sources)], sources);
+    SELECT array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(roar.clean_name(u.f) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO o, f, s
     FROM unnest(objects, features, sources) WITH ORDINALITY AS u(o, f, s, n);
     PERFORM roar.refuse_batch((
         SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
-        FROM roar.object_feature_problems(o, f, relations, vals, s) p ORDER BY p.n LIMIT 1));
+        FROM (SELECT * FROM roar.object_feature_problems(o, f, relations, vals, s)) p ORDER BY p.n LIMIT 1));
     INSERT INTO roar.feature (name, kind)
     SELECT u.f, coalesce(max(CASE WHEN u.v IS NOT NULL THEN 'numeric' WHEN u.rel IS NOT NULL THEN 'boolean' END),
                          'boolean')
     FROM unnest(f, relations, vals) AS u(f, rel, v) GROUP BY u.f ON CONFLICT (name) DO NOTHING;
     PERFORM roar.register_objects(ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
     INSERT INTO roar.object_feature AS t (object, feature, relation, value, confidence, source)
-    SELECT u.o, u.f, u.rel, u.v, u.conf, u.s
-    FROM unnest(o, f, relations, vals, confidences, s) WITH ORDINALITY AS u(o, f, rel, v, conf, s, n)
-    ORDER BY u.o, u.f, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    SELECT u.object, u.feature, u.relation, u.value, u.confidence, u.source
+    FROM unnest(o, f, relations, vals, confidences, s) WITH ORDINALITY AS u(object, feature, relation, value, confidence, source, n)
+    ORDER BY u.object, u.feature, u.source  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT object_feature_one_per_source
-    DO UPDATE SET relation = EXCLUDED.relation, value = EXCLUDED.value, confidence = EXCLUDED.confidence,
-                  updated_at = EXCLUDED.updated_at
+    DO UPDATE SET relation = EXCLUDED.relation, value = EXCLUDED.value, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.value, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.value, EXCLUDED.confidence);
     GET DIAGNOSTICS written = ROW_COUNT;
     RETURN written;
@@ -1565,8 +1556,7 @@ BEGIN
         NEW.effect := roar.normalize_name(NEW.effect, 'effect');
     END IF;
     PERFORM roar.raise_problem(p.code, p.args)
-    FROM roar.interaction_problems(ARRAY[NEW.action], ARRAY[NEW.object], ARRAY[NEW.other_object], ARRAY[NEW.effect],
-                                   ARRAY[NEW.source]) p
+    FROM roar.interaction_problems(ARRAY[NEW.action], ARRAY[NEW.object], ARRAY[NEW.other_object], ARRAY[NEW.effect], ARRAY[NEW.source]) p
     LIMIT 1;
     PERFORM roar.check_confidence(NEW.confidence);
     decided := roar.decide_provenance(
@@ -1603,14 +1593,13 @@ DECLARE
 BEGIN
     NEW.object := roar.normalize_name(NEW.object, 'object');
     NEW.feature := roar.normalize_name(NEW.feature, 'feature');
+    PERFORM roar.raise_problem(p.code, p.args)
+    FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value], ARRAY[NEW.source]) p
+    LIMIT 1;
     PERFORM roar.check_confidence(NEW.confidence);
     IF NOT roar.finite(NEW.value) THEN
         PERFORM roar.raise_problem('not_finite', ARRAY['feature value', NEW.value::text]);
     END IF;
-    PERFORM roar.raise_problem(p.code, p.args)
-    FROM roar.object_feature_problems(ARRAY[NEW.object], ARRAY[NEW.feature], ARRAY[NEW.relation], ARRAY[NEW.value],
-                                      ARRAY[NEW.source]) p
-    LIMIT 1;
     PERFORM roar.ensure_feature(NEW.feature, CASE WHEN NEW.value IS NOT NULL THEN 'numeric' ELSE 'boolean' END);
     decided := roar.decide_provenance(
         TG_OP, format('%s/%s', NEW.object, NEW.feature),

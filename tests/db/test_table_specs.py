@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from roar.db import table_sql
 from roar.db.connect import connect
 from roar.tables import SPECS, TableSpec
 
@@ -25,7 +26,7 @@ def test_the_generated_outbox_triggers_are_the_installed_ones(owner, spec: Table
             (spec.table, f"{spec.kind}\\_change\\_%"),
         ).fetchall()
     )
-    generated = {f"{spec.kind}_change_{op.lower()}": spec.change_trigger(op) for op in ("INSERT", "UPDATE", "DELETE")}
+    generated = {name: sql for name, sql in table_sql.triggers(spec).items() if "_change_" in name}
     assert installed == generated
 
 
