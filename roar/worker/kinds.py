@@ -18,7 +18,16 @@ from typing import Any, ClassVar, Protocol
 import psycopg
 
 from roar.db import factors, predictions, snapshots
-from roar.db.snapshots import Snapshot, WatchedTable
+from roar.db.snapshots import (
+    AffordanceSnapshot,
+    FeatureSnapshot,
+    InteractionSnapshot,
+    Reader,
+    SideInformation,
+    Snapshot,
+    WatchedSnapshot,
+    WatchedTable,
+)
 from roar.worker import refit, wide
 from roar.worker.engine import SelectedModel
 from roar.worker.evidence import Evidence
@@ -46,15 +55,21 @@ class TableKind(Protocol):
     # gives each of those transactions a session of its own (roar.db.connect.isolated)
     runs_client_code: ClassVar[bool]
 
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]: ...
+    def reader(self, conn: psycopg.Connection, table: str) -> Reader[Any]: ...
 
-    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted: ...
+    def fit(self, snapshot: Snapshot[Any], limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted: ...
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int: ...
 
 
-def _features(rows: dict[str, list[tuple]]) -> dict[Hashable, Any]:
-    return side_features(rows["features"], rows.get("categories", []))
+def _features(side: SideInformation) -> dict[Hashable, Any]:
+    return side_features([(f.object, f.feature, f.value) for f in side.features],
+                         [(c.object, c.category) for c in side.categories])  # fmt: skip
+
+
+def _column(action: str, role: str | None) -> str:
+    """An (action, role) pair as one column of the objects × (action, role) matrix."""
+    return f"{action}{SEP}{role or ''}"
 
 
 def _action_role(column: Hashable) -> tuple[str, str | None]:
@@ -65,8 +80,8 @@ def _action_role(column: Hashable) -> tuple[str, str | None]:
 class RoleTypes:
     """Which objects may fill a role (``roar.role_category``): a typed role takes only its category's objects."""
 
-    def __init__(self, rows: Sequence[tuple[str, str | None, list[str] | None]]) -> None:
-        self.allowed = {(action, role): set(objects or ()) for action, role, objects in rows}
+    def __init__(self, rows: Sequence[snapshots.RoleType]) -> None:
+        self.allowed = {(r.action, r.role): set(r.objects or ()) for r in rows}
 
     def admits(self, action: str, role: str | None, obj: Hashable) -> bool:
         allowed = self.allowed.get((action, role))
@@ -83,20 +98,21 @@ class ActionObject:
     name: ClassVar[str] = "action_object"
     runs_client_code: ClassVar[bool] = False  # ROAR's own tables: only ROAR's triggers
 
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(snapshots.ACTION_OBJECT)
+    def reader(self, conn: psycopg.Connection, table: str) -> Reader[AffordanceSnapshot]:
+        return snapshots.read_action_object
 
-    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
-        rows = snapshot.rows
-        observed = [(obj, f"{action}{SEP}{role or ''}", bool(rel)) for obj, action, role, rel, _ in rows["observed"]]
-        sources = [source for *_, source in rows["observed"]]
-        requested = [(obj, f"{action}{SEP}{role or ''}") for obj, action, role in rows["requested"]]
-        types = RoleTypes(rows.get("role_types", []))
+    def fit(self, snapshot: Snapshot[AffordanceSnapshot], limits: Limits, previous: TableModel,
+            fitting: Fitting) -> Fitted:  # fmt: skip
+        data = snapshot.data
+        observed = [(c.object, _column(c.action, c.role), bool(c.relation)) for c in data.observed]
+        sources = [c.source for c in data.observed]
+        requested = [(c.object, _column(c.action, c.role)) for c in data.requested]
+        types = RoleTypes(data.side.role_types)
 
         def admit(obj: Hashable, column: Hashable) -> bool:
             return types.admits(*_action_role(column), obj)
 
-        fit = refit.fit_relation_matrix(observed, requested, _features(rows), False, limits, previous.get(None),
+        fit = refit.fit_relation_matrix(observed, requested, _features(data.side), False, limits, previous.get(None),
                                         servable=True, categories=2, fitting=fitting, admit=admit,
                                         sources=sources)  # fmt: skip
         result = RefitResult(fit.learner, refit.params_of(fit.model), len(observed), fit.metrics)
@@ -180,17 +196,18 @@ class Interaction:
     name: ClassVar[str] = "interaction"
     runs_client_code: ClassVar[bool] = False
 
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(snapshots.INTERACTION)
+    def reader(self, conn: psycopg.Connection, table: str) -> Reader[InteractionSnapshot]:
+        return snapshots.read_interaction
 
-    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
-        rows = snapshot.rows
-        actions = {name: (arity, len(effects), roles) for name, arity, effects, roles in rows["actions"]}
-        matrices = _matrices(rows, actions)
-        result = RefitResult("", {}, len(rows["observed"]))
+    def fit(self, snapshot: Snapshot[InteractionSnapshot], limits: Limits, previous: TableModel,
+            fitting: Fitting) -> Fitted:  # fmt: skip
+        data = snapshot.data
+        actions = {a.name: (a.arity, len(a.effects), a.roles) for a in data.actions}
+        matrices = _matrices(data, actions)
+        result = RefitResult("", {}, len(data.observed))
         fitted: TableModel = {}
         learners: dict[str, str] = {}
-        features, types = _features(rows), RoleTypes(rows.get("role_types", []))
+        features, types = _features(data.side), RoleTypes(data.side.role_types)
         for key in sorted(matrices, key=lambda k: (k is None, k or "")):
             m = matrices[key]
             label = key or "single-object actions"
@@ -225,19 +242,19 @@ class _Matrix:
     sources: list[str] = field(default_factory=list)
 
 
-def _matrices(rows: dict[str, list[tuple]], actions: Actions) -> dict[str | None, _Matrix]:
+def _matrices(data: InteractionSnapshot, actions: Actions) -> dict[str | None, _Matrix]:
     """Observed and requested cells (and who observed each) per pair action (object × other object), and of
     every single-object action together (object × action) under the key None."""
     matrices: dict[str | None, _Matrix] = {}
-    for action, obj, other, effect, source in rows["observed"]:
-        pair = actions.get(action, (1, 0, []))[0] == 2
-        matrix = matrices.setdefault(action if pair else None, _Matrix())
-        matrix.observed.append((obj, other, effect) if pair else (obj, action, effect))
-        matrix.sources.append(source)
-    for action, obj, other in rows["requested"]:
-        pair = actions.get(action, (1, 0, []))[0] == 2
-        matrices.setdefault(action if pair else None, _Matrix()).requested.append(
-            (obj, other) if pair else (obj, action))  # fmt: skip
+    for c in data.observed:
+        pair = actions.get(c.action, (1, 0, []))[0] == 2
+        matrix = matrices.setdefault(c.action if pair else None, _Matrix())
+        matrix.observed.append((c.object, c.other_object, c.effect) if pair else (c.object, c.action, c.effect))
+        matrix.sources.append(c.source)
+    for r in data.requested:
+        pair = actions.get(r.action, (1, 0, []))[0] == 2
+        matrices.setdefault(r.action if pair else None, _Matrix()).requested.append(
+            (r.object, r.other_object) if pair else (r.object, r.action))  # fmt: skip
     return matrices
 
 
@@ -279,11 +296,14 @@ class ObjectFeature:
     name: ClassVar[str] = "object_feature"
     runs_client_code: ClassVar[bool] = False
 
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
-        return dict(snapshots.OBJECT_FEATURE)
+    def reader(self, conn: psycopg.Connection, table: str) -> Reader[FeatureSnapshot]:
+        return snapshots.read_object_feature
 
-    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
-        table = wide.object_feature_table(snapshot.rows["cells"], dict(snapshot.rows["kinds"]))
+    def fit(self, snapshot: Snapshot[FeatureSnapshot], limits: Limits, previous: TableModel,
+            fitting: Fitting) -> Fitted:  # fmt: skip
+        data = snapshot.data
+        cells = [(c.object, c.feature, c.relation, c.value) for c in data.cells]
+        table = wide.object_feature_table(cells, {k.name: k.kind for k in data.kinds})
         return Fitted(snapshot.table_name, wide.refit_wide(table, limits, stopping=fitting.stopping))
 
     def write(self, conn: psycopg.Connection, run: int, fitted: Fitted) -> int:
@@ -304,15 +324,17 @@ class Watched:
     def __init__(self) -> None:
         self.tables: dict[str, WatchedTable] = {}
 
-    def queries(self, conn: psycopg.Connection, table: str) -> dict[str, str]:
+    def reader(self, conn: psycopg.Connection, table: str) -> Reader[WatchedSnapshot]:
         self.tables[table] = snapshots.watched_table(conn, table)
-        return self.tables[table].queries(conn)
+        return self.tables[table].reader(conn)
 
-    def fit(self, snapshot: Snapshot, limits: Limits, previous: TableModel, fitting: Fitting) -> Fitted:
+    def fit(self, snapshot: Snapshot[WatchedSnapshot], limits: Limits, previous: TableModel,
+            fitting: Fitting) -> Fitted:  # fmt: skip
         table = self.tables[snapshot.table_name]
         description = {"keys": list(table.keys), "values": list(table.values), "types": table.types}
-        rows, unusable = _usable(table, table.as_tuples(snapshot.rows["rows"]))
-        grid, overwritten = wide.watched_table(rows, snapshot.rows["predicted"], description)
+        rows, unusable = _usable(table, table.as_tuples(snapshot.data.rows))
+        predicted = [(p.row_key, p.column_name, p.value) for p in snapshot.data.predicted]
+        grid, overwritten = wide.watched_table(rows, predicted, description)
         result = wide.refit_wide(grid, limits, stopping=fitting.stopping)
         if unusable:
             counts: dict[str, int] = {}
@@ -320,7 +342,7 @@ class Watched:
                 counts[column] = counts.get(column, 0) + 1
             result.metrics["skipped_cells"] = {c: counts[c] for c in table.values if c in counts}
         # a cell ROAR wrote that now holds a value it cannot use is a client's: its provenance goes
-        written = {(wide.json_key(key), column) for key, column, _ in snapshot.rows["predicted"]}
+        written = {(wide.json_key(p.row_key), p.column_name) for p in snapshot.data.predicted}
         overwritten += [(key, column) for key, column in unusable if (wide.json_key(key), column) in written]
         skip = {(wide.json_key(key), column) for key, column in unusable}
         return Fitted(snapshot.table_name, result, overwritten=overwritten, unusable=skip)

@@ -214,7 +214,7 @@ class Worker:
         snapshot = None
         try:
             with self._session(kind, f"read of {table}") as work:
-                snapshot = snapshots.read(work, table, kind.queries(work, table))
+                snapshot = snapshots.read(work, table, kind.reader(work, table))
             read = time.perf_counter()
             fitted = kind.fit(snapshot, self.limits, self.models.get(table, {}), self.fitting)
             self.models[table] = fitted.model

@@ -1,33 +1,14 @@
-"""roar.tables describes what the migrations installed: the outbox triggers, the merge functions, the cells."""
+"""roar.tables describes the tables the migrations built: the merge functions' arguments, the cells, the types.
+
+The SQL rendered from the specs (functions and triggers) is checked in test_table_sql.py."""
 
 from __future__ import annotations
 
 import pytest
 
-from roar.db import table_sql
-from roar.db.connect import connect
 from roar.tables import SPECS, TableSpec
 
 KINDS = list(SPECS.values())
-
-
-@pytest.fixture
-def owner(db):
-    with connect(db, "owner") as conn:
-        yield conn
-
-
-@pytest.mark.parametrize("spec", KINDS, ids=lambda s: s.kind)
-def test_the_generated_outbox_triggers_are_the_installed_ones(owner, spec: TableSpec):
-    installed = dict(
-        owner.execute(
-            "SELECT tgname, pg_get_triggerdef(oid) FROM pg_trigger WHERE tgrelid = %s::regclass "
-            "AND tgname LIKE %s",
-            (spec.table, f"{spec.kind}\\_change\\_%"),
-        ).fetchall()
-    )
-    generated = {name: sql for name, sql in table_sql.triggers(spec).items() if "_change_" in name}
-    assert installed == generated
 
 
 @pytest.mark.parametrize("spec", KINDS, ids=lambda s: s.kind)

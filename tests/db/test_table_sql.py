@@ -5,17 +5,10 @@ from __future__ import annotations
 import pytest
 
 from roar.db import table_sql
-from roar.db.connect import connect
 from roar.tables import SPECS, TableSpec
 
 KINDS = list(SPECS.values())
 FUNCTIONS = [f for spec in KINDS for f in table_sql.functions(spec)]
-
-
-@pytest.fixture
-def owner(db):
-    with connect(db, "owner") as conn:
-        yield conn
 
 
 @pytest.mark.parametrize("spec", KINDS, ids=lambda s: s.kind)
