@@ -40,11 +40,12 @@ from psycopg.types.json import Jsonb
 
 from roar.db.connect import scalar
 from roar.db.spreadsheet import unguarded
-from roar.tables import SPECS
+from roar.tables import SOURCE, SPECS, Column, TableSpec
 from roar.vocabulary import OBSERVATION_SOURCES
 
 IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")  # extra columns become details keys and SQL identifiers
-NAME_COLUMNS = ("action", "role", "object", "other_object", "feature", "effect")  # normalised when staged
+# normalised when staged: every name column of every kind (roar.tables)
+NAME_COLUMNS = tuple(dict.fromkeys(c.name for spec in SPECS.values() for c in spec.names))
 MAX_REPORTED_ERRORS = 20
 # what Python's str.strip() takes off a cell (every character for which str.isspace() holds)
 WHITESPACE = (
@@ -56,37 +57,39 @@ CHUNK = 2**20  # bytes a COPY of the file sends at once (at most a line limit: s
 
 @dataclass(frozen=True)
 class Target:
-    """How a file maps onto one knowledge table."""
+    """How a file maps onto one knowledge table: its spec's columns, and what a file may say besides.
 
-    table: str
-    columns: tuple[str, ...]
-    required: tuple[str, ...]
-    key: tuple[str, ...]
+    ``inputs``: columns a file may have that the table does not (``score``: a relation and its confidence in
+    one number; ``predicate``: a planning predicate's name for the cell); ``aliases``: other names of a column.
+    """
+
+    spec: TableSpec
+    inputs: tuple[str, ...] = ()
     aliases: dict[str, str] = field(default_factory=dict)
-    extras_to_details: bool = False
+
+    @property
+    def table(self) -> str:
+        return self.spec.kind
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        spec = self.spec
+        return (*spec.key_names, *spec.value_names, "confidence", *self.inputs, *(c.name for c in spec.measurements))
+
+    @property
+    def required(self) -> tuple[str, ...]:
+        return tuple(k.name for k in self.spec.keys if not k.nullable)
+
+    @property
+    def extras_to_details(self) -> bool:
+        """A table that keeps measurements takes a file's further numeric columns into them (``details``)."""
+        return "details" in (c.name for c in self.spec.measurements)
 
 
 TARGETS: dict[str, Target] = {
-    "action_object": Target(
-        table="action_object",
-        columns=("action", "role", "object", "relation", "confidence", "score", "predicate"),
-        required=("action", "object"),
-        key=SPECS["action_object"].key_names,
-        aliases={"preposition": "role"},
-    ),
-    "object_feature": Target(
-        table="object_feature",
-        columns=("object", "feature", "relation", "value", "confidence"),
-        required=("object", "feature"),
-        key=SPECS["object_feature"].key_names,
-    ),
-    "interaction": Target(
-        table="interaction",
-        columns=("action", "object", "other_object", "effect", "confidence", "details"),
-        required=("action", "object"),
-        key=SPECS["interaction"].key_names,
-        extras_to_details=True,
-    ),
+    "action_object": Target(SPECS["action_object"], inputs=("score", "predicate"), aliases={"preposition": "role"}),
+    "object_feature": Target(SPECS["object_feature"]),
+    "interaction": Target(SPECS["interaction"]),
 }
 
 
@@ -279,20 +282,17 @@ def diagnose_records(
     cell as row N". For records :func:`merge_records` was refused.
     """
     target = _target(into, "observed")
-    kinds = dict(MERGE_COLUMNS[target.table])
-    names = PROBLEM_ARGUMENTS[target.table]
     arrays = []
-    for argument in names:
-        key = argument.split("::")[0]
+    for column in target.spec.problem_columns:
+        key = column.name
         values = (
             [record.get(key) or "observed" for record in records]
-            if key == "source"
+            if column is SOURCE
             else [record.get(key) for record in records]
         )
-        kind = kinds[key]
-        cleaned = "roar.clean_name(x)" if key in NAME_COLUMNS else "x"
-        arrays.append((f"ARRAY(SELECT {cleaned} FROM unnest(%s::{kind}[]) WITH ORDINALITY AS u(x, i) ORDER BY i)",
-                       values))  # fmt: skip
+        cleaned = "roar.clean_name(x)" if column.is_name else "x"
+        arrays.append((f"ARRAY(SELECT {cleaned} FROM unnest(%s::{column.sql}[]) WITH ORDINALITY AS u(x, i) "
+                       "ORDER BY i)", values))  # fmt: skip
     numbered = list(positions)
     rows = conn.execute(
         "SELECT p.n, roar.problem_message(p.code, CASE WHEN p.code = 'duplicate' "
@@ -625,31 +625,28 @@ TYPE_CHECKS = (
     ("value", f"{_number('c')} IS NULL OR NOT roar.finite({_number('c')})", "not_finite"),
 )
 
-# the arguments of each table's rule function (migration 0007), as SQL over the staged rows
-PROBLEM_ARGUMENTS: dict[str, tuple[str, ...]] = {
-    "action_object": ("action", "role", "object", "source"),
-    "object_feature": ("object", "feature", "relation::boolean", "value::float8", "source"),
-    "interaction": ("action", "object", "other_object", "effect", "source"),
-}
+def _typed(names: list[str], column: Column) -> str:
+    """SQL: a staged column as its table's type, NULL where it is no such value (the checks report it)."""
+    text = _col(names, column.name)
+    parse = {"boolean": _boolean, "double precision": _number}.get(column.sql)
+    return text if parse is None else parse(text)
 
 
-def _table_problems(table: str, names: list[str], src: str) -> str:
+def _table_problems(spec: TableSpec, names: list[str], src: str) -> str:
     """SQL: the problems ``roar.<table>_problems`` finds in the staged rows, as (line, reason).
 
     The function numbers rows by their position in its arrays; the staged
     lines, aggregated in the same order, turn positions back into line
     numbers (also in "same cell as line N").
     """
-    typed = {"relation::boolean": _boolean(_col(names, "relation")), "value::float8": _number(_col(names, "value")),
-             "source": src}  # fmt: skip
-    columns = [typed.get(argument, _col(names, argument)) for argument in PROBLEM_ARGUMENTS[table]]
+    columns = [src if c is SOURCE else _typed(names, c) for c in spec.problem_columns]
     aggregates = ", ".join(f"array_agg({column} ORDER BY s.line) AS a{i}" for i, column in enumerate(columns))
     arguments = ", ".join(f"b.a{i}" for i in range(len(columns)))
     return (
         "SELECT b.lines[p.n], roar.problem_message(p.code, CASE WHEN p.code = 'duplicate' "
         "THEN ARRAY[(b.lines[p.args[1]::int])::text] ELSE p.args END, 'file') "
         f"FROM (SELECT array_agg(s.line ORDER BY s.line) AS lines, {aggregates} FROM roar_import_stage s) b, "
-        f"roar.{table}_problems({arguments}) p"
+        f"roar.{spec.kind}_problems({arguments}) p"
     )
 
 
@@ -689,7 +686,7 @@ def _validate(
             "AND NOT CASE WHEN pg_input_is_valid(s.details, 'jsonb') THEN jsonb_typeof(s.details::jsonb) = 'object' "
             "ELSE false END"
         )
-    checks.append(_table_problems(target.table, names, src))
+    checks.append(_table_problems(target.spec, names, src))
     conn.execute("CREATE TEMP TABLE roar_import_problem (line integer, reason text) ON COMMIT DROP")
     conn.execute(f"INSERT INTO roar_import_problem {' UNION ALL '.join(checks)}")
     if "predicate" in names and "predicate" in target.columns:
@@ -703,6 +700,23 @@ def _validate(
         f"SELECT line, reason FROM roar_import_problem ORDER BY line, reason LIMIT {MAX_REPORTED_ERRORS}"
     ).fetchall()
     return [(int(line), str(reason)) for line, reason in found]
+
+
+def _details(names: list[str], extras: list[str]) -> str:
+    """SQL: a row's measurements. A details column (what `roar export` writes) is a JSON object; further numeric
+    columns join it."""
+    details = "s.details::jsonb" if "details" in names else "NULL::jsonb"
+    if extras:
+        pairs = ", ".join(f"'{e}', to_jsonb({_number('s.' + e)})" for e in extras)
+        numbers = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
+        details = f"nullif(coalesce({details}, '{{}}') || {numbers}, '{{}}')"
+    return details
+
+
+def _cast(names: list[str], column: Column) -> str:
+    """SQL: a staged column as the merge's argument type (text as it is)."""
+    text = _col(names, column.name)
+    return text if column.sql == "text" else f"{text}::{column.sql}"
 
 
 def _insert(
@@ -721,19 +735,10 @@ def _insert(
         confidence = f"greatest({c['score']}::double precision, 1 - {c['score']}::double precision)::real"
     src = f"coalesce({c['source']}, {sql.Literal(source).as_string(conn)})"
     table = target.table
-    if table == "action_object":
-        arguments = ["s.action", _col(names, "role"), "s.object", relation, confidence, src]
-    elif table == "object_feature":
-        arguments = ["s.object", "s.feature", relation, f"{c['value']}::double precision", confidence, src]
-    else:
-        # a details column (what `roar export` writes) is a JSON object; further numeric columns join it
-        details = "s.details::jsonb" if "details" in names else "NULL::jsonb"
-        if extras:
-            pairs = ", ".join(f"'{e}', to_jsonb({_number('s.' + e)})" for e in extras)
-            numbers = f"jsonb_strip_nulls(jsonb_build_object({pairs}))"
-            details = f"nullif(coalesce({details}, '{{}}') || {numbers}, '{{}}')"
-        pair = [_col(names, "other_object"), _col(names, "effect")]
-        arguments = ["s.action", "s.object", *pair, confidence, src, details]
+    computed = {"relation": relation, "confidence": confidence, "source": src}
+    if target.extras_to_details:
+        computed["details"] = _details(names, extras)
+    arguments = [computed.get(column.name) or _cast(names, column) for column in target.spec.merge_columns]
     written = scalar(conn, "SELECT count(*) FROM roar_import_stage")
     if not written:
         return 0  # a header alone (an export of an empty table) imports nothing; the merge takes no empty batch
