@@ -32,8 +32,8 @@ ALLOWED: dict[str, set[str]] = {
     # the context planner asks a context learner fitted in-process on what towers showed (issue 27)
     "roar.planning": {"roar.db", "roar.learners", "roar.ranking"},  # only its database adapter, checked below
     "roar.seeding": {"roar.db", "roar.lexicon", "roar.planning"},
-    "roar.worker": {"roar.db", "roar.learners", "roar.settings"},
-    "roar.api": {"roar.db", "roar.ranking", "roar.settings", "roar.shutdown", "roar.vocabulary"},
+    "roar.worker": {"roar.db", "roar.learners", "roar.settings", "roar.tables"},
+    "roar.api": {"roar.db", "roar.ranking", "roar.settings", "roar.shutdown", "roar.tables", "roar.vocabulary"},
     "roar.reports": set(),
     "roar.cli": {
         "roar.__main__",

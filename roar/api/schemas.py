@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, SkipValidation, StringConstraints
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, SkipValidation, StringConstraints, create_model
 
 from roar.settings import MAX_OBSERVATIONS
+from roar.tables import SPECS, TableSpec
 from roar.vocabulary import CONFIDENCE_MAX, CONFIDENCE_MIN, OBSERVATION_SOURCES
 
 
@@ -135,39 +136,35 @@ class ModelRun(BaseModel):
 
 
 # ------------------------------------------------------------------ writes
-class ActionObjectObservation(Strict):
-    kind: Literal["action_object"]
-    action: Name
-    role: Name | None = None
-    object: Name
-    relation: bool | None = Field(..., description="true / false, or null for a cell ROAR should fill.")
-    confidence: Confidence | None = None
-    source: Source = "observed"
+FiniteNumber = Annotated[float, Field(allow_inf_nan=False)]
+VALUE_TYPES: dict[str, Any] = {"boolean": bool, "double precision": FiniteNumber, "text": Name}  # by SQL type
 
 
-class ObjectFeatureObservation(Strict):
-    kind: Literal["object_feature"]
-    object: Name
-    feature: Name
-    relation: bool | None = None
-    value: Annotated[float, Field(allow_inf_nan=False)] | None = None
-    confidence: Confidence | None = None
-    source: Source = "observed"
+def _observation(spec: TableSpec) -> type[Strict]:
+    """The body of one observation of a kind of knowledge table, from its spec: the kind, the cell's keys (a
+    NULL-able key may be left out), its values, a confidence and a source.
+
+    A kind whose observation must say its value (``requested``) takes null for "ROAR, fill this cell".
+    """
+    fields: dict[str, Any] = {"kind": (Literal[spec.kind], ...)}
+    for key in spec.keys:
+        fields[key.name] = (Name | None, None) if key.nullable else (Name, ...)
+    for value in spec.values:
+        kind = VALUE_TYPES[value.sql]
+        described = Field(..., description=f"{value.doc}, or null for a cell ROAR should fill.")
+        fields[value.name] = (kind | None, described if spec.requested else None)
+    fields["confidence"] = (Confidence | None, None)
+    fields["source"] = (Source, "observed")
+    name = "".join(word.capitalize() for word in spec.kind.split("_")) + "Observation"
+    model: type[Strict] = create_model(name, __base__=Strict, __module__=__name__, **fields)
+    return model
 
 
-class InteractionObservation(Strict):
-    kind: Literal["interaction"]
-    action: Name
-    object: Name
-    other_object: Name | None = None
-    effect: Name | None = Field(..., description="The effect category, or null for a cell ROAR should fill.")
-    confidence: Confidence | None = None
-    source: Source = "observed"
-
-
-Observation = Annotated[
-    ActionObjectObservation | ObjectFeatureObservation | InteractionObservation, Field(discriminator="kind")
-]
+OBSERVATIONS = {kind: _observation(spec) for kind, spec in SPECS.items()}
+if TYPE_CHECKING:  # a union built from the specs is no static type
+    Observation = Strict
+else:
+    Observation = Annotated[Union[tuple(OBSERVATIONS.values())], Field(discriminator="kind")]  # noqa: UP007
 
 
 # Every array a request may send is bounded (tests/api/test_openapi.py walks the schema for it): a length is
