@@ -216,6 +216,8 @@ class Worker:
             with self._session(kind, f"read of {table}") as work:
                 snapshot = snapshots.read(work, table, kind.reader(work, table))
             read = time.perf_counter()
+            # what a change committed from now on is, to this run: news for the next one (tests wait on it)
+            event("snapshot read", table=table, run=run, changes=len(snapshot.changes))
             fitted = kind.fit(snapshot, self.limits, self.models.get(table, {}), self.fitting)
             self.models[table] = fitted.model
             result = fitted.result

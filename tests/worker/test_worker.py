@@ -201,15 +201,9 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            # wait until the worker has read its snapshot and is fitting, then observe the cell
-            wait_until(
-                lambda: (
-                    conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback()
-                ),
-                timeout=30,
-                every=0.05,
-            )
-            time.sleep(0.5)
+            # wait until the worker has read its snapshot (it says so, then fits), then observe the cell
+            log = Log(worker.stderr)
+            log.wait_for('"snapshot read"', timeout=60)
             conn.execute(
                 "UPDATE roar.interaction SET effect = 'covered', confidence = 1 "
                 "WHERE object = %s AND other_object = %s",
@@ -217,7 +211,7 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
             )
             observed_at = conn.execute("SELECT clock_timestamp()").fetchone()[0]
             conn.commit()
-            assert worker.wait(timeout=60) == 0, worker.stderr.read()
+            assert worker.wait(timeout=60) == 0, log.text()
             rows = cell(conn, below, above)
             assert rows[0][:2] == ("covered", "observed"), rows
             assert all(source != "predicted" for _, source, _ in rows)
