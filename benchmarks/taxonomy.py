@@ -46,9 +46,10 @@ def _seeded(url: str) -> tuple[list[tuple], list[tuple]]:
     with psycopg.connect(connect.with_user(url, "roar_client")) as conn:
         load_shipped_knowledge(conn)
         conn.commit()
-        observed = conn.execute(snapshots.ACTION_OBJECT["observed"]).fetchall()
-        categories = conn.execute(snapshots.CATEGORIES).fetchall()
-    return observed, categories
+        data = snapshots.read_action_object(snapshots.Fetch(conn))  # the worker's reader, in one transaction
+        conn.rollback()
+    observed = [(c.object, c.action, c.role, c.relation, c.source) for c in data.observed]
+    return observed, [(c.object, c.category) for c in data.side.categories]
 
 
 def leave_one_object_out(observed: list[tuple], categories: list[tuple]) -> list[list]:

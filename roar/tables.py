@@ -89,9 +89,6 @@ class TableSpec:
         """The columns ``roar.<kind>_problems`` takes, one array each, in its argument order (then the sources)."""
         return (*self.keys, *(c for c in self.values if c.is_name or c.name in self.checked), SOURCE)
 
-    def column(self, name: str) -> Column:
-        return next(c for c in self.merge_columns if c.name == name)
-
 
 CONFIDENCE = Column("confidence", "real")
 SOURCE = Column("source", "text")
