@@ -201,15 +201,9 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            # wait until the worker has read its snapshot and is fitting, then observe the cell
-            wait_until(
-                lambda: (
-                    conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback()
-                ),
-                timeout=30,
-                every=0.05,
-            )
-            time.sleep(0.5)
+            # wait until the worker has read its snapshot (it says so, then fits), then observe the cell
+            log = Log(worker.stderr)
+            log.wait_for('"snapshot read"', timeout=60)
             conn.execute(
                 "UPDATE roar.interaction SET effect = 'covered', confidence = 1 "
                 "WHERE object = %s AND other_object = %s",
@@ -217,7 +211,7 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
             )
             observed_at = conn.execute("SELECT clock_timestamp()").fetchone()[0]
             conn.commit()
-            assert worker.wait(timeout=60) == 0, worker.stderr.read()
+            assert worker.wait(timeout=60) == 0, log.text()
             rows = cell(conn, below, above)
             assert rows[0][:2] == ("covered", "observed"), rows
             assert all(source != "predicted" for _, source, _ in rows)
@@ -277,8 +271,15 @@ def test_a_forged_notify_costs_only_one_wasted_check(db):
         for _ in range(5):
             conn.execute("NOTIFY roar_change, 'roar.interaction'")
             conn.execute("SELECT pg_notify('roar_change', 'no.such_table')")
-        time.sleep(2.0)
-        assert conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0] == runs
+        # the positive signal: a real change sent after the forged ones. Its notification reaches the worker
+        # after theirs (one session, in order), so once its run has finished the forged ones were handled too,
+        # and the only run they may have caused is this one
+        conn.execute("INSERT INTO roar.interaction (action, object, other_object, effect) "
+                     "VALUES ('stack', 'ball-c', 'box-a', 'tumbled-over')")  # fmt: skip
+        wait_until(lambda: conn.execute("SELECT 1 FROM roar.change WHERE processed_run IS NULL").fetchone() is None
+                   and conn.execute("SELECT count(*) FROM roar.model_run WHERE status = 'finished'").fetchone()[0]
+                   > runs)  # fmt: skip
+        assert conn.execute("SELECT count(*) FROM roar.model_run").fetchone()[0] == runs + 1
         assert worker.poll() is None
 
 
@@ -302,6 +303,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
     external = Settings(database_url=url, data_dir=tmp_path / "pg")
     try:
         with running_worker(external) as worker:
+            log = Log(worker.stderr)
             with psycopg.connect(with_user(url, "roar_client")) as conn:
                 seed_stack(conn)
                 wait_until(
@@ -312,7 +314,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
                     timeout=60,
                 )
             embedded.stop(settings)
-            time.sleep(1.5)
+            log.wait_for("database unreachable, reconnecting", timeout=60)  # the worker saw it go
             embedded.start(settings)
             with psycopg.connect(with_user(url, "roar_client")) as conn:
                 conn.execute(
@@ -330,8 +332,7 @@ def test_postgres_restarted_under_the_worker(tmp_path):
 
                 assert wait_until(filled, timeout=60) == [("tumbled-over", "predicted")]
             assert worker.poll() is None
-        log = worker.stderr.read()
-        assert "database unreachable, reconnecting" in log, log
+        assert '"worker stopped"' in log.text(), log.text()  # and it stopped cleanly once told to
     finally:
         embedded.stop(settings)
 
