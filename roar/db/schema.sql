@@ -642,8 +642,10 @@ DECLARE
     o text[];
     s text[];
 BEGIN
-    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects), cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
-    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n), array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
+    PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
+        cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
+    SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n),
+           array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO a, r, o, s
     FROM unnest(actions, roles, objects, sources) WITH ORDINALITY AS u(a, r, o, s, n);
 
@@ -677,9 +679,9 @@ BEGIN
             END;
         END IF;
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
-    SELECT u.action, u.role, u.object, u.relation, u.confidence, u.source
-    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(action, role, object, relation, confidence, source, n)
-    ORDER BY u.action, u.role, u.object, u.source  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
+    FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
+    ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);

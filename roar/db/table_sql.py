@@ -17,11 +17,13 @@ new migration, whose text is what ``python -m roar.db.table_sql`` prints.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from roar.tables import CONFIDENCE, SOURCE, SPECS, Column, TableSpec
 
 SEARCH_PATH = "search_path=pg_catalog, pg_temp"  # as pg_proc.proconfig holds it (every function since 0009)
+MERGE_SETTINGS = ("work_mem=64MB",)  # the merges' sorts and hashes of a 50,000-row batch stay in memory (0022)
 OPS = ("INSERT", "UPDATE", "DELETE")
 
 
@@ -32,13 +34,17 @@ class KindRules:
     ``lookup``: the registry the rules read, as ``(select list, join)`` over the batch ``u``; ``rules``: one
     SELECT of ``(n, code, args)`` over the checked batch ``c`` per rule, in the order they are reported;
     ``merge_registers``: statements the merge runs before it registers the objects; ``validate_checks``:
-    statements the row validation runs after the rules.
+    statements the row validation runs after the rules; ``merge_body``: a merge of the kind's own in place of
+    the rendered one -- ``roar.action_object``'s (migration 0022, ``merge_action_object.sql``), whose rules
+    depend on (action, role, source) alone, checks one row of each such triple, and stores the cells of objects
+    with none yet by a plain INSERT (ingest at the speed of an insert, issue 26).
     """
 
     lookup: tuple[str, str]
     rules: tuple[str, ...]
     merge_registers: str = ""
     validate_checks: str = ""
+    merge_body: str = ""  # the kind's whole merge, written by hand where it outgrew the rendered one
 
 
 RULES: dict[str, KindRules] = {
@@ -49,6 +55,7 @@ RULES: dict[str, KindRules] = {
             "SELECT n, 'undeclared_role', ARRAY[action, role, array_to_string(declared, ', ')] FROM c\n"
             "              WHERE known IS NOT NULL AND role IS NOT NULL AND NOT role = ANY (declared)",
         ),
+        merge_body=(Path(__file__).with_name("merge_action_object.sql")).read_text(),
     ),
     "object_feature": KindRules(
         lookup=(
@@ -108,6 +115,7 @@ class Function:
     security_definer: bool
     owner: str
     body: str
+    settings: tuple[str, ...] = field(default=())  # besides the search path, as pg_proc.proconfig holds them
 
     @property
     def source(self) -> str:
@@ -121,7 +129,8 @@ class Function:
             f"CREATE OR REPLACE FUNCTION {self.name}({self.arguments}) RETURNS {self.result}\n"
             f"    LANGUAGE {self.language}{volatility}{definer}\n"
             f"    SET search_path TO 'pg_catalog', 'pg_temp'\n"
-            f"    AS $${self.source}$$;\n"
+            + "".join(f"    SET {name} TO '{value}'\n" for name, value in (s.split("=", 1) for s in self.settings))
+            + f"    AS $${self.source}$$;\n"
         )
 
 
@@ -221,7 +230,7 @@ def merge(spec: TableSpec) -> Function:
         "    GET DIAGNOSTICS written = ROW_COUNT;\n    RETURN written;\nEND\n"
     )
     return Function(f"roar.merge_{spec.kind}", _arguments(columns), "bigint", "plpgsql", "v", True,
-                    "roar_bulk_writer", body)  # fmt: skip
+                    "roar_bulk_writer", RULES[spec.kind].merge_body or body, MERGE_SETTINGS)  # fmt: skip
 
 
 def validate(spec: TableSpec) -> Function:

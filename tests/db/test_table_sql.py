@@ -31,8 +31,9 @@ def test_the_rendered_functions_are_the_installed_ones(owner, function: table_sq
         "WHERE p.proname = %s AND p.pronamespace = 'roar'::regnamespace",
         (function.name.removeprefix("roar."),),
     ).fetchall()
+    settings = [table_sql.SEARCH_PATH, *function.settings]
     assert installed == [(function.source, function.arguments, function.result, function.language, function.volatility,
-                          function.security_definer, function.owner, [table_sql.SEARCH_PATH])]  # fmt: skip
+                          function.security_definer, function.owner, settings)]  # fmt: skip
 
 
 def test_every_kind_has_its_rules_and_the_migration_text_renders_every_function():
