@@ -184,7 +184,9 @@ def distribute(
         anchors.setdefault(kind, table)
     for table in plan:
         if plan[table].kind == "local" and state(conn, schemas)[table].kind == "none":
-            conn.execute("SELECT citus_add_local_table_to_metadata(%s)", (table,))
+            # with the local tables its foreign keys chain it to (roar.tower_context to roar.execution_step):
+            # Citus refuses to add one table of such a pair alone
+            conn.execute("SELECT citus_add_local_table_to_metadata(%s, cascade_via_foreign_keys => true)", (table,))
             done.append(f"coordinator-local {table}")
     _put_back_foreign_keys(conn, keys, plan)
     _restore(conn, relations, done, schemas)

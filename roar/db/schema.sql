@@ -145,12 +145,23 @@ CREATE FUNCTION roar.categories_changed() RETURNS trigger
     LANGUAGE plpgsql SECURITY DEFINER
     SET search_path TO 'pg_catalog', 'pg_temp'
     AS $$
+DECLARE
+    distributed boolean := false;
 BEGIN
-    -- under Citus this fires on a shard (of roar.object_category, or a node's copy of a reference table): there it
-    -- may not write the distributed outbox nor NOTIFY (see roar.record_change); the relation tables then learn the
-    -- new categories at their next refit (docs/scaling.md)
+    -- under Citus this fires on a shard (a node's copy of a reference table), where it may not write the
+    -- distributed outbox nor NOTIFY (see roar.record_change), and on the coordinator's tables, where the write,
+    -- as this function's owner, would leave the client's transaction unable to touch the outbox's shard groups
+    -- again ("modified in this transaction by a different user"): on a cluster the relation tables learn the new
+    -- categories at their next refit (docs/scaling.md)
     IF roar.citus_shard_of(TG_RELID) IS NOT NULL THEN
         RETURN NULL;
+    END IF;
+    IF to_regclass('pg_catalog.pg_dist_partition') IS NOT NULL THEN
+        EXECUTE 'SELECT EXISTS (SELECT 1 FROM pg_catalog.pg_dist_partition '
+                'WHERE logicalrelid = ''roar.change''::regclass AND partmethod = ''h'')' INTO distributed;
+        IF distributed THEN
+            RETURN NULL;
+        END IF;
     END IF;
     -- the relation learners take the category closure as side features: both tables learn again
     INSERT INTO roar.change (table_name, op, keys)

@@ -222,3 +222,19 @@ def test_a_courgette_nobody_observed_gets_its_categorys_answer(db, committed_imp
 
 def test_a_role_that_takes_tools_is_predicted_for_tools_only(db, committed_imports):
     taxonomy.test_a_role_that_takes_tools_is_predicted_for_tools_only(db)
+
+
+def test_a_category_added_on_the_cluster_queues_nothing_and_the_transaction_goes_on(db):
+    """Migration 0020: the taxonomy's trigger, as its owner, wrote the distributed outbox from the coordinator, and
+    the client's next statement on the knowledge or the outbox in the same transaction was refused ("modified in
+    this transaction by a different user"). On the cluster it writes nothing; the knowledge written next queues
+    the refit that reads the new category (docs/scaling.md, "Differences that remain")."""
+    with connect(db, "client") as conn:
+        conn.execute("INSERT INTO roar.object_category (object, category) VALUES ('courgette', 'vegetable')")
+        assert conn.execute("SELECT count(*) FROM roar.change WHERE keys ? 'categories'").fetchone() == (0,)
+        conn.execute("INSERT INTO roar.action_object (action, object) VALUES ('cut', 'courgette')")
+        conn.commit()
+        assert conn.execute("SELECT table_name FROM roar.change WHERE object = 'courgette'").fetchall() == [
+            ("roar.action_object",)]  # fmt: skip
+        assert conn.execute("SELECT category FROM roar.object_category_closure WHERE object = 'courgette'"
+                            ).fetchall() == [("vegetable",)]  # fmt: skip

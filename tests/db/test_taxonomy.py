@@ -37,3 +37,19 @@ def test_an_object_reached_again_through_a_cycle_is_not_its_own_category(db):
                      "('cup', 'vessel.n.01'), ('vessel.n.01', 'container.n.01')")  # fmt: skip
         found = conn.execute(CLOSURE).fetchall()
     assert found == [("vessel.n.01", 0), ("container.n.01", 1)]
+
+
+OUTBOX = "SELECT table_name, keys FROM roar.change WHERE keys ? 'categories' ORDER BY table_name"
+
+
+def test_a_category_added_queues_both_relation_tables(db):
+    """On one node a taxonomy change is news for the relation learners (they read the closure as side features):
+    one outbox entry per relation table, in the writer's transaction. On a cluster it writes none
+    (tests/citus/test_on_citus.py, migration 0020)."""
+    with connect(db, "client") as conn:
+        conn.execute("INSERT INTO roar.object (name) VALUES ('cup') ON CONFLICT DO NOTHING")
+        conn.execute("INSERT INTO roar.object_category (object, category) VALUES ('cup', 'vessel.n.01')")
+        assert conn.execute(OUTBOX).fetchall() == [("roar.action_object", {"categories": "object_category"}),
+                                                   ("roar.interaction", {"categories": "object_category"})]  # fmt: skip
+        conn.rollback()
+        assert conn.execute(OUTBOX).fetchall() == []
