@@ -216,6 +216,9 @@ class Worker:
             with self._session(kind, f"read of {table}") as work:
                 snapshot = snapshots.read(work, table, kind.queries(work, table))
             read = time.perf_counter()
+            # what this run learns from is fixed from here on: a write committed after this line is the next run's
+            event("snapshot read", table=table, run=run, rows=sum(len(r) for r in snapshot.rows.values()),
+                  changes=len(snapshot.changes), seconds=round(read - started, 3))  # fmt: skip
             fitted = kind.fit(snapshot, self.limits, self.models.get(table, {}), self.fitting)
             self.models[table] = fitted.model
             result = fitted.result

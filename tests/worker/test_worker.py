@@ -37,7 +37,9 @@ STACK = [
 ]
 
 
-def wait_until(predicate: Callable[[], object], timeout: float = 30.0, every: float = 0.1):
+def wait_until(predicate: Callable[[], object], timeout: float = 120.0, every: float = 0.1):
+    """Poll ``predicate`` until it is true; its value. The default deadline is for a loaded 2-core machine (a
+    worker subprocess's start alone took over 30 s at load 13); a passing wait costs none of it."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
@@ -196,20 +198,16 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
             conn.commit()
             worker = subprocess.Popen(
                 [sys.executable, "-m", "roar.cli", "worker", "--once"],
-                env=worker_env(db, ROAR_WORKER_FIT_DELAY="1.5"),
-                stdout=subprocess.PIPE,
+                env=worker_env(db, ROAR_WORKER_FIT_DELAY="3"),
+                stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            # wait until the worker has read its snapshot and is fitting, then observe the cell
-            wait_until(
-                lambda: (
-                    conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback()
-                ),
-                timeout=30,
-                every=0.05,
-            )
-            time.sleep(0.5)
+            log = Log(worker.stderr)
+            # until the worker has read its snapshot (it then fits, and waits the fit delay before writing), then
+            # observe the cell; the deadline is for a loaded 2-core machine, where the worker's start alone took
+            # over 30 s (the citus tier, load 13); a worker that exits first ends the wait with its log
+            log.wait_for('"snapshot read"', timeout=300)
             conn.execute(
                 "UPDATE roar.interaction SET effect = 'covered', confidence = 1 "
                 "WHERE object = %s AND other_object = %s",
@@ -217,7 +215,7 @@ def test_an_observation_committed_mid_refit_is_never_overwritten(db):
             )
             observed_at = conn.execute("SELECT clock_timestamp()").fetchone()[0]
             conn.commit()
-            assert worker.wait(timeout=60) == 0, worker.stderr.read()
+            assert worker.wait(timeout=300) == 0, log.text()
             rows = cell(conn, below, above)
             assert rows[0][:2] == ("covered", "observed"), rows
             assert all(source != "predicted" for _, source, _ in rows)
@@ -242,7 +240,6 @@ def test_kill_9_mid_refit_then_restart_loses_nothing(db):
         )
         wait_until(
             lambda: conn.execute("SELECT 1 FROM roar.model_run WHERE status = 'running'").fetchone() or conn.rollback(),
-            timeout=30,
             every=0.05,
         )
         worker.kill()  # SIGKILL mid-refit
