@@ -116,8 +116,21 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 CITUS_TIER = Path(__file__).resolve().parent / "citus"
-CITUS_SKIP = ("the citus tier runs with --citus (a real Citus cluster, about 20 minutes on 2 cores): "
+CITUS_SKIP = ("the citus tier runs with --citus or -m citus (a real Citus cluster, about 20 minutes on 2 cores): "
               "python -m pytest tests/citus --citus; docs/scaling.md")  # fmt: skip
+
+
+def citus_tier_asked(config: pytest.Config) -> bool:
+    """``--citus``, or a ``-m`` expression that selects the tier's tests (``-m citus``): asking for them by marker
+    is asking for the cluster they need. ``-m "not slow"`` and no ``-m`` leave it out."""
+    if config.getoption("citus"):
+        return True
+    markexpr = config.getoption("markexpr") or ""
+    if not markexpr:
+        return False
+    from _pytest.mark.expression import Expression  # pytest's own -m evaluation, so the answer is -m's
+
+    return Expression.compile(markexpr).evaluate(lambda name, **_: name in {"citus", "slow", "xdist_group"})
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -127,7 +140,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     server at all (learners, refit, ranking, planner, PDDL). Tests that start
     processes or physics carry the marker themselves.
     """
-    citus = config.getoption("citus")
+    citus = citus_tier_asked(config)
     for item in items:
         if "pg_server" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.slow)

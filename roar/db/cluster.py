@@ -462,25 +462,44 @@ def report(settings: Settings) -> tuple[Cluster, str | None, list[NodeReport]] |
     )
 
 
-def tier_line(settings: Settings) -> str:
-    """What `.ci/run` says about the citus test tier before the tests start: it runs, with what, or why not."""
+TIER_RUNS, TIER_SKIPS = 0, 3  # the exit codes of ``python -m roar.db.cluster --tier``
+
+
+def tier_plan(settings: Settings) -> tuple[bool, str]:
+    """Whether `.ci/run` runs the citus test tier here, and the line it prints before the tests say so.
+
+    It runs where the Citus source is found and its build is cached: the tier then takes about 20 minutes on 2
+    cores, and the whole of `.ci/run` stays well inside its 90 (docs/scaling.md). A build from scratch is left
+    to ``roar db cluster start`` (about a minute idle, up to 18 under load), so that CI's time does not depend
+    on whether this machine built Citus before.
+    """
     try:
         tarball = source(settings)
     except ClusterError as exc:
-        return f"citus tier: cannot run here ({exc.args[0].split('. ')[0]}); its tests report the same reason"
+        return False, f"citus tier: SKIPPED, no Citus source here ({exc.args[0].split('. ')[0]})"
     build = cached_build(settings)
-    how = f"build cached in {build.root}" if build else f"built first into {settings.citus_cache_dir}"
-    return (f"citus tier: not in this run (about 20 minutes); `python -m pytest tests/citus --citus` runs it, "
-            f"Citus from {tarball}, {how}")  # fmt: skip
+    if build is None:
+        return False, (f"citus tier: SKIPPED, Citus from {tarball} is not built yet: `roar db cluster start` builds "
+                       f"it once into {settings.citus_cache_dir}, then .ci/run runs the tier")  # fmt: skip
+    return True, (f"citus tier: runs now (about 20 minutes), `python -m pytest tests/citus --citus`, Citus from "
+                  f"{tarball}, build cached in {build.root}")  # fmt: skip
+
+
+def tier_line(settings: Settings) -> str:
+    """What `.ci/run` says about the citus test tier before the tests start: it runs, with what, or why not."""
+    return tier_plan(settings)[1]
 
 
 def main() -> None:
-    """``python -m roar.db.cluster --tier``: the line `.ci/run` prints about the citus tier."""
+    """``python -m roar.db.cluster --tier``: the line `.ci/run` prints about the citus tier; exit 0 when it runs the
+    tier, 3 when it skips it (any other code is an error)."""
     import sys
 
     if sys.argv[1:] != ["--tier"]:
         raise SystemExit("usage: python -m roar.db.cluster --tier")
-    print(tier_line(Settings()))
+    runs, line = tier_plan(Settings())
+    print(line, flush=True)
+    raise SystemExit(TIER_RUNS if runs else TIER_SKIPS)
 
 
 if __name__ == "__main__":
