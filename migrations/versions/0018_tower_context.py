@@ -185,9 +185,20 @@ def _as(role: str, sql: str) -> None:
     _execute(f"SET LOCAL ROLE {role};{sql}RESET ROLE;")
 
 
+def _each_as(role: str, sql: str) -> None:
+    """``sql``'s statements (none has a body of its own) one at a time: on a distributed schema Citus sends the
+    DDL of a coordinator-local table to the workers' copies as the text it came in, and refuses a text of several
+    commands ("cannot insert multiple commands into a prepared statement", issue 25)."""
+    _execute(f"SET LOCAL ROLE {role};")
+    for statement in (s.strip() for s in sql.split(";\n")):
+        if statement:
+            _execute(statement)
+    _execute("RESET ROLE;")
+
+
 def upgrade() -> None:
     _execute("GRANT roar_bulk_writer TO CURRENT_USER;")  # to replace the function it owns; revoked at the end
-    _as("roar_owner", TABLE)
+    _each_as("roar_owner", TABLE)
     _as("roar_bulk_writer", RECORD_STEP)
     _execute("REVOKE roar_bulk_writer FROM CURRENT_USER;")
 
@@ -200,5 +211,5 @@ def downgrade() -> None:
     before = hardening.RECORD_STEP
     _execute("GRANT roar_bulk_writer TO CURRENT_USER;")
     _as("roar_bulk_writer", before.split("REVOKE ALL", 1)[0].replace("CREATE FUNCTION", "CREATE OR REPLACE FUNCTION"))
-    _as("roar_owner", DOWNGRADE)
+    _each_as("roar_owner", DOWNGRADE)
     _execute("REVOKE roar_bulk_writer FROM CURRENT_USER;")

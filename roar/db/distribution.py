@@ -145,6 +145,9 @@ def distribute(
     Idempotent: tables already placed are left alone. The caller commits (``conn`` not in autocommit).
     """
     now = state(conn, schemas)
+    # a table the plan names that this schema has not got yet (a database at an older revision): placed by the
+    # `roar migrate` that creates it
+    plan = {table: place for table, place in plan.items() if table in now}
     unplaced = sorted(t for t in now if t not in plan)
     if unplaced:
         raise DistributionError(f"these tables have no place in roar/db/citus.py PLAN (docs/scaling.md): {unplaced}")
