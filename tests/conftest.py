@@ -121,8 +121,9 @@ CITUS_SKIP = ("the citus tier runs with --citus or -m citus (a real Citus cluste
 
 
 def citus_tier_asked(config: pytest.Config) -> bool:
-    """``--citus``, or a ``-m`` expression that selects the tier's tests (``-m citus``): asking for them by marker
-    is asking for the cluster they need. ``-m "not slow"`` and no ``-m`` leave it out."""
+    """``--citus``, or a ``-m`` expression that selects the tier's tests because they are ``citus`` (``-m citus``):
+    asking for them by that marker is asking for the cluster they need. No ``-m``, ``-m "not slow"`` and ``-m slow``
+    (which selects them for another marker they carry) leave it out."""
     if config.getoption("citus"):
         return True
     markexpr = config.getoption("markexpr") or ""
@@ -130,7 +131,9 @@ def citus_tier_asked(config: pytest.Config) -> bool:
         return False
     from _pytest.mark.expression import Expression  # pytest's own -m evaluation, so the answer is -m's
 
-    return Expression.compile(markexpr).evaluate(lambda name, **_: name in {"citus", "slow", "xdist_group"})
+    expression = Expression.compile(markexpr)
+    return expression.evaluate(lambda name, **_: name in {"citus", "slow", "xdist_group"}) and not (
+        expression.evaluate(lambda name, **_: name in {"slow", "xdist_group"}))  # fmt: skip
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
