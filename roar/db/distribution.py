@@ -145,6 +145,9 @@ def distribute(
     Idempotent: tables already placed are left alone. The caller commits (``conn`` not in autocommit).
     """
     now = state(conn, schemas)
+    # a table the plan names that this schema has not got yet (a database at an older revision): placed by the
+    # `roar migrate` that creates it
+    plan = {table: place for table, place in plan.items() if table in now}
     unplaced = sorted(t for t in now if t not in plan)
     if unplaced:
         raise DistributionError(f"these tables have no place in roar/db/citus.py PLAN (docs/scaling.md): {unplaced}")
@@ -184,7 +187,9 @@ def distribute(
         anchors.setdefault(kind, table)
     for table in plan:
         if plan[table].kind == "local" and state(conn, schemas)[table].kind == "none":
-            conn.execute("SELECT citus_add_local_table_to_metadata(%s)", (table,))
+            # with the local tables its foreign keys chain it to (roar.tower_context to roar.execution_step):
+            # Citus refuses to add one table of such a pair alone
+            conn.execute("SELECT citus_add_local_table_to_metadata(%s, cascade_via_foreign_keys => true)", (table,))
             done.append(f"coordinator-local {table}")
     _put_back_foreign_keys(conn, keys, plan)
     _restore(conn, relations, done, schemas)
