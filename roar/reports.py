@@ -42,11 +42,17 @@ def selection_blocks(metrics: Mapping[str, Any]) -> Iterator[tuple[str | None, M
             yield key, value
 
 
+# what a nested selection block is about, where it records no reason of its own
+BLOCK_TITLES = {"cold_start_learner": "objects nobody observed: the candidates on folds that hold whole objects out, "
+                                      "the best answers them"}  # fmt: skip
+
+
 def model_selection_tables(metrics: Mapping[str, Any]) -> list[Table]:
     tables = []
     for matrix, block in selection_blocks(metrics):
         chosen = block.get("chosen")
-        title = f"{matrix}: {block.get('reason', '')}" if matrix else str(block.get("reason", ""))
+        reason = block.get("reason") or BLOCK_TITLES.get(matrix or "", "")
+        title = f"{matrix}: {reason}" if matrix else str(reason)
         # wide tables score every cell kind on one scale (accuracy, or a clipped R² for numbers): "score"
         scored = any("score" in scores for scores in block["candidates"].values())
         view = Table("candidate", *(["score"] if scored else []), "accuracy", "log loss", "ECE", "mean confidence",

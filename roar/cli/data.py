@@ -121,7 +121,8 @@ def _import_wordnet(settings: Settings, spec: str | None) -> None:
     for r in readings:
         out.print(f"  {r.name}: {r.sense} ({r.note})", markup=False, highlight=False)
     out.print(f"{len(readings)} object(s) categorised ({stored.objects} new readings, {stored.edges} new is-a edges) "
-              "in roar.object_category; the relation tables learn again with them")  # fmt: skip
+              "in roar.object_category; the relation tables learn again with them at the worker's next refit "
+              "(`roar worker`, or `roar worker --once`)")  # fmt: skip
     if unknown:
         out.print(f"not in WordNet as nouns: {', '.join(unknown)}", markup=False)
 

@@ -152,7 +152,8 @@ def show_step(event: ExecutedStep) -> None:
               f"({verdict}); tower {event.levels} level(s), {100 * event.height:.1f} cm", highlight=False)  # fmt: skip
     if event.fresh is not None:
         learned = (f"the learner refitted in {event.waited:.1f} s" if event.fresh else
-                   f"no refit within {event.waited:.0f} s (--wait); re-planning on the knowledge as it is")  # fmt: skip
+                   f"no refit within {event.waited:.0f} s (--wait; refits need a running `roar worker`); "
+                   "re-planning on the knowledge as it is")  # fmt: skip
         out.print(f"    stored in ROAR (source sim); {learned}")
 
 
