@@ -35,6 +35,14 @@ class Server:
         return with_user(self.maintenance_url.replace("/postgres?", f"/{database}?"), user)
 
 
+@pytest.fixture
+def server_dir() -> Iterator[Path]:
+    """A short data directory outside pytest's basetemp, for a test's own embedded server (see pg_server)."""
+    path = Path(tempfile.mkdtemp(prefix="roar-"))
+    yield path
+    shutil.rmtree(path, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
 def pg_server() -> Iterator[Server]:
     # Not under pytest's basetemp: as root, the server runs as user pgserver and needs the folders above its data

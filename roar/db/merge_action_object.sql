@@ -18,7 +18,9 @@ BEGIN
                                     FROM unnest(a, r, o, s) AS u(a, r, o, s) GROUP BY u.a, u.r, u.s) g) b,
                          roar.action_object_problems(b.a, b.r, b.o, b.s) p
                WHERE p.code <> 'empty' OR p.args <> ARRAY['object'])
-       OR EXISTS (SELECT 1 FROM roar.blank_names(roles, 'role')) THEN
+       OR EXISTS (SELECT 1 FROM roar.blank_names(roles, 'role'))
+       OR EXISTS (SELECT 1 FROM unnest(a, r, o, s) AS u(a, r, o, s) GROUP BY u.a, u.r, u.o, u.s HAVING count(*) > 1)
+    THEN  -- a cell given twice: the upsert refuses it only when its first copy changed the row, so look
         PERFORM roar.refuse_batch((
         SELECT format('row %s: %s', p.n, roar.problem_message(p.code, p.args))
         FROM (SELECT * FROM roar.action_object_problems(a, r, o, s)

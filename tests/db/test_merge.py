@@ -148,3 +148,18 @@ def test_the_migration_goes_down_and_up_again(db):
     migrate.upgrade(url)
     merges, trigger = state()
     assert merges == 4 and "roar_bulk_writer" in trigger  # the three of 0004, merge_predicates of 0016
+
+
+def test_a_cell_given_twice_is_refused_even_when_its_first_copy_is_what_is_stored(db):
+    """0022's regression: the upsert refuses a repeated cell only when the first copy changes the row."""
+    with connect(db, "client") as conn:
+        conn.execute("INSERT INTO roar.action_object (action, role, object, relation) VALUES ('cut', NULL, 'knife', "
+                     "false)")  # fmt: skip
+        conn.commit()
+        with pytest.raises(psycopg.errors.CheckViolation, match="row 2: same cell as row 1"):
+            conn.execute("SELECT roar.merge_action_object('{cut,cut}', '{NULL,NULL}', '{knife,knife}', "
+                         "'{false,true}', '{NULL,NULL}', '{observed,observed}')")  # fmt: skip
+        conn.rollback()
+        stored = conn.execute("SELECT relation FROM roar.action_object WHERE object = 'knife' AND action = 'cut' "
+                              "AND role IS NULL AND source = 'observed'").fetchall()  # fmt: skip
+        assert stored == [(False,)]

@@ -66,7 +66,7 @@ def test_an_explicit_api_that_does_not_answer_is_still_an_error(seeded):
 
 
 @pytest.mark.slow
-def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(tmp_path_factory):
+def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(server_dir):
     """No `roar migrate`, no running server: the embedded database is started and migrated on demand."""
     import os
     import subprocess
@@ -75,7 +75,7 @@ def test_on_a_fresh_machine_roar_seed_then_roar_plan_salad_needs_nothing_else(tm
     from roar.db import embedded
     from roar.settings import Settings
 
-    data = tmp_path_factory.mktemp("fresh")
+    data = server_dir
     env = {k: v for k, v in os.environ.items() if not k.startswith(("ROAR_", "PGSERVER_"))}
     env["ROAR_DATA_DIR"] = str(data)
     try:

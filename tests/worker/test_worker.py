@@ -542,9 +542,9 @@ def test_a_run_killed_with_kill_9_is_marked_abandoned_when_its_table_is_claimed_
 
 
 @pytest.mark.slow  # own server or processes
-def test_roar_db_stop_holds_while_a_worker_runs(tmp_path_factory):
+def test_roar_db_stop_holds_while_a_worker_runs(server_dir):
     """The worker must not restart the embedded server the user stopped; it waits, says why, and comes back."""
-    data = tmp_path_factory.mktemp("r", numbered=True)  # short: the server's Unix socket path is limited
+    data = server_dir  # short: the server's Unix socket path is limited
     env = {k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}
     env.update(ROAR_DATA_DIR=str(data), ROAR_WORKER_POLL_INTERVAL="0.5")
     own = Settings(data_dir=data, database_url=None)
