@@ -190,7 +190,8 @@ class RowError(BaseModel):
 
 class Rejected(BaseModel):
     detail: str
-    errors: list[RowError]
+    errors: list[RowError] = Field(..., description="The first 20 problems, in request order.")
+    error_count: int = Field(..., description="How many problems the rules found in all.")
 
 
 # ------------------------------------------------------------------ taxonomy

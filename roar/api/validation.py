@@ -30,13 +30,17 @@ ECHO_ITEMS = 10  # items of an offending list (or keys of an object) an error me
 CHUNK = 1000  # observations validated between two turns of the event loop (about 30 ms on a loaded core)
 
 
-def json_safe(value: Any, cut: bool = True) -> Any:
+ECHO_DEPTH = 20  # levels of nesting an error message repeats (a body 600 lists deep is not echoed whole)
+
+
+def json_safe(value: Any, cut: bool = True, depth: int = ECHO_DEPTH) -> Any:
     """``value`` with what JSON cannot carry spelled out: NaN and infinities as text, lone surrogates escaped.
 
     Validation errors echo the offending input; without this, echoing a NaN
     or a lone surrogate back to the client would itself fail (a 500). A long
     string, list or object is cut: a 10 MB name or a list of 500,000 items is
-    not worth sending back.
+    not worth sending back, nor is nesting beyond :data:`ECHO_DEPTH` levels
+    (600 levels of lists made this recursion a 500).
     """
     if isinstance(value, float) and not math.isfinite(value):
         return repr(value)
@@ -44,14 +48,16 @@ def json_safe(value: Any, cut: bool = True) -> Any:
         text = value.encode("utf-8", "backslashreplace").decode("utf-8")
         return text if not cut or len(text) <= ECHO_LIMIT else f"{text[:ECHO_LIMIT]}... ({len(text)} characters)"
     limit = ECHO_ITEMS if cut else None
+    if isinstance(value, dict | list | tuple) and depth <= 0:  # deeper than this: said, not echoed (no recursion)
+        return f"... (nested deeper than {ECHO_DEPTH} levels)"
     if isinstance(value, dict):
         items = list(value.items())
-        shown = {json_safe(k, cut): json_safe(v, cut) for k, v in items[:limit]}
+        shown = {json_safe(k, cut, depth - 1): json_safe(v, cut, depth - 1) for k, v in items[:limit]}
         if len(items) > len(shown):
             shown["..."] = f"({len(items)} keys)"
         return shown
     if isinstance(value, list | tuple):
-        kept = [json_safe(v, cut) for v in value[:limit]]
+        kept = [json_safe(v, cut, depth - 1) for v in value[:limit]]
         return kept if len(value) == len(kept) else [*kept, f"... ({len(value)} items)"]
     return value
 

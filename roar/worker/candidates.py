@@ -27,6 +27,8 @@ Features = tuple[Mapping[Hashable, np.ndarray] | None, Mapping[Hashable, np.ndar
 WARM_SWEEPS = 5  # ALS sweeps of a refit between selections: it starts next to the optimum, each sweep descends
 KP_LIMIT = 20_000  # more observed cells: Knowledge Propagation is not cross-validated (minutes per fold)
 KP_ENTITY_LIMIT = 4_000  # more rows or columns: its dense entity kernels would take gigabytes (n² doubles each)
+SVC_LIMIT = 5_000  # more observed cells: the feature SVC is left out (libsvm is O(n²); 16,000 cells ran 13+ minutes
+# in one fold, deaf to SIGTERM inside svm_train)
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,8 @@ def relation(seed: int = 0) -> tuple[Entry, ...]:
             max_cells=KP_LIMIT,
             max_entities=KP_ENTITY_LIMIT,
         ),
-        Entry(Plain("feature SVC", PairFeatureSVC, uses_features=True), frozenset({small, full}), needs_features=True),
+        Entry(Plain("feature SVC", PairFeatureSVC, uses_features=True), frozenset({small, full}), needs_features=True,
+              max_cells=SVC_LIMIT),
         Entry(Plain("taxonomy", TaxonomyBackoff, uses_features=True), frozenset({small, full}), needs_features=True),
     )
 

@@ -350,3 +350,22 @@ def test_a_correction_in_sql_is_what_the_api_answers_next(api):
         assert http.post("/v1/replacements", json=query).json()["replacements"] == []
         cut = http.get("/v1/affordances", params={"object": "zucchini", "action": "cut"}).json()
     assert [(a["relation"], a["p_true"], a["provenance"]) for a in cut] == [(False, 0.0, "observed")]
+
+
+def test_the_problems_the_database_finds_are_listed_up_to_twenty_and_counted(api):
+    body = {"observations": [{"kind": "action_object", "action": "juggle", "object": f"o{i}", "relation": True}
+                             for i in range(500)]}  # fmt: skip
+    with api.client(api.key) as http:
+        answer = http.post("/v1/observations", json=body)
+    assert answer.status_code == 422
+    assert len(answer.json()["errors"]) == 20 and answer.json()["error_count"] == 500
+    assert count(api.settings, "action_object") == 0
+
+
+@pytest.mark.parametrize("route", ["/v1/observations", "/v1/replacements", "/v1/categories"])
+def test_a_body_nested_600_deep_is_a_4xx_not_a_500(api, route):
+    nested = "[" * 600 + "]" * 600
+    with api.client(api.key) as http:
+        answer = http.post(route, content=f'{{"x": {nested}}}', headers={"content-type": "application/json"})
+    assert 400 <= answer.status_code < 500, answer.text[:300]
+    assert len(answer.content) < 100_000

@@ -96,8 +96,10 @@ class _Rejected(Exception):
         self.errors = sorted(errors)
 
     def body(self) -> dict:
+        """The first :data:`~roar.api.validation.ERRORS_SHOWN` problems, and how many there were (a bounded 422)."""
         return {"detail": "observations rejected, nothing written", "errors": [
-            {"row": row, "message": message} for row, message in self.errors]}  # fmt: skip
+            {"row": row, "message": message} for row, message in self.errors[:validation.ERRORS_SHOWN]],
+            "error_count": len(self.errors)}  # fmt: skip
 
 
 # what the merge functions raise for a bad batch (a database outage is not among them: it becomes a 503)
