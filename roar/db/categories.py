@@ -108,8 +108,9 @@ def categories_of(conn: psycopg.Connection, name: str) -> list[dict[str, Any]]:
         return cur.execute(CATEGORIES_OF, (name,)).fetchall()
 
 
-async def categories_of_async(conn: AsyncConnection[Any], name: str) -> list[dict[str, Any]]:
-    cur = await conn.execute(CATEGORIES_OF, (name,))
+async def categories_of_async(conn: AsyncConnection[Any], name: str, limit: int | None = None,
+                              offset: int = 0) -> list[dict[str, Any]]:  # fmt: skip
+    cur = await conn.execute(CATEGORIES_OF + " LIMIT %s OFFSET %s", (name, limit, offset))
     return list(await cur.fetchall())
 
 

@@ -53,3 +53,15 @@ def test_a_fact_the_database_refuses_is_a_422_that_writes_nothing(api):
     assert answer.status_code == 422
     assert pear.status_code == 404  # not even the first fact, nor the object
     assert oversized.status_code == 422
+
+
+def test_an_objects_categories_are_paged_like_every_list(api):
+    with connect(api.settings, "client") as conn:
+        load_shipped_knowledge(conn)
+    with api.client() as client:
+        every = client.get("/v1/objects/zucchini/categories").json()
+        first = client.get("/v1/objects/zucchini/categories?limit=3").json()
+        rest = client.get("/v1/objects/zucchini/categories?limit=1000&offset=3").json()
+        too_many = client.get(f"/v1/objects/zucchini/categories?limit={api.settings.api_page_limit + 1}")
+    assert len(every) > 3 and first == every[:3] and rest == every[3:]
+    assert too_many.status_code == 422

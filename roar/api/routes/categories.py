@@ -10,7 +10,8 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BeforeValidator
 from starlette.requests import Request
 
-from roar.api.deps import ReadConn, WriteKey
+from roar.api.deps import ReadConn, SettingsDep, WriteKey
+from roar.api.routes.objects import Limit, Offset, _page
 from roar.api.schemas import CategoryFacts, CategoryOf, Written, valid_text
 from roar.db import catalog, categories
 
@@ -19,12 +20,15 @@ router = APIRouter(tags=["taxonomy"])
 
 @router.get("/objects/{name}/categories", response_model=list[CategoryOf],
             responses={404: {"description": "Unknown object"}})  # fmt: skip
-async def object_categories(conn: ReadConn, name: Annotated[str, BeforeValidator(valid_text)]) -> list[CategoryOf]:
+async def object_categories(conn: ReadConn, settings: SettingsDep, name: Annotated[str, BeforeValidator(valid_text)],
+                            limit: Limit = 1000, offset: Offset = 0) -> list[CategoryOf]:  # fmt: skip
     """Every category of the object, nearest first (roar.object_category_closure): a courgette is a zucchini, a
-    squash, a vegetable, produce, food ... The learners take them as side features."""
+    squash, a vegetable, produce, food ... The learners take them as side features. Paged like every list
+    (``limit`` at most the configured api_page_limit): an object can be put in thousands of categories."""
     if await catalog.unknown_names(conn, "object", [name]):
         raise HTTPException(404, f"unknown object '{name}'")
-    return [CategoryOf(**row) for row in await categories.categories_of_async(conn, name)]
+    rows = await categories.categories_of_async(conn, name, _page(limit, settings), offset)
+    return [CategoryOf(**row) for row in rows]
 
 
 @router.post("/categories", response_model=Written, status_code=201, dependencies=[WriteKey],
