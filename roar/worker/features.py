@@ -18,9 +18,12 @@ observation be predicted at all. Two sources:
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Hashable, Sequence
 
 import numpy as np
+
+MAX_CATEGORIES = 500  # category features at most, the most shared: 100,000 objects × 500 doubles is 0.4 GB
 
 
 def side_features(
@@ -50,14 +53,22 @@ def _numeric_block(numeric: Sequence[tuple[Hashable, str, float]], at: dict[Hash
 
 
 def _category_block(categories: Sequence[tuple[Hashable, str]], at: dict[Hashable, int]) -> np.ndarray:
-    names = sorted({c for _, c in categories})
+    """The category indicators, IDF-weighted, of the categories that can carry anything from one object to another.
+
+    A category with one member links that object to none (its own leaf synset, or 3,000 categories a client
+    invented for one knife), and one every object has says nothing: both are left out before the matrix is
+    built, and past :data:`MAX_CATEGORIES` only the most shared are kept -- the width stays bounded whatever
+    clients store, and so does every learner's memory (a dense objects × categories block, ALS's solves).
+    """
+    members = Counter(category for _, category in set(categories))  # an (object, category) stated twice: once
+    shared = [c for c, n in members.items() if 2 <= n < len(at)]
+    names = sorted(sorted(shared, key=lambda c: (-members[c], c))[:MAX_CATEGORIES])
     index = {c: j for j, c in enumerate(names)}
     matrix = np.zeros((len(at), len(names)))
     for obj, category in categories:
-        matrix[at[obj], index[category]] = 1.0
+        if category in index:
+            matrix[at[obj], index[category]] = 1.0
     if not names:
         return matrix
-    members = matrix.sum(axis=0)
-    weight = np.log((1.0 + len(at)) / (1.0 + members))  # a category every object has carries nothing
-    keep = weight > 0
-    return matrix[:, keep] * weight[keep]
+    weight = np.log((1.0 + len(at)) / (1.0 + matrix.sum(axis=0)))
+    return matrix * weight

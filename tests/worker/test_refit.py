@@ -137,3 +137,15 @@ def test_no_features_and_no_observations_refit_to_nothing():
         ).predictions
         == []
     )
+
+
+def test_category_features_keep_only_categories_that_link_objects_and_stay_bounded():
+    """One object in 3,000 categories of its own, 500 objects sharing one: only what two objects share counts."""
+    from roar.worker import features as module
+
+    stated = [("knife", f"mine-{i}") for i in range(3000)] + [(f"x{i}", "shared") for i in range(500)]
+    stated += [("knife", "shared"), ("knife", "tool"), ("fork", "tool")]
+    vectors = side_features([], stated)
+    assert len(next(iter(vectors.values()))) == 2  # "shared" and "tool"
+    many = [(f"o{i}", f"g{i % (module.MAX_CATEGORIES + 100)}") for i in range(4 * (module.MAX_CATEGORIES + 100))]
+    assert len(next(iter(side_features([], many).values()))) == module.MAX_CATEGORIES
