@@ -197,8 +197,10 @@ def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db):
                               text=True, start_new_session=True)  # fmt: skip
     started_workers(server)  # they exist and are still importing: the moment Ctrl-C most often comes
     os.killpg(server.pid, signal.SIGINT)
-    assert server.wait(timeout=30) == 0
-    assert "Traceback" not in server.stderr.read()
+    # read stderr while waiting: a pipe nobody reads blocks a process that writes more than it holds
+    _, errors = server.communicate(timeout=120)
+    assert server.returncode == 0, errors
+    assert "Traceback" not in errors
 
 
 def test_the_workers_die_with_their_parent(db):
