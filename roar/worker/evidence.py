@@ -66,6 +66,7 @@ class Context:
     observed: tuple[np.ndarray, np.ndarray] | None = None  # (X, y): what Reports learns whom a source reports from
     row_features: Mapping | None = None  # what Reports reads categories from
     _reports: Reports | None = None
+    _reports_fitted: bool = False  # Reports.of ran (its None, nothing varies, is an answer too)
 
     @classmethod
     def of(cls, X: np.ndarray, y: np.ndarray, features: tuple[Mapping | None, Mapping | None],
@@ -107,9 +108,10 @@ class Context:
     def reports(self) -> Reports | None:
         """Whom the one-sided sources reported, fitted once (None: no categories, no claims, or too large)."""
         entities = self.rows | set(self.row_features or ())
-        if self._reports is None and self.row_features and self.observed is not None and self.claims and \
+        if not self._reports_fitted and self.row_features and self.observed is not None and self.claims and \
                 len(entities) * len(self.cols) <= REPORTS_LIMIT:  # fmt: skip
             self._reports = Reports.of(entities, *self.observed, self.claims, self.shares, self.row_features)
+            self._reports_fitted = True
         return self._reports
 
     def covariates(self, X: np.ndarray) -> np.ndarray:
