@@ -230,8 +230,26 @@ def _execute(sql: str) -> None:
     op.get_bind().connection.driver_connection.execute(sql)
 
 
-def upgrade() -> None:
-    _execute("""
+def _each_as(role: str, sql: str) -> None:
+    """``sql``'s statements, as the owner of what they change, one at a time (none has a body ending a line in
+    ``;``). Both matter on Citus: it sends a coordinator table's DDL to the workers as the text it came in and
+    refuses a text of several commands ("cannot insert multiple commands into a prepared statement"); and it
+    reaches a worker over one connection per role, so an object an earlier migration of the same transaction
+    replaced as its owner, replaced now as another role, waits on that connection's uncommitted row (a
+    distributed deadlock). The citus tier found both."""
+    for statement in (s.strip() for s in sql.split(";\n")):
+        if statement:
+            _as(role, statement)
+
+
+def _as(role: str, statement: str) -> None:
+    """One statement (a function with its body, say) as ``role``, alone in its text."""
+    _execute(f"SET LOCAL ROLE {role}")
+    _execute(statement)
+    _execute("RESET ROLE")
+
+
+UPGRADE_OUTBOX = """
     ALTER TABLE roar.change ADD COLUMN rows bigint NOT NULL DEFAULT 1;
     ALTER TABLE roar.change ADD CONSTRAINT change_rows_positive CHECK (rows > 0);
     COMMENT ON COLUMN roar.change.rows IS
@@ -241,27 +259,40 @@ def upgrade() -> None:
         'Durable outbox, written in the same transaction: one row per changed knowledge row, or one per statement '
         'that changed more than roar.outbox_cell_limit() rows. NOTIFY roar_change only wakes the worker; this '
         'table is the record of work.';
-    SET LOCAL ROLE roar_owner;
     CREATE FUNCTION roar.outbox_cell_limit() RETURNS bigint
     LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$ SELECT 1000::pg_catalog.int8 $$;
     COMMENT ON FUNCTION roar.outbox_cell_limit() IS
         'The most rows a statement records one outbox row each for; a larger one records one row for all.';
     GRANT EXECUTE ON FUNCTION roar.outbox_cell_limit() TO roar_client, roar_learner, roar_bulk_writer;
-    RESET ROLE;
-    """)
-    _execute(RECORD_CHANGE.format(declare="    changed bigint;\n", body=NEW_RECORD_BODY.lstrip("\n")))
-    _execute(_freshness("(sum(change.rows))::bigint"))
-    _execute(_merge_action_object(NEW_CHECK, NEW_INSERT))
-    for merge in MERGES:
-        _execute(f"ALTER FUNCTION {merge} SET work_mem = '64MB'")
+"""
+
+DOWNGRADE_OUTBOX = """
+    DROP FUNCTION roar.outbox_cell_limit();
+    ALTER TABLE roar.change DROP COLUMN rows;
+    COMMENT ON TABLE roar.change IS 'Durable outbox: one row per changed knowledge row, written in the same '
+        'transaction. NOTIFY roar_change only wakes the worker; this table is the record of work.';
+"""
+
+
+def _work_mem(setting: str) -> str:
+    return "".join(f"ALTER FUNCTION {merge} {setting};\n" for merge in MERGES)
+
+
+def upgrade() -> None:
+    _execute("GRANT roar_bulk_writer TO CURRENT_USER")  # to replace the functions it owns; revoked at the end
+    _each_as("roar_owner", UPGRADE_OUTBOX)
+    _as("roar_owner", RECORD_CHANGE.format(declare="    changed bigint;\n", body=NEW_RECORD_BODY.lstrip("\n")))
+    _as("roar_owner", _freshness("(sum(change.rows))::bigint"))
+    _as("roar_bulk_writer", _merge_action_object(NEW_CHECK, NEW_INSERT))
+    _each_as("roar_bulk_writer", _work_mem("SET work_mem = '64MB'"))
+    _execute("REVOKE roar_bulk_writer FROM CURRENT_USER")
 
 
 def downgrade() -> None:
-    for merge in MERGES:
-        _execute(f"ALTER FUNCTION {merge} RESET work_mem")
-    _execute(_merge_action_object(OLD_CHECK, INSERT))
-    _execute(_freshness("count(*)"))
-    _execute(RECORD_CHANGE.format(declare="", body=OLD_RECORD_BODY.lstrip("\n")))
-    _execute("DROP FUNCTION roar.outbox_cell_limit(); ALTER TABLE roar.change DROP COLUMN rows;")
-    _execute("COMMENT ON TABLE roar.change IS 'Durable outbox: one row per changed knowledge row, written in the "
-             "same transaction. NOTIFY roar_change only wakes the worker; this table is the record of work.';")
+    _execute("GRANT roar_bulk_writer TO CURRENT_USER")
+    _each_as("roar_bulk_writer", _work_mem("RESET work_mem"))
+    _as("roar_bulk_writer", _merge_action_object(OLD_CHECK, INSERT))
+    _as("roar_owner", _freshness("count(*)"))
+    _as("roar_owner", RECORD_CHANGE.format(declare="", body=OLD_RECORD_BODY.lstrip("\n")))
+    _each_as("roar_owner", DOWNGRADE_OUTBOX)
+    _execute("REVOKE roar_bulk_writer FROM CURRENT_USER")

@@ -30,7 +30,13 @@ def _execute(sql: str) -> None:
 
 
 def _install(body: str) -> None:
-    _execute(HEAD + body + "$$;")  # as 0022 did: CREATE OR REPLACE keeps its owner (roar_bulk_writer)
+    """As its owner, as 0021 and 0022 did: on Citus a function replaced earlier in the same transaction by its
+    owner, replaced now by another role, waits on the owner's uncommitted row on each worker (0022 explains)."""
+    _execute("GRANT roar_bulk_writer TO CURRENT_USER")
+    _execute("SET LOCAL ROLE roar_bulk_writer")
+    _execute(HEAD + body + "$$;")
+    _execute("RESET ROLE")
+    _execute("REVOKE roar_bulk_writer FROM CURRENT_USER")
 
 
 def upgrade() -> None:
