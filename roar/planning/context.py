@@ -113,15 +113,29 @@ class ContextEffects:
         if context.support is None:
             return ()
         if (context, above) not in self._asked:
-            self._asked[(context, above)] = self._answers(context, above, pair)
+            self.prefetch([(context, above)], pair)
         return self._asked[(context, above)]
 
+    def prefetch(self, releases: Sequence[tuple[Context, str]], pair: Mapping[tuple[str, str], EffectAnswer]) -> None:
+        """Answer these releases now, the learner asked once for all of them (:meth:`answers` then looks them up).
+
+        A plan's search meets hundreds of releases; one model call per release cost seconds of per-call overhead
+        per plan, one call for all of them milliseconds.
+        """
+        todo = list(dict.fromkeys(r for r in releases if r[0].support is not None and r not in self._asked))
+        if not todo:
+            return
+        learned = self.learned.probabilities_many(todo, pair) if self.learned is not None else [None] * len(todo)
+        for (context, above), expected in zip(todo, learned, strict=True):
+            self._asked[(context, above)] = self._answers(context, above, pair, expected)
+
     def _answers(
-        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
-    ) -> tuple[EffectAnswer, ...]:
+        self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer],
+        learned: Mapping[str, float] | None,
+    ) -> tuple[EffectAnswer, ...]:  # fmt: skip
         seen = self.observed.get((context.support, context.top, above), {})
-        if self.learned is not None:
-            expected = dict(self.learned.probabilities(context, above, pair))
+        if learned is not None:
+            expected = dict(learned)
         elif (known := pair.get((context.top, above))) is not None and seen:
             rest = (1.0 - known.confidence) / (len(EFFECTS) - 1)  # its effect at its confidence, the rest shared
             expected = {e: known.confidence if e == known.effect else rest for e in EFFECTS}
@@ -152,6 +166,12 @@ class ContextPredictor(Protocol):
         self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
     ) -> Mapping[str, float]:
         """The calibrated probability of each effect of releasing ``above`` in ``context``."""
+        ...
+
+    def probabilities_many(
+        self, releases: Sequence[tuple[Context, str]], pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> list[Mapping[str, float]]:
+        """:meth:`probabilities` of each (context, released object), in one call."""
         ...
 
 
@@ -197,6 +217,7 @@ def plan_in_context(
     if not free:
         return TowerPlan([], stack.levels)
     best = _Best()
+    contexts.prefetch(reachable(free, stack), pair)
     _search(free, stack, pair, contexts, threshold, [], 0.0, best)
     if best.steps is None:
         raise PlanningError(f"no order of {', '.join(free)} makes one tower from the pair and context effects ROAR "
@@ -207,6 +228,17 @@ def plan_in_context(
     # every order was searched, so no lower bound has a plan
     task = tower_problem(free, facts, levels, stack)
     return TowerPlan(best.steps, levels, task, list(range(max(stack.levels, 1), levels)))
+
+
+def reachable(free: Sequence[str], stack: Stack) -> list[tuple[Context, str]]:
+    """Every release onto a tower of two or more that a search of ``free`` on ``stack`` may meet: the tops, the
+    supports and the heights it can reach (an effect adds a level or none), each with every free object above."""
+    tops = [*([stack.top] if stack.top is not None else []), *free]
+    supports = [*stack.objects[-2:], *free]
+    heights = range(max(stack.levels, 1), stack.levels + len(free) + 1)
+    return [(Context(top, support, levels), above)
+            for top in tops for support in supports if support != top
+            for levels in heights for above in free if above not in (top, support)]  # fmt: skip
 
 
 def _fact(stack: Stack, above: str, pair: Mapping[tuple[str, str], EffectAnswer], contexts: ContextEffects,

@@ -7,7 +7,7 @@ tested in tests/test_towers.py.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pytest
@@ -99,8 +99,25 @@ def test_one_tumble_in_a_context_is_evidence_and_two_make_another_order_win():
 
 
 class FixedLearner:
+    def __init__(self) -> None:
+        self.asked: list[int] = []  # releases per call
+
     def probabilities(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> dict:
-        return {"piled-up": 0.7, "tumbled-over": 0.3}
+        return self.probabilities_many([(context, above)], pair)[0]
+
+    def probabilities_many(self, releases: Sequence[tuple[Context, str]], pair: Mapping) -> list[dict]:
+        self.asked.append(len(releases))
+        return [{"piled-up": 0.7, "tumbled-over": 0.3} for _ in releases]
+
+
+def test_a_plan_asks_the_learner_once_for_every_release_its_search_may_meet():
+    """One batched call per plan (a call per release cost seconds a plan): a release the search met outside the
+    batch would be a second call. From the table, and from a tower already two high (a re-plan)."""
+    for free, stack in ((["a", "b", "c", "d"], Stack()), (["c", "d"], Stack(("a", "b"), 2))):
+        learner = FixedLearner()
+        plan = plan_in_context(free, stack, observed(PAIRS), ContextEffects([], learner), 0.5)
+        assert [s.above for s in plan.steps if s.fact is not None and s.fact.basis == "context"]
+        assert len(learner.asked) == 1 and learner.asked[0] > 0
 
 
 def test_a_context_never_seen_is_answered_by_the_learner_and_says_so():

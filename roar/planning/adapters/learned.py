@@ -76,8 +76,17 @@ class LearnedContext:
         self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]
     ) -> dict[str, float]:
         """The calibrated probability of each effect the learner has seen, for releasing ``above`` in ``context``."""
-        proba = self.model.predict_proba(context_row(context, above, pair, self.features)[None, :])[0]
-        return {str(c): float(p) for c, p in zip(self.model.classes_, proba, strict=True)}
+        return self.probabilities_many([(context, above)], pair)[0]
+
+    def probabilities_many(
+        self, releases: Sequence[tuple[Context, str]], pair: Mapping[tuple[str, str], EffectAnswer]
+    ) -> list[dict[str, float]]:
+        """:meth:`probabilities` of each release, the model asked once (a row per release)."""
+        if not releases:
+            return []
+        rows = np.stack([context_row(context, above, pair, self.features) for context, above in releases])
+        classes = [str(c) for c in self.model.classes_]
+        return [dict(zip(classes, map(float, proba), strict=True)) for proba in self.model.predict_proba(rows)]
 
     def predict(self, context: Context, above: str, pair: Mapping[tuple[str, str], EffectAnswer]) -> EffectAnswer:
         """The most probable effect, its calibrated confidence, predicted."""
