@@ -170,7 +170,7 @@ class ContextPredictor(Protocol):
 
     def probabilities_many(
         self, releases: Sequence[tuple[Context, str]], pair: Mapping[tuple[str, str], EffectAnswer]
-    ) -> list[Mapping[str, float]]:
+    ) -> Sequence[Mapping[str, float]]:
         """:meth:`probabilities` of each (context, released object), in one call."""
         ...
 
