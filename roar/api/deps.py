@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import Depends, Header, HTTPException, Request, Response, Security
+from fastapi import Depends, Header, HTTPException, Query, Request, Response, Security
 from fastapi.security import APIKeyHeader
 
 from roar.db import apikeys, replication
@@ -13,6 +13,17 @@ from roar.db.catalog import DictConnection
 from roar.settings import Settings
 
 api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="A key from `roar apikey create`.")
+
+
+Limit = Annotated[int, Query(ge=1, description="Page size (at most the configured api_page_limit).")]
+Offset = Annotated[int, Query(ge=0)]
+
+
+def page_size(limit: int, settings: Settings) -> int:
+    """``limit``, or a 422 saying the largest page there is: every paged route's one rule."""
+    if limit > settings.api_page_limit:
+        raise HTTPException(422, f"limit must be at most {settings.api_page_limit}")
+    return limit
 
 
 def get_settings(request: Request) -> Settings:

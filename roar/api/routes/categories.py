@@ -10,8 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BeforeValidator
 from starlette.requests import Request
 
-from roar.api.deps import ReadConn, SettingsDep, WriteKey
-from roar.api.routes.objects import Limit, Offset, _page
+from roar.api.deps import Limit, Offset, ReadConn, SettingsDep, WriteKey, page_size
 from roar.api.schemas import CategoryFacts, CategoryOf, Written, valid_text
 from roar.db import catalog, categories
 
@@ -27,7 +26,7 @@ async def object_categories(conn: ReadConn, settings: SettingsDep, name: Annotat
     (``limit`` at most the configured api_page_limit): an object can be put in thousands of categories."""
     if await catalog.unknown_names(conn, "object", [name]):
         raise HTTPException(404, f"unknown object '{name}'")
-    rows = await categories.categories_of_async(conn, name, _page(limit, settings), offset)
+    rows = await categories.categories_of_async(conn, name, page_size(limit, settings), offset)
     return [CategoryOf(**row) for row in rows]
 
 

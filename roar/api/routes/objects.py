@@ -7,21 +7,13 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query
 from pydantic import BeforeValidator
 
-from roar.api.deps import ReadConn, SettingsDep
+from roar.api.deps import Limit, Offset, ReadConn, SettingsDep, page_size
 from roar.api.schemas import Affordance, Interaction, ObjectDetail, ObjectPage, ObjectSummary, valid_text
 from roar.db import catalog
 
 router = APIRouter(tags=["knowledge"])
 
-Limit = Annotated[int, Query(ge=1, description="Page size (at most the configured api_page_limit).")]
-Offset = Annotated[int, Query(ge=0)]
 NameQuery = Annotated[str | None, BeforeValidator(valid_text), Query(min_length=1, max_length=200)]
-
-
-def _page(limit: int, settings) -> int:
-    if limit > settings.api_page_limit:
-        raise HTTPException(422, f"limit must be at most {settings.api_page_limit}")
-    return limit
 
 
 async def ensure_known(conn, registry: str, names: list[str | None]) -> None:
@@ -34,7 +26,7 @@ async def ensure_known(conn, registry: str, names: list[str | None]) -> None:
 @router.get("/objects", response_model=ObjectPage)
 async def list_objects(conn: ReadConn, settings: SettingsDep, limit: Limit = 100, offset: Offset = 0) -> ObjectPage:
     """Known objects, by name, with how many affordances and features ROAR holds for each."""
-    total, rows = await catalog.list_objects(conn, _page(limit, settings), offset)
+    total, rows = await catalog.list_objects(conn, page_size(limit, settings), offset)
     return ObjectPage(total=total, objects=[ObjectSummary(**row) for row in rows])
 
 
@@ -67,7 +59,7 @@ async def list_affordances(
         raise HTTPException(422, "give role= or no_role=true, not both")
     await ensure_known(conn, "object", [object])
     await ensure_known(conn, "action", [action])
-    rows = await catalog.affordances(conn, object, action, role, no_role, min_confidence, _page(limit, settings),
+    rows = await catalog.affordances(conn, object, action, role, no_role, min_confidence, page_size(limit, settings),
                                      offset)  # fmt: skip
     return [Affordance(**r) for r in rows]
 
@@ -85,5 +77,5 @@ async def list_interactions(
     """Effects of actions (stack: object is the one below, other_object the one released onto it)."""
     await ensure_known(conn, "action", [action])
     await ensure_known(conn, "object", [object, other_object])
-    rows = await catalog.interactions(conn, action, object, other_object, _page(limit, settings), offset)
+    rows = await catalog.interactions(conn, action, object, other_object, page_size(limit, settings), offset)
     return [Interaction(**r) for r in rows]
