@@ -126,6 +126,34 @@ def add_fact(conn: psycopg.Connection, obj: str, category: str, source: str = "o
     )
 
 
+# what each of the taxonomy's rules means, by its constraint's name (migration 0015): a client is told the rule,
+# not the database's text ("new row for relation ... violates check constraint ...")
+RULES = {
+    "object_category_not_itself": "an object cannot be its own category",
+    "object_category_confidence_in_range": "confidence must be between 0 and 1",
+    "object_category_source_known": "unknown source (one of roar.observation_sources())",
+}
+
+
+class FactRefused(ValueError):
+    """A fact the database's rules refuse, named by its position; nothing of its batch was written."""
+
+
+def add_facts(conn: psycopg.Connection, facts: Sequence[tuple[str, str, str, float | None]]) -> int:
+    """(object, category, source, confidence) facts in one transaction: how many were new. A refused fact rolls
+    the whole batch back and raises :class:`FactRefused` naming it ("fact 2: an object cannot be its own
+    category")."""
+    written = 0
+    with conn.transaction():
+        for n, (obj, category, source, confidence) in enumerate(facts, start=1):
+            try:
+                written += add_fact(conn, obj, category, source, confidence)
+            except (psycopg.errors.IntegrityError, psycopg.errors.RaiseException, psycopg.errors.DataError) as exc:
+                rule = RULES.get(exc.diag.constraint_name or "") or exc.diag.message_primary or str(exc)
+                raise FactRefused(f"fact {n} ({obj} is-a {category}): {rule}") from exc
+    return written
+
+
 def set_role_category(conn: psycopg.Connection, action: str, role: str | None, category: str) -> None:
     """The objects that can fill (action, role): those of ``category``. The caller commits."""
     conn.execute(

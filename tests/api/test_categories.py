@@ -51,6 +51,7 @@ def test_a_fact_the_database_refuses_is_a_422_that_writes_nothing(api):
         pear = client.get("/v1/objects/pear/categories")
         oversized = client.post("/v1/categories", json=too_many)
     assert answer.status_code == 422
+    assert answer.json()["detail"] == "fact 2 (pear is-a pear): an object cannot be its own category"
     assert pear.status_code == 404  # not even the first fact, nor the object
     assert oversized.status_code == 422
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import psycopg
 from fastapi import APIRouter, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BeforeValidator
@@ -38,12 +37,11 @@ async def add_categories(facts: CategoryFacts, request: Request) -> Written:
     pool = request.app.state.write_pool
 
     def write() -> int:
-        with pool.connection() as conn, conn.transaction():
-            return sum(categories.add_fact(conn, f.object, f.category, f.source, f.confidence) for f in facts.facts)
+        with pool.connection() as conn:
+            return categories.add_facts(conn, [(f.object, f.category, f.source, f.confidence) for f in facts.facts])
 
     try:
         written = await run_in_threadpool(write)
-    except (psycopg.errors.IntegrityError, psycopg.errors.RaiseException, psycopg.errors.DataError) as exc:
-        # the database's rules (blank names, an object that is its own category): nothing was written
-        raise HTTPException(422, exc.diag.message_primary or str(exc).splitlines()[0]) from exc
+    except categories.FactRefused as exc:  # the database's rules (blank names, an object its own category)
+        raise HTTPException(422, str(exc)) from exc
     return Written(written={"object_category": written})
