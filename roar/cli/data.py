@@ -109,7 +109,7 @@ def _import_wordnet(settings: Settings, spec: str | None) -> None:
         raise fail(str(exc), 1) from exc
     ensure_migrated(settings)
     with dbconnect.connect(settings, "client") as conn:
-        names = [n.strip().lower() for n in spec.split(",") if n.strip()] if spec is not None else []
+        names = categories.cleaned_names(conn, spec.split(",")) if spec is not None else []
         if spec is not None and not names:
             raise fail(f"--objects names no object ({spec!r}): give names separated by commas", 2)
         names = names or categories.object_names(conn)

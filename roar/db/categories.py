@@ -83,6 +83,14 @@ def object_names(conn: psycopg.Connection) -> list[str]:
     return [name for (name,) in conn.execute("SELECT name FROM roar.object ORDER BY name")]
 
 
+def cleaned_names(conn: psycopg.Connection, names: Sequence[str]) -> list[str]:
+    """``names`` as the database stores them (roar.clean_name: case, width, white space), each once, in order;
+    a name that cleans to nothing is left out. "Cup", "cup" and "ｃｕｐ" are one object, and one reading."""
+    rows = conn.execute("SELECT roar.clean_name(n) FROM unnest(%s::text[]) WITH ORDINALITY AS u(n, i) ORDER BY i",
+                        (list(names),)).fetchall()  # fmt: skip
+    return list(dict.fromkeys(name for (name,) in rows if name is not None))
+
+
 def uncategorised(conn: psycopg.Connection, source: str = "wordnet") -> list[str]:
     """Objects with no category of this source yet."""
     return [

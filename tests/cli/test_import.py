@@ -92,9 +92,10 @@ def test_file_contents_in_an_error_are_shown_as_they_are(db, env_for, wide, tmp_
 def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(db, env_for, wordnet_cache):
     """docs/taxonomy.md's first command, on a database that holds nothing yet."""
     env_for(db)
-    result = imported("wordnet", "--objects", "courgette, blorf")
+    result = imported("wordnet", "--objects", "courgette, blorf, Courgette,ｃｏｕｒｇｅｔｔｅ")  # one object, thrice
     assert result.exit_code == 0, result.output
     assert "courgette: zucchini.n.02" in result.output and "not in WordNet as nouns: blorf" in result.output
+    assert result.output.count("courgette: zucchini.n.02") == 1 and "1 object(s) categorised" in result.output
     with connect(db, "client") as conn:
         above = {c for (c,) in conn.execute(
             "SELECT category FROM roar.object_category_closure WHERE object = 'courgette'")}  # fmt: skip
