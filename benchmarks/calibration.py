@@ -110,9 +110,15 @@ def evaluate(observed: list[tuple], hidden: list[tuple], features: dict,
     return confidence, raw, right
 
 
-def families(tables: int, planted_seeds: int = 3) -> Iterator[tuple[str, str, Table, bool]]:
+SMALL_SEED = 7000  # the recorded block of small tables; --small-seed draws another, to see the spread
+
+
+def families(tables: int, planted_seeds: int = 3, small_seed: int = SMALL_SEED,
+             small_only: bool = False) -> Iterator[tuple[str, str, Table, bool]]:  # fmt: skip
     for seed in range(tables):
-        yield "small multi-class", "20–60 cells", small_tool_table(7000 + seed), False
+        yield "small multi-class", "20–60 cells", small_tool_table(small_seed + seed), False
+    if small_only:
+        return
     for seed in range(tables):
         yield "one-sided columns", "8–15 % of 40 × 12", one_sided_table(8000 + seed), False
     for fraction in (0.02, 0.05, 0.10, 0.20, 0.50):
@@ -122,9 +128,11 @@ def families(tables: int, planted_seeds: int = 3) -> Iterator[tuple[str, str, Ta
                 yield "planted 83 × 83", label, planted_table(seed, fraction, features), True
 
 
-def run(tables: int, planted_seeds: int = 3) -> tuple[list[list], dict]:
+def run(tables: int, planted_seeds: int = 3, small_seed: int = SMALL_SEED,
+        small_only: bool = False) -> tuple[list[list], dict]:  # fmt: skip
     pooled: dict[tuple[str, str], list] = defaultdict(list)
-    for family, setting, (observed, hidden, features), same in families(tables, planted_seeds):
+    for family, setting, (observed, hidden, features), same in families(tables, planted_seeds, small_seed,
+                                                                        small_only):  # fmt: skip
         pooled[(family, setting)].append(evaluate(observed, hidden, features, same))
         print(f"{family}, {setting}: {len(pooled[(family, setting)])} table(s)", flush=True)
     rows, by_family = [], defaultdict(list)
@@ -170,9 +178,14 @@ def main() -> None:
     parser.add_argument("--tables", type=int, default=40, help="tables per small family")
     parser.add_argument("--planted-seeds", type=int, default=3, choices=(1, 2, 3),
                         help="data seeds per planted setting (11, 12, 13; each 83 x 83 fit takes minutes)")
+    parser.add_argument("--small-seed", type=int, default=SMALL_SEED,
+                        help="first data seed of the small tables (another block shows the spread of the draw)")
+    parser.add_argument("--small-only", action="store_true", help="the small multi-class family only")
     parser.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     args = parser.parse_args()
-    rows, by_family = run(args.tables, args.planted_seeds)
+    if args.record and (args.small_only or args.small_seed != SMALL_SEED):
+        parser.error("--record is for the whole benchmark on its own seeds (no --small-only, no --small-seed)")
+    rows, by_family = run(args.tables, args.planted_seeds, args.small_seed, args.small_only)
     header = ["family", "setting", "tables", "hidden cells", "accuracy", "mean confidence", "gap", "ECE",
               "ECE raw (baseline)", "mean confidence raw", "ECE ≤ 0.05 and gap ≤ 0.05"]  # fmt: skip
     text = table(header, rows)
