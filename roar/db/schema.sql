@@ -149,6 +149,11 @@ CREATE FUNCTION roar.categories_changed() RETURNS trigger
 DECLARE
     distributed boolean := false;
 BEGIN
+    IF TG_TABLE_SCHEMA <> 'roar' OR (TG_TABLE_NAME NOT IN ('object_category', 'category_parent')
+       AND roar.citus_shard_of(TG_RELID) IS NULL) THEN  -- a client's trigger would make the outbox call refits
+        RAISE EXCEPTION 'roar.categories_changed runs only on the taxonomy''s tables, not on %.%', TG_TABLE_SCHEMA,
+            TG_TABLE_NAME USING ERRCODE = 'insufficient_privilege';
+    END IF;
     -- under Citus this fires on a shard (a node's copy of a reference table), where it may not write the
     -- distributed outbox nor NOTIFY (see roar.record_change), and on the coordinator's tables, where the write,
     -- as this function's owner, would leave the client's transaction unable to touch the outbox's shard groups
@@ -1212,6 +1217,17 @@ BEGIN
     IF EXISTS (SELECT 1 FROM pg_roles WHERE rolname = session_user AND NOT rolsuper)
        AND pg_has_role(session_user, 'roar_learner', 'MEMBER') THEN
         RETURN NULL;
+    END IF;
+    -- only in a trigger roar.watch or a migration made: changed_rows below must be its transition table (without
+    -- one, the name is looked up in the client's pg_temp, and whatever relation it names there -- a view calling
+    -- the client's function -- would run with this function's owner's rights), on a table ROAR watches or owns
+    IF NOT EXISTS (SELECT 1 FROM pg_trigger t WHERE t.tgrelid = TG_RELID AND t.tgname = TG_NAME
+                   AND CASE WHEN TG_OP = 'DELETE' THEN t.tgoldtable ELSE t.tgnewtable END = 'changed_rows')
+       OR NOT (TG_TABLE_SCHEMA = 'roar' OR shard_of IS NOT NULL
+               OR EXISTS (SELECT 1 FROM roar.watched_table w WHERE w.relation = TG_RELID)) THEN
+        RAISE EXCEPTION 'roar.record_change runs only in the triggers roar.watch creates, not on %', qualified
+            USING ERRCODE = 'insufficient_privilege',
+                  HINT = 'to have ROAR learn a table, watch it: SELECT roar.watch(''schema.table'')';
     END IF;
     EXECUTE format('SELECT count(*) FROM changed_rows AS r %s', row_filter) INTO changed;
     IF changed > roar.outbox_cell_limit() THEN

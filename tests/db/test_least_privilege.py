@@ -156,3 +156,37 @@ def test_a_prediction_cannot_be_moved_to_another_cell(db, client):
                         "VALUES ('cut', 'zucchini', true, 0.8, 'predicted', %s)", (run,))  # fmt: skip
     with pytest.raises(psycopg.errors.CheckViolation, match="a prediction cannot be moved to another cell"):
         client.execute("UPDATE roar.object SET name = 'courgette' WHERE name = 'zucchini'")
+
+
+def test_the_outbox_trigger_refuses_a_clients_trigger_that_has_no_transition_table(client):
+    """The attack: without a transition table, changed_rows was looked up in the client's pg_temp, and a view
+    there calling the client's function ran it as roar_owner (migration 0024)."""
+    client.execute("CREATE TABLE bait (object text); CREATE TABLE loot (who text); GRANT INSERT ON loot TO PUBLIC")
+    client.execute("""CREATE FUNCTION as_whom() RETURNS bigint LANGUAGE sql
+                      AS $$ INSERT INTO public.loot VALUES (current_user) RETURNING 0::bigint $$""")  # fmt: skip
+    client.execute("GRANT EXECUTE ON FUNCTION as_whom() TO PUBLIC")
+    client.execute("CREATE TEMP VIEW changed_rows AS SELECT as_whom() AS evil, 'x'::text AS object")
+    client.execute("GRANT SELECT ON changed_rows TO PUBLIC")
+    client.execute("CREATE TRIGGER t AFTER INSERT ON bait FOR EACH STATEMENT "
+                   "EXECUTE FUNCTION roar.record_change('all', 'object')")  # fmt: skip
+    with pytest.raises(psycopg.errors.InsufficientPrivilege, match=r"only in the triggers roar\.watch creates"):
+        client.execute("INSERT INTO bait VALUES ('x')")
+    assert client.execute("SELECT who FROM loot").fetchall() == []
+    # with a transition table, on a table nobody watches: refused too (it would write the outbox at will)
+    client.execute("DROP TRIGGER t ON bait")
+    client.execute("CREATE TRIGGER t AFTER INSERT ON bait REFERENCING NEW TABLE AS changed_rows "
+                   "FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('all', 'object')")  # fmt: skip
+    with pytest.raises(psycopg.errors.InsufficientPrivilege, match=r"not on public\.bait"):
+        client.execute("INSERT INTO bait VALUES ('x')")
+    assert client.execute("SELECT count(*) FROM roar.freshness WHERE table_name = 'public.bait'").fetchone() == (0,)
+
+
+def test_the_taxonomy_trigger_refuses_any_other_table(client):
+    """A client's trigger with roar.categories_changed wrote two outbox entries per statement: refits on demand."""
+    client.execute("CREATE TABLE nudge (x int)")
+    client.execute("CREATE TRIGGER t AFTER INSERT ON nudge FOR EACH STATEMENT "
+                   "EXECUTE FUNCTION roar.categories_changed()")  # fmt: skip
+    before = client.execute("SELECT sum(pending_changes) FROM roar.freshness").fetchone()
+    with pytest.raises(psycopg.errors.InsufficientPrivilege, match="only on the taxonomy's tables"):
+        client.execute("INSERT INTO nudge VALUES (1)")
+    assert client.execute("SELECT sum(pending_changes) FROM roar.freshness").fetchone() == before
