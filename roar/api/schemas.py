@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import unicodedata
 from datetime import datetime
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, SkipValidation, StringConstraints, create_model
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    SkipValidation,
+    StringConstraints,
+    create_model,
+)
 
 from roar.settings import MAX_OBSERVATIONS
 from roar.tables import SPECS, TableSpec
@@ -22,11 +32,24 @@ def valid_text(value: object) -> object:
     return value
 
 
+NAME_MAX = 200  # characters of a name, as sent and as stored
+
+
+def stored_within_limit(value: str) -> str:
+    """Refuse a name longer than :data:`NAME_MAX` as the database stores it (roar.clean_name: NFKC, lower case,
+    NFKC): one character can become eighteen (U+FDFA), and a page of 1,000 such names was 5 MB."""
+    stored = len(unicodedata.normalize("NFKC", unicodedata.normalize("NFKC", value).lower()))
+    if stored > NAME_MAX:
+        raise ValueError(f"is {stored} characters as ROAR stores names (Unicode NFKC, lower case); at most {NAME_MAX}")
+    return value
+
+
 # names are text: no control characters (PostgreSQL text cannot even hold NUL)
 Name = Annotated[
     str,
     BeforeValidator(valid_text),
-    StringConstraints(strip_whitespace=True, min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$"),
+    StringConstraints(strip_whitespace=True, min_length=1, max_length=NAME_MAX, pattern=r"^[^\x00-\x1f\x7f]+$"),
+    AfterValidator(stored_within_limit),
 ]
 Confidence = Annotated[float, Field(ge=CONFIDENCE_MIN, le=CONFIDENCE_MAX, allow_inf_nan=False)]
 Source = Literal[OBSERVATION_SOURCES]  # type: ignore[valid-type]  # the database's list (roar/vocabulary.py)

@@ -116,6 +116,19 @@ def test_a_long_input_is_not_echoed_whole(live):
     assert len(echoed) < 300 and echoed.endswith("(5000 characters)")
 
 
+@pytest.mark.parametrize("path, body", [
+    ("/v1/categories", {"facts": [{"object": "\ufdfa" * 200, "category": "x"}]}),
+    ("/v1/observations", {"observations": [{"kind": "action_object", "action": "cut", "object": "\ufdfa" * 20,
+                                             "relation": True}]}),
+])  # fmt: skip
+def test_a_name_that_grows_past_the_limit_as_stored_is_a_422(live, path, body):
+    """The 200-character bound is on the name as the database stores it (NFKC): U+FDFA is 18 characters there."""
+    url, key = live
+    response = httpx.post(f"{url}{path}", json=body, headers={"X-API-Key": key}, timeout=30)
+    assert response.status_code == 422, response.text
+    assert "characters as ROAR stores names" in response.text and len(response.content) < 5000
+
+
 def test_a_body_that_does_not_arrive_in_time_is_a_408(db):
     import socket
 
