@@ -103,6 +103,10 @@ def _scene(spec: str, conn: Any, settings: Any) -> list[str]:
         words = _lexicon(settings)
         for name in unknown:
             close = lexicon_close_names(name, known, words)
+            if close and words is not None and not words.senses(name):
+                # neither stored nor an English noun, and spelled like a stored name: a typo, whatever follows
+                raise fail(f"unknown object {name!r} in --scene: did you mean {' or '.join(close)}? (neither ROAR "
+                           "nor WordNet knows the word)")  # fmt: skip
             if close:
                 err.print(f"note: ROAR knows nothing of {name!r} in --scene; did you mean {' or '.join(close)}?",
                           markup=False, highlight=False)  # fmt: skip

@@ -105,14 +105,18 @@ def test_an_api_named_with_api_that_serves_another_database_is_used_with_a_warni
 
 
 def test_a_misspelt_scene_object_gets_a_did_you_mean(seeded):
+    """With WordNet or without it (then it cannot tell a typo from a new word, and only notes the spelling)."""
     result = runner.invoke(app, ["plan", "salad", "--scene", SCENE.replace("banana", "bananna")])
     text = " ".join(result.output.split())
-    assert "ROAR knows nothing of 'bananna' in --scene; did you mean banana?" in text
+    assert "'bananna' in --scene" in text and "did you mean banana?" in text, text
 
 
 def test_an_unknown_scene_object_gets_a_did_you_mean_from_the_taxonomy_and_the_spelling(seeded, wordnet_cache):
-    """A courgette is WordNet's zucchini, which the seed knows; 'bananna' is spelled like banana."""
+    """A courgette is WordNet's zucchini, which the seed knows: a note, and the plan goes on. 'bananna' is spelled
+    like banana and is no English noun: a typo, refused at once (not advice to import its WordNet categories)."""
     result = runner.invoke(app, ["plan", "salad", "--scene", "courgette,bananna,knife,board,bowl"])
     text = " ".join(result.output.split())
     assert "ROAR knows nothing of 'courgette' in --scene; did you mean zucchini?" in text, text
-    assert "ROAR knows nothing of 'bananna' in --scene; did you mean banana?" in text, text
+    assert result.exit_code == 1, text
+    assert ("unknown object 'bananna' in --scene: did you mean banana? (neither ROAR nor WordNet knows the word)"
+            in text), text  # fmt: skip
