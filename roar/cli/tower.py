@@ -59,8 +59,8 @@ def run_tower(
     if not execute:
         try:
             plan = planner(names, Stack())
-        except PlanningError as exc:
-            raise fail(str(exc)) from exc
+        except PlanningError as exc:  # the same next step as --execute's, for the objects nothing is known of
+            raise fail(str(exc) + _without_data(effects, names, names)) from exc
         show_tower_plan(plan, "tower plan", held_out_for(conn))
         runs = [plan]
     else:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import unicodedata
 from dataclasses import dataclass
 
 WALL = 0.006  # wall thickness of hollow shapes (m)
@@ -149,7 +150,8 @@ def select(spec: str) -> list[SimObject]:
     """``all`` or a comma-separated list of names → objects, with a clear error for unknown names."""
     if spec.strip().lower() == "all":
         return list(LIBRARY)
-    names = [n.strip() for n in spec.split(",") if n.strip()]
+    # as ROAR stores names (roar.clean_name: NFKC, lower case): CUP-LARGE is cup-large
+    names = [unicodedata.normalize("NFKC", n).strip().lower() for n in spec.split(",") if n.strip()]
     if not names:
         raise UnknownObject("no objects given: pass 'all' or a comma-separated list of names")
     unknown = [n for n in names if n not in BY_NAME]

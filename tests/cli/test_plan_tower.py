@@ -147,8 +147,13 @@ def test_bad_input_is_a_usage_error_that_names_the_way_out(db, env_for):
         result = runner.invoke(app, args)
         assert result.exit_code == 2, (args, result.output)
         assert message in words(result.output) and "Traceback" not in result.output
-    nothing = runner.invoke(app, ["plan", "tower", "--objects", "box-large,box-small"])
+    nothing = runner.invoke(app, ["plan", "tower", "--objects", "BOX-LARGE,box-small"])  # names as ROAR stores them
     assert nothing.exit_code == 1 and "ROAR knows no stack effect among box-large, box-small" in words(nothing.output)
+    store_pair_trials(db, ["box-large", "box-small"])
+    partial = runner.invoke(app, ["plan", "tower", "--objects", "box-large,box-small,ball-small"])
+    said = words(partial.output)  # with or without --execute: which object to try, and how
+    assert partial.exit_code == 1 and "ROAR has no stack effect of ball-small with any other object" in said, said
+    assert "roar sim run --objects box-large,box-small,ball-small --actions stack" in said, said
     with connect(db, "client") as conn:
         assert conn.execute("SELECT count(*) FROM roar.execution_step").fetchone() == (0,)
 
