@@ -51,7 +51,19 @@ Name = Annotated[
     StringConstraints(strip_whitespace=True, min_length=1, max_length=NAME_MAX, pattern=r"^[^\x00-\x1f\x7f]+$"),
     AfterValidator(stored_within_limit),
 ]
-Confidence = Annotated[float, Field(ge=CONFIDENCE_MIN, le=CONFIDENCE_MAX, allow_inf_nan=False)]
+REAL_TINY = 1.1754944e-38  # the least normal value of PostgreSQL's real (float4): below it the store underflows
+
+
+def storable_confidence(value: float) -> float:
+    """Refuse a confidence the database's ``real`` cannot hold (5e-324 was a 422 naming no row, "underflow")."""
+    if 0.0 < value < REAL_TINY:
+        raise ValueError(f"is too small to store (below {REAL_TINY:g}); say 0 for none")
+    return value
+
+
+Confidence = Annotated[
+    float, Field(ge=CONFIDENCE_MIN, le=CONFIDENCE_MAX, allow_inf_nan=False), AfterValidator(storable_confidence)
+]
 Source = Literal[OBSERVATION_SOURCES]  # type: ignore[valid-type]  # the database's list (roar/vocabulary.py)
 
 

@@ -129,6 +129,16 @@ def test_a_name_that_grows_past_the_limit_as_stored_is_a_422(live, path, body):
     assert "characters as ROAR stores names" in response.text and len(response.content) < 5000
 
 
+def test_a_confidence_too_small_for_the_database_is_a_422_naming_its_row(live):
+    url, key = live
+    body = {"observations": [{"kind": "action_object", "action": "cut", "object": "tiny", "relation": True,
+                              "confidence": 5e-324}]}  # fmt: skip
+    response = httpx.post(f"{url}/v1/observations", json=body, headers={"X-API-Key": key}, timeout=30)
+    assert response.status_code == 422, response.text
+    [problem] = response.json()["detail"]
+    assert problem["loc"][:3] == ["body", "observations", 0] and "too small to store" in problem["msg"], problem
+
+
 def test_a_body_that_does_not_arrive_in_time_is_a_408(db):
     import socket
 
