@@ -69,8 +69,6 @@ class MonitorReport:
 def _hint(answer: Mapping, candidates: Sequence[str], min_confidence: float) -> str:
     """What to do when no candidate qualified: the first of these that applies."""
     unknown = answer.get("unknown_candidates") or []
-    if not candidates:
-        return "every object of the scene already has a role in the plan: add an object to --scene"
     if unknown and set(unknown) >= set(candidates):
         return (f"ROAR knows nothing of {_listed(unknown)}: store observations first, or its WordNet categories "
                 f"(`roar import wordnet --objects {','.join(unknown)}`, then `roar worker --once`)")
@@ -139,6 +137,11 @@ def monitor(
             )
         used = set(plan_objects(report.original))
         candidates = [o for o in scene if o not in used]  # objects the plan already uses keep their roles
+        if not candidates:
+            raise ReplacementError(
+                f"nothing in the scene can replace {missing}: every object of the scene already has a role in the "
+                f"plan. Missing from --scene: {', '.join(report.missing)}; add objects that could stand in for them"
+            )
         answer = replacements.ask(missing, list(needed.values()), candidates, min_confidence)
         if not answer["replacements"]:
             bar = f"with probability ≥ {min_confidence:g}" if min_confidence > 0 else "with any probability above 0"

@@ -137,5 +137,7 @@ def test_a_candidate_roar_knows_nothing_of_is_named_as_unknown_not_as_unlikely()
 
 
 def test_a_scene_without_a_spare_object_says_to_add_one():
-    with pytest.raises(ReplacementError, match=r"already has a role in the plan: add an object to --scene"):
+    """Named once, with every object of the plan the scene lacks (the message once repeated "no candidate")."""
+    with pytest.raises(ReplacementError, match=r"already has a role in the plan\. Missing from --scene: cucumber; "
+                                               r"add objects that could stand in for them$"):  # fmt: skip
         run([o for o in SCENE if o != "carrot"], salad_knowledge({}))
