@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import unicodedata
 from datetime import datetime
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
@@ -44,11 +45,22 @@ def stored_within_limit(value: str) -> str:
     return value
 
 
-# names are text: no control characters (PostgreSQL text cannot even hold NUL)
+CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def no_control_characters(value: str) -> str:
+    """Names are text: no control characters (PostgreSQL text cannot even hold NUL). Said in words: the regular
+    expression pydantic would quote is no explanation."""
+    if found := CONTROL.search(value):
+        raise ValueError(f"must not contain control characters (found {found.group()!r} at {found.start() + 1})")
+    return value
+
+
 Name = Annotated[
     str,
     BeforeValidator(valid_text),
-    StringConstraints(strip_whitespace=True, min_length=1, max_length=NAME_MAX, pattern=r"^[^\x00-\x1f\x7f]+$"),
+    StringConstraints(strip_whitespace=True, min_length=1, max_length=NAME_MAX),
+    AfterValidator(no_control_characters),
     AfterValidator(stored_within_limit),
 ]
 REAL_TINY = 1.1754944e-38  # the least normal value of PostgreSQL's real (float4): below it the store underflows

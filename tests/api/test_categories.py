@@ -54,6 +54,10 @@ def test_a_fact_the_database_refuses_is_a_422_that_writes_nothing(api):
     assert answer.json()["detail"] == "fact 2 (pear is-a pear): an object cannot be its own category"
     assert pear.status_code == 404  # not even the first fact, nor the object
     assert oversized.status_code == 422
+    with api.client(api.key) as client:
+        tab = client.post("/v1/categories", json={"facts": [{"object": "pear", "category": "soft\tfruit"}]})
+    assert tab.status_code == 422, tab.text
+    assert tab.json()["detail"][0]["msg"].endswith("must not contain control characters (found '\\t' at 5)")
 
 
 def test_an_objects_categories_are_paged_like_every_list(api):

@@ -105,20 +105,32 @@ def test_every_read_only_endpoint_goes_to_the_standby_and_the_rest_to_the_primar
         assert READ_FROM not in found.headers and READ_FROM not in http.get("/v1/health").headers
 
 
-def test_a_standby_further_behind_than_read_max_lag_is_skipped_until_it_catches_up(db, delayed, caplog):
-    api = _replicated(db, delayed, read_max_lag=0.5)
-    with api.client(api.key) as http, caplog.at_level(logging.INFO, "roar.api.replicas"):
-        assert http.get("/v1/objects").headers[READ_FROM] == "standby 1"
-        position = http.post("/v1/observations", json={"observations": [CUT]}).headers[LSN]
-        time.sleep(0.5 + 2 * 0.2)  # past read_max_lag, with the clock's sampling interval; DELAY is not over yet
-        late = http.get("/v1/affordances", params={"object": "courgette"})  # no position given, still fresh
-        assert late.headers[READ_FROM] == "primary" and _cells(late) == [("cut", True, "observed")]
-        assert "is more than 0.5 s behind the primary" in caplog.text
-        wait_replayed(delayed, replication.lsn_value(position))
-        time.sleep(2 * 0.2)  # a sample the standby covers
-        again = http.get("/v1/affordances", params={"object": "courgette"})
-        assert again.headers[READ_FROM] == "standby 1" and _cells(again) == [("cut", True, "observed")]
-        assert "has caught up" in caplog.text
+LAGGING = 10.0  # seconds a standby holds commits back in the lag test: far past read_max_lag, even under load
+
+
+def _read_from(http, until: str, deadline: float = 30.0):
+    """The courgette's cells, asked again until ``until`` answers them (the router samples lag every 0.2 s)."""
+    stop = time.monotonic() + deadline
+    while True:
+        answer = http.get("/v1/affordances", params={"object": "courgette"})  # no position given
+        if answer.headers[READ_FROM] == until or time.monotonic() > stop:
+            return answer
+        time.sleep(0.05)
+
+
+def test_a_standby_further_behind_than_read_max_lag_is_skipped_until_it_catches_up(db, pg_server, caplog):
+    with standby_of(pg_server, delay=LAGGING) as lagging:
+        api = _replicated(db, lagging, read_max_lag=0.5)
+        with api.client(api.key) as http, caplog.at_level(logging.INFO, "roar.api.replicas"):
+            assert http.get("/v1/objects").headers[READ_FROM] == "standby 1"
+            position = http.post("/v1/observations", json={"observations": [CUT]}).headers[LSN]
+            late = _read_from(http, "primary")  # once the lag passes 0.5 s; the standby has not replayed it yet
+            assert late.headers[READ_FROM] == "primary" and _cells(late) == [("cut", True, "observed")]
+            assert "is more than 0.5 s behind the primary" in caplog.text
+            wait_replayed(lagging, replication.lsn_value(position), timeout=LAGGING + 60)
+            again = _read_from(http, "standby 1")
+            assert again.headers[READ_FROM] == "standby 1" and _cells(again) == [("cut", True, "observed")]
+            assert "has caught up" in caplog.text
 
 
 def test_a_url_of_another_database_is_never_read(db, pg_server, delayed, caplog):
