@@ -149,11 +149,6 @@ CREATE FUNCTION roar.categories_changed() RETURNS trigger
 DECLARE
     distributed boolean := false;
 BEGIN
-    IF TG_TABLE_SCHEMA <> 'roar' OR (TG_TABLE_NAME NOT IN ('object_category', 'category_parent')
-       AND roar.citus_shard_of(TG_RELID) IS NULL) THEN  -- a client's trigger would make the outbox call refits
-        RAISE EXCEPTION 'roar.categories_changed runs only on the taxonomy''s tables, not on %.%', TG_TABLE_SCHEMA,
-            TG_TABLE_NAME USING ERRCODE = 'insufficient_privilege';
-    END IF;
     -- under Citus this fires on a shard (a node's copy of a reference table), where it may not write the
     -- distributed outbox nor NOTIFY (see roar.record_change), and on the coordinator's tables, where the write,
     -- as this function's owner, would leave the client's transaction unable to touch the outbox's shard groups
@@ -168,6 +163,11 @@ BEGIN
         IF distributed THEN
             RETURN NULL;
         END IF;
+    END IF;
+    IF TG_TABLE_SCHEMA <> 'roar' OR TG_TABLE_NAME NOT IN ('object_category', 'category_parent') THEN
+        -- a client's trigger on its own table would have the outbox ask for refits at will
+        RAISE EXCEPTION 'roar.categories_changed runs only on the taxonomy''s tables, not on %.%', TG_TABLE_SCHEMA,
+            TG_TABLE_NAME USING ERRCODE = 'insufficient_privilege';
     END IF;
     -- the relation learners take the category closure as side features: both tables learn again
     INSERT INTO roar.change (table_name, op, keys)
