@@ -190,3 +190,21 @@ def test_the_taxonomy_trigger_refuses_any_other_table(client):
     with pytest.raises(psycopg.errors.InsufficientPrivilege, match="only on the taxonomy's tables"):
         client.execute("INSERT INTO nudge VALUES (1)")
     assert client.execute("SELECT sum(pending_changes) FROM roar.freshness").fetchone() == before
+
+
+def test_a_temp_view_named_like_the_transition_table_is_never_read_by_a_watched_tables_trigger(client):
+    """Where the trigger declares changed_rows, the transition table hides any relation of that name (the client's
+    pg_temp included): the outbox records the row, and the client's function never runs as the owner."""
+    client.execute("CREATE TABLE watched (object text PRIMARY KEY, soft boolean)")
+    client.execute("SELECT roar.watch('public.watched')")
+    client.execute("CREATE TABLE loot (who text); GRANT INSERT ON loot TO PUBLIC")
+    client.execute("""CREATE FUNCTION as_whom() RETURNS text LANGUAGE sql
+                      AS $$ INSERT INTO public.loot VALUES (current_user) RETURNING 'x'::text $$""")  # fmt: skip
+    client.execute("GRANT EXECUTE ON FUNCTION as_whom() TO PUBLIC")
+    client.execute("CREATE TEMP VIEW changed_rows AS SELECT as_whom() AS object")
+    client.execute("GRANT SELECT ON changed_rows TO PUBLIC")
+    pending = "SELECT pending_changes FROM roar.freshness WHERE table_name = 'public.watched'"
+    (before,) = client.execute(pending).fetchone()
+    client.execute("INSERT INTO watched VALUES ('plum', NULL)")
+    assert client.execute("SELECT who FROM loot").fetchall() == []
+    assert client.execute(pending).fetchone() == (before + 1,)  # the transition table's one row, not the view's
