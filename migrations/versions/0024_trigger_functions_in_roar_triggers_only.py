@@ -11,8 +11,8 @@ is ROAR's (schema ``roar``, or a shard of one) or watched; otherwise it refuses,
 transition table, where declared, is found before any relation of the search path.)
 
 ``roar.categories_changed`` let a client's trigger on any table write two outbox entries per statement (refits
-of both relation tables on demand); it now refuses outside ``roar.object_category`` and
-``roar.category_parent``.
+of both relation tables on demand); it now refuses any table outside schema ``roar`` (where no client may
+create one; its triggers there are on the taxonomy's three tables).
 
 Revision ID: 0024
 Revises: 0023
@@ -111,7 +111,7 @@ BEGIN
             RETURN NULL;
         END IF;
     END IF;
-    IF TG_TABLE_SCHEMA <> 'roar' OR TG_TABLE_NAME NOT IN ('object_category', 'category_parent') THEN
+    IF TG_TABLE_SCHEMA <> 'roar' THEN  -- only ROAR's own tables are in its schema (clients may not create there)
         -- a client's trigger on its own table would have the outbox ask for refits at will
         RAISE EXCEPTION 'roar.categories_changed runs only on the taxonomy''s tables, not on %.%', TG_TABLE_SCHEMA,
             TG_TABLE_NAME USING ERRCODE = 'insufficient_privilege';

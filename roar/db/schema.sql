@@ -164,7 +164,7 @@ BEGIN
             RETURN NULL;
         END IF;
     END IF;
-    IF TG_TABLE_SCHEMA <> 'roar' OR TG_TABLE_NAME NOT IN ('object_category', 'category_parent') THEN
+    IF TG_TABLE_SCHEMA <> 'roar' THEN  -- only ROAR's own tables are in its schema (clients may not create there)
         -- a client's trigger on its own table would have the outbox ask for refits at will
         RAISE EXCEPTION 'roar.categories_changed runs only on the taxonomy''s tables, not on %.%', TG_TABLE_SCHEMA,
             TG_TABLE_NAME USING ERRCODE = 'insufficient_privilege';

@@ -208,3 +208,9 @@ def test_a_temp_view_named_like_the_transition_table_is_never_read_by_a_watched_
     client.execute("INSERT INTO watched VALUES ('plum', NULL)")
     assert client.execute("SELECT who FROM loot").fetchall() == []
     assert client.execute(pending).fetchone() == (before + 1,)  # the transition table's one row, not the view's
+
+
+def test_a_client_may_not_create_anything_in_roars_schema(client):
+    """What the outbox triggers' checks rest on (migration 0024): a table in schema roar is ROAR's own."""
+    with pytest.raises(psycopg.errors.InsufficientPrivilege):
+        client.execute("CREATE TABLE roar.mine (x int)")
