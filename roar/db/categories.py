@@ -17,6 +17,8 @@ import psycopg
 from psycopg import AsyncConnection
 from psycopg.rows import dict_row
 
+from roar.db.catalog import CLEAN_NAMES
+
 
 class Reading(Protocol):
     """What a lexicon made of a name (roar.lexicon.Reading)."""
@@ -86,9 +88,8 @@ def object_names(conn: psycopg.Connection) -> list[str]:
 def cleaned_names(conn: psycopg.Connection, names: Sequence[str]) -> list[str]:
     """``names`` as the database stores them (roar.clean_name: case, width, white space), each once, in order;
     a name that cleans to nothing is left out. "Cup", "cup" and "ｃｕｐ" are one object, and one reading."""
-    rows = conn.execute("SELECT roar.clean_name(n) FROM unnest(%s::text[]) WITH ORDINALITY AS u(n, i) ORDER BY i",
-                        (list(names),)).fetchall()  # fmt: skip
-    return list(dict.fromkeys(name for (name,) in rows if name is not None))
+    cleaned: dict[str, str | None] = dict(conn.execute(CLEAN_NAMES, (list(names),)).fetchall())  # the API's query
+    return list(dict.fromkeys(c for c in (cleaned[n] for n in names) if c is not None))
 
 
 def uncategorised(conn: psycopg.Connection, source: str = "wordnet") -> list[str]:
@@ -136,7 +137,7 @@ def add_fact(conn: psycopg.Connection, obj: str, category: str, source: str = "o
 
 # what each of the taxonomy's rules means, by its constraint's name (migration 0015): a client is told the rule,
 # not the database's text ("new row for relation ... violates check constraint ...")
-RULES = {
+CONSTRAINT_MESSAGES = {
     "object_category_not_itself": "an object cannot be its own category",
     "object_category_confidence_in_range": "confidence must be between 0 and 1",
     "object_category_source_known": "unknown source (one of roar.observation_sources())",
@@ -157,7 +158,7 @@ def add_facts(conn: psycopg.Connection, facts: Sequence[tuple[str, str, str, flo
             try:
                 written += add_fact(conn, obj, category, source, confidence)
             except (psycopg.errors.IntegrityError, psycopg.errors.RaiseException, psycopg.errors.DataError) as exc:
-                rule = RULES.get(exc.diag.constraint_name or "") or exc.diag.message_primary or str(exc)
+                rule = CONSTRAINT_MESSAGES.get(exc.diag.constraint_name or "") or exc.diag.message_primary or str(exc)
                 raise FactRefused(f"fact {n} ({obj} is-a {category}): {rule}") from exc
     return written
 
