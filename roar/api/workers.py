@@ -23,6 +23,7 @@ import signal
 import socket
 import sys
 import time
+from multiprocessing import resource_tracker
 from multiprocessing.connection import wait
 from multiprocessing.process import BaseProcess
 from typing import Any
@@ -56,6 +57,7 @@ def listener(host: str, port: int, reuse_port: bool) -> socket.socket:
 
 
 def _worker(host: str, port: int, options: dict, parent: int) -> None:
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # the parent's to handle: see serve's start()
     _die_with(parent)
     sock = listener(host, port, reuse_port=True)
     uvicorn.Server(uvicorn.Config(**options)).run(sockets=[sock])
@@ -99,17 +101,26 @@ def serve(host: str, port: int, workers: int, app: str = APP, factory: bool = Tr
     shutdown.on_force(kill_all)
 
     def start(index: int) -> BaseProcess:
-        """A worker process that ignores SIGINT: a terminal's Ctrl-C reaches the whole group, and the parent
-        alone decides (it terminates the workers, which finish their requests); a worker would otherwise die
-        with a KeyboardInterrupt traceback, even while still importing."""
+        """A worker process that never receives SIGINT: a terminal's Ctrl-C reaches the whole group, and the
+        parent alone decides (it terminates the workers, which finish their requests); a worker would otherwise
+        die with a KeyboardInterrupt traceback, even while still importing.
+
+        The child inherits an ignored SIGINT (a disposition SIG_IGN survives exec) until :func:`_worker`
+        blocks it for good (uvicorn installs its own handler). Meanwhile the parent *blocks* SIGINT too: a
+        Ctrl-C that came while the parent only ignored it was lost, and the API served on (1 start in 12
+        hung so); blocked, it waits and reaches the parent's handler once the child is started."""
         process = spawn.Process(target=_worker, args=(host, port, options, os.getpid()), name=f"roar-api-{index}")
-        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the child, which keeps it
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             process.start()
         finally:
             signal.signal(signal.SIGINT, handler)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         return process
 
+    # the first spawn would start multiprocessing's resource tracker, which unblocks SIGINT on its way out
+    resource_tracker.ensure_running()
     processes += [start(i) for i in range(workers)]
     stopping = shutdown.requested
     try:

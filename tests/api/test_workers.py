@@ -189,13 +189,25 @@ def started_workers(server: subprocess.Popen, count: int = 2) -> list[int]:
     return workers
 
 
-def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db):
-    """A terminal's Ctrl-C is a SIGINT to the whole group, workers included, even while they are still starting."""
+def blocked_signals(pid: int) -> int:
+    """The signal mask of ``pid``'s main thread (bit n-1 for signal n)."""
+    line = next(x for x in Path(f"/proc/{pid}/status").read_text().splitlines() if x.startswith("SigBlk:"))
+    return int(line.split()[1], 16)
+
+
+@pytest.mark.parametrize("started", [1, 2], ids=["while-the-parent-starts-the-second", "after-both-started"])
+def test_ctrl_c_to_the_process_group_stops_the_api_without_a_traceback(db, started):
+    """A terminal's Ctrl-C is a SIGINT to the whole group, workers included, even while they are still starting.
+
+    With one worker seen the parent is still starting the other: a SIGINT it ignored then was lost (it served
+    on); the workers, from their first instruction, hold SIGINT blocked: the parent alone handles it.
+    """
     port = free_port()
     command = [sys.executable, "-m", "roar", *roar_api(port)[3:]]
     server = subprocess.Popen(command, env=environment(db), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               text=True, start_new_session=True)  # fmt: skip
-    started_workers(server)  # they exist and are still importing: the moment Ctrl-C most often comes
+    workers = started_workers(server, count=started)  # they exist and are still importing: when Ctrl-C often comes
+    assert all(blocked_signals(w) & (1 << (signal.SIGINT - 1)) for w in workers)
     os.killpg(server.pid, signal.SIGINT)
     # read stderr while waiting: a pipe nobody reads blocks a process that writes more than it holds
     _, errors = server.communicate(timeout=120)
