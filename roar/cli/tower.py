@@ -65,9 +65,13 @@ def run_tower(
         runs = [plan]
     else:
         write_back = DatabaseWriteBack(conn)
-        with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
-            run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait,
-                              observer=Narrator(held_out_for(conn)), recover=recover)  # fmt: skip
+        try:
+            with LearningLoop(settings, DatabaseFreshness(conn, ["roar.interaction"])) as freshness:
+                run = build_tower(names, planner, SimTowerWorld(seed), write_back, freshness, wait,
+                                  observer=Narrator(held_out_for(conn)), recover=recover)  # fmt: skip
+        except KeyboardInterrupt:  # each step was committed as it was observed: say what is kept
+            raise fail(f"interrupted: the {write_back.steps} step(s) executed so far are stored (execution "
+                       f"{write_back.execution}); the step under way, if any, was not", 130) from None  # fmt: skip
         show_summary(run, str(write_back.execution))
         runs = run.plans
     if (pddl_out or validate) and runs and runs[0].task is not None:

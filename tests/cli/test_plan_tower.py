@@ -180,3 +180,47 @@ def test_a_tower_built_once_is_planned_again_on_its_context_each_step_saying_whi
     assert len(steps) == 2, text
     assert f"({support},{above}" not in text and f"{top},{above}" in steps[1]
     assert f"{effect} (context observed, p = 1.00)" in steps[1] and "(pair observed, p = 1.00)" in steps[0]
+
+
+def test_ctrl_c_while_the_monitor_waits_says_which_steps_are_kept(db):
+    """The forced deviation of the test above, with the learner's claim on roar.interaction held by this test:
+    the monitor waits for a refit that cannot come, and a Ctrl-C there ends the command with 130 and says how
+    many executed steps are stored (each was committed as it was observed)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psycopg
+
+    store_pair_trials(db, OBJECTS, skip={("box-large", "box-small")})
+    guess = {"action": "stack", "object": "box-large", "other_object": "box-small", "effect": "inserted-in",
+             "confidence": 0.6}  # fmt: skip
+    with connect(db, "client") as conn:
+        import_records(conn, [guess], "interaction", "observed")
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("ROAR_")}, "ROAR_DATABASE_URL": db.database_url}
+    with psycopg.connect(db.database_url) as holder:  # no worker can claim the table while this transaction lasts
+        assert holder.execute(
+            "SELECT 1 FROM roar.refit_job WHERE table_name = 'roar.interaction' FOR UPDATE"
+        ).fetchone()
+        command = [sys.executable, "-m", "roar", "plan", "tower", "--objects", ",".join(OBJECTS), "--execute",
+                   "--wait", "600"]  # fmt: skip
+        run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 120
+            with connect(db, "client") as watcher:
+                while watcher.execute("SELECT count(*) FROM roar.execution_step WHERE deviated").fetchone() != (1,):
+                    watcher.commit()
+                    assert run.poll() is None, run.communicate()
+                    assert time.monotonic() < deadline, "the deviation was not written back"
+                    time.sleep(0.1)
+            run.send_signal(signal.SIGINT)
+            output, errors = run.communicate(timeout=60)
+        finally:
+            run.kill()
+    assert run.returncode == 130, (output, errors)
+    with connect(db, "client") as conn:
+        kept = conn.execute("SELECT count(*) FROM roar.execution_step").fetchone()[0]
+    assert kept == 2 and f"interrupted: the {kept} step(s) executed so far are stored" in words(errors), errors
+    assert "Traceback" not in errors

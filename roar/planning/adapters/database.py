@@ -69,9 +69,11 @@ class DatabaseWriteBack:
     def __init__(self, conn: psycopg.Connection, execution_id: uuid.UUID | None = None) -> None:
         self.conn = conn
         self.execution = execution_id or uuid.uuid4()
+        self.steps = 0  # recorded and committed: what an interrupted run has kept
 
     def record(self, observed: Observed) -> None:
         execution.record_step(self.conn, self.execution, observed)
+        self.steps += 1
 
 
 class DatabaseFreshness:
