@@ -58,7 +58,13 @@ def db_stop() -> None:
     settings = load_settings()
     if not settings.embedded:
         raise fail("ROAR_DATABASE_URL is set: that server is not ROAR's to stop", 2)
-    out.print("stopped" if embedded.stop(settings) else "not running")
+    cut = embedded.open_connections(settings)
+    stopped = embedded.stop(settings)
+    out.print("stopped" if stopped else "not running")
+    if stopped and cut:
+        roles = ", ".join(f"{role} ×{n}" for role, n in cut.items())
+        err.print(f"note: {sum(cut.values())} connection(s) were open ({roles}): a running `roar api` or "
+                  "`roar worker` loses the database until `roar db start`", highlight=False)  # fmt: skip
 
 
 @db_app.command("upgrade")

@@ -133,6 +133,20 @@ def start(settings: Settings) -> str:
     return url(socket_dir, SUPERUSER, settings.database_name)
 
 
+def open_connections(settings: Settings) -> dict[str, int]:
+    """Client connections of the running embedded server (this one's aside), by role: what a stop cuts off
+    (a `roar api` or `roar worker` left running). Empty when the server is not running."""
+    current = status(settings)
+    if not current.running or current.socket_dir is None:
+        return {}
+    with psycopg.connect(url(Path(current.socket_dir), SUPERUSER, "postgres"), autocommit=True) as conn:
+        rows = conn.execute(
+            "SELECT usename, count(*) FROM pg_catalog.pg_stat_activity WHERE backend_type = 'client backend' "
+            "AND pid <> pg_catalog.pg_backend_pid() GROUP BY usename ORDER BY usename"
+        ).fetchall()
+    return {str(user): int(count) for user, count in rows}
+
+
 def stop(settings: Settings) -> bool:
     """Stop the embedded server; return False when it was not running."""
     current = status(settings)

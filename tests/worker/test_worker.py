@@ -555,7 +555,10 @@ def test_roar_db_stop_holds_while_a_worker_runs(server_dir):
         for line in iter(worker.stderr.readline, ""):
             if '"listening"' in line:
                 break
-        assert subprocess.run(roar_entry("db", "stop"), env=env, capture_output=True, timeout=60).returncode == 0
+        stop = subprocess.run(roar_entry("db", "stop"), env=env, capture_output=True, text=True, timeout=60)
+        assert stop.returncode == 0 and stop.stdout.strip() == "stopped"
+        # the stop says what it cut off: the worker's connections
+        assert "connection(s) were open (roar_" in stop.stderr and "`roar worker` loses the database" in stop.stderr
         time.sleep(4)  # several reconnect attempts
         assert not embedded.status(own).running and worker.poll() is None
         assert subprocess.run(roar_entry("db", "start"), env=env, capture_output=True, timeout=60).returncode == 0
