@@ -76,7 +76,7 @@ def raw_copy(url: str, path: Path) -> tuple[float, float]:
         conn.execute(
             "INSERT INTO bare_ingest (action, role, object, relation, confidence) "
             "SELECT action, nullif(role, ''), object, relation::boolean, confidence::real FROM raw_ingest "
-            "ORDER BY 1, 2, 3"
+            "ORDER BY object, action, 2"  # the unique key's order (roar.tables.ACTION_OBJECT.unique_key)
         )
         conn.commit()
         bare = time.perf_counter() - started

@@ -46,7 +46,9 @@ class TableSpec:
 
     ``keys`` name a cell (NULL-able keys: a role, the second object of a single-object action); ``values``
     are what the learner predicts; ``measurements`` are stored beside the value and never predicted.
-    ``distribution`` is the column Citus shards the table by (docs/scaling.md).
+    ``distribution`` is the column Citus shards the table by (docs/scaling.md). ``key_order`` is the order of the
+    keys in the unique key (``<kind>_one_per_source``), when it is not theirs: writes sort their rows by it, so
+    that a batch appends to the unique index and the primary key (object, id) alike (migration 0025).
     """
 
     kind: str
@@ -56,6 +58,7 @@ class TableSpec:
     distribution: str = "object"
     checked: tuple[str, ...] = ()  # the value columns its rules read, besides the name values (roar.<kind>_problems)
     requested: bool = True  # an observation must say its value, null to ask for a prediction (the API's bodies)
+    key_order: tuple[str, ...] = ()
 
     @property
     def table(self) -> str:
@@ -69,6 +72,11 @@ class TableSpec:
     def merge_columns(self) -> tuple[Column, ...]:
         """The columns ``roar.merge_<kind>`` takes, one array each, in its argument order (migration 0004)."""
         return (*self.keys, *self.values, CONFIDENCE, SOURCE, *self.measurements)
+
+    @property
+    def unique_key(self) -> tuple[str, ...]:
+        """The columns of the unique key, in its order: one row per (cell, source)."""
+        return (*(self.key_order or self.key_names), "source")
 
     @property
     def value_names(self) -> tuple[str, ...]:
@@ -100,6 +108,7 @@ ACTION_OBJECT = TableSpec(
     "action_object",
     keys=(ACTION, Column("role", "text", is_name=True, nullable=True), OBJECT),
     values=(RELATION,),
+    key_order=("object", "action", "role"),
 )
 OBJECT_FEATURE = TableSpec(
     "object_feature",

@@ -36,7 +36,7 @@ BEGIN
                 INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
                 SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
                 FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
-                ORDER BY u.a, u.r, u.o, u.s;  -- in key order, as the upsert
+                ORDER BY u.o, u.a, u.r, u.s;  -- in key order, as the upsert
                 GET DIAGNOSTICS written = ROW_COUNT;
                 RETURN written;
             EXCEPTION WHEN unique_violation THEN
@@ -46,7 +46,7 @@ BEGIN
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
     SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
-    ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    ORDER BY u.o, u.a, u.r, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);

@@ -689,7 +689,7 @@ BEGIN
                 INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
                 SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
                 FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
-                ORDER BY u.a, u.r, u.o, u.s;  -- in key order, as the upsert
+                ORDER BY u.o, u.a, u.r, u.s;  -- in key order, as the upsert
                 GET DIAGNOSTICS written = ROW_COUNT;
                 RETURN written;
             EXCEPTION WHEN unique_violation THEN
@@ -699,7 +699,7 @@ BEGIN
     INSERT INTO roar.action_object AS t (action, role, object, relation, confidence, source)
     SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
     FROM unnest(a, r, o, relations, confidences, s) WITH ORDINALITY AS u(a, r, o, rel, conf, s, n)
-    ORDER BY u.a, u.r, u.o, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
+    ORDER BY u.o, u.a, u.r, u.s  -- rows locked in key order: concurrent batches over the same cells cannot deadlock
     ON CONFLICT ON CONSTRAINT action_object_one_per_source
     DO UPDATE SET relation = EXCLUDED.relation, confidence = EXCLUDED.confidence, updated_at = EXCLUDED.updated_at
     WHERE (t.relation, t.confidence) IS DISTINCT FROM (EXCLUDED.relation, EXCLUDED.confidence);
@@ -2851,7 +2851,7 @@ ALTER TABLE roar.watched_table OWNER TO roar_owner;
 --
 
 ALTER TABLE ONLY roar.action_object
-    ADD CONSTRAINT action_object_one_per_source UNIQUE NULLS NOT DISTINCT (action, role, object, source);
+    ADD CONSTRAINT action_object_one_per_source UNIQUE NULLS NOT DISTINCT (object, action, role, source);
 
 --
 -- Name: action_object action_object_pkey; Type: CONSTRAINT; Schema: roar; Owner: roar_owner
@@ -3055,12 +3055,6 @@ ALTER TABLE ONLY roar.watched_table
 
 ALTER TABLE ONLY roar.watched_table
     ADD CONSTRAINT watched_table_relation_key UNIQUE (relation);
-
---
--- Name: action_object_lookup; Type: INDEX; Schema: roar; Owner: roar_owner
---
-
-CREATE INDEX action_object_lookup ON roar.action_object USING btree (object, action, role);
 
 --
 -- Name: change_pending; Type: INDEX; Schema: roar; Owner: roar_owner

@@ -220,7 +220,7 @@ def merge(spec: TableSpec) -> Function:
         f"    SELECT {', '.join(f'u.{c.name}' for c in columns)}\n"
         f"    FROM unnest({', '.join(short.get(c.name, c.argument) for c in columns)}) WITH ORDINALITY "
         f"AS u({', '.join(c.name for c in columns)}, n)\n"
-        f"    ORDER BY {', '.join(f'u.{k}' for k in (*spec.key_names, 'source'))}"
+        f"    ORDER BY {', '.join(f'u.{k}' for k in spec.unique_key)}"
         "  -- rows locked in key order: concurrent batches over the same cells cannot deadlock\n"
         f"    ON CONFLICT ON CONSTRAINT {spec.kind}_one_per_source\n"
         f"    DO UPDATE SET {', '.join(f'{c.name} = EXCLUDED.{c.name}' for c in updated)}, "

@@ -28,7 +28,8 @@ def test_a_cell_is_the_specs_keys_and_its_columns_have_the_specs_types(owner, sp
         "AS k(n, i) JOIN pg_attribute a ON a.attnum = k.n WHERE c.conname = %s AND a.attrelid = c.conrelid",
         (f"{spec.kind}_one_per_source",),
     ).fetchone()[0]
-    assert unique == [*spec.key_names, "source"]  # one row per (cell, source)
+    assert unique == list(spec.unique_key)  # one row per (cell, source)
+    assert set(spec.unique_key) == {*spec.key_names, "source"}
     columns = dict(
         owner.execute(
             "SELECT attname, format_type(atttypid, atttypmod) FROM pg_attribute "
