@@ -147,15 +147,26 @@ def _learn(settings) -> None:
         stop = threading.Event()
 
         def watch() -> None:
+            shown = -1  # the first poll says how many tables there are
             with dbconnect.connect(settings, "client", autocommit=True) as conn:
-                while not stop.wait(0.2):
-                    bar.update(job, completed=pending - min(demo.pending_tables(conn), pending))
+                while True:
+                    stopped = stop.wait(0.2)  # then one last look: the line for the last table
+                    done = pending - min(demo.pending_tables(conn), pending)
+                    bar.update(job, completed=done)
+                    if done > shown and not err.is_terminal:  # no live bar in a log or a pipe: a line per table
+                        shown = done
+                        err.print(f"   learning: {done} of {pending} table(s) fresh "
+                                  f"({time.perf_counter() - started:.0f} s)", highlight=False)  # fmt: skip
+                    if stopped:
+                        return
 
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
-        Worker(settings, once=True).run()
-        stop.set()
-        watcher.join()
+        try:
+            Worker(settings, once=True).run()
+        finally:
+            stop.set()
+            watcher.join()
     with dbconnect.connect(settings, "client") as conn:
         runs = demo.runs_since(conn, time.perf_counter() - started + 1)
         left = demo.pending_tables(conn)

@@ -22,6 +22,8 @@ def test_demo_runs_and_its_claims_hold(db, env_for, tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     text = " ".join(result.output.split())
     assert "learning loop:" in text and "every table fresh" in text
+    # no live bar off a terminal: the long learning step says how far it is, a line per table
+    assert re.search(r"learning: 0 of (\d+) table\(s\) fresh .* learning: \1 of \1 table\(s\) fresh", text), text
     assert "cells that were NULL, filled" in text and "rollable (wide table)" in text
     with connect(db, "client") as conn:
         metrics = demo.latest_metrics(conn, ["roar.action_object", "roar.interaction"])
