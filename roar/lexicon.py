@@ -80,7 +80,9 @@ def prepared(source: Path, cache: Path) -> Path:
         return source
     missing = [f for f in DICT_FILES if not (source / f).is_file()]
     if missing:
-        raise WordNetMissing(f"{source} lacks WordNet's {', '.join(missing)}")
+        shown = ", ".join(missing) if len(missing) < len(DICT_FILES) else "dict files (data.noun, index.noun, ...)"
+        raise WordNetMissing(f"{source} lacks WordNet's {shown}: point ROAR_WORDNET_DIR at WordNet 3.0's dict "
+                             "folder (/usr/share/wordnet with Debian's wordnet-base), or unset it")  # fmt: skip
     target = cache / "wordnet-3.0"
     if not (target / "lexnames").is_file():
         target.mkdir(parents=True, exist_ok=True)
@@ -93,6 +95,9 @@ def prepared(source: Path, cache: Path) -> Path:
 def locate(configured: Path | None, cache: Path) -> Path:
     """The WordNet dict directory to read: ROAR_WORDNET_DIR, nltk's downloaded data, or Debian's package."""
     if configured is not None:
+        if not configured.is_dir():
+            raise WordNetMissing(f"ROAR_WORDNET_DIR is {configured}, which is no folder: point it at WordNet 3.0's "
+                                 "dict files (Debian's wordnet-base puts them in /usr/share/wordnet), or unset it")
         return prepared(configured, cache)
     try:
         import nltk

@@ -60,3 +60,14 @@ def test_dict_files_without_lexnames_are_prepared_once(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(lexicon.WordNetMissing, match=r"data\.noun"):
         lexicon.prepared(tmp_path / "empty", tmp_path / "cache2")
+
+
+def test_a_wordnet_dir_that_is_no_folder_or_holds_no_dict_files_says_what_to_set(tmp_path):
+    with pytest.raises(lexicon.WordNetMissing, match=r"ROAR_WORDNET_DIR is .*nowhere, which is no folder.*unset it"):
+        lexicon.locate(tmp_path / "nowhere", tmp_path / "cache")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(lexicon.WordNetMissing, match=r"lacks WordNet's dict files .*point ROAR_WORDNET_DIR"):
+        lexicon.locate(tmp_path / "empty", tmp_path / "cache")
+    (tmp_path / "empty" / "data.noun").write_text("")
+    with pytest.raises(lexicon.WordNetMissing, match=r"lacks WordNet's adj\.exc, .*index\.verb:"):  # the ones missing
+        lexicon.locate(tmp_path / "empty", tmp_path / "cache")
