@@ -4,6 +4,8 @@ DECLARE
     r text[];
     o text[];
     s text[];
+    unchecked boolean;
+    role_before text := pg_catalog.current_setting('session_replication_role');
 BEGIN
     PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
         cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
@@ -33,11 +35,24 @@ BEGIN
                SELECT 1 FROM (SELECT DISTINCT x FROM unnest(o) AS x) d JOIN roar.action_object t ON t.object = d.x
            ) THEN  -- no cell of the batch's objects yet: one probe per object, not per row
             BEGIN
+                -- the foreign keys checked for the whole batch at once (0026): each action and object it names is
+                -- there, locked FOR KEY SHARE as the check row by row locks it (neither deleted nor renamed until
+                -- this commits); the insert then runs as a replica's, which skips that check, the outbox's
+                -- triggers being ENABLE ALWAYS. Without the right to do so, or a row missing, the check stays.
+                unchecked := pg_catalog.has_parameter_privilege('session_replication_role', 'SET')
+                    AND roar.referenced_rows_locked(ARRAY(SELECT DISTINCT x FROM unnest(a) AS x),
+                                                    ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
+                IF unchecked THEN
+                    PERFORM pg_catalog.set_config('session_replication_role', 'replica', true);
+                END IF;
                 INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
                 SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
                 FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
                 ORDER BY u.o, u.a, u.r, u.s;  -- in key order, as the upsert
                 GET DIAGNOSTICS written = ROW_COUNT;
+                IF unchecked THEN
+                    PERFORM pg_catalog.set_config('session_replication_role', role_before, true);
+                END IF;
                 RETURN written;
             EXCEPTION WHEN unique_violation THEN
                 NULL;  -- nothing of it is left: the upsert below decides

@@ -657,6 +657,8 @@ DECLARE
     r text[];
     o text[];
     s text[];
+    unchecked boolean;
+    role_before text := pg_catalog.current_setting('session_replication_role');
 BEGIN
     PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
         cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
@@ -686,11 +688,24 @@ BEGIN
                SELECT 1 FROM (SELECT DISTINCT x FROM unnest(o) AS x) d JOIN roar.action_object t ON t.object = d.x
            ) THEN  -- no cell of the batch's objects yet: one probe per object, not per row
             BEGIN
+                -- the foreign keys checked for the whole batch at once (0026): each action and object it names is
+                -- there, locked FOR KEY SHARE as the check row by row locks it (neither deleted nor renamed until
+                -- this commits); the insert then runs as a replica's, which skips that check, the outbox's
+                -- triggers being ENABLE ALWAYS. Without the right to do so, or a row missing, the check stays.
+                unchecked := pg_catalog.has_parameter_privilege('session_replication_role', 'SET')
+                    AND roar.referenced_rows_locked(ARRAY(SELECT DISTINCT x FROM unnest(a) AS x),
+                                                    ARRAY(SELECT DISTINCT x FROM unnest(o) AS x));
+                IF unchecked THEN
+                    PERFORM pg_catalog.set_config('session_replication_role', 'replica', true);
+                END IF;
                 INSERT INTO roar.action_object (action, role, object, relation, confidence, source)
                 SELECT u.a, u.r, u.o, u.rel, u.conf, u.s
                 FROM unnest(a, r, o, relations, confidences, s) AS u(a, r, o, rel, conf, s)
                 ORDER BY u.o, u.a, u.r, u.s;  -- in key order, as the upsert
                 GET DIAGNOSTICS written = ROW_COUNT;
+                IF unchecked THEN
+                    PERFORM pg_catalog.set_config('session_replication_role', role_before, true);
+                END IF;
                 RETURN written;
             EXCEPTION WHEN unique_violation THEN
                 NULL;  -- nothing of it is left: the upsert below decides
@@ -1358,6 +1373,22 @@ END
 $$;
 
 ALTER FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) OWNER TO roar_bulk_writer;
+
+--
+-- Name: referenced_rows_locked(text[], text[]); Type: FUNCTION; Schema: roar; Owner: roar_owner
+--
+
+CREATE FUNCTION roar.referenced_rows_locked(actions text[], objects text[]) RETURNS boolean
+    LANGUAGE sql SECURITY DEFINER
+    SET search_path TO 'pg_catalog', 'pg_temp'
+    AS $$
+    SELECT (SELECT count(*) FROM (SELECT 1 FROM roar.action WHERE name = ANY (actions) FOR KEY SHARE) k)
+               = cardinality(actions)
+       AND (SELECT count(*) FROM (SELECT 1 FROM roar.object WHERE name = ANY (objects) FOR KEY SHARE) k)
+               = cardinality(objects)
+$$;
+
+ALTER FUNCTION roar.referenced_rows_locked(actions text[], objects text[]) OWNER TO roar_owner;
 
 --
 -- Name: refuse_batch(text, text); Type: FUNCTION; Schema: roar; Owner: roar_owner
@@ -3140,17 +3171,23 @@ CREATE TRIGGER action_normalize BEFORE INSERT OR UPDATE ON roar.action FOR EACH 
 
 CREATE TRIGGER action_object_change_delete AFTER DELETE ON roar.action_object REFERENCING OLD TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'role', 'object');
 
+ALTER TABLE roar.action_object ENABLE ALWAYS TRIGGER action_object_change_delete;
+
 --
 -- Name: action_object action_object_change_insert; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER action_object_change_insert AFTER INSERT ON roar.action_object REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'role', 'object');
 
+ALTER TABLE roar.action_object ENABLE ALWAYS TRIGGER action_object_change_insert;
+
 --
 -- Name: action_object action_object_change_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER action_object_change_update AFTER UPDATE ON roar.action_object REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'role', 'object');
+
+ALTER TABLE roar.action_object ENABLE ALWAYS TRIGGER action_object_change_update;
 
 --
 -- Name: action_object action_object_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -3212,17 +3249,23 @@ CREATE TRIGGER feature_normalize BEFORE INSERT OR UPDATE ON roar.feature FOR EAC
 
 CREATE TRIGGER interaction_change_delete AFTER DELETE ON roar.interaction REFERENCING OLD TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'object', 'other_object');
 
+ALTER TABLE roar.interaction ENABLE ALWAYS TRIGGER interaction_change_delete;
+
 --
 -- Name: interaction interaction_change_insert; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER interaction_change_insert AFTER INSERT ON roar.interaction REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'object', 'other_object');
 
+ALTER TABLE roar.interaction ENABLE ALWAYS TRIGGER interaction_change_insert;
+
 --
 -- Name: interaction interaction_change_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER interaction_change_update AFTER UPDATE ON roar.interaction REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'action', 'object', 'other_object');
+
+ALTER TABLE roar.interaction ENABLE ALWAYS TRIGGER interaction_change_update;
 
 --
 -- Name: interaction interaction_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -3272,17 +3315,23 @@ CREATE TRIGGER object_category_normalize BEFORE INSERT OR UPDATE ON roar.object_
 
 CREATE TRIGGER object_feature_change_delete AFTER DELETE ON roar.object_feature REFERENCING OLD TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'object', 'feature');
 
+ALTER TABLE roar.object_feature ENABLE ALWAYS TRIGGER object_feature_change_delete;
+
 --
 -- Name: object_feature object_feature_change_insert; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER object_feature_change_insert AFTER INSERT ON roar.object_feature REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'object', 'feature');
 
+ALTER TABLE roar.object_feature ENABLE ALWAYS TRIGGER object_feature_change_insert;
+
 --
 -- Name: object_feature object_feature_change_update; Type: TRIGGER; Schema: roar; Owner: roar_owner
 --
 
 CREATE TRIGGER object_feature_change_update AFTER UPDATE ON roar.object_feature REFERENCING NEW TABLE AS changed_rows FOR EACH STATEMENT EXECUTE FUNCTION roar.record_change('skip_predicted', 'object', 'feature');
+
+ALTER TABLE roar.object_feature ENABLE ALWAYS TRIGGER object_feature_change_update;
 
 --
 -- Name: object_feature object_feature_guard_prediction_move; Type: TRIGGER; Schema: roar; Owner: roar_owner
@@ -3591,6 +3640,13 @@ GRANT ALL ON FUNCTION roar.read_watched(target regclass) TO roar_learner;
 
 REVOKE ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) FROM PUBLIC;
 GRANT ALL ON FUNCTION roar.record_execution_step(execution uuid, task text, step integer, action text, expected text, observed text, deviated boolean, knowledge text, observations jsonb) TO roar_client;
+
+--
+-- Name: FUNCTION referenced_rows_locked(actions text[], objects text[]); Type: ACL; Schema: roar; Owner: roar_owner
+--
+
+REVOKE ALL ON FUNCTION roar.referenced_rows_locked(actions text[], objects text[]) FROM PUBLIC;
+GRANT ALL ON FUNCTION roar.referenced_rows_locked(actions text[], objects text[]) TO roar_bulk_writer;
 
 --
 -- Name: FUNCTION unwatch(target text); Type: ACL; Schema: roar; Owner: roar_owner

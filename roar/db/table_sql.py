@@ -275,6 +275,13 @@ def functions(spec: TableSpec) -> tuple[Function, ...]:
     return problems(spec), merge(spec), validate(spec)
 
 
+def always_enabled(spec: TableSpec) -> set[str]:
+    """The triggers that fire whatever the session's ``session_replication_role`` (``ENABLE ALWAYS``): the
+    outbox's. A merge's bulk insert runs as a replica's, which skips the per-row key checks (migration 0026);
+    the outbox must still record it."""
+    return {f"{spec.kind}_change_{op.lower()}" for op in OPS}
+
+
 def triggers(spec: TableSpec) -> dict[str, str]:
     """The table's eight triggers, by name, as ``pg_get_triggerdef`` prints them."""
     kind, table, keys = spec.kind, spec.table, spec.key_names

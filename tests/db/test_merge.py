@@ -163,3 +163,51 @@ def test_a_cell_given_twice_is_refused_even_when_its_first_copy_is_what_is_store
         stored = conn.execute("SELECT relation FROM roar.action_object WHERE object = 'knife' AND action = 'cut' "
                               "AND role IS NULL AND source = 'observed'").fetchall()  # fmt: skip
         assert stored == [(False,)]
+
+
+def test_a_batch_about_new_objects_checks_its_keys_once_and_they_still_hold(db, client):
+    """0026: the plain insert checks the foreign keys for the batch (one call of roar.referenced_rows_locked)
+    and skips the per-row check; the keys themselves stay: a referenced object cannot go, a rename cascades."""
+    with psycopg.connect(db.database_url, autocommit=True) as su:  # track_functions is the superuser's to set
+        assert su.execute(
+            "SELECT has_parameter_privilege('roar_bulk_writer', 'session_replication_role', 'SET')"
+        ).fetchone() == (True,)
+        su.execute("SET track_functions = 'all'")
+        before = su.execute("SELECT current_setting('session_replication_role')").fetchone()
+        with su.transaction():
+            assert merge_affordances(su, [("cut", None, "fresh pear", True, 0.9, "observed"),
+                                          ("cut", "with", "fresh knife", True, None, "sim")]) == 2  # fmt: skip
+            (calls,) = su.execute(
+                "SELECT coalesce(sum(calls), 0) FROM pg_stat_xact_user_functions "
+                "WHERE funcname = 'referenced_rows_locked'"
+            ).fetchone()
+            assert su.execute("SELECT current_setting('session_replication_role')").fetchone() == before
+            outbox = su.execute("SELECT sum(rows) FROM roar.change WHERE table_name = 'roar.action_object'").fetchone()
+        assert outbox == (2,)  # recorded by the outbox's trigger, enabled always
+        assert calls == 1 and before == ("origin",)
+        with pytest.raises(psycopg.errors.ForeignKeyViolation):
+            su.execute("DELETE FROM roar.object WHERE name = 'fresh pear'")
+        su.execute("UPDATE roar.object SET name = 'ripe pear' WHERE name = 'fresh pear'")
+    assert client.execute("SELECT object FROM roar.action_object WHERE action = 'cut' AND role IS NULL").fetchall() == [
+        ("ripe pear",)
+    ]
+
+
+def test_the_keys_a_batch_relies_on_stay_locked_until_it_commits(db, client):
+    """As the per-row check would: an object the uncommitted batch names cannot be deleted meanwhile."""
+    client.execute("INSERT INTO roar.object (name) VALUES ('lonely cup')")
+    with connect(db, "client") as writer, psycopg.connect(db.database_url, autocommit=True) as other:
+        merge_affordances(writer, [("drop", None, "lonely cup", False, None, "sim")])  # not committed yet
+        other.execute("SET lock_timeout = '200ms'")
+        with pytest.raises(psycopg.errors.LockNotAvailable):
+            other.execute("DELETE FROM roar.object WHERE name = 'lonely cup'")
+        writer.commit()
+        with pytest.raises(psycopg.errors.ForeignKeyViolation):
+            other.execute("DELETE FROM roar.object WHERE name = 'lonely cup'")
+
+
+def test_a_client_can_neither_lock_the_keys_nor_turn_the_checks_off(client):
+    with pytest.raises(psycopg.errors.InsufficientPrivilege):
+        client.execute("SELECT roar.referenced_rows_locked(ARRAY['cut'], ARRAY['cup'])")
+    with pytest.raises(psycopg.errors.InsufficientPrivilege):
+        client.execute("SET session_replication_role = replica")

@@ -20,6 +20,12 @@ def test_the_rendered_triggers_are_the_installed_ones(owner, spec: TableSpec):
         ).fetchall()
     )
     assert installed == table_sql.triggers(spec)
+    always = owner.execute(
+        "SELECT array_agg(tgname::text ORDER BY tgname) FROM pg_trigger WHERE tgrelid = %s::regclass "
+        "AND NOT tgisinternal AND tgenabled = 'A'",
+        (spec.table,),
+    ).fetchone()[0]
+    assert always == sorted(table_sql.always_enabled(spec))  # the outbox records a replica session's writes too
 
 
 @pytest.mark.parametrize("function", FUNCTIONS, ids=lambda f: f.name)
