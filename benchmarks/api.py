@@ -352,9 +352,14 @@ def merge_rate(url: str, rows: int) -> float:
     return rows / elapsed
 
 
-def _latency_row(label: str, r: dict) -> list[object]:
-    return [label, r["requests"], f"{r['rate']:.0f}/s", f"{r['p50']:.1f} ms", f"{r['p99']:.1f} ms", r["errors"],
-            "met" if r["p99"] <= 20 else "NOT met"]  # fmt: skip
+TARGET_P99_MS = 10.0  # issue 26 (issue 7 asked 20 ms): replacements at 64 connections with 2 workers
+
+
+def _latency_row(label: str, r: dict, floor: dict) -> list[object]:
+    """A latency run's row; the target applies to the replacement runs only (the others are baselines)."""
+    target = ("met" if r["p99"] <= TARGET_P99_MS else "NOT met") if "replacements" in label else "-"
+    return [label, r["requests"], f"{r['rate']:.0f}/s", f"{r['p50']:.1f} ms", f"{r['p99']:.1f} ms",
+            f"{r['p99'] / floor['p99']:.2f}", r["errors"], target]  # fmt: skip
 
 
 def main() -> None:
@@ -373,13 +378,14 @@ def main() -> None:
         api = start_api(url, port, args.workers)
         try:
             runs = [
-                ("wrk, closed loop", wrk_latency(port, args.seconds, tmp)),
-                ("asyncio client, closed loop", replacement_latency(port, args.seconds)),
+                ("POST /v1/replacements, wrk, closed loop", wrk_latency(port, args.seconds, tmp)),
+                ("POST /v1/replacements, asyncio client, closed loop", replacement_latency(port, args.seconds)),
             ]
             quarter = round(runs[0][1]["rate"] / 4, -1)  # well below capacity: latency without queueing
-            runs.append(
-                (f"asyncio client, open loop {quarter:.0f}/s", replacement_latency(port, args.seconds, quarter))
-            )
+            runs.append((f"POST /v1/replacements, asyncio client, open loop {quarter:.0f}/s",
+                         replacement_latency(port, args.seconds, quarter)))  # fmt: skip
+            runs.append(("baseline: GET /v1/health (ROAR's route, no query), wrk, closed loop",
+                         wrk_latency(port, args.seconds, tmp, get="/v1/health")))  # fmt: skip
             runs.append(("baseline: GET /openapi.json (static, FastAPI), wrk, closed loop",
                          wrk_latency(port, args.seconds, tmp, get="/openapi.json")))  # fmt: skip
             loaded = ingest(port, key, url, tmp)
@@ -399,10 +405,12 @@ def main() -> None:
         [[f"{stalls['lost']:.1%}", f"{stalls['per_second']:.1f}", f"{stalls['over_20ms']:.1f}",
           f"{stalls['worst']:.0f} ms"]],
     )  # fmt: skip
+    floor = next(r for label, r in runs if label.startswith("floor") and f" {CONCURRENCY} connection" in label)
     latency_table = table(
-        ["load (64 connections unless said)", "requests", "throughput", "p50", "p99", "errors", "target p99 ≤ 20 ms"],
-        [_latency_row(label, r) for label, r in runs],
-    )
+        ["load (64 connections unless said)", "requests", "throughput", "p50", "p99",
+         f"p99 / the minimal app's at {CONCURRENCY}", "errors", f"target p99 ≤ {TARGET_P99_MS:.0f} ms"],
+        [_latency_row(label, r, floor) for label, r in runs],
+    )  # fmt: skip
     ingest_table = table(
         ["path (100,000 rows)", "rows/s", "ratio to `roar import` (baseline)", "target ≥ 50,000 rows/s"],
         [[label, f"{loaded[k]:,.0f}", f"{loaded[k] / loaded['file']:.2f}", "met" if loaded[k] >= 50_000 else "NOT met"]
@@ -419,7 +427,7 @@ def main() -> None:
             f"1,000 objects × 20 action-roles (5 % observed, the rest predicted); uvicorn with "
             f"{args.workers} worker processes; the load generator shares the same 2 cores.\n\n"
             f"### The machine: a busy loop, alone, for 10 s\n\n{stall_table}\n\n"
-            f"### POST /v1/replacements, 50 candidates, 3 required affordances, 64 connections\n\n"
+            f"### POST /v1/replacements, 50 candidates, 3 required affordances, 64 connections (issues 7, 26)\n\n"
             f"{latency_table}\n\n"
             f"### Bulk ingest, batches of 20,000 rows\n\n{ingest_table}",
         )
