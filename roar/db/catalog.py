@@ -20,7 +20,7 @@ from psycopg import AsyncConnection, sql
 from psycopg.rows import dict_row
 
 from roar.db.connect import one
-from roar.db.spreadsheet import guarded
+from roar.db.spreadsheet import guarded, plain
 
 Row = dict[str, Any]
 DictConnection = AsyncConnection[Row]
@@ -402,7 +402,7 @@ def export_table(conn: psycopg.Connection, name: str, path: Path, observed_only:
         where = sql.SQL(" WHERE source <> 'predicted'")
     text = set(_text_columns(conn, relation))
     select = sql.SQL("SELECT {} FROM {}{}").format(
-        sql.SQL(", ").join(guarded(c) if c in text else sql.Identifier(c) for c in columns), relation, where
+        sql.SQL(", ").join(guarded(c) if c in text else plain(c) for c in columns), relation, where
     )
     query = sql.SQL("COPY ({}) TO STDOUT WITH (FORMAT csv, HEADER, DELIMITER {})").format(
         select, sql.Literal(delimiter)

@@ -19,11 +19,23 @@ from psycopg import sql
 FORMULA_START = "=+-@\t\r"
 
 
+def header(column: str) -> str:
+    """A column's name as the export's header writes it: a name is a cell of the file too (a client's view may
+    call a column ``=HYPERLINK(...)``), guarded as a text cell is."""
+    start = column.lstrip("'")[:1]
+    return "'" + column if start and start in FORMULA_START else column
+
+
 def guarded(column: str) -> sql.Composed:
     """SQL: the text column ``column`` as the export writes it (a ``'`` before what could start a formula)."""
-    return sql.SQL("CASE WHEN {0} ~ '^''*[=+@\\t\\r-]' THEN '''' || {0} ELSE {0} END AS {0}").format(
-        sql.Identifier(column)
+    return sql.SQL("CASE WHEN {0} ~ '^''*[=+@\\t\\r-]' THEN '''' || {0} ELSE {0} END AS {1}").format(
+        sql.Identifier(column), sql.Identifier(header(column))
     )
+
+
+def plain(column: str) -> sql.Composed:
+    """SQL: a column of another type (a number is never a formula) under its guarded header."""
+    return sql.SQL("{} AS {}").format(sql.Identifier(column), sql.Identifier(header(column)))
 
 
 def unguarded(expression: str) -> str:

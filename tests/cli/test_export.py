@@ -167,3 +167,17 @@ def test_an_export_opened_in_a_spreadsheet_runs_no_formula_and_imports_back_as_i
         assert observations(fresh, "object_feature") == observations(db, "object_feature")
     finally:
         drop_database(pg_server, name)
+
+
+def test_a_column_named_like_a_formula_is_guarded_in_the_header_too(db, env_for, tmp_path):
+    """A header is a row of cells a spreadsheet reads: a client's view with a column named =HYPERLINK(...)
+    was exported with that name verbatim."""
+    env_for(db)
+    with connect(db, "client") as conn:
+        conn.execute('CREATE VIEW public.sneaky AS SELECT 1 AS "=HYPERLINK(""http://x"")", \'a\'::text AS "@b", '
+                     "2 AS plain")  # fmt: skip
+        conn.commit()
+    target = tmp_path / "sneaky.csv"
+    exported = runner.invoke(app, ["export", str(target), "--table", "public.sneaky"])
+    assert exported.exit_code == 0, exported.output
+    assert target.read_text().splitlines() == ["\"'=HYPERLINK(\"\"http://x\"\")\",'@b,plain", "1,a,2"]
