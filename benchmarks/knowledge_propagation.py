@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -252,16 +251,15 @@ def speed() -> str:
 
 def speed_alone(save: bool) -> None:
     """The speed table re-measured alone (after a solver change), in section ``knowledge_propagation_speed``."""
-    load = os.getloadavg()[0]
     result = speed()
     print(result)
     if save:
         record(
             "knowledge_propagation_speed",
             "### Knowledge Propagation: speed and memory (2 cores), re-measured alone\n\n"
-            f"{stamp('python -m benchmarks.knowledge_propagation --only speed --record')} Load average at the start "
-            f"{load:.1f}. Supersedes the speed table of the section above; wall time is what the load leaves, the "
-            f"CPU column is the process's own time.\n\n{result}",
+            f"{stamp('python -m benchmarks.knowledge_propagation --only speed --record')} Supersedes the speed "
+            "table of the section above; wall time is what the load leaves, the CPU column is the process's own "
+            f"time.\n\n{result}",
         )
 
 
