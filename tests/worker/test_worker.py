@@ -559,10 +559,17 @@ def test_roar_db_stop_holds_while_a_worker_runs(server_dir):
         assert stop.returncode == 0 and stop.stdout.strip() == "stopped"
         # the stop says what it cut off: the worker's connections
         assert "connection(s) were open (roar_" in stop.stderr and "`roar worker` loses the database" in stop.stderr
-        time.sleep(4)  # several reconnect attempts
-        assert not embedded.status(own).running and worker.poll() is None
-        assert subprocess.run(roar_entry("db", "start"), env=env, capture_output=True, timeout=60).returncode == 0
         seen = []
+        for line in iter(worker.stderr.readline, ""):  # the positive signal first: the worker saw the stop
+            seen.append(line)
+            if "is not running (stopped with `roar db stop`?)" in line:
+                break
+        for line in iter(worker.stderr.readline, ""):  # and tried again, at least once, after saying so
+            seen.append(line)
+            if "is not running" in line:
+                break
+        assert not embedded.status(own).running and worker.poll() is None, seen  # it waits, and started nothing
+        assert subprocess.run(roar_entry("db", "start"), env=env, capture_output=True, timeout=60).returncode == 0
         for line in iter(worker.stderr.readline, ""):
             seen.append(line)
             if '"listening"' in line:
