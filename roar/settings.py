@@ -165,6 +165,12 @@ class Settings(BaseSettings):
         description=f"Most observations in one POST /v1/observations (at most {MAX_OBSERVATIONS:,}).",
     )
     api_max_body_bytes: int = Field(ge=1, default=16 * 2**20, description="Largest request body accepted (413 beyond).")
+    api_statement_timeout: float = Field(
+        gt=0,
+        allow_inf_nan=False,
+        default=10.0,
+        description="Seconds a read of the API may run in the database (422 beyond, saying how to narrow it).",
+    )
     api_body_timeout: float = Field(
         gt=0,
         allow_inf_nan=False,

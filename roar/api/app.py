@@ -23,7 +23,7 @@ from psycopg.rows import dict_row
 from psycopg_pool import AsyncConnectionPool, ConnectionPool, PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from roar.api.deps import ReadKey
+from roar.api.deps import ReadKey, statement_timeout
 from roar.api.knowledge_cache import KnowledgeCache, SharedCheck
 from roar.api.replicas import ReadRouter
 from roar.api.routes import categories, health, learning, objects, observations, replacements
@@ -100,7 +100,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             connection_class=catalog.DictConnection,
             min_size=1,
             max_size=settings.api_pool_size,
-            kwargs={"autocommit": True, "row_factory": dict_row, "prepare_threshold": 1},
+            kwargs={"autocommit": True, "row_factory": dict_row, "prepare_threshold": 1,
+                    "options": statement_timeout(settings)},
             timeout=5.0,
             open=False,
             check=AsyncConnectionPool.check_connection,
@@ -148,6 +149,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def _answer_errors(app: FastAPI) -> None:
     """Every failure a client can cause or meet is an answer with a status, never a 500 with a traceback."""
+
+    @app.exception_handler(psycopg.errors.QueryCanceled)
+    async def too_long(request: Request, exc: Exception) -> JSONResponse:  # before OperationalError, its base
+        limit = request.app.state.settings.api_statement_timeout
+        return JSONResponse({"detail": f"the query ran longer than {limit:g} s (ROAR_API_STATEMENT_TIMEOUT): narrow "
+                                       "it, e.g. with object= or action="}, status_code=422)  # fmt: skip
 
     @app.exception_handler(PoolTimeout)
     @app.exception_handler(psycopg.OperationalError)

@@ -16,7 +16,14 @@ api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="A
 
 
 Limit = Annotated[int, Query(ge=1, description="Page size (at most the configured api_page_limit).")]
-Offset = Annotated[int, Query(ge=0)]
+MAX_OFFSET = 100_000  # a page at offset n costs n rows read (the listing walks the objects in order): bounded
+Offset = Annotated[int, Query(ge=0, le=MAX_OFFSET, description=f"Rows to skip, at most {MAX_OFFSET:,}: narrow the "
+                              "query (object=, action=) to reach further.")]  # fmt: skip
+
+
+def statement_timeout(settings: Settings) -> str:
+    """libpq ``options`` for the API's read connections: no client parameter makes a read run unbounded."""
+    return f"-c statement_timeout={int(settings.api_statement_timeout * 1000)}"
 
 
 def page_size(limit: int, settings: Settings) -> int:

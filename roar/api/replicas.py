@@ -44,6 +44,7 @@ import psycopg
 from psycopg.rows import dict_row
 from psycopg_pool import AsyncConnectionPool, PoolClosed, PoolTimeout
 
+from roar.api.deps import statement_timeout
 from roar.db import replication
 from roar.db.catalog import DictConnection
 from roar.settings import Settings
@@ -111,6 +112,7 @@ class ReadRouter:
         self.max_lag = settings.read_max_lag
         self.interval = settings.read_check_interval
         self.pool_size = settings.api_pool_size
+        self.options = statement_timeout(settings)
         self.clock = WalClock(horizon=settings.read_max_lag + 2 * settings.read_check_interval)
         self.identity: str | None = None
         self._sampler: DictConnection | None = None
@@ -202,7 +204,7 @@ class ReadRouter:
             min_size=1,
             max_size=self.pool_size,
             kwargs={"autocommit": True, "row_factory": dict_row, "prepare_threshold": 1,
-                    "connect_timeout": CONNECT_TIMEOUT},
+                    "connect_timeout": CONNECT_TIMEOUT, "options": self.options},
             timeout=CONNECT_TIMEOUT,
             open=False,
             check=None,  # every checkout runs standby_position instead, which tests the connection just as well

@@ -86,7 +86,7 @@ def test_a_hostile_value_anywhere_is_a_4xx(live, case, token):
 
 
 @pytest.mark.parametrize("query", ["min_confidence=nan", "min_confidence=inf", "object=%ED%A0%80", "object=%00",
-                                   "limit=1e400", "offset=-1"])  # fmt: skip
+                                   "limit=1e400", "offset=-1", "offset=100001", "offset=99999999999"])  # fmt: skip
 def test_hostile_query_parameters_are_a_4xx(live, query):
     url, _ = live
     response = httpx.get(f"{url}/v1/affordances?{query}", timeout=30)
@@ -270,3 +270,19 @@ def test_connections_over_the_bound_are_refused_with_a_503(db):
             wait_until(served, timeout=10)
         for sock in held:
             sock.close()
+
+
+def test_a_read_that_runs_past_the_statement_timeout_is_a_422_saying_how_to_narrow_it(db):
+    """No query parameter makes a read run unbounded: past ROAR_API_STATEMENT_TIMEOUT the database cancels it."""
+    from starlette.testclient import TestClient
+
+    from roar.api.app import create_app
+    from roar.db.connect import connect
+    from roar.seeding import load_shipped_knowledge
+
+    with connect(db, "client") as conn:
+        load_shipped_knowledge(conn)
+    with TestClient(create_app(db.model_copy(update={"api_statement_timeout": 0.001}))) as client:
+        answer = client.get("/v1/affordances?min_confidence=0.99&limit=5")
+    assert answer.status_code == 422, answer.text
+    assert "ran longer than 0.001 s (ROAR_API_STATEMENT_TIMEOUT): narrow it" in answer.json()["detail"]
