@@ -514,6 +514,17 @@ BEGIN
     IF roar.on_citus_worker() THEN
         RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
     END IF;
+    -- what a write in flight uses is not committed yet: each merge and insert holds its table's ROW EXCLUSIVE
+    -- lock from before it reads the rules, so this waits for them (and then sees their rows), and writes that
+    -- start now wait for this to commit (and then read the new rules). One node only (0027; docs/scaling.md)
+    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
+        IF NOT coalesce(OLD.roles <@ NEW.roles, false) THEN
+            LOCK TABLE roar.action_object IN SHARE MODE;
+        END IF;
+        IF NOT coalesce(OLD.effects <@ NEW.effects, false) OR NEW.arity IS DISTINCT FROM OLD.arity THEN
+            LOCK TABLE roar.interaction IN SHARE MODE;
+        END IF;
+    END IF;
     SELECT DISTINCT role INTO used FROM roar.action_object
     WHERE action = OLD.name AND role IS NOT NULL AND NOT role = ANY (NEW.roles) LIMIT 1;
     IF FOUND THEN
@@ -552,6 +563,9 @@ BEGIN
     END IF;
     IF roar.on_citus_worker() THEN
         RETURN NEW;  -- the coordinator's copy of the row checks every shard; a worker's copy could not
+    END IF;
+    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
+        LOCK TABLE roar.object_feature IN SHARE MODE;  -- writes in flight first (see roar.guard_action_update)
     END IF;
     SELECT count(*) INTO used FROM roar.object_feature
     WHERE feature = OLD.name AND source <> 'predicted'
@@ -660,6 +674,9 @@ DECLARE
     unchecked boolean;
     role_before text := pg_catalog.current_setting('session_replication_role');
 BEGIN
+    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
+        LOCK TABLE roar.action_object IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)
+    END IF;
     PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
         cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
     SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n),
@@ -749,6 +766,9 @@ DECLARE
     e text[];
     s text[];
 BEGIN
+    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
+        LOCK TABLE roar.interaction IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)
+    END IF;
     PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(objects), cardinality(other_objects), cardinality(effects), cardinality(confidences), cardinality(sources), cardinality(measurements)], sources);
     SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(roar.clean_name(u.oo) ORDER BY u.n), array_agg(roar.clean_name(u.e) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO a, o, oo, e, s
@@ -788,6 +808,9 @@ DECLARE
     f text[];
     s text[];
 BEGIN
+    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
+        LOCK TABLE roar.object_feature IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)
+    END IF;
     PERFORM roar.check_batch_shape(ARRAY[cardinality(objects), cardinality(features), cardinality(relations), cardinality(vals), cardinality(confidences), cardinality(sources)], sources);
     SELECT array_agg(roar.clean_name(u.o) ORDER BY u.n), array_agg(roar.clean_name(u.f) ORDER BY u.n), array_agg(coalesce(u.s, 'observed') ORDER BY u.n)
     INTO o, f, s

@@ -205,7 +205,8 @@ def merge(spec: TableSpec) -> Function:
         "DECLARE\n    written bigint;\n"
         + "".join(f"    {short[c.name]} text[];\n" for c in names)
         + "BEGIN\n"
-        f"    PERFORM roar.check_batch_shape(ARRAY[{', '.join(f'cardinality({c.argument})' for c in columns)}], "
+        + writes_locked(spec.table)
+        + f"    PERFORM roar.check_batch_shape(ARRAY[{', '.join(f'cardinality({c.argument})' for c in columns)}], "
         "sources);\n"
         f"    SELECT {cleaned}\n"
         f"    INTO {locals_}\n"
@@ -231,6 +232,23 @@ def merge(spec: TableSpec) -> Function:
     )
     return Function(f"roar.merge_{spec.kind}", _arguments(columns), "bigint", "plpgsql", "v", True,
                     "roar_bulk_writer", RULES[spec.kind].merge_body or body, MERGE_SETTINGS)  # fmt: skip
+
+
+def writes_locked(table: str) -> str:
+    """The merge's first statement: the lock its insert takes anyway, taken before the rules are read (0027).
+
+    A merge checks a batch against ``roar.action`` (roles, effects, arity) or ``roar.feature`` (kinds) and then
+    writes. A change of those that removes what a stored row uses is refused by its guard, which sees committed
+    rows only: between a merge's check and its commit, a role could go and the row keep it. Held from before the
+    check, this lock makes the guard's ``SHARE`` lock wait for the merge's commit (and then see its rows), and a
+    merge that starts after the guard's lock wait for its commit (and then read the new roles). On Citus neither
+    is taken (a lock of a distributed table goes to every shard): the race stays there (docs/scaling.md).
+    """
+    return (
+        "    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN\n"
+        f"        LOCK TABLE {table} IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)\n"
+        "    END IF;\n"
+    )
 
 
 def validate(spec: TableSpec) -> Function:

@@ -211,3 +211,50 @@ def test_a_client_can_neither_lock_the_keys_nor_turn_the_checks_off(client):
         client.execute("SELECT roar.referenced_rows_locked(ARRAY['cut'], ARRAY['cup'])")
     with pytest.raises(psycopg.errors.InsufficientPrivilege):
         client.execute("SET session_replication_role = replica")
+
+
+def merge_interactions(conn, rows: list[tuple]) -> int:
+    columns = [list(c) for c in zip(*rows, strict=True)]
+    return conn.execute(
+        "SELECT roar.merge_interaction(%s::text[], %s::text[], %s::text[], %s::text[], %s::real[], %s::text[], "
+        "%s::jsonb[])",
+        [*columns, [None] * len(rows)],
+    ).fetchone()[0]
+
+
+def test_a_role_cannot_go_while_a_merge_that_uses_it_is_in_flight(db):
+    """The attack (0027): a merge checked cut/with, another session removed "with" from cut and committed, and the
+    merge then committed a row whose role cut no longer declared. The removal now waits for the merge, then sees
+    its row and is refused; a removal made first holds new merges until it commits, which then see the new roles."""
+    with connect(db, "client") as merging, connect(db, "client", autocommit=True) as other:
+        merge_affordances(merging, [("cut", "with", "race knife", True, None, "observed")])  # not committed yet
+        other.execute("SET lock_timeout = '300ms'")
+        with pytest.raises(psycopg.errors.LockNotAvailable):  # it waits for the merge ...
+            other.execute("UPDATE roar.action SET roles = array_remove(roles, 'with') WHERE name = 'cut'")
+        merging.commit()
+        with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps role "with"'):  # ... then sees its row
+            other.execute("UPDATE roar.action SET roles = array_remove(roles, 'with') WHERE name = 'cut'")
+        other.execute("SET lock_timeout = 0")
+        with other.transaction():  # the other order: the removal first, uncommitted
+            other.execute("DELETE FROM roar.action_object WHERE object = 'race knife'")
+            other.execute("UPDATE roar.action SET roles = array_remove(roles, 'with') WHERE name = 'cut'")
+            merging.execute("SET lock_timeout = '300ms'")
+            with pytest.raises(psycopg.errors.LockNotAvailable):  # a merge waits for it
+                merge_affordances(merging, [("cut", "with", "race board", True, None, "observed")])
+            merging.rollback()
+        merging.execute("SET lock_timeout = 0")
+        with pytest.raises(psycopg.errors.CheckViolation, match="action 'cut' has no role 'with'"):  # the new roles
+            merge_affordances(merging, [("cut", "with", "race board", True, None, "observed")])
+        merging.rollback()
+        assert merging.execute("SELECT count(*) FROM roar.action_object WHERE object LIKE 'race %'").fetchone() == (0,)
+
+
+def test_an_effect_cannot_go_while_a_merge_that_uses_it_is_in_flight(db):
+    with connect(db, "client") as merging, connect(db, "client", autocommit=True) as other:
+        merge_interactions(merging, [("stack", "race cup", "race box", "inserted-in", None, "sim")])
+        other.execute("SET lock_timeout = '300ms'")
+        with pytest.raises(psycopg.errors.LockNotAvailable):
+            other.execute("UPDATE roar.action SET effects = array_remove(effects, 'inserted-in') WHERE name = 'stack'")
+        merging.commit()
+        with pytest.raises(psycopg.errors.ForeignKeyViolation, match='keeps effect "inserted-in"'):
+            other.execute("UPDATE roar.action SET effects = array_remove(effects, 'inserted-in') WHERE name = 'stack'")
