@@ -195,6 +195,7 @@ def status_command() -> None:
         counts = catalog.table_counts(conn)
         fresh = {r[0]: r[1:] for r in catalog.freshness(conn)}
         executed = observations_from_execution(conn)
+        running = catalog.running_refits(conn)
     rows = []
     for row in counts:
         pending, last = fresh.get(row.table, (0, None))
@@ -206,6 +207,9 @@ def status_command() -> None:
     _print_counts(rows)
     if any(name not in {r.table for r in counts} for name in fresh):
         out.print("watched tables: their cells are counted in the tables themselves (see docs/worker.md)")
+    for table, started in running.items():  # a selection over a large table takes minutes: say it is under way
+        out.print(f"{table}: a refit is running since {_when(started)} (the worker logs each candidate it tries)",
+                  soft_wrap=False)  # fmt: skip
     out.print(
         "executed: written by executed plan steps; pending: changes no finished refit covers yet", soft_wrap=False
     )

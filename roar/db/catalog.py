@@ -367,6 +367,17 @@ def freshness(conn: psycopg.Connection) -> list[tuple[str, int, str | None]]:
     ]
 
 
+def running_refits(conn: psycopg.Connection) -> dict[str, str]:
+    """Tables a refit is running on now, with when it started: a long one (minutes on a large table) shows."""
+    return {
+        table: started.isoformat(timespec="seconds")
+        for table, started in conn.execute(
+            "SELECT table_name, min(started_at) FROM roar.model_run WHERE status = 'running' GROUP BY table_name "
+            "ORDER BY table_name"
+        )
+    }
+
+
 def resolve_relation(conn: psycopg.Connection, name: str) -> sql.Composable:
     """Quote a table or view name the user gave; unqualified names are looked up in roar first."""
     candidates = [name] if "." in name else [f"roar.{name}", name]

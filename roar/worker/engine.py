@@ -29,6 +29,7 @@ grown by a quarter (:func:`needs_selection`).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
@@ -64,6 +65,11 @@ CALIBRATION_FOLDS = 20  # the winner's held-out predictions for its calibrator (
 COLD_CHOICE_CELLS = 5_000  # more observed cells: the winner answers unobserved entities too (no extra folds)
 CALIBRATION_CELLS = 200  # more observed cells: the selection's folds serve (measured: no gain at 5 % of 83 × 83)
 LOG_FLOOR = 1e-9
+log = logging.getLogger("roar.worker.engine")  # a selection can take minutes: a line per candidate says how far
+
+
+def _progress(message: str, *args: Any, **fields: Any) -> None:
+    log.info(message, *args, extra={"fields": fields})
 
 
 class Interrupted(Exception):
@@ -433,11 +439,15 @@ def select(cells: Cells, seed: int = 0, stopping: Stop | None = None, categories
     evidence = _fold_evidence(cells, folds)
     scored: dict[str, _Scored] = {}
     rows: dict[str, dict[str, Any]] = {}
-    for entry in candidates:
+    _progress("model selection: %d candidates, %d folds over %d cells", len(candidates), k_folds, n)
+    for done, entry in enumerate(candidates, 1):
         _check(stopping)
         result, rows[entry.candidate.name] = _score(entry, cells, classes, z, folds, evidence, stopping)
         if result is not None:
             scored[entry.candidate.name] = result
+        _progress("candidate %s cross-validated (%d of %d)", entry.candidate.name, done, len(candidates),
+                  log_loss=rows[entry.candidate.name].get("log_loss"),
+                  seconds=rows[entry.candidate.name].get("cv_seconds"))  # fmt: skip
     pool = _pool(scored, [e.candidate.name for e in candidates if e.pooled and e.candidate.name in scored], z,
                  folds, evidence, fixed_confidence(cells))  # fmt: skip
     if pool is not None:
@@ -557,6 +567,7 @@ def _final(cells: Cells, classes: np.ndarray, z: np.ndarray, chosen: str, scored
            stopping: Stop | None) -> SelectedModel:  # fmt: skip
     """Fit the winner on every cell and calibrate it on its held-out predictions (and a cold start's)."""
     started = time.perf_counter()
+    _progress("fitting %s, the selection's winner, on all %d cells, and calibrating it", chosen, len(z))
     selected, fit_on = _fit_winner(cells, classes, z, chosen, scored, by_name, report)
     cold = _cold_learner(selected, fit_on, cells, classes, by_name, seed, stopping)
     held = _calibration_cells(fit_on, cells, classes, z, np.exp(scored[chosen].logp), folds, evidence, seed,
@@ -712,7 +723,8 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
         cells.X[held])  # fmt: skip
     entries = listed(Why.LARGE, len(z), 0, cells.has_features, seed).entries
     logp, rows, fitted = {}, {}, {}
-    for entry in entries:
+    _progress("model selection: %d candidates on one held-out split of %d cells", len(entries), len(z))
+    for done, entry in enumerate(entries, 1):
         _check(stopping)
         begun = time.perf_counter()
         name = entry.candidate.name
@@ -722,6 +734,8 @@ def _select_large(cells: Cells, classes: np.ndarray, z: np.ndarray, seed: int,
         rows[name] = {**metrics_of(cross_fitted(logp[name], z[held], halves, evidence, fixed_confidence(cells)),
                                    z[held], evidence[0]),
                       "cv_seconds": round(time.perf_counter() - begun, 3)}  # fmt: skip
+        _progress("candidate %s scored on the held-out split (%d of %d)", name, done, len(entries),
+                  log_loss=rows[name].get("log_loss"), seconds=rows[name]["cv_seconds"])  # fmt: skip
     chosen = min(rows, key=lambda name: _loss(rows[name]))
     winner = next(e.candidate for e in entries if e.candidate.name == chosen)
     estimator = winner.refit(fitted[chosen], cells)  # all cells, from the held-out fit (factors, λ)

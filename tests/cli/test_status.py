@@ -41,3 +41,17 @@ def test_a_narrow_terminal_gets_one_block_per_table(learned, monkeypatch):
     lines = done.output.splitlines()
     assert "roar.action_object" in lines and "roar.object_feature" in lines
     assert any(re.fullmatch(r"  last run  \d\d:\d\d:\d\d", line) for line in lines)
+
+
+def test_a_refit_under_way_is_shown(learned, monkeypatch):
+    """A selection over a large table ran 17 minutes while `roar status` showed only the pending changes."""
+    from roar.db.connect import connect
+
+    monkeypatch.setattr(clitools.out, "width", 200)
+    assert "a refit is running" not in runner.invoke(app, ["status"]).output
+    with connect(learned, "learner") as conn:  # what a worker's claim writes as its run starts
+        conn.execute("INSERT INTO roar.model_run (table_name, learner) VALUES ('roar.interaction', 'to be chosen')")
+        conn.commit()
+    done = runner.invoke(app, ["status"])
+    assert done.exit_code == 0, done.output
+    assert re.search(r"roar\.interaction: a refit is running since \d\d:\d\d:\d\d", done.output), done.output
