@@ -230,6 +230,12 @@ class Settings(BaseSettings):
             )
         return value
 
+    @field_validator("database_url", "client_url", "learner_url", "wordnet_dir", "citus_vendor_dir", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        """``ROAR_WORDNET_DIR=`` (set to nothing) is unset, as a shell user means it, not the current folder."""
+        return None if isinstance(value, str) and not value.strip() else value
+
     @field_validator("read_urls", mode="before")
     @classmethod
     def _url_list(cls, value: object) -> object:

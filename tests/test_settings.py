@@ -79,3 +79,10 @@ def test_a_database_name_that_is_no_plain_identifier_is_refused_before_anything_
 @pytest.mark.parametrize("name", ["roar", "roar_test-2", "Other.DB", "a" * 63])
 def test_plain_database_names_are_taken(name):
     assert Settings(database_name=name).database_name == name
+
+
+@pytest.mark.parametrize("variable", ["ROAR_WORDNET_DIR", "ROAR_DATABASE_URL", "ROAR_CITUS_VENDOR_DIR"])
+def test_a_variable_set_to_nothing_is_unset(monkeypatch, variable):
+    """ROAR_WORDNET_DIR= was read as the current folder ("error: . lacks WordNet's dict files")."""
+    monkeypatch.setenv(variable, "")
+    assert getattr(Settings(), variable.removeprefix("ROAR_").lower()) is None

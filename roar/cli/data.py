@@ -91,7 +91,10 @@ def import_command(
             raise fail(str(exc)) from exc
         except ValueError as exc:
             raise fail(str(exc), 2) from exc
-    out.print(f"imported {_count(result.rows, 'row')} into {result.table}")
+    unchanged = "" if result.changed is None or result.changed >= result.rows else (
+        "; nothing changed: the table held them as they are" if result.changed == 0
+        else f"; {result.changed} changed, the others were held as they are")  # fmt: skip
+    out.print(f"imported {_count(result.rows, 'row')} into {result.table}{unchanged}")
 
 
 def _count(n: int, noun: str) -> str:

@@ -32,7 +32,7 @@ import stat
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO, Protocol
+from typing import Any, BinaryIO, NamedTuple, Protocol
 
 import psycopg
 from psycopg import sql
@@ -110,6 +110,14 @@ class ImportRejected(ValueError):
 class ImportResult:
     table: str
     rows: int
+    changed: int | None = None  # of them, cells the table did not hold as they are (None: not counted)
+
+
+class Loaded(NamedTuple):
+    """What one staged load stored: the rows given, and of them the cells that changed (the merge's count)."""
+
+    rows: int
+    changed: int
 
 
 def _delimiter(path: Path, first_line: str) -> str:
@@ -200,10 +208,10 @@ def import_file(
                 raise ImportRejected(path, [(1, f"the header is not readable as CSV/TSV: {exc}")]) from None
             names, extras = _header(path, raw_header, target)
             feed = _FileFeed(handle, lines, reader, path, delimiter=_delimiter(path, first), width=len(names))
-            rows = _load(conn, target, names, extras, source, feed, path)
+            loaded = _load(conn, target, names, extras, source, feed, path)
     except OSError as exc:  # e.g. /proc/self/mem, a regular file whose every read fails
         raise ImportRejected(path, [(0, f"cannot be read ({exc.strerror or exc})")]) from exc
-    return ImportResult(table=f"roar.{target.table}", rows=rows)
+    return ImportResult(f"roar.{target.table}", *loaded)
 
 
 def import_records(
@@ -230,8 +238,7 @@ def import_records(
             staged.append([str(number), *(_text(record.get(key)) for key in raw)])
         except ValueError as exc:
             raise ImportRejected(where, [(number, str(exc))]) from None
-    rows = _load(conn, target, names, extras, source, _RowFeed(staged), where)
-    return ImportResult(table=f"roar.{target.table}", rows=rows)
+    return ImportResult(f"roar.{target.table}", *_load(conn, target, names, extras, source, _RowFeed(staged), where))
 
 
 # the merge functions' arguments (migration 0004), per table: (record key, SQL array type)
@@ -326,7 +333,7 @@ def _load(
     source: str,
     feed: _Feed,
     where: Path,
-) -> int:
+) -> Loaded:
     """Stage and upsert in one transaction; raise ImportRejected (nothing written) on any problem.
 
     The staged rows go to the merge first, with strict casts: a valid file (the usual case) is checked once,
@@ -346,7 +353,7 @@ def _load(
 
 
 def _load_staged(conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str,
-                 feed: _Feed, where: Path) -> int:  # fmt: skip
+                 feed: _Feed, where: Path) -> Loaded:  # fmt: skip
     conn.execute(
         "DROP TABLE IF EXISTS pg_temp.roar_import_raw, pg_temp.roar_import_stage, pg_temp.roar_import_problem"
     )
@@ -721,7 +728,7 @@ def _cast(names: list[str], column: Column) -> str:
 
 def _insert(
     conn: psycopg.Connection, target: Target, names: list[str], extras: list[str], source: str, strict: bool = False
-) -> int:
+) -> Loaded:
     """Hand the staged rows, typed, to the table's set-based merge function (migration 0004) in one call.
 
     ``strict``: a relation that is no boolean fails the cast (the batch is then diagnosed) rather than
@@ -741,10 +748,11 @@ def _insert(
     arguments = [computed.get(column.name) or _cast(names, column) for column in target.spec.merge_columns]
     written = scalar(conn, "SELECT count(*) FROM roar_import_stage")
     if not written:
-        return 0  # a header alone (an export of an empty table) imports nothing; the merge takes no empty batch
+        return Loaded(0, 0)  # a header alone (an empty table's export) imports nothing; the merge takes no empty batch
     # unchanged rows are left alone by the merge, so re-importing a file records no changes
     aggregated = ", ".join(f"array_agg({argument} ORDER BY s.line)" for argument in arguments)
-    _announce(conn, table, scalar(conn, f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s"))
+    changed = scalar(conn, f"SELECT roar.merge_{table}({aggregated}) FROM roar_import_stage s")
+    _announce(conn, table, changed)
     if "predicate" in names and "predicate" in target.columns:
         # as the merge's own role (migration 0016): under Citus the merge's writes would be out of the client's reach
         role = _col(names, "role")
@@ -752,4 +760,4 @@ def _insert(
             f"SELECT roar.merge_predicates(array_agg(s.predicate), array_agg(s.action), array_agg({role})) "
             "FROM roar_import_stage s WHERE s.predicate IS NOT NULL HAVING count(*) > 0"
         )
-    return written
+    return Loaded(written, changed)

@@ -102,3 +102,18 @@ def test_wordnet_categories_reach_an_empty_database_and_unknown_names_are_named(
     assert {"zucchini.n.02", "vegetable.n.01", "produce.n.01", "food.n.02"} <= above
     empty = imported("wordnet", "--objects", " , ")
     assert empty.exit_code == 2 and "--objects names no object" in empty.output, empty.output
+
+
+def test_importing_a_file_again_says_nothing_changed(db, env_for, wide, tmp_path):
+    """A new user re-imported a file and read "imported 5 rows" twice, as if it had stored them again."""
+    env_for(db)
+    target = tmp_path / "facts.csv"
+    target.write_text("action,role,object,relation,confidence\ncut,,pear,true,0.9\ncut,with,knife,true,0.8\n")
+    first = imported(str(target), "--into", "action_object")
+    assert first.exit_code == 0 and "imported 2 rows into roar.action_object\n" in first.output, first.output
+    again = imported(str(target), "--into", "action_object")
+    assert again.exit_code == 0, again.output
+    assert "imported 2 rows into roar.action_object; nothing changed: the table held them as they are" in again.output
+    target.write_text("action,role,object,relation,confidence\ncut,,pear,false,0.9\ncut,with,knife,true,0.8\n")
+    one = imported(str(target), "--into", "action_object")
+    assert "imported 2 rows into roar.action_object; 1 changed, the others were held as they are" in one.output
