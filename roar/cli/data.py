@@ -119,15 +119,19 @@ def _import_wordnet(settings: Settings, spec: str | None) -> None:
         if not names:
             raise fail("no objects to look up: ROAR knows none yet (`roar seed`), or name them with --objects", 2)
         err.print(f"reading WordNet from {root} ...")
-        readings, unknown = lexicon.read_all(lexicon.Lexicon(root), names)
+        words = lexicon.Lexicon(root)
+        readings, unknown = lexicon.read_all(words, names)
         stored = categories.store(conn, readings, "wordnet")
+        known = [n for n in categories.object_names(conn) if n not in set(unknown)] if unknown else []
     for r in readings:
         out.print(f"  {r.name}: {r.sense} ({r.note})", markup=False, highlight=False)
     out.print(f"{len(readings)} object(s) categorised ({stored.objects} new readings, {stored.edges} new is-a edges) "
               "in roar.object_category; the relation tables learn again with them at the worker's next refit "
               "(`roar worker`, or `roar worker --once`)")  # fmt: skip
-    if unknown:
-        out.print(f"not in WordNet as nouns: {', '.join(unknown)}", markup=False)
+    if unknown:  # a typo of a stored object gets its did-you-mean, as `roar plan --scene` gives it
+        shown = [f"{n} (did you mean {' or '.join(close)}?)" if (close := lexicon.close_names(n, known, words)) else n
+                 for n in unknown]  # fmt: skip
+        out.print(f"not in WordNet as nouns: {', '.join(shown)}", markup=False)
 
 
 def _import_domain(settings: Settings, problem: Path | None) -> None:

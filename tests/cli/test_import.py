@@ -117,3 +117,13 @@ def test_importing_a_file_again_says_nothing_changed(db, env_for, wide, tmp_path
     target.write_text("action,role,object,relation,confidence\ncut,,pear,false,0.9\ncut,with,knife,true,0.8\n")
     one = imported(str(target), "--into", "action_object")
     assert "imported 2 rows into roar.action_object; 1 changed, the others were held as they are" in one.output
+
+
+def test_a_misspelt_object_for_wordnet_gets_a_did_you_mean(db, env_for, wordnet_cache):
+    env_for(db)
+    with connect(db, "client") as conn:
+        conn.execute("INSERT INTO roar.object (name) VALUES ('banana'), ('bandana')")
+        conn.commit()
+    result = imported("wordnet", "--objects", "bananna")
+    assert result.exit_code == 0, result.output
+    assert "not in WordNet as nouns: bananna (did you mean banana or bandana?)" in " ".join(result.output.split())
