@@ -147,6 +147,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+def _operator_hint(settings: Settings) -> str:
+    """For the log (the operator reads it, not the client): a stopped embedded server says how to start it."""
+    if not settings.embedded:
+        return ""
+    from roar.db import embedded
+
+    return "" if embedded.status(settings).running else "; the embedded PostgreSQL is not running: `roar db start`"
+
+
 def _answer_errors(app: FastAPI) -> None:
     """Every failure a client can cause or meet is an answer with a status, never a 500 with a traceback."""
 
@@ -160,7 +169,8 @@ def _answer_errors(app: FastAPI) -> None:
     @app.exception_handler(psycopg.OperationalError)
     @app.exception_handler(DatabaseUnavailable)
     async def database_down(request: Request, exc: Exception) -> JSONResponse:
-        log.warning("database unavailable: %s", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        log.warning("database unavailable: %s%s", str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+                    _operator_hint(request.app.state.settings))  # fmt: skip
         return JSONResponse({"detail": "the database is unavailable; try again shortly"}, status_code=503)
 
     @app.exception_handler(RequestValidationError)

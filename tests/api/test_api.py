@@ -369,3 +369,13 @@ def test_a_body_nested_600_deep_is_a_4xx_not_a_500(api, route):
         answer = http.post(route, content=f'{{"x": {nested}}}', headers={"content-type": "application/json"})
     assert 400 <= answer.status_code < 500, answer.text[:300]
     assert len(answer.content) < 100_000
+
+
+def test_an_outage_of_a_stopped_embedded_server_tells_the_operator_how_to_start_it(tmp_path, db):
+    """A new user stopped the database under `roar api`: its log repeated connection errors, never the way out."""
+    from roar.api.app import _operator_hint
+    from roar.settings import Settings
+
+    stopped = Settings(database_url=None, data_dir=tmp_path)  # ROAR's own server, not running there
+    assert _operator_hint(stopped) == "; the embedded PostgreSQL is not running: `roar db start`"
+    assert _operator_hint(db) == ""  # a server of the user's own (ROAR_DATABASE_URL): not ROAR's to start
