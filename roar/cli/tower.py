@@ -148,7 +148,10 @@ def show_step(event: ExecutedStep) -> None:
     if event.deviated:
         verdict = "[red]deviation[/]"
     elif below is not None and event.onto != below:
-        verdict = f"[red]landed on {event.onto or 'the table'}, not on {below}[/]"
+        # the planned effect, on another object (an object nested below, a rim): the tower's levels are the planned
+        # ones and the monitor goes on, so this is said, not counted as a deviation
+        verdict = (f"[yellow]landed on {event.onto or 'the table'}, not on {below}: the planned effect and "
+                   "levels, so the plan goes on[/]")  # fmt: skip
     else:
         verdict = "as planned"
     onto = f" with {event.onto}" if event.onto else ""

@@ -31,7 +31,8 @@ def test_a_step_that_lands_on_another_object_than_planned_is_not_as_planned(prin
     step = ExecutedStep(2, pile("box-large", "cup-small"), "ball-small", "piled-up", 0.1, 2)
     cli_tower.show_step(step)
     text = printed()
-    assert "landed on ball-small, not on box-large" in text and "as planned" not in text
+    assert "landed on ball-small, not on box-large: the planned effect and levels, so the plan goes on" in text
+    assert "(as planned)" not in text and "deviation" not in text  # said as it is: the monitor does not re-plan
 
 
 def test_a_step_as_planned_says_so(printed):
