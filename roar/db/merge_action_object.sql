@@ -7,9 +7,7 @@ DECLARE
     unchecked boolean;
     role_before text := pg_catalog.current_setting('session_replication_role');
 BEGIN
-    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN
-        LOCK TABLE roar.action_object IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)
-    END IF;
+-- {writes_locked}: roar.db.table_sql.writes_locked renders the merges' first statement here
     PERFORM roar.check_batch_shape(ARRAY[cardinality(actions), cardinality(roles), cardinality(objects),
         cardinality(relations), cardinality(confidences), cardinality(sources)], sources);
     SELECT array_agg(roar.clean_name(u.a) ORDER BY u.n), array_agg(roar.clean_name(u.r) ORDER BY u.n),

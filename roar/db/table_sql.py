@@ -27,6 +27,31 @@ MERGE_SETTINGS = ("work_mem=64MB",)  # the merges' sorts and hashes of a 50,000-
 OPS = ("INSERT", "UPDATE", "DELETE")
 
 
+def writes_locked(table: str) -> str:
+    """The merge's first statement: the lock its insert takes anyway, taken before the rules are read (0027).
+
+    A merge checks a batch against ``roar.action`` (roles, effects, arity) or ``roar.feature`` (kinds) and then
+    writes. A change of those that removes what a stored row uses is refused by its guard, which sees committed
+    rows only: between a merge's check and its commit, a role could go and the row keep it. Held from before the
+    check, this lock makes the guard's ``SHARE`` lock wait for the merge's commit (and then see its rows), and a
+    merge that starts after the guard's lock wait for its commit (and then read the new roles). On Citus neither
+    is taken (a lock of a distributed table goes to every shard): the race stays there (docs/scaling.md).
+    """
+    return (
+        "    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN\n"
+        f"        LOCK TABLE {table} IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)\n"
+        "    END IF;\n"
+    )
+
+
+def _override(file: str, table: str) -> str:
+    """A kind's hand-written merge (a file beside this module), with the statement every merge starts with."""
+    marker = "-- {writes_locked}: roar.db.table_sql.writes_locked renders the merges' first statement here\n"
+    text = Path(__file__).with_name(file).read_text()
+    assert marker in text, f"{file} lacks the line {marker!r}"
+    return text.replace(marker, writes_locked(table))
+
+
 @dataclass(frozen=True)
 class KindRules:
     """What a kind checks and registers besides its shape: SQL, written by hand.
@@ -55,7 +80,7 @@ RULES: dict[str, KindRules] = {
             "SELECT n, 'undeclared_role', ARRAY[action, role, array_to_string(declared, ', ')] FROM c\n"
             "              WHERE known IS NOT NULL AND role IS NOT NULL AND NOT role = ANY (declared)",
         ),
-        merge_body=(Path(__file__).with_name("merge_action_object.sql")).read_text(),
+        merge_body=_override("merge_action_object.sql", "roar.action_object"),
     ),
     "object_feature": KindRules(
         lookup=(
@@ -232,23 +257,6 @@ def merge(spec: TableSpec) -> Function:
     )
     return Function(f"roar.merge_{spec.kind}", _arguments(columns), "bigint", "plpgsql", "v", True,
                     "roar_bulk_writer", RULES[spec.kind].merge_body or body, MERGE_SETTINGS)  # fmt: skip
-
-
-def writes_locked(table: str) -> str:
-    """The merge's first statement: the lock its insert takes anyway, taken before the rules are read (0027).
-
-    A merge checks a batch against ``roar.action`` (roles, effects, arity) or ``roar.feature`` (kinds) and then
-    writes. A change of those that removes what a stored row uses is refused by its guard, which sees committed
-    rows only: between a merge's check and its commit, a role could go and the row keep it. Held from before the
-    check, this lock makes the guard's ``SHARE`` lock wait for the merge's commit (and then see its rows), and a
-    merge that starts after the guard's lock wait for its commit (and then read the new roles). On Citus neither
-    is taken (a lock of a distributed table goes to every shard): the race stays there (docs/scaling.md).
-    """
-    return (
-        "    IF pg_catalog.to_regclass('pg_catalog.pg_dist_partition') IS NULL THEN\n"
-        f"        LOCK TABLE {table} IN ROW EXCLUSIVE MODE;  -- before the rules are read: see the guards (0027)\n"
-        "    END IF;\n"
-    )
 
 
 def validate(spec: TableSpec) -> Function:
