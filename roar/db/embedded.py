@@ -125,7 +125,15 @@ def start(settings: Settings) -> str:
     _check_major(settings.pgdata)
     with _start_lock, _signals_held():
         server = get_server(settings.pgdata, cleanup_mode=None, start=False, postgres_version=POSTGRES_MAJOR)
-        server.start()  # starts postgres unless it is already running (handle may be cached)
+        try:
+            server.start()  # starts postgres unless it is already running (handle may be cached)
+        except subprocess.CalledProcessError:
+            if not {signal.SIGTERM, signal.SIGINT} & signal.sigpending():
+                raise
+            # the signal held back from the helpers reached a grandchild that clears its mask (initdb runs
+            # `postgres -V` through sh, which unblocks every signal): the helpers failed for that alone. Once more:
+            # the group's signal has been delivered, and this process honours it once the start is done
+            server.start()
     socket_dir = server.get_postmaster_info().socket_dir
     assert socket_dir is not None, "embedded PostgreSQL listens on a Unix socket"
     with fasteners.InterProcessLock(settings.data_dir / ".createdb.lock"):
